@@ -1,0 +1,188 @@
+"""The ``matedit`` command line (DESIGN.md section 8).
+
+Every sub-command validates its inputs before any work, writes its outputs atomically, and turns a
+:class:`~matedit.errors.UserError` into one message and exit status 2. Internal errors exit 1;
+``MATEDIT_DEBUG=1`` shows their traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from .errors import UserError
+
+STAGES = ("gbuffer", "shadow", "direct", "lumitexel", "preconvolved", "indirect1", "indirect", "translucent",
+          "full")
+#: Stages the reference renderer produces as images (the others are compared inside their own tests).
+REFERENCE_STAGES = ("direct", "indirect1", "indirect", "translucent", "full")
+
+
+def _positive_int(option):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
+        if v <= 0:
+            raise argparse.ArgumentTypeError(f"{option} must be > 0, got {v}")
+        return v
+    return parse
+
+
+def _nonneg_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seed takes a whole number, got '{text}'") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"--seed must be >= 0, got {v}")
+    return v
+
+
+def _positive_float(option):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} takes a number, got '{text}'") from None
+        if not v > 0 or v == float("inf"):
+            raise argparse.ArgumentTypeError(f"{option} must be a finite number > 0, got {text}")
+        return v
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="matedit", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render}")
+
+    r = sub.add_parser("render", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
+                       description="Render one stage of a scene and write OUT.exr, OUT.png and OUT.json.")
+    r.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
+    r.add_argument("--method", choices=("reference",), default="reference",
+                   help="reference: Mitsuba 3 path tracing (the ground truth)")
+    r.add_argument("--stage", choices=REFERENCE_STAGES, default="full",
+                   help="what to render: direct (paths of length 2), indirect1 (length 3), indirect "
+                        "(length >= 3), translucent (volpath), full (all light)")
+    r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel")
+    r.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
+                   help="stop early once this much render time is spent (default: render all --spp)")
+    r.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
+    r.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (same seed -> same image)")
+    r.add_argument("--variant", default=None,
+                   help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
+                        "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
+    r.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0,
+                   help="exposure of the PNG preview: srgb(clip(exposure * L))")
+    r.add_argument("-o", "--output", default=None, metavar="OUT.exr",
+                   help="output image (default: out/SCENE_METHOD_STAGE.exr); .png and .json go beside it")
+    r.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
+    r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    r.set_defaults(run=cmd_render)
+    return p
+
+
+# --- outputs -------------------------------------------------------------------------------------------
+def output_paths(output: str | None, scene: Path, method: str, stage: str) -> dict[str, Path]:
+    """EXR, PNG and JSON paths of one render (the PNG and JSON beside the EXR)."""
+    exr = Path(output) if output else Path("out") / f"{scene.stem}_{method}_{stage}.exr"
+    if exr.suffix.lower() != ".exr":
+        raise UserError(f"-o {exr}", "the output must be an .exr file", f"write e.g. -o {exr.with_suffix('.exr')}")
+    return {"exr": exr, "png": exr.with_suffix(".png"), "json": exr.with_suffix(".json")}
+
+
+def check_outputs(paths: dict[str, Path], *, overwrite: bool) -> None:
+    """Refuse before any work when an output exists (without --overwrite) or its folder is unwritable."""
+    for p in paths.values():
+        if p.exists() and not overwrite:
+            raise UserError(p, "already exists", "pass --overwrite to replace it, or choose another -o")
+        folder = p.parent if str(p.parent) else Path(".")
+        probe = folder
+        while not probe.exists():
+            probe = probe.parent
+        if not probe.is_dir() or not os.access(probe, os.W_OK):
+            raise UserError(p, f"cannot be written ({probe} is not a writable folder)",
+                            "choose an output in a folder you can write to")
+
+
+def write_image_outputs(paths, image, sidecar, *, exposure=1.0, channels=None) -> None:
+    """Write EXR + PNG + JSON; each atomically, and none left behind if any fails."""
+    from .imageio import write_exr, write_json, write_png
+
+    paths["exr"].parent.mkdir(parents=True, exist_ok=True)
+    written = []
+    try:
+        write_exr(paths["exr"], image, channels=channels)
+        written.append(paths["exr"])
+        write_png(paths["png"], image, exposure=exposure)
+        written.append(paths["png"])
+        write_json(paths["json"], sidecar)
+        written.append(paths["json"])
+    except BaseException:
+        for p in written:
+            p.unlink(missing_ok=True)
+        raise
+
+
+# --- render --------------------------------------------------------------------------------------------
+def cmd_render(args) -> int:
+    import reference
+    from reference.render import ReferenceSettings, render_reference
+    from reference.scene import parse_resolution, scene_hash
+
+    from .provenance import provenance
+
+    if args.spp < 2:
+        raise UserError(f"--spp {args.spp}", "a reference needs at least 2 samples per pixel (its noise estimate "
+                        "compares two independent halves)", "use --spp 2 or more")
+    variant = reference.use_variant(args.variant)
+    res = parse_resolution(args.res) if args.res else None
+    scene_path = Path(args.scene)
+    paths = output_paths(args.output, scene_path, args.method, args.stage)
+    check_outputs(paths, overwrite=args.overwrite)
+
+    t0 = time.perf_counter()
+    scene = reference.load_scene(scene_path, res=res)
+    load_s = time.perf_counter() - t0
+    settings = ReferenceSettings(spp=args.spp, seed=args.seed, time_budget_s=args.time_budget)
+    result = render_reference(scene, args.stage, settings, progress=not args.no_progress)
+
+    sidecar = {
+        "scene": str(scene_path), "scene_hash": scene_hash(scene_path), "stage": args.stage,
+        "method": args.method, "resolution": list(result.image.shape[1::-1]), "seed": args.seed,
+        "spp": result.spp, "noise_relmse": result.noise_relmse, "settings": result.settings,
+        "exposure": args.exposure, "timings": {"load_s": load_s, **result.timings},
+        **provenance(variant),
+    }
+    write_image_outputs(paths, result.image, sidecar, exposure=args.exposure)
+    print(f"wrote {paths['exr']} (+ .png, .json): {args.stage}, {result.spp} spp, "
+          f"{result.timings.get('total_s', 0):.1f} s, noise relMSE {result.noise_relmse:.2e}")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except UserError as exc:
+        print(f"matedit: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("matedit: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    except Exception as exc:  # internal error
+        if os.environ.get("MATEDIT_DEBUG") == "1":
+            raise
+        print(f"matedit: internal error: {type(exc).__name__}: {exc} (set MATEDIT_DEBUG=1 for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

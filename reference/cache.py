@@ -1,0 +1,227 @@
+"""On-disk cache of converged references (DESIGN.md section 4).
+
+A reference is keyed by a content hash of everything that determines its pixels: the scene's content hash
+(:func:`reference.scene.scene_hash`: the XML and every asset it references), the stage, the resolution,
+spp, seed, pass layout and path-depth settings, the Mitsuba variant, and the integrator version
+(:data:`reference.integrators.INTEGRATOR_VERSION` and Mitsuba's version). Editing the scene or a mesh,
+or changing any of these, misses the cache; nothing has to be invalidated by hand.
+
+Each entry is two files in the cache folder (``$MATEDIT_CACHE``, else ``<repo>/.cache/references``,
+gitignored): ``<key>.npz`` (``image``, ``half_a``, ``half_b``, float32 HxWx3) and ``<key>.json`` (the
+result's metadata and the key's inputs). Both are written atomically (a temporary file in the same folder,
+then ``os.replace``), the JSON last: an entry exists once its JSON does, so a reader never sees a partial
+one and concurrent writers of the same key just replace each other's identical result.
+
+On a miss for a surface scene, every depth-split stage comes out of the same passes at no extra cost, so
+all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
+
+Regenerate from the command line::
+
+    python -m reference.cache scenes/cornell.xml --stage full --res 256x256 --spp 1024 --regenerate
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+from dataclasses import asdict, fields
+from pathlib import Path
+
+import numpy as np
+
+from matedit.errors import UserError
+
+from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference_stages
+
+__all__ = ["cache_dir", "cache_key", "cached_reference", "CACHE_FORMAT"]
+
+#: Bumped when the layout of the stored files changes.
+CACHE_FORMAT = 1
+
+_REPO_ROOT = Path(__file__).resolve().parents[1]
+#: Stages one depth-split render produces together.
+_DEPTHSPLIT_STAGES = ("direct", "indirect1", "indirect", "full")
+
+
+def cache_dir() -> Path:
+    """The cache folder: ``$MATEDIT_CACHE`` if set, else ``<repo root>/.cache/references``."""
+    env = os.environ.get("MATEDIT_CACHE")
+    return Path(env) if env else _REPO_ROOT / ".cache" / "references"
+
+
+def _key_inputs(scene_hash: str, stage: str, res: tuple[int, int], settings: ReferenceSettings,
+                variant: str) -> dict:
+    import mitsuba as mi
+    from .integrators import INTEGRATOR_VERSION
+    return {
+        "format": CACHE_FORMAT, "scene_hash": scene_hash, "stage": stage, "res": [int(res[0]), int(res[1])],
+        "spp": settings.spp, "pass_spp": settings.pass_spp, "seed": settings.seed,
+        "rr_depth": settings.rr_depth, "max_depth": settings.max_depth, "variant": variant,
+        "integrator_version": INTEGRATOR_VERSION, "mitsuba_version": mi.__version__,
+    }
+
+
+def cache_key(inputs: dict) -> str:
+    """SHA-256 (24 hex digits) of the canonical JSON of the key's inputs."""
+    text = json.dumps(inputs, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Call ``write(tmp_path)`` on a temporary file beside ``path``, then ``os.replace`` it onto ``path``."""
+    from matedit.imageio import atomic_write
+    with atomic_write(path) as tmp:
+        write(tmp)
+
+
+def _store(folder: Path, key: str, inputs: dict, result: ReferenceResult) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def write_npz(tmp):
+        with open(tmp, "wb") as f:
+            np.savez(f, image=result.image, half_a=result.half_a, half_b=result.half_b)
+
+    meta = {k: v for k, v in asdict(result).items() if k not in ("image", "half_a", "half_b")}
+    meta["key"], meta["inputs"] = key, inputs
+
+    def write_json(tmp):
+        Path(tmp).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default))
+
+    _atomic_write(folder / f"{key}.npz", write_npz)
+    _atomic_write(folder / f"{key}.json", write_json)
+
+
+def _json_default(o):
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, tuple):
+        return list(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def _load(folder: Path, key: str) -> ReferenceResult | None:
+    meta_path, npz_path = folder / f"{key}.json", folder / f"{key}.npz"
+    try:
+        meta = json.loads(meta_path.read_text())
+        with np.load(npz_path) as data:
+            arrays = {k: data[k].astype(np.float32) for k in ("image", "half_a", "half_b")}
+    except (OSError, ValueError, KeyError):
+        return None  # absent or unreadable: render again
+    names = {f.name for f in fields(ReferenceResult)}
+    kwargs = {k: v for k, v in meta.items() if k in names}
+    kwargs["half_spp"] = tuple(kwargs.get("half_spp", (0, 0)))
+    return ReferenceResult(**kwargs, **arrays)
+
+
+def _load_scene(scene_path: Path, res):
+    from . import load_scene
+    return load_scene(scene_path, res=res)
+
+
+def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp: int, seed: int = 0,
+                     variant: str | None = None, regenerate: bool = False, progress: bool = True,
+                     settings: ReferenceSettings | None = None) -> ReferenceResult:
+    """The reference image of a stage, from the cache or rendered (and stored) on a miss.
+
+    Parameters
+    ----------
+    scene_path : str or Path
+        The scene's XML file.
+    stage : str
+        One of :data:`reference.render.STAGES`.
+    res : (int, int) or None
+        Film size (width, height); None = the scene's own.
+    spp : int
+        Samples per pixel.
+    seed : int
+        Seed (default 0).
+    variant : str, optional
+        Mitsuba variant (default as :func:`reference.use_variant`).
+    regenerate : bool
+        Render and overwrite even when cached (default False).
+    progress : bool
+        Progress bar while rendering (default True).
+    settings : ReferenceSettings, optional
+        Other settings (``pass_spp``, ``rr_depth``, ``max_depth``); its ``spp`` and ``seed`` are replaced
+        by the arguments. A time budget or noise target is refused: a cached reference must be
+        reproducible from its key.
+
+    Returns
+    -------
+    ReferenceResult
+        Its ``timings`` are those of the render that produced it.
+
+    Raises
+    ------
+    UserError
+        For a bad scene, stage or setting.
+    """
+    import reference
+
+    if stage not in STAGES:
+        raise UserError(f"--stage {stage}", "there is no reference for this stage",
+                        f"use one of {', '.join(STAGES)}")
+    variant = reference.use_variant(variant)
+    base = settings or ReferenceSettings()
+    if base.time_budget_s is not None or base.target_noise_relmse is not None:
+        raise UserError("settings", "a cached reference cannot stop on a time budget or noise target",
+                        "give a fixed spp (and no time_budget_s / target_noise_relmse)")
+    settings = ReferenceSettings(**{**asdict(base), "spp": int(spp), "seed": int(seed)}).validate()
+    scene_path = Path(scene_path)
+    from .scene import scene_hash
+    shash = scene_hash(scene_path)
+
+    folder = cache_dir()
+    scene = None
+    if res is None:
+        scene = _load_scene(scene_path, None)
+        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
+    inputs = _key_inputs(shash, stage, res, settings, variant)
+    key = cache_key(inputs)
+    if not regenerate:
+        hit = _load(folder, key)
+        if hit is not None:
+            return hit
+
+    if scene is None:
+        scene = _load_scene(scene_path, res)
+    from .integrators import has_media
+    stages = [stage] if has_media(scene) or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
+    results = render_reference_stages(scene, stages, settings, progress=progress)
+    for s, result in results.items():
+        s_inputs = _key_inputs(shash, s, res, settings, variant)
+        _store(folder, cache_key(s_inputs), s_inputs, result)
+    return results[stage]
+
+
+def main(argv=None) -> int:
+    """``python -m reference.cache``: render (or fetch) a cached reference and print where it is."""
+    from .scene import parse_resolution
+
+    p = argparse.ArgumentParser(prog="python -m reference.cache", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("scene", help="scene XML file")
+    p.add_argument("--stage", choices=STAGES, default="full", help="reference stage")
+    p.add_argument("--res", default=None, metavar="WxH", help="film size (default: the scene's)")
+    p.add_argument("--spp", type=int, default=ReferenceSettings.spp, help="samples per pixel")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default: $MATEDIT_VARIANT or llvm_ad_rgb)")
+    p.add_argument("--regenerate", action="store_true", help="render even if cached, replacing the entry")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = p.parse_args(argv)
+    try:
+        res = parse_resolution(args.res) if args.res else None
+        r = cached_reference(args.scene, args.stage, res=res, spp=args.spp, seed=args.seed,
+                             variant=args.variant, regenerate=args.regenerate, progress=not args.no_progress)
+    except UserError as exc:
+        print(f"reference.cache: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.stage}: {r.image.shape[1]}x{r.image.shape[0]}, {r.spp} spp, noise relMSE "
+          f"{r.noise_relmse:.2e} (cache: {cache_dir()})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

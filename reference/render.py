@@ -1,0 +1,441 @@
+"""Reference renders: Mitsuba 3 ground truth for the stages of the fast path (DESIGN.md section 4).
+
+:func:`render_reference_stages` renders one or more of the stages
+
+============  =====================================================================================
+stage         what it is
+============  =====================================================================================
+direct        paths of length 2 (NEE at the first hit; ``path`` with ``max_depth = 2``)
+indirect1     paths of length exactly 3 (one extra bounce)
+indirect      paths of length >= 3 (every extra bounce)
+full          all light (``direct + indirect``)
+translucent   volumetric path tracing (``volpath``) of a scene with translucent objects
+============  =====================================================================================
+
+in progressive passes of ``pass_spp`` samples with *distinct* seeds, until ``spp`` samples, the time budget
+or the noise target is reached. All stages of one call come from the same passes:
+
+- **Surface scenes** (no medium): one ``depthsplit`` render per pass (:mod:`reference.integrators`)
+  yields every bin at once, so ``full == direct + indirect`` holds pass by pass.
+- **Media scenes** (a ``null`` boundary around a ``homogeneous`` interior): the depth-split integrator
+  does not handle media, so each pass runs Mitsuba's ``volpath`` at ``max_depth`` 2, 3 and ``max_depth``
+  (as needed) with the *same* seed, and the bins are differences: ``direct = V2``,
+  ``indirect1 = V3 - V2``, ``indirect = Vmax - V2``, ``full = translucent = Vmax``. With the same seed the
+  deeper render replays the shallower one's paths (the same random numbers are drawn in the same order;
+  ``tests/test_reference.py`` checks that the differences are non-negative), so a difference holds only
+  the deeper paths' noise. Depth counts every scattering vertex, in the medium too (``volpath``'s own
+  convention; crossing the null boundary does not count).
+- ``translucent`` on a scene without a translucent object is refused (:class:`~matedit.errors.UserError`).
+
+Each result carries two independent halves (even and odd passes) and the estimate of its own noise that
+they give (:func:`noise_relmse`), so every comparison can report its noise floor.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from matedit.errors import UserError
+
+from .integrators import BINS, INTEGRATOR_VERSION, has_media, unsupported_content
+
+__all__ = [
+    "STAGES",
+    "ReferenceSettings",
+    "ReferenceResult",
+    "render_reference",
+    "render_reference_stages",
+    "noise_relmse",
+    "pass_seed",
+]
+
+#: Stages with a reference image, in pipeline order.
+STAGES = ("direct", "indirect1", "indirect", "full", "translucent")
+
+#: The relMSE regulariser, DESIGN.md section 5 (the same as :data:`matedit.metrics.RELMSE_EPS`).
+RELMSE_EPS = 0.01
+
+
+@dataclass
+class ReferenceSettings:
+    """How to render a reference.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel to render in all (default 256). Rendered in passes; at least two passes.
+    pass_spp : int
+        Samples per pixel of one progressive pass (default 16). Smaller passes stop closer to the time
+        budget; larger ones launch fewer kernels. Capped at ``spp // 2`` so that both halves exist.
+    time_budget_s : float or None
+        Stop starting passes once the next one would end past this many seconds (default None: render
+        all ``spp``). At least two passes are always rendered.
+    seed : int
+        Seed of the render (default 0). Pass ``i`` uses :func:`pass_seed` ``(seed, i)``.
+    rr_depth : int
+        Depth from which Russian roulette may end paths (default 5, Mitsuba's).
+    max_depth : int
+        Longest path length for ``indirect``/``full``/``translucent`` (-1 = infinite, default).
+    target_noise_relmse : float or None
+        Stop once the noise estimate of every requested stage (after an even number of passes) is
+        below this (default None: no noise target).
+    """
+    spp: int = 256
+    pass_spp: int = 16
+    time_budget_s: float | None = None
+    seed: int = 0
+    rr_depth: int = 5
+    max_depth: int = -1
+    target_noise_relmse: float | None = None
+
+    def validate(self) -> "ReferenceSettings":
+        """Raise :class:`UserError` for a setting outside its range; return self."""
+        def need(ok, option, problem, fix):
+            if not ok:
+                raise UserError(option, problem, fix)
+        need(isinstance(self.spp, int) and self.spp >= 2, f"spp={self.spp}",
+             "a reference needs at least 2 samples per pixel (two independent halves)", "use spp >= 2")
+        need(isinstance(self.pass_spp, int) and self.pass_spp >= 1, f"pass_spp={self.pass_spp}",
+             "a pass needs at least one sample per pixel", "use pass_spp >= 1")
+        need(self.time_budget_s is None or self.time_budget_s > 0, f"time_budget_s={self.time_budget_s}",
+             "the time budget must be positive", "give a positive number of seconds, or None")
+        need(isinstance(self.seed, int) and self.seed >= 0, f"seed={self.seed}", "the seed must be >= 0",
+             "use a whole number >= 0")
+        need(isinstance(self.rr_depth, int) and self.rr_depth > 0, f"rr_depth={self.rr_depth}",
+             "Russian roulette depth must be > 0", "use rr_depth >= 1 (Mitsuba's default is 5)")
+        need(isinstance(self.max_depth, int) and (self.max_depth == -1 or self.max_depth >= 2),
+             f"max_depth={self.max_depth}", "paths need at least 2 segments to reach a delta light",
+             "use -1 (infinite) or a depth >= 2")
+        need(self.target_noise_relmse is None or self.target_noise_relmse > 0,
+             f"target_noise_relmse={self.target_noise_relmse}", "the noise target must be positive",
+             "give a positive relMSE, or None")
+        return self
+
+
+@dataclass
+class ReferenceResult:
+    """One stage's reference image.
+
+    Attributes
+    ----------
+    stage : str
+    image : ndarray
+        HxWx3 float32 linear radiance, the mean of all passes.
+    half_a, half_b : ndarray
+        HxWx3 float32 means of the even and of the odd passes: two independent estimates.
+    noise_relmse : float
+        Estimated relMSE of ``image`` against its own expectation (:func:`noise_relmse`).
+    spp : int
+        Samples per pixel rendered.
+    half_spp : (int, int)
+        Samples per pixel in ``half_a`` and ``half_b``.
+    passes : int
+    nonfinite : int
+        NaN/Inf pixel values met (and replaced by 0) over all passes; 0 for a correct estimator.
+    method : str
+        ``"depthsplit"`` or ``"volpath"``.
+    variant : str
+    timings : dict
+        ``first_pass_s`` (includes kernel compilation or its disk-cache load), ``warm_pass_s`` (mean of
+        the later full passes), ``total_s``, ``samples_per_s`` (warm; samples = pixels x spp, all
+        stages of the call together), ``first_compiles`` / ``warm_compiles`` (kernels compiled, i.e.
+        not found in Dr.Jit's in-memory cache, during the first / the warm passes; warm: 0 expected),
+        ``first_compile_s`` (Dr.Jit's codegen + backend time of the first pass: small when its disk
+        cache ``~/.drjit`` already holds the kernel), ``passes``.
+    settings : dict
+        The :class:`ReferenceSettings` used (``asdict``), plus ``integrator_version``.
+    """
+    stage: str
+    image: np.ndarray
+    half_a: np.ndarray
+    half_b: np.ndarray
+    noise_relmse: float
+    spp: int
+    half_spp: tuple[int, int]
+    passes: int
+    nonfinite: int
+    method: str
+    variant: str
+    timings: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+
+
+def pass_seed(seed: int, index: int) -> int:
+    """Seed of progressive pass ``index`` of a render with ``seed``: ``seed * 1_000_003 + index`` mod 2^32.
+
+    Distinct for the passes of one render (and for renders whose seeds differ, unless they differ by a
+    multiple of 2^32 / gcd, i.e. never in practice). Mitsuba's ``independent`` sampler scrambles
+    (seed, sample index) with TEA, so consecutive seeds give uncorrelated streams. The seed reaches the
+    kernel as an argument, not a literal: passes reuse the compiled kernel (``warm_compiles`` = 0).
+    """
+    return (int(seed) * 1_000_003 + int(index)) % (1 << 32)
+
+
+def noise_relmse(half_a: np.ndarray, half_b: np.ndarray, image: np.ndarray, *,
+                 spp_a: int = 1, spp_b: int = 1, eps: float = RELMSE_EPS) -> float:
+    """Estimated relMSE of ``image`` (the mean of both halves) against its expectation.
+
+    Per pixel and channel, the halves are independent means of ``n_a`` and ``n_b`` samples of variance
+    ``s^2``, and ``image = (n_a a + n_b b) / n`` with ``n = n_a + n_b``. Then ``E[(a - b)^2] =
+    s^2 (1/n_a + 1/n_b) = s^2 n / (n_a n_b)`` and ``Var(image) = s^2 / n``, hence
+
+        Var(image) = E[(a - b)^2] * n_a n_b / n^2           (= E[(a - b)^2] / 4 for equal halves),
+
+    and the estimate is ``mean((a - b)^2 n_a n_b / n^2 / (image^2 + eps))``: the relMSE of DESIGN.md
+    section 5, ``(t - r)^2 / (r^2 + eps)``, with the full image as ``r`` (less noisy than either half).
+
+    Parameters
+    ----------
+    half_a, half_b, image : ndarray
+        Arrays of the same shape.
+    spp_a, spp_b : int
+        Samples in each half (only their ratio matters; default equal).
+    eps : float
+        The relMSE regulariser (0.01).
+    """
+    n = spp_a + spp_b
+    a, b, r = (np.asarray(x, dtype=np.float64) for x in (half_a, half_b, image))
+    var = (a - b) ** 2 * (spp_a * spp_b / n ** 2)
+    return float(np.mean(var / (r ** 2 + eps)))
+
+
+# --- what to render -----------------------------------------------------------------------------------
+@dataclass
+class _Plan:
+    """The integrators of one pass and how stage images are made from their outputs."""
+    method: str
+    integrators: dict            # name -> mi.Integrator
+    stage_fns: dict              # stage -> fn(outputs: dict name -> HxWxC array) -> HxWx3
+
+
+def _plan(scene, stages, settings: ReferenceSettings) -> _Plan:
+    if not has_media(scene):
+        if "translucent" in stages:
+            raise UserError("--stage translucent", "this scene has no translucent object (no medium)",
+                            "render the full stage instead, or add a closed shape with a null BSDF and a "
+                            "homogeneous interior")
+        problem = unsupported_content(scene)
+        if problem is not None:
+            raise UserError("scene", f"the reference cannot render it: {problem}",
+                            "use point/spot lights and phong BSDFs (DESIGN.md section 3)")
+        # Paths longer than the deepest requested bin are not traced (direct alone: one vertex).
+        # The bins that are rendered do not change: a bin's samples do not depend on later vertices.
+        needed = set(stages)
+        max_depth = 2 if needed <= {"direct"} else 3 if needed <= {"direct", "indirect1"} else settings.max_depth
+        if settings.max_depth != -1:
+            max_depth = min(max_depth, settings.max_depth)
+        integ = mi.load_dict({"type": "depthsplit", "max_depth": max_depth, "rr_depth": settings.rr_depth})
+        offset = {b: 3 + 3 * i for i, b in enumerate(BINS)}
+        fns = {"full": lambda o: o["depthsplit"][..., 0:3]}
+        for b in BINS:
+            fns[b] = (lambda k: (lambda o: o["depthsplit"][..., k:k + 3]))(offset[b])
+        return _Plan("depthsplit", {"depthsplit": integ}, {s: fns[s] for s in stages})
+
+    depths = set()
+    for s in stages:
+        if s in ("direct", "indirect1", "indirect"):
+            depths.add(2)
+        if s == "indirect1":
+            depths.add(3)
+        if s in ("indirect", "full", "translucent"):
+            depths.add("max")
+
+    def volpath(depth):
+        return mi.load_dict({"type": "volpath", "max_depth": settings.max_depth if depth == "max" else depth,
+                             "rr_depth": settings.rr_depth})
+
+    integrators = {f"volpath_{d}": volpath(d) for d in sorted(depths, key=str)}
+    fns = {
+        "direct": lambda o: o["volpath_2"][..., :3],
+        "indirect1": lambda o: o["volpath_3"][..., :3] - o["volpath_2"][..., :3],
+        "indirect": lambda o: o["volpath_max"][..., :3] - o["volpath_2"][..., :3],
+        "full": lambda o: o["volpath_max"][..., :3],
+        "translucent": lambda o: o["volpath_max"][..., :3],
+    }
+    return _Plan("volpath", integrators, {s: fns[s] for s in stages})
+
+
+def _pass_layout(settings: ReferenceSettings) -> list[int]:
+    """Samples per pixel of each pass: ``pass_spp`` each, the remainder last, at least two passes."""
+    per = max(1, min(settings.pass_spp, settings.spp // 2))
+    n_full, rest = divmod(settings.spp, per)
+    return [per] * n_full + ([rest] if rest else [])
+
+
+class _KernelCounter:
+    """Counts kernels compiled (not found in Dr.Jit's in-memory cache) while active."""
+
+    def __init__(self):
+        self.ok = hasattr(dr, "kernel_history") and hasattr(dr.JitFlag, "KernelHistory")
+
+    def __enter__(self):
+        if self.ok:
+            self.prev = dr.flag(dr.JitFlag.KernelHistory)
+            dr.kernel_history()  # clear
+            dr.set_flag(dr.JitFlag.KernelHistory, True)
+        return self
+
+    def take(self) -> tuple[int, float]:
+        """(kernels compiled, seconds spent compiling them) since the last call.
+
+        "Compiled" = not in Dr.Jit's in-memory cache; a kernel found in its disk cache (``~/.drjit``)
+        counts, with its (small) load time in place of a compile.
+        """
+        if not self.ok:
+            return 0, 0.0
+        missed = [k for k in dr.kernel_history() if not k.get("cache_hit", 1)]
+        ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in missed)
+        return len(missed), ms / 1000.0
+
+    def __exit__(self, *exc):
+        if self.ok:
+            dr.set_flag(dr.JitFlag.KernelHistory, self.prev)
+
+
+def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
+                            progress: bool = True) -> dict[str, ReferenceResult]:
+    """Render reference images of several stages from one set of progressive passes.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        A loaded scene (``reference.load_scene``); its film gives the resolution.
+    stages : iterable of str
+        Stages from :data:`STAGES`.
+    settings : ReferenceSettings, optional
+        Default ``ReferenceSettings()``.
+    progress : bool
+        Show a tqdm progress bar on stderr (default True).
+
+    Returns
+    -------
+    dict
+        stage -> :class:`ReferenceResult` (all with the same spp, passes and timings).
+
+    Raises
+    ------
+    UserError
+        For an unknown stage, a bad setting, ``translucent`` on a scene without media, or content the
+        reference cannot render.
+    """
+    settings = (settings or ReferenceSettings()).validate()
+    stages = list(dict.fromkeys(stages))
+    if not stages:
+        raise UserError("stages", "no stage was asked for", f"give one or more of {', '.join(STAGES)}")
+    for s in stages:
+        if s not in STAGES:
+            raise UserError(f"--stage {s}", "there is no reference for this stage",
+                            f"use one of {', '.join(STAGES)}")
+    plan = _plan(scene, stages, settings)
+    layout = _pass_layout(settings)
+
+    from tqdm import tqdm
+
+    sums = {s: [None, None] for s in stages}          # per half: sum over passes of spp * image
+    half_spp = [0, 0]
+    nonfinite = {s: 0 for s in stages}
+    pass_times: list[float] = []
+    pass_spps: list[int] = []
+    warm_compiles = 0
+    film = scene.sensors()[0].film()
+    sampler = scene.sensors()[0].sampler()
+    width, height = (int(v) for v in film.crop_size())
+    t_start = time.perf_counter()
+    bar = tqdm(total=settings.spp, unit="spp", file=sys.stderr, disable=not progress, leave=False,
+               desc=f"reference {'+'.join(stages)} ({plan.method})")
+    with bar, _KernelCounter() as kernels:
+        for index, spp in enumerate(layout):
+            elapsed = time.perf_counter() - t_start
+            if settings.time_budget_s is not None and index >= 2:
+                typical = float(np.mean(pass_times[1:])) if len(pass_times) > 1 else pass_times[0]
+                if elapsed + typical * spp / layout[0] > settings.time_budget_s:
+                    break
+            t0 = time.perf_counter()
+            seed = pass_seed(settings.seed, index)
+            outputs = {}
+            for name, integrator in plan.integrators.items():
+                img = integrator.render(scene, seed=seed, spp=spp)
+                outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
+            # The scene's sampler may round the count (stratified/multijitter: to a square): weigh by
+            # what was rendered.
+            spp = int(sampler.sample_count())
+            pass_times.append(time.perf_counter() - t0)
+            pass_spps.append(spp)
+            compiled, compile_s = kernels.take()
+            if index == 0:
+                first_compiles, first_compile_s = compiled, compile_s
+            elif spp == pass_spps[0]:
+                warm_compiles += compiled
+            half = index % 2
+            half_spp[half] += spp
+            for s in stages:
+                img = plan.stage_fns[s](outputs)
+                bad = ~np.isfinite(img)
+                if bad.any():
+                    nonfinite[s] += int(bad.sum())
+                    img = np.where(bad, 0.0, img).astype(np.float32)
+                acc = sums[s][half]
+                sums[s][half] = img.astype(np.float64) * spp if acc is None else acc + img * spp
+            bar.update(spp)
+            if (settings.target_noise_relmse is not None and half == 1
+                    and all(_noise(sums[s], half_spp) < settings.target_noise_relmse for s in stages)):
+                break
+    total_s = time.perf_counter() - t_start
+
+    if any(nonfinite.values()):
+        print(f"reference: warning: NaN/Inf pixel values replaced by 0 ({plan.method}): "
+              + ", ".join(f"{s} {n}" for s, n in nonfinite.items() if n), file=sys.stderr)
+    spp_done = sum(half_spp)
+    passes = len(pass_times)
+    # Warm passes: every pass after the first with the same spp (a shorter last pass is left out).
+    warm = [(t, n) for t, n in zip(pass_times[1:], pass_spps[1:]) if n == pass_spps[0]]
+    warm_s = float(np.mean([t for t, _ in warm])) if warm else float("nan")
+    timings = {
+        "first_pass_s": pass_times[0],
+        "warm_pass_s": warm_s,
+        "total_s": total_s,
+        "samples_per_s": (width * height * pass_spps[0] / warm_s) if warm else float("nan"),
+        "first_compiles": first_compiles,
+        "first_compile_s": first_compile_s,
+        "warm_compiles": warm_compiles,
+        "passes": passes,
+    }
+    settings_dict = {**asdict(settings), "integrator_version": INTEGRATOR_VERSION, "method": plan.method}
+    results = {}
+    for s in stages:
+        a = (sums[s][0] / half_spp[0]).astype(np.float32)
+        b = (sums[s][1] / half_spp[1]).astype(np.float32)
+        image = ((sums[s][0] + sums[s][1]) / spp_done).astype(np.float32)
+        results[s] = ReferenceResult(
+            stage=s, image=image, half_a=a, half_b=b,
+            noise_relmse=noise_relmse(a, b, image, spp_a=half_spp[0], spp_b=half_spp[1]),
+            spp=spp_done, half_spp=(half_spp[0], half_spp[1]), passes=passes, nonfinite=nonfinite[s],
+            method=plan.method, variant=mi.variant(), timings=dict(timings), settings=dict(settings_dict))
+    return results
+
+
+def _noise(sums_pair, half_spp) -> float:
+    a, b = sums_pair[0] / half_spp[0], sums_pair[1] / half_spp[1]
+    image = (sums_pair[0] + sums_pair[1]) / sum(half_spp)
+    return noise_relmse(a, b, image, spp_a=half_spp[0], spp_b=half_spp[1])
+
+
+def render_reference(scene, stage: str, settings: ReferenceSettings | None = None, *,
+                     progress: bool = True) -> ReferenceResult:
+    """Render the reference image of one stage; see :func:`render_reference_stages`.
+
+    Examples
+    --------
+    >>> import reference
+    >>> reference.use_variant()                                              # doctest: +SKIP
+    >>> scene = reference.load_scene("scenes/cornell.xml", res=(64, 64))    # doctest: +SKIP
+    >>> r = render_reference(scene, "direct", ReferenceSettings(spp=64))    # doctest: +SKIP
+    >>> r.image.shape, r.noise_relmse                                        # doctest: +SKIP
+    ((64, 64, 3), 1.2e-05)
+    """
+    return render_reference_stages(scene, [stage], settings, progress=progress)[stage]

@@ -1,0 +1,438 @@
+"""Scene loading and validation: what a matedit scene may contain (DESIGN.md section 3).
+
+A scene is one Mitsuba 3 XML file. :func:`load_scene` checks it in two passes and refuses anything outside
+the Phong scene with a :class:`~matedit.errors.UserError` naming ``file:line``, the element and the fix:
+
+1. on the XML, before Mitsuba sees it: well-formedness, the allowed plugin types, every shape has a BSDF,
+   the sensor/film/filter the fast path assumes, constant Phong parameters (kd + ks <= 1, alpha > 0),
+   medium parameters, referenced files exist;
+2. on the loaded scene: textured Phong parameters (bitmap texels, per-vertex attributes) and that every
+   translucent shape is closed (vertices merged by position first, since UV seams split them).
+
+The scene is loaded with ``optimize=False``: Mitsuba's default merges meshes that share an equal BSDF into
+one shape, which would fuse objects the editor must keep apart (DESIGN.md section 2).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import xml.parsers.expat
+from dataclasses import dataclass, field
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from matedit.errors import UserError
+
+# --- what a scene may contain -------------------------------------------------------------------------
+#: Allowed ``type`` values per plugin tag. Elements not listed here (and not property tags) are refused.
+ALLOWED_PLUGINS: dict[str, tuple[str, ...]] = {
+    "sensor": ("perspective",),
+    "film": ("hdrfilm",),
+    "rfilter": ("box",),
+    "sampler": ("independent", "stratified", "multijitter"),
+    # The renderers choose their own integrators; a scene may name one for plain Mitsuba use.
+    "integrator": ("path", "volpath"),
+    "emitter": ("point", "spot"),
+    "bsdf": ("phong", "null"),
+    "shape": ("obj", "ply", "rectangle", "cube", "sphere", "disk"),
+    "medium": ("homogeneous",),
+    "phase": ("isotropic",),
+    "texture": ("bitmap", "mesh_attribute"),
+}
+#: Property and transform tags (no ``type``).
+PROPERTY_TAGS = frozenset({
+    "float", "integer", "boolean", "string", "rgb", "spectrum", "point", "vector", "ref", "default",
+    "transform", "translate", "rotate", "scale", "matrix", "lookat",
+})
+CLOSED_ANALYTIC_SHAPES = ("sphere", "cube")
+HINTS = {
+    "emitter": "use a point or spot light (delta lights, as shadow maps assume)",
+    "bsdf": "use the phong BSDF (kd, ks, alpha); null only as the boundary of a translucent object",
+    "shape": "use an obj, ply, rectangle, cube, sphere or disk shape",
+    "texture": "use a bitmap (over UVs) or mesh_attribute (per vertex) texture",
+    "medium": "use a homogeneous medium as the interior of a closed shape with a null BSDF",
+}
+
+
+# --- a small XML tree that keeps line numbers ----------------------------------------------------------
+@dataclass
+class Node:
+    tag: str
+    attrib: dict[str, str]
+    line: int
+    children: list["Node"] = field(default_factory=list)
+
+    def get(self, key, default=None):
+        return self.attrib.get(key, default)
+
+    def props(self, tag=None):
+        """Direct children that are named properties (``<float name=...>`` ...), by name."""
+        return {c.get("name"): c for c in self.children
+                if c.get("name") is not None and (tag is None or c.tag == tag)}
+
+    def iter(self):
+        yield self
+        for c in self.children:
+            yield from c.iter()
+
+    def to_xml(self, indent=0) -> str:
+        attrs = "".join(f" {k}={quoteattr(v)}" for k, v in self.attrib.items())
+        pad = "    " * indent
+        if not self.children:
+            return f"{pad}<{self.tag}{attrs}/>"
+        inner = "\n".join(c.to_xml(indent + 1) for c in self.children)
+        return f"{pad}<{self.tag}{attrs}>\n{inner}\n{pad}</{self.tag}>"
+
+
+def parse_xml(path: Path) -> Node:
+    """Parse ``path`` into a :class:`Node` tree with line numbers (UserError if not well-formed)."""
+    stack: list[Node] = []
+    root: list[Node] = []
+    parser = xml.parsers.expat.ParserCreate()
+
+    def start(tag, attrib):
+        node = Node(tag, dict(attrib), parser.CurrentLineNumber)
+        (stack[-1].children if stack else root).append(node)
+        stack.append(node)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = lambda tag: stack.pop()
+    try:
+        with open(path, "rb") as f:
+            parser.ParseFile(f)
+    except xml.parsers.expat.ExpatError as exc:
+        raise UserError(f"{path}:{exc.lineno}", f"the file is not well-formed XML ({exc})",
+                        "fix the XML syntax at that line") from None
+    return root[0]
+
+
+# --- values --------------------------------------------------------------------------------------------
+def _floats(text: str, where: str, name: str) -> np.ndarray:
+    try:
+        return np.array([float(v) for v in re.split(r"[,\s]+", text.strip()) if v], dtype=np.float64)
+    except ValueError:
+        raise UserError(where, f"'{name}' has a value that is not a number: '{text}'",
+                        "write numbers, e.g. value=\"0.5, 0.2, 0.1\"") from None
+
+
+class _Resolver:
+    """Resolves ``$name`` parameters from ``<default>`` elements, as Mitsuba does."""
+
+    def __init__(self, root: Node, path: Path):
+        self.path = path
+        self.defaults = {c.get("name"): c.get("value") for c in root.children if c.tag == "default"}
+
+    def where(self, node: Node) -> str:
+        return f"{self.path}:{node.line}"
+
+    def value(self, node: Node, key: str = "value") -> str | None:
+        v = node.get(key)
+        if v is None:
+            return None
+        return re.sub(r"\$(\w+)", lambda m: self.defaults.get(m.group(1), m.group(0)), v)
+
+    def color(self, node: Node, name: str) -> np.ndarray:
+        c = _floats(self.value(node) or "", self.where(node), name)
+        if c.size not in (1, 3):
+            raise UserError(self.where(node), f"'{name}' needs 1 or 3 values, got {c.size}",
+                            "write value=\"r, g, b\"")
+        return np.broadcast_to(c, 3).copy()
+
+
+# --- pass 1: the XML -----------------------------------------------------------------------------------
+@dataclass
+class SceneDescription:
+    """What validation learnt from the XML: kept to report errors with lines after loading."""
+
+    path: Path
+    root: Node
+    assets: list[Path]
+    lines_by_id: dict[str, int]
+
+
+def describe_scene(path) -> SceneDescription:
+    """Parse and validate the XML of a scene (pass 1); see the module docstring."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(path, "scene file not found", "check the path (scenes are in scenes/)")
+    root = parse_xml(path)
+    r = _Resolver(root, path)
+    if root.tag != "scene":
+        raise UserError(r.where(root), f"the root element is <{root.tag}>, not <scene>",
+                        'start the file with <scene version="3.0.0">')
+    ids = {n.get("id"): n for n in root.iter() if n.get("id")}
+    assets: list[Path] = []
+    sensors = []
+    for node in root.iter():
+        where = r.where(node)
+        if node is root:
+            continue
+        if node.tag in PROPERTY_TAGS:
+            if node.tag == "ref" and node.get("id") not in ids:
+                raise UserError(where, f"<ref id=\"{node.get('id')}\"> names no element",
+                                "give the referenced element that id, or fix the reference")
+            continue
+        if node.tag not in ALLOWED_PLUGINS:
+            raise UserError(where, f"element <{node.tag}> is not allowed in a matedit scene",
+                            "remove it (allowed: " + ", ".join(sorted(ALLOWED_PLUGINS)) + " and properties)")
+        kind = r.value(node, "type")
+        if kind not in ALLOWED_PLUGINS[node.tag]:
+            raise UserError(where, f"<{node.tag} type=\"{kind}\"> is not allowed",
+                            HINTS.get(node.tag, "use one of: " + ", ".join(ALLOWED_PLUGINS[node.tag])))
+        if node.tag == "sensor":
+            sensors.append(node)
+        for name, prop in node.props("string").items():
+            if name == "filename":
+                asset = (path.parent / r.value(prop)).resolve()
+                if not asset.is_file():
+                    raise UserError(where, f"<{node.tag} type=\"{kind}\"> refers to a missing file "
+                                    f"'{r.value(prop)}' ({asset})",
+                                    "put the file there (paths are relative to the scene file)")
+                assets.append(asset)
+        if node.tag == "bsdf" and kind == "phong":
+            _check_phong_constants(node, r)
+        if node.tag == "medium":
+            _check_medium(node, r)
+        if node.tag == "shape":
+            _check_shape(node, r, ids)
+    if len(sensors) != 1:
+        raise UserError(path, f"the scene has {len(sensors)} sensors",
+                        "give it exactly one <sensor type=\"perspective\"> with an hdrfilm and a box rfilter")
+    film = [c for c in sensors[0].children if c.tag == "film"]
+    rfilters = [c for c in film[0].children if c.tag == "rfilter"] if film else []
+    if not film or not rfilters:
+        raise UserError(r.where(sensors[0]), "the sensor needs an <film type=\"hdrfilm\"> with an explicit "
+                        "<rfilter type=\"box\"/> (Mitsuba's default filter is a Gaussian)",
+                        "add <film type=\"hdrfilm\"> ... <rfilter type=\"box\"/> </film> to the sensor")
+    return SceneDescription(path, root, assets, {k: v.line for k, v in ids.items()})
+
+
+def _check_phong_constants(node: Node, r: _Resolver) -> None:
+    """kd, ks in [0, 1], kd + ks <= 1 per channel, alpha > 0 -- for parameters given as constants."""
+    props = node.props()
+    label = f"phong BSDF '{node.get('id', 'unnamed')}'"
+    unknown = set(props) - {"kd", "ks", "alpha"}
+    if unknown:
+        raise UserError(r.where(node), f"{label} has unknown parameter(s) {sorted(unknown)}",
+                        "phong takes kd, ks (rgb) and alpha (float)")
+    consts = {}
+    for name in ("kd", "ks"):
+        p = props.get(name)
+        if p is not None and p.tag in ("rgb", "spectrum", "float"):
+            c = consts[name] = r.color(p, name)
+            if np.any(c < 0) or np.any(c > 1):
+                raise UserError(r.where(p), f"{label}: {name} = {c.tolist()} is outside [0, 1]",
+                                f"choose {name} per channel in [0, 1]")
+    if "kd" in consts and "ks" in consts:
+        total = consts["kd"] + consts["ks"]
+        if np.any(total > 1 + 1e-6):
+            ch = "RGB"[int(np.argmax(total))]
+            raise UserError(r.where(node), f"{label}: kd + ks = {np.round(total, 4).tolist()} exceeds 1 in "
+                            f"channel {ch}, so it would reflect more light than it receives",
+                            "lower kd or ks so that kd + ks <= 1 in every channel (matedit never rescales)")
+    a = props.get("alpha")
+    if a is not None and a.tag in ("float", "integer"):
+        alpha = _floats(r.value(a) or "", r.where(a), "alpha")
+        if alpha.size != 1 or not np.isfinite(alpha[0]) or alpha[0] <= 0:
+            raise UserError(r.where(a), f"{label}: alpha = {r.value(a)} must be a number > 0",
+                            "choose a Phong exponent alpha > 0 (1: broad, 1000: mirror-like)")
+
+
+def _check_medium(node: Node, r: _Resolver) -> None:
+    props = node.props()
+    label = f"medium '{node.get('id') or node.get('name') or 'unnamed'}'"
+    for name, lo, hi in (("albedo", 0.0, 1.0), ("sigma_t", 0.0, np.inf), ("scale", 0.0, np.inf)):
+        p = props.get(name)
+        if p is None:
+            continue
+        if p.tag not in ("rgb", "spectrum", "float"):
+            raise UserError(r.where(p), f"{label}: {name} must be a constant (rgb or float)",
+                            "give it as <rgb name=\"...\" value=\"...\"/>")
+        v = r.color(p, name)
+        bad = np.any(v < lo) or np.any(v > hi) or (name != "albedo" and np.any(v <= 0)) or not np.all(np.isfinite(v))
+        if bad:
+            rng = "in [0, 1]" if name == "albedo" else "> 0"
+            raise UserError(r.where(p), f"{label}: {name} = {v.tolist()} must be {rng}",
+                            f"choose {name} {rng} per channel")
+        if name == "sigma_t" and p.tag in ("rgb", "spectrum") and np.any(v > 1):
+            raise UserError(r.where(p), f"{label}: an RGB sigma_t must lie in (0, 1] in Mitsuba's RGB mode, "
+                            f"got {v.tolist()}", "divide it by its maximum and put that in <float name=\"scale\">")
+    phase = [c for c in node.children if c.tag == "phase"]
+    if not phase and "sigma_t" not in props:
+        raise UserError(r.where(node), f"{label} has no sigma_t", "give it <rgb name=\"sigma_t\" .../>")
+
+
+def _check_shape(node: Node, r: _Resolver, ids: dict[str, Node]) -> None:
+    where = r.where(node)
+    kind = r.value(node, "type")
+    label = f"shape '{node.get('id', kind)}'"
+    bsdfs = [c for c in node.children if c.tag == "bsdf"]
+    bsdfs += [ids[c.get("id")] for c in node.children if c.tag == "ref" and ids[c.get("id")].tag == "bsdf"]
+    media = [c for c in node.children if c.tag == "medium"]
+    media += [ids[c.get("id")] for c in node.children if c.tag == "ref" and ids[c.get("id")].tag == "medium"]
+    media_names = [c.get("name") for c in node.children if c.tag in ("medium", "ref")
+                   and (c.tag == "medium" or ids[c.get("id")].tag == "medium")]
+    if len(bsdfs) != 1:
+        raise UserError(where, f"{label} has {len(bsdfs)} BSDFs (Mitsuba would silently use a diffuse one)"
+                        if not bsdfs else f"{label} has {len(bsdfs)} BSDFs",
+                        "give every shape exactly one <bsdf type=\"phong\"> (or null for a translucent object)")
+    is_null = r.value(bsdfs[0], "type") == "null"
+    if is_null and (not media or "interior" not in media_names):
+        raise UserError(where, f"{label} has a null BSDF but no interior medium",
+                        "null is only allowed as the boundary of a translucent object: add "
+                        "<medium type=\"homogeneous\" name=\"interior\"> or give the shape a phong BSDF")
+    if media and not is_null:
+        raise UserError(where, f"{label} has a medium but a {r.value(bsdfs[0], 'type')} BSDF",
+                        "a translucent object needs a null BSDF (index-matched boundary)")
+    if any(n != "interior" for n in media_names):
+        raise UserError(where, f"{label} has an exterior medium",
+                        "media are only allowed as the interior of a closed translucent shape")
+    if is_null and kind in ("rectangle", "disk"):
+        raise UserError(where, f"{label}: a {kind} is not closed, so it cannot bound a translucent object",
+                        "use a closed shape (sphere, cube, or a watertight mesh)")
+    if any(c.tag == "emitter" for c in node.children):
+        raise UserError(where, f"{label} has an area emitter", "use point or spot lights")
+
+
+# --- pass 2: the loaded scene --------------------------------------------------------------------------
+def closed_mesh_defects(positions: np.ndarray, faces: np.ndarray, *, rel_tol: float = 1e-6) -> tuple[int, int]:
+    """Count boundary and non-manifold edges of a triangle mesh after merging vertices by position.
+
+    UV and normal seams duplicate vertices at the same position; merging them (positions quantised to
+    ``rel_tol`` times the bounding-box diagonal) first is what makes a seamed but watertight mesh count
+    as closed. A closed 2-manifold uses every undirected edge exactly twice.
+
+    Returns
+    -------
+    (boundary_edges, nonmanifold_edges)
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return (0, 0)
+    diag = float(np.linalg.norm(positions.max(0) - positions.min(0))) or 1.0
+    keys = np.round(positions / (diag * rel_tol)).astype(np.int64)
+    _, merged = np.unique(keys, axis=0, return_inverse=True)
+    f = merged.reshape(-1)[faces]
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]  # drop collapsed triangles
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int(np.sum(counts == 1)), int(np.sum(counts > 2))
+
+
+def _check_loaded(scene, desc: SceneDescription) -> None:
+    import mitsuba as mi
+    from . import phong
+
+    for shape in scene.shapes():
+        sid = shape.id()
+        where = f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)
+        bsdf = shape.bsdf()
+        if shape.interior_medium() is not None:
+            if shape.is_mesh():
+                pos = mi.TensorXf(shape.vertex_positions_buffer()).numpy()
+                faces = mi.TensorXu(shape.faces_buffer()).numpy()
+                boundary, nonmanifold = closed_mesh_defects(pos, faces)
+                if boundary or nonmanifold:
+                    raise UserError(where, f"translucent shape '{sid}' is not a closed surface: "
+                                    f"{boundary} boundary edges and {nonmanifold} non-manifold edges after "
+                                    "merging vertices by position, so light would leak through its holes",
+                                    "close the mesh (fill its holes, e.g. trimesh.repair.fill_holes) or give it "
+                                    "an opaque phong BSDF")
+            continue
+        if not phong.is_phong(bsdf):
+            continue
+        ranges = phong.parameter_ranges(bsdf, shape)
+        label = f"phong BSDF of shape '{sid}'"
+        if min(ranges.kd_min.min(), ranges.ks_min.min()) < 0 or max(ranges.kd_max.max(), ranges.ks_max.max()) > 1:
+            raise UserError(where, f"{label}: a kd or ks texture has values outside [0, 1]",
+                            "rescale the texture into [0, 1]")
+        if np.any(ranges.sum_max > 1 + 1e-6):
+            raise UserError(where, f"{label}: kd + ks reaches {np.round(ranges.sum_max, 4).tolist()} "
+                            "(max per channel) in its textures, above 1",
+                            "lower kd or ks so that kd + ks <= 1 everywhere (matedit never rescales)")
+        if not ranges.alpha_min > 0:
+            raise UserError(where, f"{label}: alpha reaches {ranges.alpha_min} in its texture",
+                            "keep the Phong exponent alpha > 0 everywhere")
+
+
+# --- loading -------------------------------------------------------------------------------------------
+def parse_resolution(text: str, *, option: str = "--res") -> tuple[int, int]:
+    """Parse ``WxH`` (e.g. ``512x512``) into positive integers (UserError otherwise)."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
+    if not m or int(m.group(1)) <= 0 or int(m.group(2)) <= 0 or max(int(m.group(1)), int(m.group(2))) > 16384:
+        raise UserError(f"{option} {text}", "resolution must be WIDTHxHEIGHT with both in 1..16384",
+                        f"write e.g. {option} 256x256")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _scene_text(desc: SceneDescription, res: tuple[int, int] | None) -> str:
+    """The scene as XML text for ``mi.load_string``: asset paths absolute, film size overridden."""
+    r = _Resolver(desc.root, desc.path)
+    for node in desc.root.iter():
+        if node.tag == "string" and node.get("name") == "filename":
+            node.attrib["value"] = str((desc.path.parent / r.value(node)).resolve())
+        if node.tag == "film" and res is not None:
+            props = node.props("integer")
+            for name, v in (("width", res[0]), ("height", res[1])):
+                if name in props:
+                    props[name].attrib["value"] = str(v)
+                else:
+                    node.children.insert(0, Node("integer", {"name": name, "value": str(v)}, node.line))
+    return '<?xml version="1.0" encoding="utf-8"?>\n' + desc.root.to_xml()
+
+
+def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = True):
+    """Load and validate a matedit scene.
+
+    Parameters
+    ----------
+    path : str or Path
+        The scene's XML file. Relative asset paths resolve against its folder.
+    res : (int, int), optional
+        Film size (width, height) overriding the file's.
+    validate : bool
+        Run the checks of the module docstring (default True; turning them off is for tests of the
+        checks themselves).
+
+    Returns
+    -------
+    mitsuba.Scene
+        Loaded with ``optimize=False`` (one shape per object).
+
+    Raises
+    ------
+    UserError
+        For anything outside the Phong scene, naming ``file:line``, the element and the fix.
+    """
+    import mitsuba as mi
+    from . import use_variant
+
+    if mi.variant() is None:
+        use_variant()
+    if res is not None and (int(res[0]) <= 0 or int(res[1]) <= 0):
+        raise UserError(f"--res {res[0]}x{res[1]}", "resolution must be positive", "write e.g. --res 256x256")
+    desc = describe_scene(path)
+    text = _scene_text(desc, res)
+    try:
+        scene = mi.load_string(text, optimize=False)
+    except Exception as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        raise UserError(desc.path, f"Mitsuba could not load the scene ({msg})",
+                        "fix the element it names (see DESIGN.md section 3 for what a scene may hold)") from None
+    if validate:
+        _check_loaded(scene, desc)
+    return scene
+
+
+def scene_hash(path) -> str:
+    """Content hash of a scene file and every file it references (meshes, textures), hex, 16 digits."""
+    desc = describe_scene(path)
+    h = hashlib.sha256(Path(desc.path).read_bytes())
+    for asset in sorted(set(desc.assets)):
+        h.update(str(os.path.relpath(asset, desc.path.parent)).encode())
+        h.update(asset.read_bytes())
+    return h.hexdigest()[:16]
