@@ -528,7 +528,7 @@ def _eval_texture(texture, si, channels: int) -> np.ndarray:
     return np.asarray(texture.eval(si), dtype=np.float64).reshape(3, -1).T
 
 
-def parameter_ranges(bsdf, shape=None) -> ParameterRanges:
+def parameter_ranges(bsdf, shape=None, *, where: str | None = None) -> ParameterRanges:
     """Bounds of ``kd``, ``ks``, ``kd + ks`` and ``alpha`` of a ``phong`` BSDF over a surface.
 
     Parameters
@@ -538,6 +538,8 @@ def parameter_ranges(bsdf, shape=None) -> ParameterRanges:
     shape : mi.Shape, optional
         The shape it is attached to; required when a parameter is a ``mesh_attribute`` (its values live
         on the mesh). A BSDF shared by several shapes is checked once per shape.
+    where : str, optional
+        What to name in a :class:`UserError` (e.g. ``scene.xml:12``); default the BSDF element.
 
     Returns
     -------
@@ -556,7 +558,7 @@ def parameter_ranges(bsdf, shape=None) -> ParameterRanges:
     >>> bool((r.sum_max <= 1).all() and r.alpha_min > 0)
     True
     """
-    where = f"<bsdf type=\"phong\" id=\"{bsdf.id()}\">"
+    where = where or f"<bsdf type=\"phong\" id=\"{bsdf.id()}\">"
     kd, kd_key = _texture_values(bsdf.kd, "kd", where, shape, 3)
     ks, ks_key = _texture_values(bsdf.ks, "ks", where, shape, 3)
     alpha, _ = _texture_values(bsdf.alpha, "alpha", where, shape, 1)

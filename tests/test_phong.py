@@ -2,10 +2,12 @@
 
 What each test establishes, in the manner of Mitsuba's own BSDF tests (``src/bsdfs/tests/``):
 
-- test01: the plugin loads with its documented defaults, flags, and editable parameters.
+- test01: the plugin loads with its documented defaults, flags, and editable parameters, and renders
+  in a scene (vectorised calls) exactly like Mitsuba's ``diffuse`` when ``ks = 0``.
 - test02: ``eval`` equals the closed form, computed here independently in numpy (float64).
 - test03: reciprocity and two-sidedness.
-- test04: ``sample`` is consistent with ``eval`` and ``pdf`` (weight = eval / pdf, same pdf).
+- test04: ``sample`` is consistent with ``eval`` and ``pdf`` (weight = eval / pdf, same pdf), and its
+  weights are unbiased: their mean is the directional albedo (quadrature, or closed form).
 - test05: the sampling density is the one ``pdf`` reports (``mi.chi2`` chi-square test).
 - test06: energy: directional albedo by quadrature (= kd for ks = 0, <= 1 for kd + ks = 1).
 - test07: textures (bitmap, mesh_attribute) and :func:`reference.phong.parameter_ranges`.
@@ -587,6 +589,8 @@ def test07_parameter_ranges_refuses():
     bsdf = mi.load_dict({"type": "phong", "kd": {"type": "mesh_attribute", "name": "vertex_kd"}})
     with pytest.raises(UserError, match="mesh_attribute"):
         phong.parameter_ranges(bsdf)                      # no mesh to read the attribute from
+    with pytest.raises(UserError, match="^scene.xml:7: "):
+        phong.parameter_ranges(bsdf, where="scene.xml:7")
     bsdf = mi.load_dict({"type": "phong", "kd": {"type": "checkerboard"}})
     with pytest.raises(UserError, match="checkerboard|Checkerboard"):
         phong.parameter_ranges(bsdf)
