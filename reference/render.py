@@ -268,7 +268,11 @@ def _pass_layout(settings: ReferenceSettings) -> list[int]:
 
 
 class _KernelCounter:
-    """Counts kernels compiled (not found in Dr.Jit's in-memory cache) while active."""
+    """Counts kernels compiled (not found in Dr.Jit's in-memory cache) while active.
+
+    Turns Dr.Jit's kernel history on for the render and restores the flag after; reading the history
+    empties it, so a caller that records its own history loses the entries of this render.
+    """
 
     def __init__(self):
         self.ok = hasattr(dr, "kernel_history") and hasattr(dr.JitFlag, "KernelHistory")
