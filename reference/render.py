@@ -41,6 +41,7 @@ import mitsuba as mi
 import numpy as np
 
 from matedit.errors import UserError
+from matedit.metrics import RELMSE_EPS  # the relMSE regulariser, DESIGN.md section 5
 
 from .integrators import BINS, INTEGRATOR_VERSION, has_media, unsupported_content
 
@@ -57,8 +58,6 @@ __all__ = [
 #: Stages with a reference image, in pipeline order.
 STAGES = ("direct", "indirect1", "indirect", "full", "translucent")
 
-#: The relMSE regulariser, DESIGN.md section 5 (the same as :data:`matedit.metrics.RELMSE_EPS`).
-RELMSE_EPS = 0.01
 
 
 @dataclass

@@ -1,0 +1,196 @@
+"""The fast renderer: the stages of approx/ chained, with every intermediate result cached.
+
+:class:`ApproxRenderer` owns one scene and keeps what each stage produced -- the G-buffer, the shadow maps,
+the light samples -- so that work is redone only where its inputs changed:
+
+==============================  ==========================================================
+change                          redone
+==============================  ==========================================================
+a material (``set_material``)   shading only (:func:`approx.direct.shade_direct`): no ray is
+                                traced and no kernel compiled (the table is data)
+lights / geometry               :meth:`ApproxRenderer.invalidate`
+==============================  ==========================================================
+
+Every stage is timed (:class:`approx.timing.StageTimer`): its first run, which includes compiling its
+kernels, separately from the latest run.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from matedit.errors import UserError
+
+from .direct import LightSamples, light_samples, shade_direct, weighted_visibility
+from .gbuffer import GBuffer, render_gbuffer
+from .scene_data import SceneData
+from .settings import ApproxSettings
+from .shadowmap import ShadowAtlas, build_shadow_maps
+from .timing import StageTimer
+
+__all__ = ["STAGES", "StageImage", "ApproxRenderer"]
+
+#: Stages the fast path renders so far, in pipeline order (DESIGN.md section 4).
+STAGES = ("gbuffer", "shadow", "direct")
+
+
+@dataclass
+class StageImage:
+    """One stage rendered as an image.
+
+    Attributes
+    ----------
+    stage : str
+    image : numpy.ndarray
+        HxWx3 float32: ``kd`` (albedo) for ``gbuffer``, light-weighted visibility (grey) for ``shadow``,
+        linear radiance for ``direct``. Finite everywhere.
+    channels : dict of str to numpy.ndarray
+        Further HxW or HxWx3 images (G-buffer fields, per-light visibility, coverage) for the EXR.
+    """
+
+    stage: str
+    image: np.ndarray
+    channels: dict = field(default_factory=dict)
+
+
+def _light_names(lights) -> list[str]:
+    names = []
+    for i, light in enumerate(lights):
+        name = light.id or f"light{i}"
+        names.append(name if name not in names else f"{name}_{i}")
+    return names
+
+
+class ApproxRenderer:
+    """Render the stages of the fast path for one scene, caching each stage's result.
+
+    Parameters
+    ----------
+    scene : mitsuba.Scene
+        A scene loaded by :func:`reference.load_scene` (one shape per object).
+    settings : ApproxSettings, optional
+
+    Examples
+    --------
+    >>> renderer = ApproxRenderer(reference.load_scene("scenes/cornell.xml"))     # doctest: +SKIP
+    >>> before = renderer.render("direct").image                                  # doctest: +SKIP
+    >>> renderer.set_material("left_wall", kd=[0.75, 0.06, 0.05])                 # doctest: +SKIP
+    >>> after = renderer.render("direct").image     # re-shaded: no ray, no compile # doctest: +SKIP
+    """
+
+    def __init__(self, scene, settings: ApproxSettings | None = None):
+        self.settings = (settings or ApproxSettings()).validate()
+        self.scene_data = SceneData.from_scene(scene)
+        self.timer = StageTimer()
+        self._gbuffer: GBuffer | None = None
+        self._atlas: ShadowAtlas | None = None
+        self._samples: LightSamples | None = None
+        self._radiance = None
+
+    # -- cached stages ----------------------------------------------------------------------------
+
+    def gbuffer(self) -> GBuffer:
+        """The G-buffer (traced on first use)."""
+        if self._gbuffer is None:
+            with self.timer("gbuffer"):
+                self._gbuffer = render_gbuffer(self.scene_data, self.settings.gbuffer)
+        return self._gbuffer
+
+    def shadow_maps(self) -> ShadowAtlas:
+        """The shadow maps of every light (rendered on first use)."""
+        if self._atlas is None:
+            with self.timer("shadow_maps"):
+                self._atlas = build_shadow_maps(self.scene_data, self.settings.shadow)
+        return self._atlas
+
+    def light_samples(self) -> LightSamples:
+        """Directions, irradiance and shadow-map visibility of every light at every G-buffer sample."""
+        if self._samples is None:
+            gb, atlas = self.gbuffer(), self.shadow_maps()
+            with self.timer("light_samples"):
+                samples = light_samples(gb.points, gb.wo, self.scene_data.lights, atlas.visibility)
+                dr.eval(samples)
+            self._samples = samples
+        return self._samples
+
+    def direct_radiance(self) -> "mi.Color3f":
+        """Direct radiance of every G-buffer sample (shaded on first use and after a material edit)."""
+        if self._radiance is None:
+            gb, samples = self.gbuffer(), self.light_samples()
+            with self.timer("shade"):
+                radiance = shade_direct(gb.points, gb.wo, samples, self.scene_data.materials)
+                dr.eval(radiance)
+            self._radiance = radiance
+        return self._radiance
+
+    def invalidate(self, *, geometry: bool = True, lights: bool = True) -> None:
+        """Drop cached stages: everything after a geometry/camera change, shadows and light after a light change."""
+        if geometry:
+            self._gbuffer = None
+        if geometry or lights:
+            self._atlas = None
+            self._samples = None
+        self._radiance = None
+
+    # -- edits ------------------------------------------------------------------------------------
+
+    def set_material(self, obj, *, kd=None, ks=None, alpha=None) -> int:
+        """Give an object constant Phong parameters; the next ``render("direct")`` re-shades only.
+
+        Parameters
+        ----------
+        obj : int or str
+            Object id (index in ``scene.shapes()``) or name (the shape's ``id``).
+        kd, ks : float or sequence of 3 floats, optional
+        alpha : float, optional
+            Parameters not given stay as they are; see :meth:`approx.materials.MaterialTable.set`.
+
+        Returns
+        -------
+        int
+            The object id.
+        """
+        index = self.scene_data.materials.set(obj, kd=kd, ks=ks, alpha=alpha)
+        self._radiance = None
+        return index
+
+    def reset_material(self, obj=None) -> None:
+        """Return an object (default: all) to the scene's own parameters."""
+        self.scene_data.materials.reset(obj)
+        self._radiance = None
+
+    # -- images -----------------------------------------------------------------------------------
+
+    def render(self, stage: str) -> StageImage:
+        """Render a stage as images (see :class:`StageImage`).
+
+        Raises
+        ------
+        UserError
+            For a stage the fast path does not have (yet).
+        """
+        if stage not in STAGES:
+            raise UserError(f"--stage {stage}", "the approx method does not render this stage yet",
+                            f"use one of {', '.join(STAGES)}")
+        gb = self.gbuffer()
+        if stage == "gbuffer":
+            images = gb.images(self.scene_data)
+            image = images.pop("kd")
+            return StageImage(stage, image, images)
+        samples = self.light_samples()
+        coverage = gb.resolve(gb.points.valid)
+        if stage == "shadow":
+            image = gb.resolve(weighted_visibility(samples))
+            channels = {"coverage": coverage}
+            for name, v in zip(_light_names(self.scene_data.lights), samples.visibility):
+                channels[f"visibility.{name}"] = gb.resolve(v)
+            return StageImage(stage, np.repeat(image[..., None], 3, axis=2), channels)
+        image = gb.resolve(self.direct_radiance())
+        return StageImage(stage, image, {"coverage": coverage})
+
+    def timings(self) -> dict:
+        """Per-stage timings (see :class:`approx.timing.StageTimer`)."""
+        return self.timer.summary()

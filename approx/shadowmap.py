@@ -1,0 +1,303 @@
+"""Stage ``shadow``: shadow maps of the delta lights, looked up with slope-scaled bias and PCF.
+
+Each light gets a set of *faces*, perspective depth maps rendered from the light's position:
+
+- a point light: a cube map, six faces of 90 degrees aligned with the world axes (face ``2 a + s`` looks
+  along axis ``a`` in direction ``+`` for ``s = 0``, ``-`` for ``s = 1``);
+- a spot light: one face along its axis covering its cutoff cone, or a cube map when the cutoff is wider
+  than ``ShadowSettings.spot_face_max_deg``.
+
+All faces of all lights live in one *atlas* (:class:`ShadowAtlas`): a ``Float`` array of
+``faces x resolution x resolution`` depths, with the faces' frames and extents in small arrays gathered by
+face index. A texel stores the distance from the light to the first surface along the ray through its
+centre, found by ``scene.ray_intersect_preliminary`` from the light (no rasterisation: the ray caster
+sees exactly the geometry the reference sees). Misses store :data:`FAR`.
+
+Every face has a guard band of ``pcf_radius + 2`` texels beyond its nominal extent (beyond 90 degrees
+for cube faces, beyond the cutoff for a spot), so that the filter taps of a point whose direction lies
+inside the nominal extent never leave the face: cube-map seams need no special case.
+
+Lookup (:meth:`ShadowMap.visibility`)
+-------------------------------------
+A point ``p`` at distance ``d`` from the light projects to continuous texel coordinates ``(tx, ty)`` on
+its face (texel centres at integers). Percentage-closer filtering (Reeves, Salesin & Cook 1987) averages
+binary depth tests: ``(2 r + 1)^2`` bilinear taps one texel apart, which together weigh a
+``(2 r + 2)^2`` block of texels with separable tent weights (each texel is tested once). A texel at
+distance ``rho`` (in texels) from ``(tx, ty)`` counts as lit when
+
+    depth >= d - w (c + k min(tan(theta), t_max) rho),     w = d s,
+
+with ``s`` the texel size on the face's tangent plane at unit distance (so ``w`` is the texel footprint
+at distance ``d``, an upper bound over the face), ``theta`` the angle between the geometric normal and
+the direction to the light, and ``c``, ``k``, ``t_max`` the settings ``constant_bias``, ``slope_bias``,
+``max_slope``. A plane tilted by ``theta`` moves ``w tan(theta)`` in depth per texel, so the slope term
+makes the bias of each texel just what the receiver's own slope needs over the distance to that texel:
+no acne on a lit plane, yet the texels at the point's own position keep a bias of a fraction of a
+texel, so contact shadows stay attached (no peter-panning). This is the slope-scaled bias of
+OpenGL's ``glPolygonOffset`` made per-tap, in the spirit of receiver-plane depth bias (Isidoro 2006).
+
+Ground truth: exact shadow rays, :func:`reference.visibility.exact_visibility`.
+
+References
+----------
+.. [1] W. T. Reeves, D. H. Salesin, R. L. Cook, "Rendering antialiased shadows with depth maps",
+   SIGGRAPH 1987 (percentage-closer filtering).
+.. [2] J. R. Isidoro, "Shadow mapping: GPU-based tips and techniques", GDC 2006 (receiver-plane depth bias).
+.. [3] L. Williams, "Casting curved shadows on curved surfaces", SIGGRAPH 1978 (shadow maps).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from reference.lights import SpotLight
+
+from .settings import ShadowSettings
+
+__all__ = ["FAR", "ShadowAtlas", "ShadowMap", "build_shadow_maps"]
+
+#: Depth stored where a texel's ray leaves the scene (finite, so no Inf ever flows downstream).
+FAR = 1.0e30
+
+# Cube faces: (forward, right, up) per face 2 a + s. Any right-handed frames would do; lookups and
+# rendering read the same table.
+_CUBE = []
+for _axis in range(3):
+    for _sign in (1.0, -1.0):
+        _z = np.zeros(3)
+        _z[_axis] = _sign
+        _helper = np.array([0.0, 1.0, 0.0]) if _axis != 1 else np.array([0.0, 0.0, 1.0])
+        _x = np.cross(_helper, _z)
+        _x /= np.linalg.norm(_x)
+        _CUBE.append((_z, _x, np.cross(_z, _x)))
+
+
+def _frame(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An orthonormal (forward, right, up) frame around ``axis``."""
+    z = axis / np.linalg.norm(axis)
+    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    return z, x, np.cross(z, x)
+
+
+@dataclass
+class ShadowMap:
+    """The faces of one light in the atlas, and its visibility lookup.
+
+    Attributes
+    ----------
+    atlas : ShadowAtlas
+    light : reference.lights.PointLight or SpotLight
+    first_face : int
+        Index of its first face in the atlas.
+    cube : bool
+        Six cube faces (True) or one perspective face.
+    """
+
+    atlas: "ShadowAtlas"
+    light: object
+    first_face: int
+    cube: bool
+
+    @property
+    def face_count(self) -> int:
+        return 6 if self.cube else 1
+
+    def face_of(self, d) -> "mi.UInt32":
+        """Atlas face that a direction ``d`` from the light falls into (major axis for cube maps)."""
+        if not self.cube:
+            return dr.full(mi.UInt32, self.first_face, dr.width(d))
+        ax, ay, az = dr.abs(d.x), dr.abs(d.y), dr.abs(d.z)
+        x_major = (ax >= ay) & (ax >= az)
+        y_major = ~x_major & (ay >= az)
+        axis = dr.select(x_major, mi.UInt32(0), dr.select(y_major, mi.UInt32(1), mi.UInt32(2)))
+        comp = dr.select(x_major, d.x, dr.select(y_major, d.y, d.z))
+        return self.first_face + 2 * axis + dr.select(comp < 0.0, mi.UInt32(1), mi.UInt32(0))
+
+    def visibility(self, p, ng, active=True) -> "mi.Float":
+        """Fraction of the light reaching points ``p``, by percentage-closer filtering of the depth map.
+
+        Parameters
+        ----------
+        p : mi.Point3f
+            Receiving points.
+        ng : mi.Vector3f
+            Their unit geometric normals (either orientation), for the slope-scaled bias.
+        active : mi.Bool, optional
+
+        Returns
+        -------
+        mi.Float
+            In [0, 1]; 0 where inactive and where the point lies outside every face (behind a spot
+            light, or beyond its cutoff cone plus guard band, where the spot emits nothing anyway).
+
+        Notes
+        -----
+        See the module docstring for the filter and the bias.
+        """
+        a = self.atlas
+        s = a.settings
+        R = a.resolution
+        r = s.pcf_radius
+        origin = mi.Point3f(*[float(v) for v in self.light.position])
+        d = p - origin
+        dist = dr.norm(d)
+        face = self.face_of(d)
+        fz = dr.gather(mi.Vector3f, a.forward, face)
+        fx = dr.gather(mi.Vector3f, a.right, face)
+        fy = dr.gather(mi.Vector3f, a.up, face)
+        lo = dr.gather(mi.Float, a.tan_lo, face)
+        inv_s = dr.gather(mi.Float, a.inv_texel, face)
+        lz = dr.dot(d, fz)
+        inside = mi.Bool(active) & (lz > 0.0) & (dist > 0.0)
+        inv_lz = dr.rcp(dr.select(inside, lz, 1.0))
+        # Continuous texel coordinates, texel centres at integers.
+        tx = (dr.dot(d, fx) * inv_lz - lo) * inv_s - 0.5
+        ty = (dr.dot(d, fy) * inv_lz - lo) * inv_s - 0.5
+        x0, y0 = dr.floor(tx), dr.floor(ty)
+        fxr, fyr = tx - x0, ty - y0
+        inside &= (x0 >= r) & (y0 >= r) & (x0 + r + 1 <= R - 1) & (y0 + r + 1 <= R - 1)
+
+        # Bias, in depth units: w (c + k tan(theta) rho); tan from the cosine, clamped.
+        footprint = dist * dr.rcp(inv_s)
+        cos_t = dr.clip(dr.abs(dr.dot(ng, d)) * dr.rcp(dr.select(inside, dist, 1.0)), 0.0, 1.0)
+        tan_t = dr.minimum(dr.safe_sqrt(1.0 - cos_t * cos_t) * dr.rcp(dr.maximum(cos_t, 1e-6)), s.max_slope)
+        bias0 = footprint * s.constant_bias
+        bias1 = footprint * (s.slope_bias * tan_t)
+
+        base = mi.Int32(face) * (R * R)
+        xi0 = mi.Int32(x0) - r
+        yi0 = mi.Int32(y0) - r
+        lit = mi.Float(0.0)
+        n_tex = 2 * r + 2
+        for m in range(n_tex):          # unrolled: (2r + 2)^2 texels
+            wx = (1.0 - fxr if m <= 2 * r else 0.0) + (fxr if m >= 1 else 0.0)
+            dx = (m - r) - fxr
+            for k in range(n_tex):
+                wy = (1.0 - fyr if k <= 2 * r else 0.0) + (fyr if k >= 1 else 0.0)
+                dy = (k - r) - fyr
+                rho = dr.sqrt(dx * dx + dy * dy)
+                index = base + (yi0 + k) * R + (xi0 + m)
+                depth = dr.gather(mi.Float, a.depth, mi.UInt32(index), inside)
+                ok = depth >= dist - (bias0 + bias1 * rho)
+                lit += dr.select(ok, wx * wy, 0.0)
+        return dr.select(inside, lit * (1.0 / ((2 * r + 1) ** 2)), 0.0)
+
+
+@dataclass
+class ShadowAtlas:
+    """Depth maps of every light's faces, in one array.
+
+    Attributes
+    ----------
+    depth : mi.Float
+        ``face_count * resolution^2`` distances from the light; texel ``(i, j)`` of face ``f`` at
+        ``(f * resolution + j) * resolution + i``; :data:`FAR` where the ray escapes.
+    resolution : int
+        Texels per face side (guard band included).
+    forward, right, up : mi.Vector3f
+        Per face: its axis and the directions of its texel columns and rows.
+    tan_lo : mi.Float
+        Per face: tangent-plane coordinate of the lower edge (``-(t + g s)`` for a face of half-extent
+        ``t`` and ``g`` guard texels).
+    inv_texel : mi.Float
+        Per face: 1 / texel size on the tangent plane at unit distance.
+    maps : list of ShadowMap
+        One per light, in ``SceneData.lights`` order.
+    settings : ShadowSettings
+    """
+
+    depth: mi.Float
+    resolution: int
+    forward: mi.Vector3f
+    right: mi.Vector3f
+    up: mi.Vector3f
+    origin: mi.Point3f
+    tan_lo: mi.Float
+    inv_texel: mi.Float
+    maps: list
+    settings: ShadowSettings
+
+    @property
+    def face_count(self) -> int:
+        return dr.width(self.tan_lo)
+
+    def visibility(self, light_index: int, p, ng, active=True) -> "mi.Float":
+        """:meth:`ShadowMap.visibility` of light ``light_index``."""
+        return self.maps[light_index].visibility(p, ng, active)
+
+    def face_images(self) -> np.ndarray:
+        """The depth maps as ``faces x resolution x resolution`` (rows top to bottom = ``up`` decreasing)."""
+        R = self.resolution
+        return np.asarray(self.depth, dtype=np.float32).reshape(-1, R, R)[:, ::-1, :].copy()
+
+
+def _faces_of(light, settings: ShadowSettings):
+    """(cube, [(forward, right, up, half_extent_tan)]) of one light."""
+    if isinstance(light, SpotLight) and light.cutoff_angle_deg <= settings.spot_face_max_deg:
+        z, x, y = _frame(np.asarray(light.axis, dtype=np.float64))
+        return False, [(z, x, y, math.tan(math.radians(light.cutoff_angle_deg)))]
+    return True, [(z, x, y, 1.0) for z, x, y in _CUBE]
+
+
+def build_shadow_maps(scene_data, settings: ShadowSettings | None = None) -> ShadowAtlas:
+    """Render the shadow maps of every light of the scene, by casting one ray per texel from the light.
+
+    Parameters
+    ----------
+    scene_data : approx.scene_data.SceneData
+    settings : ShadowSettings, optional
+
+    Returns
+    -------
+    ShadowAtlas
+        Evaluated. An empty atlas (no faces) for a scene without lights.
+    """
+    settings = (settings or ShadowSettings()).validate()
+    R = settings.resolution
+    g = settings.guard_texels
+    rows = []      # per face: forward(3), right(3), up(3), origin(3), tan_lo, inv_texel
+    maps = []
+    for light in scene_data.lights:
+        cube, faces = _faces_of(light, settings)
+        maps.append((light, len(rows), cube))
+        for z, x, y, t in faces:
+            # R texels span [-(t + g s), t + g s]: s = 2 (t + g s) / R  =>  s = 2 t / (R - 2 g).
+            s = 2.0 * t / (R - 2 * g)
+            rows.append(np.concatenate([z, x, y, np.asarray(light.position, dtype=np.float64),
+                                        [-(t + g * s), 1.0 / s]]))
+    table = np.array(rows, dtype=np.float32).reshape(-1, 14)
+
+    def vec(cols):
+        return mi.Vector3f(np.ascontiguousarray(table[:, cols].T))
+
+    forward, right, up, origin = vec(slice(0, 3)), vec(slice(3, 6)), vec(slice(6, 9)), mi.Point3f(vec(slice(9, 12)))
+    tan_lo, inv_texel = mi.Float(table[:, 12].copy()), mi.Float(table[:, 13].copy())
+    dr.make_opaque(forward, right, up, origin, tan_lo, inv_texel)
+    n_faces = table.shape[0]
+
+    if n_faces:
+        idx = dr.arange(mi.UInt32, n_faces * R * R)
+        face, texel = idx // (R * R), idx % (R * R)
+        i, j = texel % R, texel // R
+        lo = dr.gather(mi.Float, tan_lo, face)
+        s = dr.rcp(dr.gather(mi.Float, inv_texel, face))
+        u = lo + (mi.Float(i) + 0.5) * s
+        v = lo + (mi.Float(j) + 0.5) * s
+        d = dr.normalize(dr.gather(mi.Vector3f, forward, face) + u * dr.gather(mi.Vector3f, right, face)
+                         + v * dr.gather(mi.Vector3f, up, face))
+        ray = mi.Ray3f(dr.gather(mi.Point3f, origin, face), d)
+        pi = scene_data.scene.ray_intersect_preliminary(ray, coherent=True)
+        depth = dr.select(pi.is_valid() & dr.isfinite(pi.t), pi.t, FAR)
+    else:
+        depth = dr.zeros(mi.Float, 0)
+    dr.eval(depth)
+    atlas = ShadowAtlas(depth=depth, resolution=R, forward=forward, right=right, up=up, origin=origin,
+                        tan_lo=tan_lo, inv_texel=inv_texel, maps=[], settings=settings)
+    atlas.maps = [ShadowMap(atlas=atlas, light=light, first_face=first, cube=cube) for light, first, cube in maps]
+    return atlas
