@@ -11,6 +11,9 @@ the code of the Mitsuba plugin itself -- ``E_l`` what Mitsuba's ``sample_directi
 is two-sided: zero unless light and viewer are on the same side (``phong_brdf``'s test), exactly as the
 plugin evaluates it in its local frame.
 
+Objects without a ``phong`` BSDF (the ``null`` boundary of a translucent object) reflect nothing here and
+block light like opaque surfaces; the translucency stage of a later issue treats them.
+
 The computation is split where the editor needs it: :func:`light_samples` does everything that does not
 depend on the BRDF (directions, irradiance, visibility) and is cached; :func:`shade_direct` is BRDF
 evaluation alone, so that a material edit re-shades by one kernel that reads the cached

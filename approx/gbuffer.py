@@ -26,7 +26,7 @@ __all__ = ["GBuffer", "film_positions", "render_gbuffer", "GBUFFER_CHANNELS"]
 
 #: Images :meth:`GBuffer.images` returns, with their channel counts.
 GBUFFER_CHANNELS = {"position": 3, "normal": 3, "kd": 3, "ks": 3, "alpha": 1, "coverage": 1,
-                    "shape_index": 1}
+                    "shape_index": 1, "object_id": 1}
 
 
 def film_positions(width: int, height: int, subpixel: int) -> "mi.Point2f":
@@ -86,16 +86,46 @@ class GBuffer:
         numpy.ndarray
             ``height x width`` (one channel) or ``height x width x C``, float32.
         """
-        n = self.size
+        n, spp = self.size, self.spp
+        pixels = self.width * self.height
         if isinstance(value, mi.Bool):
             value = dr.select(value, 1.0, 0.0)
-        # Components that are still literals (width 1) must be widened: block_sum would return them as is.
-        value = value + dr.zeros(type(value), n)
-        summed = dr.block_sum(value, self.spp) * (1.0 / self.spp)
-        a = np.asarray(summed, dtype=np.float32)
-        if a.ndim == 1:
+        comps = [value] if dr.depth_v(value) == 1 else [value[i] for i in range(len(value))]
+        # Components that are still literals (width 1) must be widened before they are gathered from.
+        comps = [mi.Float(c) + dr.zeros(mi.Float, n) for c in comps]
+        channels = len(comps)
+        if spp > 16:
+            # Many samples: a block reduction (one kernel per component), then interleave on the host.
+            a = np.stack([np.asarray(dr.block_sum(c, spp) * (1.0 / spp), dtype=np.float32) for c in comps], -1)
+        else:
+            # One kernel whose lanes are the output values in HxWxC order: each sums its pixel's samples
+            # of its channel (contiguous lanes), so no transpose is needed on the host.
+            lane = dr.arange(mi.UInt32, pixels * channels)
+            pixel, channel = lane // channels, lane % channels
+            acc = mi.Float(0.0)
+            for k in range(spp):
+                index = pixel * spp + k
+                for c, comp in enumerate(comps):
+                    acc += dr.gather(mi.Float, comp, index, channel == c) if channels > 1 else \
+                        dr.gather(mi.Float, comp, index)
+            a = np.asarray(acc * (1.0 / spp), dtype=np.float32)
+        if channels == 1:
             return a.reshape(self.height, self.width)
-        return np.ascontiguousarray(a.T).reshape(self.height, self.width, a.shape[0])
+        return a.reshape(self.height, self.width, channels)
+
+    def object_id_image(self) -> np.ndarray:
+        """Per pixel, the object most of its samples hit (the first such sample's on a tie).
+
+        Returns
+        -------
+        numpy.ndarray
+            HxW uint32 object ids; :data:`~approx.scene_data.INVALID_OBJECT` where most samples hit nothing.
+        """
+        ids = np.asarray(self.points.object_id, dtype=np.uint32).reshape(self.height, self.width, self.spp)
+        # Votes of sample s: how many samples of its pixel hit the same object (spp is small: O(spp^2)).
+        votes = (ids[..., :, None] == ids[..., None, :]).sum(axis=-1)
+        best = np.argmax(votes, axis=-1)
+        return np.take_along_axis(ids, best[..., None], axis=-1)[..., 0]
 
     def images(self, scene_data) -> dict[str, np.ndarray]:
         """The G-buffer as box-filtered images, comparable with Mitsuba's ``aov`` integrator.
@@ -106,19 +136,23 @@ class GBuffer:
             ``position``, ``normal`` (shading), ``kd``, ``ks`` (HxWx3), ``alpha``, ``coverage`` (fraction of
             samples that hit a surface) and ``shape_index`` (HxW; the mean of the hits' Dr.Jit registry ids,
             Mitsuba's ``shape_index`` AOV, 0 for misses). Means over the pixel's samples, misses counting 0,
-            as Mitsuba's box-filtered film does with AOVs.
+            as Mitsuba's box-filtered film does with AOVs. The BRDF parameters are those shading uses, material
+            edits included (:meth:`approx.materials.MaterialTable.resolve`). And ``object_id`` (HxW uint32),
+            the majority object of the pixel (:meth:`object_id_image`).
         """
         pts = self.points
+        kd, ks, alpha = scene_data.materials.resolve(pts)
         registry = mi.UInt32(scene_data.registry_ids)
         shape_index = dr.select(pts.valid, mi.Float(dr.gather(mi.UInt32, registry, pts.object_id, pts.valid)), 0.0)
         return {
             "position": self.resolve(mi.Vector3f(pts.p)),
             "normal": self.resolve(pts.n),
-            "kd": self.resolve(pts.kd),
-            "ks": self.resolve(pts.ks),
-            "alpha": self.resolve(dr.select(pts.valid, pts.alpha, 0.0)),
+            "kd": self.resolve(kd),
+            "ks": self.resolve(ks),
+            "alpha": self.resolve(dr.select(pts.valid, alpha, 0.0)),
             "coverage": self.resolve(pts.valid),
             "shape_index": self.resolve(shape_index),
+            "object_id": self.object_id_image(),
         }
 
 

@@ -11,7 +11,7 @@ a material (``set_material``)   shading only (:func:`approx.direct.shade_direct`
 lights / geometry               :meth:`ApproxRenderer.invalidate`
 ==============================  ==========================================================
 
-Every stage is timed (:class:`approx.timing.StageTimer`): its first run, which includes compiling its
+Every stage is timed (:class:`matedit.timing.StageTimer`): its first run, which includes compiling its
 kernels, separately from the latest run.
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ from .gbuffer import GBuffer, render_gbuffer
 from .scene_data import SceneData
 from .settings import ApproxSettings
 from .shadowmap import ShadowAtlas, build_shadow_maps
-from .timing import StageTimer
+from matedit.timing import StageTimer
 
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
@@ -89,6 +89,7 @@ class ApproxRenderer:
         self._atlas: ShadowAtlas | None = None
         self._samples: LightSamples | None = None
         self._radiance = None
+        self._coverage = None
 
     # -- cached stages ----------------------------------------------------------------------------
 
@@ -130,6 +131,7 @@ class ApproxRenderer:
         """Drop cached stages: everything after a geometry/camera change, shadows and light after a light change."""
         if geometry:
             self._gbuffer = None
+            self._coverage = None
         if geometry or lights:
             self._atlas = None
             self._samples = None
@@ -181,7 +183,9 @@ class ApproxRenderer:
             image = images.pop("kd")
             return StageImage(stage, image, images)
         samples = self.light_samples()
-        coverage = gb.resolve(gb.points.valid)
+        if self._coverage is None:
+            self._coverage = gb.resolve(gb.points.valid)
+        coverage = self._coverage
         if stage == "shadow":
             image = gb.resolve(weighted_visibility(samples))
             channels = {"coverage": coverage}
@@ -192,5 +196,5 @@ class ApproxRenderer:
         return StageImage(stage, image, {"coverage": coverage})
 
     def timings(self) -> dict:
-        """Per-stage timings (see :class:`approx.timing.StageTimer`)."""
+        """Per-stage timings (see :class:`matedit.timing.StageTimer`)."""
         return self.timer.summary()

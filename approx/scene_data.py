@@ -78,9 +78,10 @@ class SceneData:
         lookup[registry] = np.arange(len(shapes), dtype=np.uint32)
         table = mi.UInt32(lookup)
         dr.make_opaque(table)
+        materials = MaterialTable(shapes)
         return cls(scene=scene, sensor=sensor, width=width, height=height, shapes=shapes,
-                   names=[s.id() or f"shape{i}" for i, s in enumerate(shapes)], lights=scene_lights(scene),
-                   materials=MaterialTable(shapes), registry_ids=registry, _lookup=table)
+                   names=list(materials.names), lights=scene_lights(scene), materials=materials,
+                   registry_ids=registry, _lookup=table)
 
     @property
     def object_count(self) -> int:

@@ -54,28 +54,32 @@ class ShadowSettings:
 
     Biases are in units of the *texel footprint* ``w = d * s`` (``d`` the distance from the light, ``s`` the
     texel size in the face's tangent plane at unit distance), so they scale with the scene and the map
-    resolution. A depth texel at distance ``rho`` texels from the point's own projection is compared with
+    resolution. A depth texel whose centre is ``rho`` texels from the point's own projection counts as lit
+    when
 
-        stored_depth >= d - w * (constant_bias + slope_bias * min(tan(theta), max_slope) * rho)
+        stored_depth >= d - w constant_bias - min(planar, w slope_bias min(tan(theta), max_slope) rho)
 
-    where ``theta`` is the angle between the geometric normal and the light direction: a plane tilted by
-    ``theta`` changes its depth by ``w tan(theta)`` per texel, so ``slope_bias = 1`` is just enough for a
-    plane; the default leaves a margin for texels whose footprint is largest.
+    where ``theta`` is the angle between the geometric normal and the light direction and ``planar`` how
+    much nearer the receiver's tangent plane is along that texel's ray (0 if farther). A plane tilted by
+    ``theta`` changes its depth by ``w tan(theta)`` per texel, so ``slope_bias = 1`` would just suffice
+    for a plane; the default bound leaves a margin for the curved receivers it applies to.
 
     Attributes
     ----------
     resolution : int
         Texels per side of every face (cube faces of point lights, the face of a spot), guard band
-        included; default 512. Memory: ``6 * resolution^2 * 4`` bytes per point light (6 MiB at 512).
+        included; default 256 (``scenes/cornell.xml`` at 512x512 pixels: no pixel's visibility off by more
+        than 0.5 from exact shadow rays; see ``scripts/bench_direct.py``). Memory: ``6 resolution^2 4``
+        bytes per point light (1.5 MiB at 256).
     constant_bias : float
         Depth bias independent of the slope, in texel footprints (default 0.5): covers rounding in the
         depth and in the hit points.
     slope_bias : float
         Slope-scaled bias factor, per texel of distance between the compared texel and the point's
-        projection (default 1.5).
+        projection (default 1.5): the most bias a texel gets, whatever the receiver plane says.
     max_slope : float
-        Clamp of ``tan(theta)`` (default 50, i.e. 88.9 degrees): beyond it the bias stops growing and
-        very grazing receivers may show acne; they receive under 2 % of the light at normal incidence.
+        Clamp of ``tan(theta)`` (default 200, i.e. 89.7 degrees): beyond it the bias stops growing and
+        very grazing receivers may show acne; they receive under 0.5 % of the light at normal incidence.
     pcf_radius : int
         Percentage-closer filtering: ``(2 r + 1)^2`` bilinear taps one texel apart (default 1: 3x3 taps,
         a 4x4-texel footprint with tent weights). 0 = one bilinear tap (2x2 texels).
@@ -84,10 +88,10 @@ class ShadowSettings:
         cone; a wider one gets a cube map like a point light (default 60).
     """
 
-    resolution: int = 512
+    resolution: int = 256
     constant_bias: float = 0.5
     slope_bias: float = 1.5
-    max_slope: float = 50.0
+    max_slope: float = 200.0
     pcf_radius: int = 1
     spot_face_max_deg: float = 60.0
 
@@ -102,13 +106,13 @@ class ShadowSettings:
         _need(isinstance(self.resolution, int) and 4 * self.guard_texels <= self.resolution <= 8192,
               f"shadow resolution={self.resolution}",
               f"the shadow-map resolution must be a whole number from {4 * self.guard_texels} to 8192",
-              "use e.g. --shadow-res 512")
+              "use e.g. --shadow-res 256")
         for name in ("constant_bias", "slope_bias"):
             v = getattr(self, name)
             _need(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, f"{name}={v}",
                   "the bias must be a finite number >= 0", f"use e.g. {name}={getattr(ShadowSettings, name)}")
         _need(math.isfinite(self.max_slope) and self.max_slope > 0, f"max_slope={self.max_slope}",
-              "the slope clamp must be a finite number > 0", "use e.g. max_slope=50")
+              "the slope clamp must be a finite number > 0", "use e.g. max_slope=200")
         _need(0 < self.spot_face_max_deg < 90, f"spot_face_max_deg={self.spot_face_max_deg}",
               "one perspective face covers less than 90 degrees either side of its axis",
               "use a value in (0, 90), e.g. 60")

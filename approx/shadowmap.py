@@ -22,19 +22,32 @@ Lookup (:meth:`ShadowMap.visibility`)
 A point ``p`` at distance ``d`` from the light projects to continuous texel coordinates ``(tx, ty)`` on
 its face (texel centres at integers). Percentage-closer filtering (Reeves, Salesin & Cook 1987) averages
 binary depth tests: ``(2 r + 1)^2`` bilinear taps one texel apart, which together weigh a
-``(2 r + 2)^2`` block of texels with separable tent weights (each texel is tested once). A texel at
-distance ``rho`` (in texels) from ``(tx, ty)`` counts as lit when
+``(2 r + 2)^2`` block of texels with separable tent weights (each texel is tested once). A texel whose
+centre is ``rho`` texels from ``(tx, ty)`` counts as lit when
 
-    depth >= d - w (c + k min(tan(theta), t_max) rho),     w = d s,
+    depth >= d - w c - min(max(d - t_plane, 0), w k min(tan(theta), t_max) rho),      w = d s,
 
 with ``s`` the texel size on the face's tangent plane at unit distance (so ``w`` is the texel footprint
 at distance ``d``, an upper bound over the face), ``theta`` the angle between the geometric normal and
-the direction to the light, and ``c``, ``k``, ``t_max`` the settings ``constant_bias``, ``slope_bias``,
-``max_slope``. A plane tilted by ``theta`` moves ``w tan(theta)`` in depth per texel, so the slope term
-makes the bias of each texel just what the receiver's own slope needs over the distance to that texel:
-no acne on a lit plane, yet the texels at the point's own position keep a bias of a fraction of a
-texel, so contact shadows stay attached (no peter-panning). This is the slope-scaled bias of
-OpenGL's ``glPolygonOffset`` made per-tap, in the spirit of receiver-plane depth bias (Isidoro 2006).
+the direction to the light, ``c``, ``k``, ``t_max`` the settings ``constant_bias``, ``slope_bias``,
+``max_slope``, ``rho = |dx| + |dy|`` the texel's offset (an upper bound of its distance), and ``t_plane``
+the distance from the light to the receiver's tangent plane at ``p`` along the texel's own ray.
+
+- The last term is a *slope-scaled bias* (OpenGL's ``glPolygonOffset``, made per texel): a plane tilted by
+  ``theta`` moves ``w tan(theta)`` in depth per texel, so a texel ``rho`` away needs that much times
+  ``rho`` for the receiver not to shadow itself (acne).
+- It is tightened by the receiver plane (receiver-plane depth bias, Isidoro 2006): the bias of a texel is
+  only what the receiver's own plane needs along that texel's ray, and none for texels where the plane
+  lies farther than ``p``. ``t_plane`` is linearised at ``p``, ``t_plane ~ d + g . (dx, dy)`` with the
+  gradient ``g`` in closed form; the distance to a plane is convex along a line of directions, so the
+  linearisation never overestimates it and the bias stays conservative. On planar receivers only ``w c``
+  (half a texel) then separates receiver and occluder, so contact shadows stay attached (no
+  peter-panning), while the slope-scaled bound keeps curved and grazing receivers (where the tangent plane
+  is a poor guess, or edge-on) at the classic bias.
+
+Known limitation: at a concave corner (a floor meeting a wall that faces the light) taps beyond the corner
+see the wall in front of the receiver's plane, so PCF darkens the receiver within about ``r + 1`` texels of
+the corner, where exact visibility is 1.
 
 Ground truth: exact shadow rays, :func:`reference.visibility.exact_visibility`.
 
@@ -156,37 +169,66 @@ class ShadowMap:
         lz = dr.dot(d, fz)
         inside = mi.Bool(active) & (lz > 0.0) & (dist > 0.0)
         inv_lz = dr.rcp(dr.select(inside, lz, 1.0))
-        # Continuous texel coordinates, texel centres at integers.
-        tx = (dr.dot(d, fx) * inv_lz - lo) * inv_s - 0.5
-        ty = (dr.dot(d, fy) * inv_lz - lo) * inv_s - 0.5
+        # Tangent-plane coordinates of the point on its face, and continuous texel coordinates (texel
+        # centres at integers).
+        u, v = dr.dot(d, fx) * inv_lz, dr.dot(d, fy) * inv_lz
+        texel = dr.rcp(inv_s)
+        tx = (u - lo) * inv_s - 0.5
+        ty = (v - lo) * inv_s - 0.5
         x0, y0 = dr.floor(tx), dr.floor(ty)
         fxr, fyr = tx - x0, ty - y0
         inside &= (x0 >= r) & (y0 >= r) & (x0 + r + 1 <= R - 1) & (y0 + r + 1 <= R - 1)
 
-        # Bias, in depth units: w (c + k tan(theta) rho); tan from the cosine, clamped.
-        footprint = dist * dr.rcp(inv_s)
+        # Slope-scaled bound of the bias: w (c + k tan(theta) rho), tan from the cosine, clamped.
+        footprint = dist * texel
         cos_t = dr.clip(dr.abs(dr.dot(ng, d)) * dr.rcp(dr.select(inside, dist, 1.0)), 0.0, 1.0)
         tan_t = dr.minimum(dr.safe_sqrt(1.0 - cos_t * cos_t) * dr.rcp(dr.maximum(cos_t, 1e-6)), s.max_slope)
         bias0 = footprint * s.constant_bias
         bias1 = footprint * (s.slope_bias * tan_t)
+        # Receiver plane through p: along the ray through tangent coordinates (u + s dx, v + s dy) it lies at
+        # distance t(dx, dy) = d A(0) / A(dx, dy) |(1, u + s dx, v + s dy)| / |(1, u, v)|, with
+        # A(dx, dy) = n . (fz + (u + s dx) fx + (v + s dy) fy). Its gradient at p, per texel:
+        #   dt/ddx = d s (u / (1 + u^2 + v^2) - n.fx / A),  dt/ddy = d s (v / (1 + u^2 + v^2) - n.fy / A).
+        # The distance to a plane is convex along a line of directions, so the tangent t + g . (dx, dy)
+        # never overestimates it: the bias derived from it is conservative.
+        n_x, n_y = dr.dot(ng, fx), dr.dot(ng, fy)
+        plane_a = dr.dot(ng, fz) + u * n_x + v * n_y
+        usable = inside & (dr.abs(plane_a) > 1e-12)
+        inv_a = dr.rcp(dr.select(usable, plane_a, 1.0))
+        inv_len2 = dr.rcp(1.0 + u * u + v * v)
+        grad_x = dr.select(usable, footprint * (u * inv_len2 - n_x * inv_a), 0.0)
+        grad_y = dr.select(usable, footprint * (v * inv_len2 - n_y * inv_a), 0.0)
 
         base = mi.Int32(face) * (R * R)
         xi0 = mi.Int32(x0) - r
         yi0 = mi.Int32(y0) - r
         lit = mi.Float(0.0)
+        total = mi.Float(0.0)           # = (2r + 1)^2 up to rounding; dividing by it makes "all lit" exactly 1
         n_tex = 2 * r + 2
-        for m in range(n_tex):          # unrolled: (2r + 2)^2 texels
-            wx = (1.0 - fxr if m <= 2 * r else 0.0) + (fxr if m >= 1 else 0.0)
+        # Per column m / row k: tent weight, offset from p in texels, its share of the depth change and of
+        # the slope-scaled bound (|dx| + |dy| >= the Euclidean distance: a conservative bound).
+        cols, rows = [], []
+        for m in range(n_tex):
             dx = (m - r) - fxr
-            for k in range(n_tex):
-                wy = (1.0 - fyr if k <= 2 * r else 0.0) + (fyr if k >= 1 else 0.0)
-                dy = (k - r) - fyr
-                rho = dr.sqrt(dx * dx + dy * dy)
+            cols.append(((1.0 - fxr if m <= 2 * r else 0.0) + (fxr if m >= 1 else 0.0), grad_x * dx,
+                         bias1 * dr.abs(dx)))
+        for k in range(n_tex):
+            dy = (k - r) - fyr
+            rows.append(((1.0 - fyr if k <= 2 * r else 0.0) + (fyr if k >= 1 else 0.0), grad_y * dy,
+                         bias1 * dr.abs(dy)))
+        threshold = dist - bias0
+        for m, (wx, gx, bx) in enumerate(cols):          # unrolled: (2r + 2)^2 texels
+            for k, (wy, gy, by) in enumerate(rows):
+                # How much nearer the receiver plane is along this texel's ray than p, at most the
+                # slope-scaled bound (which also stands in where the plane is edge-on).
+                bound = bx + by
+                nearer = dr.select(usable, dr.minimum(dr.maximum(-(gx + gy), 0.0), bound), bound)
                 index = base + (yi0 + k) * R + (xi0 + m)
                 depth = dr.gather(mi.Float, a.depth, mi.UInt32(index), inside)
-                ok = depth >= dist - (bias0 + bias1 * rho)
-                lit += dr.select(ok, wx * wy, 0.0)
-        return dr.select(inside, lit * (1.0 / ((2 * r + 1) ** 2)), 0.0)
+                weight = wx * wy
+                lit += dr.select(depth >= threshold - nearer, weight, 0.0)
+                total += weight
+        return dr.select(inside, dr.minimum(lit / total, 1.0), 0.0)
 
 
 @dataclass
@@ -207,6 +249,8 @@ class ShadowAtlas:
         ``t`` and ``g`` guard texels).
     inv_texel : mi.Float
         Per face: 1 / texel size on the tangent plane at unit distance.
+    origin : mi.Point3f
+        Per face: the light's position (the rays' origin).
     maps : list of ShadowMap
         One per light, in ``SceneData.lights`` order.
     settings : ShadowSettings

@@ -18,6 +18,8 @@ STAGES = ("gbuffer", "shadow", "direct", "lumitexel", "preconvolved", "indirect1
           "full")
 #: Stages the reference renderer produces as images (the others are compared inside their own tests).
 REFERENCE_STAGES = ("direct", "indirect1", "indirect", "translucent", "full")
+#: Stages the fast path renders so far (approx.pipeline.STAGES; kept here so --help needs no Dr.Jit).
+APPROX_STAGES = ("gbuffer", "shadow", "direct")
 
 
 def _positive_int(option):
@@ -58,20 +60,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="matedit", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{render}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare}")
 
     r = sub.add_parser("render", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                        help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
                        description="Render one stage of a scene and write OUT.exr, OUT.png and OUT.json.")
     r.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
-    r.add_argument("--method", choices=("reference",), default="reference",
-                   help="reference: Mitsuba 3 path tracing (the ground truth)")
-    r.add_argument("--stage", choices=REFERENCE_STAGES, default="full",
-                   help="what to render: direct (paths of length 2), indirect1 (length 3), indirect "
-                        "(length >= 3), translucent (volpath), full (all light)")
-    r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel")
+    r.add_argument("--method", choices=("reference", "approx"), default="reference",
+                   help="reference: Mitsuba 3 path tracing (the ground truth); approx: the fast Dr.Jit path")
+    r.add_argument("--stage", choices=_stage_choices(), default="full",
+                   help="what to render. reference: direct (paths of length 2), indirect1 (length 3), indirect "
+                        "(length >= 3), translucent (volpath), full (all light); approx: gbuffer (albedo, "
+                        "with position/normal/... channels), shadow (shadow-map visibility), direct")
+    r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
-                   help="stop early once this much render time is spent (default: render all --spp)")
+                   help="reference: stop early once this much render time is spent (default: render all --spp)")
     r.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
     r.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (same seed -> same image)")
     r.add_argument("--variant", default=None,
@@ -83,8 +86,71 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output image (default: out/SCENE_METHOD_STAGE.exr); .png and .json go beside it")
     r.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
     r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_approx_options(r)
     r.set_defaults(run=cmd_render)
+
+    c = sub.add_parser("compare", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                       help="compare one stage of the fast path with its ground truth",
+                       description="Render a stage with --method approx and with its ground truth, and write "
+                                   "approx.exr/png, reference.exr/png, error.png (relMSE map) and metrics.json "
+                                   "into the output folder.")
+    c.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
+    c.add_argument("--stage", choices=APPROX_STAGES, default="direct",
+                   help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct (vs the direct "
+                        "reference, cached)")
+    c.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
+    c.add_argument("--ref-spp", type=_positive_int("--ref-spp"), default=256,
+                   help="samples per pixel of the reference (direct, gbuffer)")
+    c.add_argument("--seed", type=_nonneg_int, default=0, help="reference seed")
+    c.add_argument("--variant", default=None,
+                   help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
+                        "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
+    c.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0,
+                   help="exposure of the PNGs and of SSIM/FLIP")
+    c.add_argument("-o", "--output", default=None, metavar="DIR",
+                   help="output folder (default: out/compare_SCENE_STAGE)")
+    c.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
+    c.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _add_approx_options(c)
+    c.set_defaults(run=cmd_compare)
     return p
+
+
+def _stage_choices():
+    return tuple(dict.fromkeys(APPROX_STAGES + REFERENCE_STAGES))
+
+
+def _add_approx_options(parser) -> None:
+    """Options of the fast path, with the defaults of approx.settings (read without importing Dr.Jit)."""
+    from approx.settings import GBufferSettings, ShadowSettings
+
+    parser.add_argument("--subpixel", type=_positive_int("--subpixel"), default=GBufferSettings.subpixel,
+                        metavar="N", help="approx: N x N G-buffer samples per pixel (stratum centres)")
+    parser.add_argument("--shadow-res", type=_positive_int("--shadow-res"), default=ShadowSettings.resolution,
+                        metavar="TEXELS", help="approx: shadow-map texels per face side")
+    parser.add_argument("--pcf-radius", type=_nonneg_int_option("--pcf-radius"),
+                        default=ShadowSettings.pcf_radius, metavar="R",
+                        help="approx: percentage-closer filtering with (2R+1)^2 bilinear taps")
+
+
+def _nonneg_int_option(option):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
+        if v < 0:
+            raise argparse.ArgumentTypeError(f"{option} must be >= 0, got {v}")
+        return v
+    return parse
+
+
+def approx_settings_from(args):
+    """The :class:`approx.settings.ApproxSettings` of parsed options (validated: UserError if bad)."""
+    from approx.settings import ApproxSettings, GBufferSettings, ShadowSettings
+
+    return ApproxSettings(gbuffer=GBufferSettings(subpixel=args.subpixel),
+                          shadow=ShadowSettings(resolution=args.shadow_res, pcf_radius=args.pcf_radius)).validate()
 
 
 # --- outputs -------------------------------------------------------------------------------------------
@@ -131,6 +197,12 @@ def write_image_outputs(paths, image, sidecar, *, exposure=1.0, channels=None) -
 
 # --- render --------------------------------------------------------------------------------------------
 def cmd_render(args) -> int:
+    if args.method == "approx":
+        return cmd_render_approx(args)
+    if args.stage not in REFERENCE_STAGES:
+        raise UserError(f"--stage {args.stage}", "the reference renders no image for this stage",
+                        f"use --method approx, 'matedit compare --stage {args.stage}' for its ground truth, or a "
+                        f"reference stage: {', '.join(REFERENCE_STAGES)}")
     import reference
     from reference.render import ReferenceSettings, render_reference
     from reference.scene import parse_resolution, scene_hash
@@ -162,6 +234,74 @@ def cmd_render(args) -> int:
     write_image_outputs(paths, result.image, sidecar, exposure=args.exposure)
     print(f"wrote {paths['exr']} (+ .png, .json): {args.stage}, {result.spp} spp, "
           f"{result.timings.get('total_s', 0):.1f} s, noise relMSE {result.noise_relmse:.2e}")
+    return 0
+
+
+def cmd_render_approx(args) -> int:
+    import reference
+    from approx.pipeline import ApproxRenderer
+    from reference.scene import parse_resolution, scene_hash
+
+    from .provenance import provenance
+
+    if args.stage not in APPROX_STAGES:
+        raise UserError(f"--stage {args.stage}", "the approx method does not render this stage yet",
+                        f"use --stage {', '.join(APPROX_STAGES)} (or --method reference)")
+    settings = approx_settings_from(args)
+    variant = reference.use_variant(args.variant)
+    res = parse_resolution(args.res) if args.res else None
+    scene_path = Path(args.scene)
+    paths = output_paths(args.output, scene_path, args.method, args.stage)
+    check_outputs(paths, overwrite=args.overwrite)
+
+    t0 = time.perf_counter()
+    scene = reference.load_scene(scene_path, res=res)
+    load_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    renderer = ApproxRenderer(scene, settings)
+    result = renderer.render(args.stage)
+    total_s = time.perf_counter() - t1
+
+    sidecar = {
+        "scene": str(scene_path), "scene_hash": scene_hash(scene_path), "stage": args.stage,
+        "method": args.method, "resolution": list(result.image.shape[1::-1]), "seed": None,
+        "settings": settings.asdict(), "exposure": args.exposure,
+        "channels": sorted(result.channels),
+        "timings": {"load_s": load_s, "total_s": total_s, "stages": renderer.timings()},
+        **provenance(variant),
+    }
+    write_image_outputs(paths, result.image, sidecar, exposure=args.exposure, channels=result.channels)
+    print(f"wrote {paths['exr']} (+ .png, .json): approx {args.stage}, {total_s:.2f} s (first run in this process, "
+          f"kernel compilation included)")
+    return 0
+
+
+# --- compare -------------------------------------------------------------------------------------------
+def cmd_compare(args) -> int:
+    import reference
+    from reference.scene import parse_resolution
+
+    from .compare import compare_stage, output_names
+
+    settings = approx_settings_from(args)
+    reference.use_variant(args.variant)
+    res = parse_resolution(args.res) if args.res else None
+    scene_path = Path(args.scene)
+    out = Path(args.output) if args.output else Path("out") / f"compare_{scene_path.stem}_{args.stage}"
+    if out.exists() and not out.is_dir():
+        raise UserError(f"-o {out}", "is a file, not a folder", "give a folder for the comparison's outputs")
+    check_outputs({n: out / n for n in output_names(args.stage)}, overwrite=args.overwrite)
+    result = compare_stage(scene_path, args.stage, res=res, approx_settings=settings, ref_spp=args.ref_spp,
+                           out_dir=out, seed=args.seed, variant=args.variant, exposure=args.exposure,
+                           progress=not args.no_progress, overwrite=args.overwrite)
+    m = result.metrics
+    line = (f"wrote {out}/ (approx, reference, error, metrics.json): {args.stage}, relMSE "
+            f"{m['metrics']['relmse']:.2e} (reference noise {m['noise_floor_relmse']:.1e})")
+    if "shadow_disagreement" in m:
+        line += f", shadow disagreement {100 * m['shadow_disagreement']['fraction']:.2f} % of lit pixels"
+    if "away_from_shadow_edges" in m:
+        line += f", relMSE away from shadow edges {m['away_from_shadow_edges']['relmse']:.2e}"
+    print(line)
     return 0
 
 

@@ -41,7 +41,8 @@ import mitsuba as mi
 import numpy as np
 
 from matedit.errors import UserError
-from matedit.metrics import RELMSE_EPS  # the relMSE regulariser, DESIGN.md section 5
+from matedit.metrics import RELMSE_EPS
+from matedit.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
 
 from .integrators import BINS, INTEGRATOR_VERSION, has_media, unsupported_content
 
@@ -266,40 +267,6 @@ def _pass_layout(settings: ReferenceSettings) -> list[int]:
     return [per] * n_full + ([rest] if rest else [])
 
 
-class _KernelCounter:
-    """Counts kernels compiled (not found in Dr.Jit's in-memory cache) while active.
-
-    Turns Dr.Jit's kernel history on for the render and restores the flag after; reading the history
-    empties it, so a caller that records its own history loses the entries of this render.
-    """
-
-    def __init__(self):
-        self.ok = hasattr(dr, "kernel_history") and hasattr(dr.JitFlag, "KernelHistory")
-
-    def __enter__(self):
-        if self.ok:
-            self.prev = dr.flag(dr.JitFlag.KernelHistory)
-            dr.kernel_history()  # clear
-            dr.set_flag(dr.JitFlag.KernelHistory, True)
-        return self
-
-    def take(self) -> tuple[int, float]:
-        """(kernels compiled, seconds spent compiling them) since the last call.
-
-        "Compiled" = not in Dr.Jit's in-memory cache; a kernel found in its disk cache (``~/.drjit``)
-        counts, with its (small) load time in place of a compile.
-        """
-        if not self.ok:
-            return 0, 0.0
-        missed = [k for k in dr.kernel_history() if not k.get("cache_hit", 1)]
-        ms = sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in missed)
-        return len(missed), ms / 1000.0
-
-    def __exit__(self, *exc):
-        if self.ok:
-            dr.set_flag(dr.JitFlag.KernelHistory, self.prev)
-
-
 def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
                             progress: bool = True) -> dict[str, ReferenceResult]:
     """Render reference images of several stages from one set of progressive passes.
@@ -351,7 +318,7 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     t_start = time.perf_counter()
     bar = tqdm(total=settings.spp, unit="spp", file=sys.stderr, disable=not progress, leave=False,
                desc=f"reference {'+'.join(stages)} ({plan.method})")
-    with bar, _KernelCounter() as kernels:
+    with bar:
         for index, spp in enumerate(layout):
             elapsed = time.perf_counter() - t_start
             if settings.time_budget_s is not None and index >= 2:
@@ -361,15 +328,16 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
             t0 = time.perf_counter()
             seed = pass_seed(settings.seed, index)
             outputs = {}
-            for name, integrator in plan.integrators.items():
-                img = integrator.render(scene, seed=seed, spp=spp)
-                outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
+            with KernelCounter() as kernels:
+                for name, integrator in plan.integrators.items():
+                    img = integrator.render(scene, seed=seed, spp=spp)
+                    outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
             # The scene's sampler may round the count (stratified/multijitter: to a square): weigh by
             # what was rendered.
             spp = int(sampler.sample_count())
             pass_times.append(time.perf_counter() - t0)
             pass_spps.append(spp)
-            compiled, compile_s = kernels.take()
+            compiled, compile_s, _, _ = count_compiled(kernels.entries)
             if index == 0:
                 first_compiles, first_compile_s = compiled, compile_s
             elif spp == pass_spps[0]:
