@@ -1,0 +1,736 @@
+"""Stage ``translucent``: dipole splatting of irradiance samples onto the screen (Chen et al. 2012 style).
+
+A translucent object (DESIGN.md section 3: closed shape, ``null`` boundary, homogeneous index-matched
+interior) shows only light scattered inside it. Its radiance at a visible point ``xo`` towards the camera
+is the diffusion integral over where light entered (:mod:`approx.dipole`, Jensen et al. 2001 eq. 5 with
+``Ft = 1``)::
+
+    Lo(xo, wo) = sum_i Phi_i [w_phi phi(|xo - xi|) + (w_E + w_mu mu_o) E(|xo - xi|)]  (+ single scattering)
+
+with ``Phi_i = E_i A_i`` the power entering irradiance sample ``i`` (:mod:`approx.irradiance_samples`).
+
+**Splatting.** Each sample's contribution is scattered (``dr.scatter_reduce``) onto the pixels of its
+object within the profile's reach, with a fixed square footprint of lanes per sample (no Python loop over
+samples or pixels). A pixel's receiver is the mean position of its G-buffer samples on that object.
+
+**Multiresolution** (Chen et al. 2012; Jensen & Buhler 2002's clustering). The profile is split into
+distance bands by a partition of unity in ``log2(d / d0)`` (``d0 = near_spacings * spacing``): level ``l``
+has weight ``w_l(d) = max(0, 1 - |clamp(log2(d/d0), 0, L-1) - l|)``, so level 0 takes ``d < 2 d0`` and
+level ``l`` the band ``(d0 2^(l-1), d0 2^(l+1))``; the weights sum to 1 at every distance up to the reach.
+Level ``l`` splats *clusters* of the samples (voxel cells of size ``spacing 2^l``: summed power, power-
+weighted centroid and spread, evaluated at the RMS distance of their samples) onto a screen pyramid ``2^l`` times coarser (receivers: mean positions
+of the object's pixels in each block). Per level, clusters shrink by 4 and the footprint in coarse pixels
+stays the same, so the work is about the object's pixel count times a constant per level, and the number
+of levels grows with ``log(reach / spacing)``: not with the square of the object's size. Coarse levels are
+brought back to the pixels by bilinear interpolation weighted by receiver proximity (a joint-bilateral
+upsampling in 3D: a coarse receiver far from the pixel's own point -- across a silhouette of the object
+itself -- gets no weight).
+
+**Everywhere else** (:meth:`TranslucentRenderer.radiance_at`): the object's outgoing light at arbitrary
+surface points (texels of lumitexels, DESIGN.md section 4), from the same bands with receivers at the
+irradiance samples (static pair lists), interpolated from the nearest samples.
+
+Ground truth: volumetric path tracing (``reference.render_reference(scene, "translucent")``) on the same
+pixels.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from scipy.spatial import cKDTree
+
+from matedit.errors import UserError
+from reference.lights import incident_light
+
+from . import dipole
+from .irradiance_samples import (IrradianceSamples, direct_irradiance, exact_visibility_fn, poisson_disk_samples,
+                                 traced_indirect_irradiance)
+
+__all__ = ["TranslucentSettings", "TranslucentMedium", "TranslucentResult", "SurfaceLookup",
+           "TranslucentRenderer", "translucent_objects", "medium_of"]
+
+
+@dataclass(frozen=True)
+class TranslucentSettings:
+    """Settings of the translucent stage.
+
+    Attributes
+    ----------
+    model : str
+        Diffusion profile: ``jensen`` (classical dipole, Lambertian; default: it measures best against volpath,
+        ``tests/test_dipole.py::test09``) or ``better`` (d'Eon's D, directional diffusion radiance).
+    spacing_mfp : float
+        Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
+    sample_count : int or None
+        If given, the spacing is chosen to give about this many samples per object instead.
+    near_spacings : float
+        ``d0`` in sample spacings: level 0 (individual samples) handles distances below ``2 d0``
+        (default 2.0). Larger is more accurate and slower (level-0 footprint grows as its square).
+    reach_tolerance : float
+        The profile is cut where its tail holds this fraction of its exitance (default 1e-3).
+    single_scattering : bool
+        Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) (default False: the
+        dipole's real source, one mean free path deep, already holds the first scattering; adding it
+        measures 25 % too bright on a slab).
+    indirect : str
+        Indirect irradiance at the samples: ``traced`` (one-bounce gather, :func:`traced_indirect_irradiance`),
+        ``path`` (path-traced gather with Mitsuba's ``volpath``: all bounces; a measurement tool, slow),
+        ``none``, or ``external`` (set by :meth:`TranslucentRenderer.set_indirect`, e.g. from the radiance
+        caches). Default ``traced``.
+    indirect_rays : int
+        Rays per sample of the traced gather (default 32).
+    upsample_sigma : float
+        Proximity width of the upsampling, in cluster spacings of the level (default 1.0).
+    max_footprint : int
+        Largest splat half-size in pixels of a level (default 48): a camera inside the reach of the object
+        would otherwise ask for unbounded footprints; beyond it the profile is cut (reported in the result).
+    seed : int
+        Seed of the sample placement and the traced gather (default 0).
+    """
+    model: str = "jensen"
+    spacing_mfp: float = 1.0
+    sample_count: int | None = None
+    near_spacings: float = 2.0
+    reach_tolerance: float = 1e-3
+    single_scattering: bool = False
+    indirect: str = "traced"
+    indirect_rays: int = 32
+    upsample_sigma: float = 1.0
+    max_footprint: int = 48
+    seed: int = 0
+
+    def validate(self) -> "TranslucentSettings":
+        def need(ok, where, problem, fix):
+            if not ok:
+                raise UserError(where, problem, fix)
+        need(self.model in dipole.MODELS, f"model={self.model}", "unknown diffusion model",
+             f"use one of {', '.join(dipole.MODELS)}")
+        need(math.isfinite(self.spacing_mfp) and 0.05 <= self.spacing_mfp <= 100, f"spacing_mfp={self.spacing_mfp}",
+             "the sample spacing must be 0.05 to 100 mean free paths", "use e.g. 1.0")
+        need(self.sample_count is None or (isinstance(self.sample_count, int) and 16 <= self.sample_count <= 2_000_000),
+             f"sample_count={self.sample_count}", "the sample count must be 16 to 2,000,000", "use e.g. 20000")
+        need(1.0 <= self.near_spacings <= 8.0, f"near_spacings={self.near_spacings}",
+             "the near-field radius must be 1 to 8 sample spacings", "use e.g. 2.0")
+        need(1e-6 <= self.reach_tolerance <= 0.1, f"reach_tolerance={self.reach_tolerance}",
+             "the reach tolerance must be in [1e-6, 0.1]", "use e.g. 1e-3")
+        need(self.indirect in ("traced", "path", "none", "external"), f"indirect={self.indirect}",
+             "unknown indirect source", "use traced, path, none or external")
+        need(isinstance(self.indirect_rays, int) and 1 <= self.indirect_rays <= 1024,
+             f"indirect_rays={self.indirect_rays}", "rays per sample must be 1 to 1024", "use e.g. 32")
+        need(0.1 <= self.upsample_sigma <= 10, f"upsample_sigma={self.upsample_sigma}",
+             "the upsampling width must be 0.1 to 10 spacings", "use e.g. 1.0")
+        need(isinstance(self.max_footprint, int) and 2 <= self.max_footprint <= 256,
+             f"max_footprint={self.max_footprint}", "the footprint cap must be 2 to 256 pixels", "use e.g. 48")
+        return self
+
+
+@dataclass(frozen=True)
+class TranslucentMedium:
+    """Optical parameters of one translucent object (per unit length, scale applied), RGB."""
+    sigma_t: np.ndarray
+    albedo: np.ndarray
+
+    @property
+    def mean_free_path(self) -> float:
+        """Mean free path of the densest channel."""
+        return float(1.0 / np.max(self.sigma_t))
+
+
+def medium_of(shape) -> TranslucentMedium | None:
+    """The interior medium of a translucent shape, or None for an opaque one.
+
+    Raises
+    ------
+    UserError
+        For parameters outside the model (albedo outside [0, 1], sigma_t <= 0, not finite).
+    """
+    medium = shape.interior_medium()
+    if medium is None:
+        return None
+    params = mi.traverse(medium)
+    keys = list(params.keys())
+
+    def rgb(prefix):
+        key = next((k for k in keys if k.startswith(prefix)), None)
+        if key is None:
+            raise UserError(f"shape '{shape.id()}'", f"its medium has no {prefix} parameter",
+                            "use a homogeneous medium with rgb sigma_t and albedo")
+        v = np.array(params[key], dtype=np.float64).reshape(-1)
+        return np.broadcast_to(v, (3,)).copy() if v.size in (1, 3) else v[:3]
+
+    scale = float(np.array(params["scale"]).reshape(-1)[0]) if "scale" in keys else 1.0
+    sigma_t, albedo = rgb("sigma_t") * scale, rgb("albedo")
+    where = f"shape '{shape.id()}' (medium)"
+    if not np.all(np.isfinite(sigma_t)) or np.any(sigma_t <= 0):
+        raise UserError(where, f"sigma_t * scale = {sigma_t.tolist()} is not > 0", "give sigma_t > 0 and scale > 0")
+    if not np.all(np.isfinite(albedo)) or np.any(albedo < 0) or np.any(albedo > 1):
+        raise UserError(where, f"albedo = {albedo.tolist()} is outside [0, 1]", "give albedo in [0, 1]")
+    return TranslucentMedium(sigma_t=sigma_t, albedo=albedo)
+
+
+def translucent_objects(scene_data) -> list[int]:
+    """Object ids of the shapes with an interior medium."""
+    return [i for i, s in enumerate(scene_data.shapes) if s.interior_medium() is not None]
+
+
+# --- camera -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Camera:
+    """Pinhole projection of the scene's perspective sensor onto film pixels."""
+    world_to_camera: np.ndarray     # 4x4
+    cot: float                      # 1 / tan(x_fov / 2)
+    width: int
+    height: int
+
+    @classmethod
+    def of(cls, scene_data) -> "_Camera":
+        sensor = scene_data.sensor
+        fov = float(np.array(mi.traverse(sensor)["x_fov"]).reshape(-1)[0])
+        m = np.array(sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+        return cls(np.linalg.inv(m), 1.0 / math.tan(math.radians(fov) / 2), scene_data.width, scene_data.height)
+
+    @property
+    def focal_px(self) -> float:
+        """Pixels per unit of ``x / z`` (Mitsuba's camera_to_sample with fov_axis x)."""
+        return 0.5 * self.cot * self.width
+
+    def depth_np(self, p: np.ndarray) -> np.ndarray:
+        return p @ self.world_to_camera[2, :3] + self.world_to_camera[2, 3]
+
+    def project(self, p):
+        """Film pixel coordinates (continuous; pixel ``x`` spans ``[x, x + 1)``) and camera depth."""
+        m = self.world_to_camera
+        row = lambda k: float(m[k, 0]) * p.x + float(m[k, 1]) * p.y + float(m[k, 2]) * p.z + float(m[k, 3])  # noqa: E731
+        x, y, z = row(0), row(1), row(2)
+        inv_z = 1.0 / dr.maximum(z, 1e-6)
+        aspect = self.width / self.height
+        # Mitsuba: sample = scale(-0.5, -0.5 aspect) translate(-1, -1/aspect) perspective(fov).
+        u = (0.5 - 0.5 * x * self.cot * inv_z) * self.width
+        v = (0.5 - 0.5 * aspect * y * self.cot * inv_z) * self.height
+        return u, v, z
+
+
+# --- per-object static data -------------------------------------------------------------------------
+@dataclass
+class _Level:
+    """One level of an object's sample hierarchy (level 0: the samples themselves)."""
+    cluster_of: mi.UInt32 | None     # per sample of the object: its cluster (None at level 0)
+    count: int                       # clusters
+    inner: float                     # band: weight > 0 for inner < d < outer
+    outer: float
+
+
+@dataclass
+class _Object:
+    object_id: int
+    medium: TranslucentMedium
+    first: int                       # first sample lane
+    count: int
+    spacing: float
+    reach: float
+    d0: float
+    levels: list
+    sigma_t: mi.Color3f = None       # opaque data (edits do not recompile)
+    albedo: mi.Color3f = None
+
+
+def _band_weight(d, level: int, levels: int, d0: float, reach: float):
+    """``w_l(d)``: the partition of unity over levels in ``log2(d / d0)`` (module docstring)."""
+    lam = dr.clip(dr.log2(dr.maximum(d, 1e-30) * (1.0 / d0)), 0.0, float(levels - 1))
+    w = dr.maximum(0.0, 1.0 - dr.abs(lam - float(level)))
+    return dr.select(d <= reach, w, 0.0)
+
+
+def _band_weight_np(d, level, levels, d0, reach):
+    lam = np.clip(np.log2(np.maximum(d, 1e-30) / d0), 0.0, levels - 1)
+    return np.where(d <= reach, np.maximum(0.0, 1.0 - np.abs(lam - level)), 0.0)
+
+
+@dataclass
+class TranslucentResult:
+    """The translucent stage at the G-buffer samples.
+
+    Attributes
+    ----------
+    radiance : mi.Color3f
+        Per G-buffer lane: the translucent objects' outgoing radiance (0 on other surfaces and misses).
+    multiple, single : mi.Color3f
+        Its diffusion and single-scattering parts.
+    mask : mi.Bool
+        Lanes on translucent objects.
+    timings : dict
+        Seconds of the last :meth:`TranslucentRenderer.render` (``irradiance_s``, ``splat_s``, ``total_s``).
+    stats : dict
+        Sample and lane counts per level, footprint cuts.
+    """
+    radiance: mi.Color3f
+    multiple: mi.Color3f
+    single: mi.Color3f
+    mask: mi.Bool
+    timings: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class SurfaceLookup:
+    """Interpolation of sample radiance at fixed surface points (:meth:`TranslucentRenderer.prepare_points`)."""
+    index: list             # k arrays of mi.UInt32: nearest samples (global lanes)
+    weight: list            # k arrays of mi.Float: normalised weights (0 where the point is not translucent)
+    mask: mi.Bool
+
+
+class TranslucentRenderer:
+    """Irradiance samples, their hierarchy, and the splatting of the translucent stage for one scene.
+
+    Parameters
+    ----------
+    scene_data : approx.scene_data.SceneData
+    settings : TranslucentSettings, optional
+    visibility : callable, optional
+        ``visibility(light_index, p, ng, active) -> mi.Float`` for the lights (``ShadowAtlas.visibility``);
+        default exact shadow rays.
+
+    Notes
+    -----
+    Construction places the samples and builds the hierarchy (host, once per geometry). :meth:`render`
+    (per frame) computes the irradiance, the cluster sums and the splats; medium parameters are opaque
+    Dr.Jit data (:meth:`set_medium`), so an edit re-renders without compiling.
+    """
+
+    def __init__(self, scene_data, settings: TranslucentSettings | None = None, *, visibility=None):
+        self.settings = (settings or TranslucentSettings()).validate()
+        self.scene_data = scene_data
+        self.visibility = visibility or exact_visibility_fn(scene_data.scene)
+        self.camera = _Camera.of(scene_data)
+        t0 = time.perf_counter()
+        self.objects: list[_Object] = []
+        patches = []
+        first = 0
+        for oid in translucent_objects(scene_data):
+            shape = scene_data.shapes[oid]
+            medium = medium_of(shape)
+            spacing = self._spacing(shape, medium)
+            try:
+                patch = poisson_disk_samples(shape, spacing, seed=self.settings.seed)
+            except ValueError as exc:
+                raise UserError(f"shape '{shape.id()}'", str(exc).rstrip("."),
+                                "raise spacing_mfp or lower sample_count") from None
+            reach = dipole.effective_reach(medium.sigma_t, medium.albedo, tolerance=self.settings.reach_tolerance,
+                                           model=self.settings.model)
+            obj = _Object(object_id=oid, medium=medium, first=first, count=patch.count, spacing=spacing,
+                          reach=max(reach, spacing), d0=self.settings.near_spacings * spacing, levels=[])
+            self._set_medium_arrays(obj)
+            self.objects.append(obj)
+            patches.append(patch)
+            first += patch.count
+        self.samples = IrradianceSamples.from_patches([o.object_id for o in self.objects], patches)
+        for obj, patch in zip(self.objects, patches):
+            obj.levels = self._hierarchy(obj, patch)
+        self._indirect = None
+        self._sample_pairs = None
+        self.setup_s = time.perf_counter() - t0
+
+    # -- construction -----------------------------------------------------------------------------
+    def _spacing(self, shape, medium: TranslucentMedium) -> float:
+        if self.settings.sample_count is not None:
+            area = float(np.asarray(shape.surface_area()).reshape(-1)[0])
+            return math.sqrt(area / (1.86 * self.settings.sample_count))   # measured area per sample 1.86 s^2
+        return self.settings.spacing_mfp * medium.mean_free_path
+
+    def _hierarchy(self, obj: _Object, patch) -> list:
+        levels_n = 1
+        while obj.d0 * 2 ** (levels_n - 1) < obj.reach:
+            levels_n += 1
+        out = []
+        for l in range(levels_n):
+            inner = 0.0 if l == 0 else obj.d0 * 2 ** (l - 1)
+            outer = obj.reach if l == levels_n - 1 else min(obj.reach, obj.d0 * 2 ** (l + 1))
+            if l == 0:
+                out.append(_Level(None, obj.count, inner, outer))
+                continue
+            cell = obj.spacing * 2 ** l
+            key = np.floor(patch.p / cell).astype(np.int64)
+            _, inverse = np.unique(key, axis=0, return_inverse=True)
+            inverse = inverse.reshape(-1).astype(np.uint32)
+            cluster_of = mi.UInt32(inverse)
+            dr.make_opaque(cluster_of)
+            out.append(_Level(cluster_of, int(inverse.max()) + 1, inner, outer))
+        return out
+
+    def _set_medium_arrays(self, obj: _Object) -> None:
+        obj.sigma_t = mi.Color3f(*[mi.Float(float(v)) for v in obj.medium.sigma_t])
+        obj.albedo = mi.Color3f(*[mi.Float(float(v)) for v in obj.medium.albedo])
+        dr.make_opaque(obj.sigma_t, obj.albedo)
+
+    def set_medium(self, key, *, albedo=None) -> None:
+        """Change an object's albedo without recompiling (sigma_t fixes the sample spacing: not editable here)."""
+        oid = self.scene_data.object_index(key)
+        obj = next((o for o in self.objects if o.object_id == oid), None)
+        if obj is None:
+            raise UserError(f"object '{key}'", "it is not a translucent object", "give a shape with a medium")
+        if albedo is not None:
+            a = np.broadcast_to(np.asarray(albedo, dtype=np.float64).reshape(-1), (3,)).copy()
+            if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
+                raise UserError(f"object '{key}'", f"albedo = {a.tolist()} is outside [0, 1]", "give albedo in [0, 1]")
+            obj.medium = TranslucentMedium(obj.medium.sigma_t, a)
+        self._set_medium_arrays(obj)
+
+    # -- irradiance -------------------------------------------------------------------------------
+    def set_indirect(self, irradiance) -> None:
+        """Indirect irradiance at the samples (mi.Color3f, one per sample, e.g. from the radiance caches)."""
+        self._indirect = mi.Color3f(irradiance)
+
+    def indirect_irradiance(self) -> "mi.Color3f":
+        """Indirect irradiance at the samples (computed once for ``indirect = traced``; cached)."""
+        mode = self.settings.indirect
+        if mode == "none" or self.samples.count == 0:
+            return mi.Color3f(0.0)
+        if self._indirect is None:
+            if mode == "external":
+                return mi.Color3f(0.0)
+            integrator = mi.load_dict({"type": "volpath"}) if mode == "path" else None
+            self._indirect = traced_indirect_irradiance(self.scene_data, self.samples, self.visibility,
+                                                        rays=self.settings.indirect_rays, seed=self.settings.seed,
+                                                        integrator=integrator)
+        return self._indirect
+
+    def sample_irradiance(self) -> "mi.Color3f":
+        """Irradiance entering every sample: lights through ``visibility``, plus indirect (not evaluated)."""
+        E = direct_irradiance(self.samples, self.scene_data.lights, self.visibility)
+        return E + self.indirect_irradiance()
+
+    # -- frame ------------------------------------------------------------------------------------
+    def render(self, gbuffer) -> TranslucentResult:
+        """Translucent radiance at the G-buffer samples.
+
+        Parameters
+        ----------
+        gbuffer : approx.gbuffer.GBuffer
+
+        Returns
+        -------
+        TranslucentResult
+            Evaluated.
+        """
+        t0 = time.perf_counter()
+        pts, n_lanes = gbuffer.points, gbuffer.size
+        E = self.sample_irradiance()
+        power = E * self.samples.area
+        dr.eval(power)
+        dr.sync_thread()            # the LLVM backend runs kernels asynchronously: wait before timing
+        t1 = time.perf_counter()
+        multiple = dr.zeros(mi.Color3f, n_lanes)
+        single = dr.zeros(mi.Color3f, n_lanes)
+        mask = dr.zeros(mi.Bool, n_lanes)
+        stats = {"samples": self.samples.count, "levels": []}
+        for obj in self.objects:
+            mine = pts.valid & (pts.object_id == obj.object_id)
+            mask |= mine
+            s_phi, s_E, st = self._splat_object(obj, power, gbuffer, mine)
+            stats["levels"].append(st)
+            w = dipole.profile_weights(self.settings.model)
+            mu_o = dr.abs(dr.dot(pts.n, gbuffer.wo))
+            L = w.w_phi * s_phi + (w.w_E + w.w_mu * mu_o) * s_E
+            multiple = dr.select(mine, L, multiple)
+            if self.settings.single_scattering:
+                single = dr.select(mine, self._single(obj, pts, gbuffer.wo, mine), single)
+        radiance = multiple + single
+        ok = dr.isfinite(radiance.x) & dr.isfinite(radiance.y) & dr.isfinite(radiance.z)
+        radiance = dr.select(mask & ok, dr.maximum(radiance, 0.0), mi.Color3f(0.0))
+        dr.eval(radiance, multiple, single, mask)
+        dr.sync_thread()
+        t2 = time.perf_counter()
+        return TranslucentResult(radiance=radiance, multiple=multiple, single=single, mask=mask,
+                                 timings={"irradiance_s": t1 - t0, "splat_s": t2 - t1, "total_s": t2 - t0},
+                                 stats=stats)
+
+    def _single(self, obj, pts, wo, active):
+        """Single scattering of the half space at each lane (the lane's own light and visibility)."""
+        n = dr.select(dr.dot(pts.n, wo) < 0.0, -pts.n, pts.n)      # towards the viewer: outside
+        mu_o = dr.abs(dr.dot(n, wo))
+        L = mi.Color3f(0.0)
+        for index, light in enumerate(self.scene_data.lights):
+            wi, dist, e_perp = incident_light(light, pts.p)
+            mu_i = dr.dot(n, wi)
+            ok = active & (mu_i > 0.0) & (dist > 0.0)
+            v = self.visibility(index, pts.p, pts.ng, ok)
+            e = dr.select(ok, e_perp * mu_i * v, mi.Color3f(0.0))
+            e = dr.select(dr.isfinite(e.x) & dr.isfinite(e.y) & dr.isfinite(e.z), e, mi.Color3f(0.0))
+            L += dipole.single_scattering(e, obj.albedo, dr.maximum(mu_i, 0.0), mu_o)
+        return L
+
+    # -- splatting --------------------------------------------------------------------------------
+    def _clusters(self, obj: _Object, level: _Level, power):
+        """Clusters of a level (level 0: the samples): centroid, power, footprint radius, spread.
+
+        The spread ``sigma_c^2`` is the power-weighted mean squared distance of the cluster's samples from
+        its centroid: for any receiver ``x``, ``mean |x - x_i|^2 = |x - c|^2 + sigma_c^2`` exactly, so the
+        cluster is evaluated at the RMS distance ``sqrt(|x - c|^2 + sigma_c^2)``, not at its (closer)
+        centroid. The footprint is that of the cluster's mean sample (the blur of one sample).
+        """
+        lanes = dr.arange(mi.UInt32, obj.count) + obj.first
+        p = dr.gather(mi.Point3f, self.samples.p, lanes)
+        phi = dr.gather(mi.Color3f, power, lanes)
+        area = dr.gather(mi.Float, self.samples.area, lanes)
+        if level.cluster_of is None:
+            return p, phi, dr.sqrt(area * (1.0 / math.pi)), dr.zeros(mi.Float, obj.count)
+        # Power-weighted moments (luminance), area-weighted where unlit.
+        w = mi.luminance(phi) + 1e-12 * area
+        n = level.count
+        P = dr.zeros(mi.Point3f, n)
+        Q = dr.zeros(mi.Float, n)
+        W = dr.zeros(mi.Float, n)
+        C = dr.zeros(mi.Color3f, n)
+        A = dr.zeros(mi.Float, n)
+        N = dr.zeros(mi.Float, n)
+        dr.scatter_reduce(dr.ReduceOp.Add, P, p * w, level.cluster_of)
+        dr.scatter_reduce(dr.ReduceOp.Add, Q, dr.squared_norm(p) * w, level.cluster_of)
+        dr.scatter_reduce(dr.ReduceOp.Add, W, w, level.cluster_of)
+        dr.scatter_reduce(dr.ReduceOp.Add, C, phi, level.cluster_of)
+        dr.scatter_reduce(dr.ReduceOp.Add, A, area, level.cluster_of)
+        dr.scatter_reduce(dr.ReduceOp.Add, N, 1.0, level.cluster_of)
+        inv_w = 1.0 / dr.maximum(W, 1e-30)
+        centroid = P * inv_w
+        spread2 = dr.maximum(Q * inv_w - dr.squared_norm(centroid), 0.0)
+        footprint = dr.sqrt(A / dr.maximum(N, 1.0) * (1.0 / math.pi))
+        return centroid, C, footprint, spread2
+
+    def _receivers(self, gbuffer, mine, level: int):
+        """Receiver pyramid level: per coarse pixel, the count and mean position of the object's samples."""
+        W, H, spp = gbuffer.width, gbuffer.height, gbuffer.spp
+        Wl, Hl = (W + (1 << level) - 1) >> level, (H + (1 << level) - 1) >> level
+        lane = dr.arange(mi.UInt32, gbuffer.size)
+        pix = lane // spp
+        x, y = (pix % W) >> level, (pix // W) >> level
+        q = y * Wl + x
+        cnt = dr.zeros(mi.Float, Wl * Hl)
+        pos = dr.zeros(mi.Point3f, Wl * Hl)
+        dr.scatter_reduce(dr.ReduceOp.Add, cnt, 1.0, q, mine)
+        dr.scatter_reduce(dr.ReduceOp.Add, pos, mi.Point3f(gbuffer.points.p), q, mine)
+        pos = pos / dr.maximum(cnt, 1.0)
+        dr.eval(cnt, pos)
+        return Wl, Hl, cnt, pos
+
+    def _footprint(self, obj: _Object, level: _Level, l: int, z_min: float) -> tuple[int, bool]:
+        r = level.outer
+        near = z_min - r
+        want = math.inf if near <= 1e-6 else self.camera.focal_px * r / near / (1 << l)
+        h = int(math.ceil(want)) + 1 if math.isfinite(want) else self.settings.max_footprint + 1
+        return min(h, self.settings.max_footprint), h > self.settings.max_footprint
+
+    def _splat_object(self, obj: _Object, power, gbuffer, mine):
+        pts = gbuffer.points
+        host_p = self.samples.host[self.objects.index(obj)].p
+        z_min = float(np.min(self.camera.depth_np(host_p))) if obj.count else 1.0
+        levels_n = len(obj.levels)
+        s_phi = dr.zeros(mi.Color3f, gbuffer.size)
+        s_E = dr.zeros(mi.Color3f, gbuffer.size)
+        stats = []
+        lane = dr.arange(mi.UInt32, gbuffer.size)
+        pix = lane // gbuffer.spp
+        px, py = pix % gbuffer.width, pix // gbuffer.width
+        for l, level in enumerate(obj.levels):
+            Wl, Hl, cnt, pos = self._receivers(gbuffer, mine, l)
+            c_p, c_phi, c_foot, c_spread2 = self._clusters(obj, level, power)
+            h, cut = self._footprint(obj, level, l, z_min)
+            k = 2 * h + 1
+            n_c = level.count
+            # Lanes: cluster-major, then the k x k footprint.
+            idx = dr.arange(mi.UInt32, n_c * k * k)
+            c, o = idx // (k * k), idx % (k * k)
+            dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
+            cp = dr.gather(mi.Point3f, c_p, c)
+            u, v, z = self.camera.project(cp)
+            scale = 1.0 / (1 << l)
+            qx = mi.Int32(dr.floor(u * scale)) + dx
+            qy = mi.Int32(dr.floor(v * scale)) + dy
+            inside = (qx >= 0) & (qy >= 0) & (qx < Wl) & (qy < Hl) & (z > 0.0)
+            q = mi.UInt32(dr.select(inside, qy * Wl + qx, 0))
+            rc = dr.gather(mi.Float, cnt, q, inside)
+            active = inside & (rc > 0.0)
+            rp = dr.gather(mi.Point3f, pos, q, active)
+            d = dr.norm(rp - cp)
+            wband = _band_weight(d, l, levels_n, obj.d0, obj.reach)
+            active &= (wband > 0.0) & (d < level.outer)
+            r_eff = dr.sqrt(dr.square(d) + dr.gather(mi.Float, c_spread2, c))
+            t_phi, t_E = dipole.profile_terms(r_eff, obj.sigma_t, obj.albedo, self.settings.model,
+                                              footprint=dr.gather(mi.Float, c_foot, c))
+            flux = dr.gather(mi.Color3f, c_phi, c) * wband
+            acc_phi = dr.zeros(mi.Color3f, Wl * Hl)
+            acc_E = dr.zeros(mi.Color3f, Wl * Hl)
+            dr.scatter_reduce(dr.ReduceOp.Add, acc_phi, flux * t_phi, q, active)
+            dr.scatter_reduce(dr.ReduceOp.Add, acc_E, flux * t_E, q, active)
+            dr.eval(acc_phi, acc_E)
+            a_phi, a_E = self._upsample(acc_phi, acc_E, cnt, pos, Wl, Hl, l, px, py, pts.p, mine, obj)
+            s_phi += a_phi
+            s_E += a_E
+            stats.append({"level": l, "clusters": n_c, "footprint": k, "lanes": n_c * k * k,
+                          "band": [level.inner, level.outer], "cut": cut})
+        return s_phi, s_E, stats
+
+    def _upsample(self, acc_phi, acc_E, cnt, pos, Wl, Hl, l, px, py, p, mine, obj):
+        """Level-``l`` sums at every lane: bilinear, weighted by receiver proximity (module docstring)."""
+        if l == 0:
+            q = py * Wl + px
+            return dr.gather(mi.Color3f, acc_phi, q, mine), dr.gather(mi.Color3f, acc_E, q, mine)
+        scale = 1.0 / (1 << l)
+        fx = (mi.Float(px) + 0.5) * scale - 0.5
+        fy = (mi.Float(py) + 0.5) * scale - 0.5
+        x0, y0 = dr.floor(fx), dr.floor(fy)
+        tx, ty = fx - x0, fy - y0
+        sigma = self.settings.upsample_sigma * obj.spacing * (1 << l)
+        inv2s2 = 1.0 / (2.0 * sigma * sigma)
+        out_phi, out_E = mi.Color3f(0.0), mi.Color3f(0.0)
+        wsum, wsum_plain = mi.Float(0.0), mi.Float(0.0)
+        plain_phi, plain_E = mi.Color3f(0.0), mi.Color3f(0.0)
+        for ox, oy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            qx, qy = mi.Int32(x0) + ox, mi.Int32(y0) + oy
+            ok = mine & (qx >= 0) & (qy >= 0) & (qx < Wl) & (qy < Hl)
+            q = mi.UInt32(dr.select(ok, qy * Wl + qx, 0))
+            ok &= dr.gather(mi.Float, cnt, q, ok) > 0.0
+            bil = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
+            rp = dr.gather(mi.Point3f, pos, q, ok)
+            w_plain = dr.select(ok, bil + 1e-6, 0.0)
+            w = w_plain * dr.exp(-dr.squared_norm(rp - p) * inv2s2)
+            v_phi, v_E = dr.gather(mi.Color3f, acc_phi, q, ok), dr.gather(mi.Color3f, acc_E, q, ok)
+            out_phi += w * v_phi
+            out_E += w * v_E
+            wsum += w
+            plain_phi += w_plain * v_phi
+            plain_E += w_plain * v_E
+            wsum_plain += w_plain
+        good = wsum > 1e-4 * wsum_plain
+        inv = dr.select(good, 1.0 / dr.maximum(wsum, 1e-30), 1.0 / dr.maximum(wsum_plain, 1e-30))
+        phi = dr.select(good, out_phi, plain_phi) * inv
+        E = dr.select(good, out_E, plain_E) * inv
+        return dr.select(mine, phi, mi.Color3f(0.0)), dr.select(mine, E, mi.Color3f(0.0))
+
+    # -- light at arbitrary surface points (lumitexels) -----------------------------------------------
+    def _pairs(self):
+        """Static (cluster, receiver sample, level) pair lists of every object, for sample radiance."""
+        if self._sample_pairs is not None:
+            return self._sample_pairs
+        pairs = []
+        for k, obj in enumerate(self.objects):
+            host = self.samples.host[k]
+            tree = cKDTree(host.p)
+            for l, level in enumerate(obj.levels):
+                if level.cluster_of is None:
+                    centers, margin = host.p, 0.0
+                else:
+                    inv = np.array(level.cluster_of, dtype=np.int64)
+                    w = np.bincount(inv, minlength=level.count)
+                    centers = np.stack([np.bincount(inv, host.p[:, a] * host.area, level.count)
+                                        / np.maximum(np.bincount(inv, host.area, level.count), 1e-30)
+                                        for a in range(3)], axis=1)
+                    margin = math.sqrt(3) * obj.spacing * 2 ** l
+                    del w
+                lists = tree.query_ball_point(centers, level.outer + margin)
+                c_idx = np.repeat(np.arange(len(lists)), [len(x) for x in lists]).astype(np.uint32)
+                r_idx = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]).astype(np.uint32) \
+                    if len(lists) else np.zeros(0, np.uint32)
+                pairs.append((k, l, mi.UInt32(c_idx), mi.UInt32(r_idx), len(c_idx)))
+        self._sample_pairs = pairs
+        return pairs
+
+    def sample_radiance(self, power=None):
+        """Diffusion terms ``(S_phi, S_E)`` at every irradiance sample (mi.Color3f each, evaluated)."""
+        if power is None:
+            power = self.sample_irradiance() * self.samples.area
+        s_phi = dr.zeros(mi.Color3f, self.samples.count)
+        s_E = dr.zeros(mi.Color3f, self.samples.count)
+        for k, l, c_idx, r_idx, n_pairs in self._pairs():
+            if n_pairs == 0:
+                continue
+            obj = self.objects[k]
+            level = obj.levels[l]
+            c_p, c_phi, c_foot, c_spread2 = self._clusters(obj, level, power)
+            cp = dr.gather(mi.Point3f, c_p, c_idx)
+            rp = dr.gather(mi.Point3f, self.samples.p, r_idx + obj.first)
+            d = dr.norm(rp - cp)
+            wband = _band_weight(d, l, len(obj.levels), obj.d0, obj.reach)
+            r_eff = dr.sqrt(dr.square(d) + dr.gather(mi.Float, c_spread2, c_idx))
+            t_phi, t_E = dipole.profile_terms(r_eff, obj.sigma_t, obj.albedo, self.settings.model,
+                                              footprint=dr.gather(mi.Float, c_foot, c_idx))
+            flux = dr.gather(mi.Color3f, c_phi, c_idx) * wband
+            active = wband > 0.0
+            dr.scatter_reduce(dr.ReduceOp.Add, s_phi, flux * t_phi, r_idx + obj.first, active)
+            dr.scatter_reduce(dr.ReduceOp.Add, s_E, flux * t_E, r_idx + obj.first, active)
+        dr.eval(s_phi, s_E)
+        return s_phi, s_E
+
+    def prepare_points(self, p, object_id, *, k: int = 4) -> SurfaceLookup:
+        """Interpolation weights of surface points from their object's nearest samples (host, static points).
+
+        Parameters
+        ----------
+        p : mi.Point3f or ndarray (N, 3)
+        object_id : mi.UInt32 or ndarray (N,)
+        k : int
+            Samples to interpolate from (inverse-square-distance weights).
+        """
+        P = np.array(p, dtype=np.float64)
+        P = P.T if P.ndim == 2 and P.shape[0] == 3 and P.shape[1] != 3 else P
+        P = P.reshape(-1, 3)
+        ids = np.asarray(object_id, dtype=np.int64).reshape(-1)
+        n = len(ids)
+        index = np.zeros((k, n), dtype=np.uint32)
+        weight = np.zeros((k, n), dtype=np.float32)
+        for j, obj in enumerate(self.objects):
+            sel = np.flatnonzero(ids == obj.object_id)
+            if len(sel) == 0 or obj.count == 0:
+                continue
+            kk = min(k, obj.count)
+            dist, nn = cKDTree(self.samples.host[j].p).query(P[sel], k=kk)
+            dist, nn = dist.reshape(len(sel), kk), nn.reshape(len(sel), kk)
+            w = 1.0 / (dist * dist + (0.25 * obj.spacing) ** 2)
+            w /= w.sum(axis=1, keepdims=True)
+            index[:kk, sel] = (nn + obj.first).T
+            weight[:kk, sel] = w.T
+        mask = mi.Bool(np.isin(ids, [o.object_id for o in self.objects]))
+        return SurfaceLookup([mi.UInt32(index[i]) for i in range(k)], [mi.Float(weight[i]) for i in range(k)], mask)
+
+    def radiance_at(self, lookup: SurfaceLookup, n, wo, sample_terms=None) -> "mi.Color3f":
+        """Outgoing radiance of translucent objects at prepared surface points towards ``wo``.
+
+        For the radiance caches: a lumitexel texel that sees a translucent object reads its light here.
+
+        Parameters
+        ----------
+        lookup : SurfaceLookup
+            From :meth:`prepare_points`.
+        n, wo : mi.Vector3f
+            Surface normals at the points and unit directions from the points towards the viewer (the
+            cache); only ``|n . wo|`` matters.
+        sample_terms : (mi.Color3f, mi.Color3f), optional
+            :meth:`sample_radiance` of this frame, to share it between calls.
+
+        Returns
+        -------
+        mi.Color3f
+            Zero where the point is not on a translucent object. Multiple scattering only.
+        """
+        s_phi, s_E = sample_terms or self.sample_radiance()
+        phi, E = mi.Color3f(0.0), mi.Color3f(0.0)
+        for idx, w in zip(lookup.index, lookup.weight):
+            active = lookup.mask & (w > 0.0)
+            phi += w * dr.gather(mi.Color3f, s_phi, idx, active)
+            E += w * dr.gather(mi.Color3f, s_E, idx, active)
+        wts = dipole.profile_weights(self.settings.model)
+        L = wts.w_phi * phi + (wts.w_E + wts.w_mu * dr.abs(dr.dot(n, wo))) * E
+        ok = lookup.mask & dr.isfinite(L.x) & dr.isfinite(L.y) & dr.isfinite(L.z)
+        return dr.select(ok, dr.maximum(L, 0.0), mi.Color3f(0.0))
+
+    def describe(self) -> dict:
+        """Settings and per-object hierarchy, for sidecars."""
+        return {"settings": asdict(self.settings), "setup_s": self.setup_s,
+                "objects": [{"object": self.scene_data.names[o.object_id], "samples": o.count,
+                             "spacing": o.spacing, "reach": o.reach, "d0": o.d0,
+                             "sigma_t": o.medium.sigma_t.tolist(), "albedo": o.medium.albedo.tolist(),
+                             "levels": [{"clusters": lv.count, "band": [lv.inner, lv.outer]} for lv in o.levels]}
+                            for o in self.objects]}
