@@ -22,6 +22,15 @@ REFERENCE_STAGES = ("direct", "indirect1", "indirect", "translucent", "full")
 APPROX_STAGES = ("gbuffer", "shadow", "direct")
 
 
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Adds "(default: ...)" to every option, unless its help already says what the default is."""
+
+    def _get_help_string(self, action):
+        if "(default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
+
+
 def _positive_int(option):
     def parse(text):
         try:
@@ -58,11 +67,11 @@ def _positive_float(option):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="matedit", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        prog="matedit", formatter_class=HelpFormatter,
         description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
     sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare}")
 
-    r = sub.add_parser("render", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    r = sub.add_parser("render", formatter_class=HelpFormatter,
                        help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
                        description="Render one stage of a scene and write OUT.exr, OUT.png and OUT.json.")
     r.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
@@ -89,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_approx_options(r)
     r.set_defaults(run=cmd_render)
 
-    c = sub.add_parser("compare", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    c = sub.add_parser("compare", formatter_class=HelpFormatter,
                        help="compare one stage of the fast path with its ground truth",
                        description="Render a stage with --method approx and with its ground truth, and write "
                                    "approx.exr/png, reference.exr/png, error.png (relMSE map) and metrics.json "
