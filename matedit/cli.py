@@ -84,17 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")
-    r.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
-    r.add_argument("--seed", type=_nonneg_int, default=0, help="random seed (same seed -> same image)")
-    r.add_argument("--variant", default=None,
-                   help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
-                        "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
-    r.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0,
-                   help="exposure of the PNG preview: srgb(clip(exposure * L))")
+    _add_common_options(r, seed_help="random seed (same seed -> same image)",
+                        exposure_help="exposure of the PNG preview: srgb(clip(exposure * L))")
     r.add_argument("-o", "--output", default=None, metavar="OUT.exr",
                    help="output image (default: out/SCENE_METHOD_STAGE.exr); .png and .json go beside it")
-    r.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
-    r.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _add_approx_options(r)
     r.set_defaults(run=cmd_render)
 
@@ -107,22 +100,26 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--stage", choices=APPROX_STAGES, default="direct",
                    help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct (vs the direct "
                         "reference, cached)")
-    c.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
     c.add_argument("--ref-spp", type=_positive_int("--ref-spp"), default=256,
                    help="samples per pixel of the reference (direct, gbuffer)")
-    c.add_argument("--seed", type=_nonneg_int, default=0, help="reference seed")
-    c.add_argument("--variant", default=None,
-                   help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
-                        "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
-    c.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0,
-                   help="exposure of the PNGs and of SSIM/FLIP")
+    _add_common_options(c, seed_help="reference seed", exposure_help="exposure of the PNGs and of SSIM/FLIP")
     c.add_argument("-o", "--output", default=None, metavar="DIR",
                    help="output folder (default: out/compare_SCENE_STAGE)")
-    c.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
-    c.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _add_approx_options(c)
     c.set_defaults(run=cmd_compare)
     return p
+
+
+def _add_common_options(p, *, seed_help: str, exposure_help: str) -> None:
+    """Options every rendering sub-command shares."""
+    p.add_argument("--res", default=None, metavar="WxH", help="film size, e.g. 512x512 (default: the scene's)")
+    p.add_argument("--seed", type=_nonneg_int, default=0, help=seed_help)
+    p.add_argument("--variant", default=None,
+                   help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
+                        "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
+    p.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0, help=exposure_help)
+    p.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def _stage_choices():
@@ -187,21 +184,13 @@ def check_outputs(paths: dict[str, Path], *, overwrite: bool) -> None:
 
 def write_image_outputs(paths, image, sidecar, *, exposure=1.0, channels=None) -> None:
     """Write EXR + PNG + JSON; each atomically, and none left behind if any fails."""
-    from .imageio import write_exr, write_json, write_png
+    from .imageio import all_or_none, write_exr, write_json, write_png
 
     paths["exr"].parent.mkdir(parents=True, exist_ok=True)
-    written = []
-    try:
-        write_exr(paths["exr"], image, channels=channels)
-        written.append(paths["exr"])
-        write_png(paths["png"], image, exposure=exposure)
-        written.append(paths["png"])
-        write_json(paths["json"], sidecar)
-        written.append(paths["json"])
-    except BaseException:
-        for p in written:
-            p.unlink(missing_ok=True)
-        raise
+    with all_or_none() as keep:
+        keep(write_exr(paths["exr"], image, channels=channels))
+        keep(write_png(paths["png"], image, exposure=exposure))
+        keep(write_json(paths["json"], sidecar))
 
 
 # --- render --------------------------------------------------------------------------------------------

@@ -453,7 +453,7 @@ def output_names(stage: str) -> list[str]:
 
 
 def _write(out: Path, result, ref_image, err, vmax, metrics_json, exposure, overwrite, disagreement):
-    from .imageio import write_exr, write_json, write_png, write_png_uint8
+    from .imageio import all_or_none, write_exr, write_json, write_png, write_png_uint8
     from .metrics import error_map_image
 
     paths = {n: out / n for n in output_names(result.stage)}
@@ -462,27 +462,15 @@ def _write(out: Path, result, ref_image, err, vmax, metrics_json, exposure, over
             if p.exists():
                 raise UserError(p, "already exists", "pass --overwrite to replace it, or choose another -o")
     out.mkdir(parents=True, exist_ok=True)
-    written = []
-    try:
-        write_exr(paths["approx.exr"], result.image, channels=result.channels)
-        written.append(paths["approx.exr"])
-        write_png(paths["approx.png"], result.image, exposure=exposure)
-        written.append(paths["approx.png"])
-        write_exr(paths["reference.exr"], ref_image)
-        written.append(paths["reference.exr"])
-        write_png(paths["reference.png"], ref_image, exposure=exposure)
-        written.append(paths["reference.png"])
-        write_png_uint8(paths["error.png"], error_map_image(err, vmax=vmax))
-        written.append(paths["error.png"])
+    with all_or_none() as keep:
+        keep(write_exr(paths["approx.exr"], result.image, channels=result.channels))
+        keep(write_png(paths["approx.png"], result.image, exposure=exposure))
+        keep(write_exr(paths["reference.exr"], ref_image))
+        keep(write_png(paths["reference.png"], ref_image, exposure=exposure))
+        keep(write_png_uint8(paths["error.png"], error_map_image(err, vmax=vmax)))
         if disagreement is not None:
             img = np.zeros(disagreement.shape + (3,), dtype=np.uint8)
             img[disagreement] = (255, 0, 255)
-            write_png_uint8(paths["disagreement.png"], img)
-            written.append(paths["disagreement.png"])
-        write_json(paths["metrics.json"], metrics_json)
-        written.append(paths["metrics.json"])
-    except BaseException:
-        for p in written:
-            p.unlink(missing_ok=True)
-        raise
+            keep(write_png_uint8(paths["disagreement.png"], img))
+        keep(write_json(paths["metrics.json"], metrics_json))
     return {k: str(v) for k, v in paths.items()}

@@ -52,6 +52,35 @@ def _os_reason(exc: OSError) -> str:
 
 
 @contextlib.contextmanager
+def all_or_none() -> Iterator:
+    """Write several outputs as one: all of them, or none.
+
+    Yields ``keep(path) -> path``; pass it the path of every file written inside the block (the writers of
+    this module return it). If the block raises, every kept file is removed before the error propagates,
+    so a failed command leaves no partial set of outputs. Each file is still written atomically on its
+    own (:func:`atomic_write`).
+
+    Examples
+    --------
+    >>> with all_or_none() as keep:                                   # doctest: +SKIP
+    ...     keep(write_exr(out / "a.exr", img))
+    ...     keep(write_json(out / "a.json", meta))
+    """
+    written: list[Path] = []
+
+    def keep(path):
+        written.append(Path(path))
+        return path
+
+    try:
+        yield keep
+    except BaseException:
+        for p in written:
+            p.unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
 def atomic_write(path: PathLike, *, overwrite: bool = True) -> Iterator[str]:
     """Write a file atomically: yield a temporary path beside ``path``, rename it onto ``path`` on success.
 

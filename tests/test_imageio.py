@@ -274,3 +274,15 @@ def test16_provenance_fields():
     assert "core" in prov["device"]                 # CPU variant: model and core count
     json.dumps(prov, allow_nan=False)               # sidecar-ready as is
     assert git_state.cache_info().currsize == 1     # the git lookup runs once per process
+
+
+def test_all_or_none_removes_every_file_of_a_failed_group(tmp_path):
+    """A command that fails half-way through its outputs leaves none of them."""
+    from matedit.imageio import all_or_none, write_exr, write_json
+    img = np.ones((4, 4, 3), dtype=np.float32)
+    with pytest.raises(ValueError):
+        with all_or_none() as keep:
+            keep(write_exr(tmp_path / "a.exr", img))
+            keep(write_json(tmp_path / "a.json", {"x": 1}))
+            write_exr(tmp_path / "b.exr", img * np.nan)  # refused: NaN never reaches an output
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
