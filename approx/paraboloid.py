@@ -120,6 +120,8 @@ def texel_coords(u, v, size):
     Python int or a Dr.Jit array (one size per lane: lookups into several levels in one kernel).
     """
     half = 0.5 * size
+    if isinstance(u, np.ndarray):
+        return u * half + (half - 0.5), v * half + (half - 0.5)
     return dr.fma(u, half, half - 0.5), dr.fma(v, half, half - 0.5)
 
 

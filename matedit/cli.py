@@ -26,7 +26,7 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Adds "(default: ...)" to every option, unless its help already says what the default is."""
 
     def _get_help_string(self, action):
-        if "(default" in (action.help or ""):
+        if "(default" in (action.help or "") or action.required:
             return action.help
         return super()._get_help_string(action)
 
@@ -69,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="matedit", formatter_class=HelpFormatter,
         description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare,edit}")
 
     r = sub.add_parser("render", formatter_class=HelpFormatter,
                        help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
@@ -107,6 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output folder (default: out/compare_SCENE_STAGE)")
     _add_approx_options(c)
     c.set_defaults(run=cmd_compare)
+
+    from edit.cli import add_parser as add_edit_parser  # the editor sits above approx and reference
+    add_edit_parser(sub)
     return p
 
 

@@ -1,0 +1,575 @@
+"""Stage ``preconvolved``: lumitexels blurred by normalised Phong lobes into MIP levels (Scherzer et al. 2012).
+
+Shading a point with a radiance cache needs two lobe integrals of the cache's incident radiance ``L``:
+
+    diffuse:  kd/pi  int L(w) cos(theta) dw                      = kd P_1(n)
+    glossy:   ks (alpha+2)/(2 pi) int L(w) max(0, w.r)^alpha cos(theta) dw
+              ~= ks (alpha+2)/(alpha+1) cos(theta_r) P_alpha(r)
+
+with ``r = R(wo)`` and the *pre-convolved radiance*
+
+    P_a(d) = int_{H^2} L(w) (a+1)/(2 pi) max(0, w.d)^a dw
+
+(the normalised Phong lobe: it integrates to 1 over the sphere). ``P_1(n)`` is exactly the cosine lobe (the
+irradiance over pi). The glossy line pulls ``cos(theta)`` out of the integral at the lobe axis ``r``
+(Scherzer et al. 2012, section 4.2; the split-sum idea of prefiltered environment maps, Heidrich & Seidel
+1999); it is exact as ``alpha -> inf`` and errs where wide lobes meet the horizon (measured in
+``tests/test_preconvolve.py`` against the exact numerical integral).
+
+Levels
+------
+:func:`level_plan` picks one level per exponent band: the cosine lobe (``a = 1``, for diffuse), then
+``a = 4, 16, 64, ...`` (times 4) while ``a`` stays below half the effective exponent of the convolution
+input, and then the raw maps: the *convolution input* (the raw ``N x N`` map box-filtered to ``S x S``,
+``S = N/2`` for ``N >= 32``) and the raw map itself. A raw map of ``M x M`` texels acts as a lobe of
+exponent ``a_raw(M) = 2 pi / dw_0 - 1`` (``dw_0`` the solid angle of a central texel: 99 at 16x16, 401 at
+32x32). A level of exponent ``a`` has ``4 sqrt(a) / texels_per_sigma`` texels per side (the lobe width
+``sigma ~ 1/sqrt(a)`` radians over a central texel's ``4/M``), a power of two between ``min_size`` and
+``S``, plus one (odd sizes: a texel on the axis, see :func:`level_plan`). Default at ``N = 32``: cosine
+9x9, a=4 9x9, a=16 17x17, then raw 16x16 (a_raw 99) and raw 32x32 (a_raw 401).
+
+Every map is in its own cache's local frame, so the convolution is the *same* linear map for every cache.
+Its weights are integrated exactly over each input texel, for radiance constant per texel:
+
+    W[o, i] = int_{texel i, inside the disk} (a+1)/(2 pi) max(0, d_o . w)^a dw
+
+(``d_o`` the mean direction of output texel ``o``; outside the disk, its nearest rim direction, so that
+bilinear lookups near the rim never blend in zeros). The cosine level's rows are *normalised* to sum to 1:
+it stores the mean radiance under the part of each cosine lobe that lies over the cache's hemisphere, and
+diffuse shading ``kd P_1(n)`` then assumes the rest of the lobe as bright. On a flat surface (``n = n_c``)
+nothing changes; a point whose normal is tilted by ``t`` from its cache's would otherwise lose the
+``(1 - cos t)/2`` of its lobe that no texel covers (1.1 % of the iterated radiance in a closed diffuse
+sphere, ``tests/test_lumitexel.py``; and bilinear interpolation of the unnormalised level lost 0.4 % more).
+Glossy levels stay unnormalised: a lobe cut by the cache's horizon is cut by the point's own as well. All convolved levels stack into one dense matrix that
+multiplies the maps of all caches at once (``dr.matmul`` on tensors, Dr.Jit's tiled GEMM on the CPU and
+the GPU): ``levels (3C, sum M_l^2) = X (3C, S^2) @ W^T (S^2, sum M_l^2)``. On 2 CPU cores that runs at
+about 100 GFLOP/s, 20x faster than the same product as sparse taps through gathers (measured).
+The box filter ``N -> S`` (solid-angle-weighted means) is a sparse :class:`TexelOperator` (a loop over
+``(N/S)^2`` taps).
+
+:class:`Pyramid` holds the levels in one flat array; :meth:`Pyramid.lookup` interpolates bilinearly within a
+level and linearly in ``log alpha`` between the two levels whose exponents bracket ``alpha`` (the exponents
+are data, so a new ``alpha`` runs the same kernel).
+
+Layout: *cache-major* maps: texel ``o`` of channel ``k`` of cache ``c`` at ``(3 c + k) M^2 + o`` -- the rows
+of a ``(3C, M^2)`` matrix, so that one bilinear lookup touches a few cache lines and tracing, re-shading and
+the convolution all stream through memory. A level ``l`` of the pyramid sits at
+``offset_l + (3 c + k) stride_l + o`` (the convolved levels of one matrix product share its rows).
+
+References
+----------
+.. [1] D. Scherzer, C. H. Nguyen, T. Ritschel and H.-P. Seidel, "Pre-convolved Radiance Caching",
+   Computer Graphics Forum 31(4) (EGSR 2012), sections 4.1-4.3.
+.. [2] W. Heidrich and H.-P. Seidel, "Realistic, hardware-accelerated shading and lighting", SIGGRAPH 1999
+   (pre-filtered environment maps for Phong lobes).
+"""
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from .paraboloid import direction_to_map, map_to_direction, paraboloid_grid, texel_coords
+
+__all__ = [
+    "Level",
+    "level_plan",
+    "conv_size",
+    "raw_exponent",
+    "effective_exponent",
+    "TexelOperator",
+    "lobe_matrix",
+    "downsample_operator",
+    "upsample_operator",
+    "apply_operator",
+    "Pyramid",
+    "PyramidBuilder",
+]
+
+#: Fraction of a row's mass that sparse operators may drop (then rescaled back).
+_DROP_MASS = 1e-3
+
+
+def raw_exponent(size: int) -> float:
+    """Effective Phong exponent of a raw ``size x size`` map: ``2 pi / dw_0 - 1``.
+
+    ``dw_0 = 4 (2/size)^2`` is the solid angle of a central texel; a normalised lobe of exponent ``a`` covers
+    about ``2 pi / (a + 1)``. Lookups with ``alpha`` at or above this read the raw map.
+    """
+    return 2.0 * math.pi / (4.0 * (2.0 / size) ** 2) - 1.0
+
+
+def effective_exponent(level: "Level") -> float:
+    """The exponent of a Phong lobe as wide as a level looks up (what lookups interpolate between).
+
+    A convolved level of exponent ``a`` is read bilinearly from texels ``h = 4/size`` radians apart near the
+    axis: the tent adds ``h^2/6`` to the lobe's variance ``1/a`` per axis, so ``1/a_eff = 1/a + h^2/6``. A
+    raw level is the radiance box-filtered over its texels and then read bilinearly:
+    ``raw_exponent(size)`` (a lobe as wide as a texel).
+    """
+    if level.raw:
+        return raw_exponent(level.size)
+    h = 4.0 / level.size
+    return 1.0 / (1.0 / level.exponent + h * h / 6.0)
+
+
+def conv_size(size: int) -> int:
+    """Resolution ``S`` of the convolution input for ``size x size`` lumitexels: ``size/2`` from 32 on."""
+    return size // 2 if size >= 32 else size
+
+
+@dataclass(frozen=True)
+class Level:
+    """One MIP level: its exponent (the lobe's, or a raw map's effective one), size, whether raw, and the
+    size of the box-filtered raw map it is convolved from (0 for raw levels)."""
+    exponent: float
+    size: int
+    raw: bool = False
+    input_size: int = 0
+    normalised: bool = False
+
+
+def _pow2_ceil(x: float) -> int:
+    return 1 << max(0, math.ceil(math.log2(max(x, 1.0))))
+
+
+def level_plan(size: int, *, texels_per_sigma: float = 1.0, min_size: int = 8, cosine_size: int = 16,
+               ratio: float = 4.0, input_size: int | None = None) -> tuple[Level, ...]:
+    """The levels of a pyramid for ``size x size`` lumitexels, widest lobe first, raw maps last.
+
+    Convolved levels have an *odd* number of texels per side (``2^k + 1``), so that one texel is centred on
+    the map's axis. ``P_1`` peaks near the axis, and bilinear lookups underestimate a peak: with 8x8 texels
+    (the four nearest the axis 20 degrees off it) cosine lookups at the normal read 2-5 % low on the Cornell
+    box, 2 % low at 9x9 ten degrees off the axis, and within 0.8 % everywhere at 17x17 (measured;
+    ``tests/test_preconvolve.py``). Hence the cosine level, which all diffuse shading reads, has
+    ``cosine_size + 1 = 17`` texels per side; the glossy levels at least ``min_size + 1 = 9``.
+
+    Every level is convolved from the raw map box-filtered to ``S`` (16 at ``N = 32``): from an 8x8 input,
+    the cosine level errs by up to 4 % (radiance varies within its half-radian texels, and so does the
+    cosine; measured).
+
+    Parameters
+    ----------
+    size : int
+        Raw lumitexel size ``N`` (a power of two, >= 4).
+    texels_per_sigma : float
+        Level resolution: a lobe of width ``sigma = 1/sqrt(a)`` spans this many texels (default 1).
+    min_size : int
+        Smallest glossy level size before the ``+ 1`` (default 8).
+    cosine_size : int
+        Cosine level size before the ``+ 1`` (default 16).
+    ratio : float
+        Ratio of successive exponents (default 4: one level per factor 2 in lobe width).
+    input_size : int, optional
+        Largest convolution input size ``S`` (default :func:`conv_size`).
+
+    Returns
+    -------
+    tuple of Level
+        ``Level(1, ...)`` (cosine), ``Level(ratio, ...)``, ..., then ``Level(a_raw(S), S, raw=True)`` and,
+        if ``S < N``, ``Level(a_raw(N), N, raw=True)``.
+    """
+    s_in = input_size or conv_size(size)
+    top = 0.5 * raw_exponent(s_in)
+    levels, a = [], 1.0
+    while a <= top or not levels:
+        m = _pow2_ceil(4.0 * math.sqrt(a) / texels_per_sigma)
+        lowest = cosine_size if not levels else min_size
+        levels.append(Level(a, int(min(s_in, max(min(lowest, s_in), m))) + 1, input_size=s_in,
+                            normalised=not levels))
+        a *= ratio
+    levels.append(Level(raw_exponent(s_in), s_in, raw=True))
+    if s_in < size:
+        levels.append(Level(raw_exponent(size), size, raw=True))
+    return tuple(levels)
+
+
+# ---------------------------------------------------------------------------------------------------
+#  Operators (the same for every cache)
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TexelOperator:
+    """A sparse linear map between square paraboloid maps, ``out[o] = sum_k weight[k] in[col[k]]``.
+
+    Rows ``o`` of ``out_size^2`` outputs; columns index ``in_size^2`` inputs. CSR arrays (NumPy): row ``o``
+    has taps ``row_start[o] .. row_start[o + 1] - 1``.
+    """
+    in_size: int
+    out_size: int
+    row_start: np.ndarray
+    col: np.ndarray
+    weight: np.ndarray
+
+    @property
+    def taps(self) -> int:
+        return int(self.col.size)
+
+    def dense(self) -> np.ndarray:
+        """The operator as a dense ``out^2 x in^2`` matrix."""
+        m = np.zeros((self.out_size ** 2, self.in_size ** 2))
+        rows = np.repeat(np.arange(self.out_size ** 2), np.diff(self.row_start))
+        np.add.at(m, (rows, self.col), self.weight)
+        return m
+
+
+def _csr(dense: np.ndarray, in_size: int, out_size: int) -> TexelOperator:
+    rows, cols = np.nonzero(dense)
+    starts = np.zeros(out_size ** 2 + 1, dtype=np.int64)
+    np.add.at(starts, rows + 1, 1)
+    return TexelOperator(in_size, out_size, np.cumsum(starts), cols.astype(np.int64), dense[rows, cols])
+
+
+def _texel_subsamples(size: int, sub: int):
+    """Directions and solid angles of ``sub x sub`` points in every texel: (N^2, sub^2, 3), (N^2, sub^2)."""
+    n = size
+    edges = -1.0 + 2.0 * np.arange(n) / n
+    off = (np.arange(sub) + 0.5) / sub * (2.0 / n)
+    ax = edges[:, None] + off[None, :]                      # (n, sub)
+    u = np.broadcast_to(ax[None, :, None, :], (n, n, sub, sub))
+    v = np.broadcast_to(ax[:, None, :, None], (n, n, sub, sub))
+    r2 = u * u + v * v
+    w = np.where(r2 <= 1.0, 4.0 / (1.0 + r2) ** 2, 0.0) * (2.0 / n / sub) ** 2
+    d = map_to_direction(u, v)
+    return d.reshape(n * n, sub * sub, 3), w.reshape(n * n, sub * sub)
+
+
+@functools.lru_cache(maxsize=64)
+def lobe_matrix(in_size: int, out_size: int, exponent: float, sub: int = 0) -> np.ndarray:
+    """Dense ``(out^2, in^2)`` matrix of ``P_a`` at the output texels' directions (module docstring).
+
+    Row ``o`` integrates the normalised lobe around output direction ``d_o`` over every input texel
+    (``sub x sub`` points per texel; default enough for a tenth of the lobe width, 4 to 16).
+    """
+    out_dir = paraboloid_grid(out_size).direction          # inside: mean dir; outside: nearest rim
+    sigma = 1.0 / math.sqrt(exponent)
+    if sub <= 0:
+        sub = int(min(16, max(4, math.ceil(10.0 * (4.0 / in_size) / (4.0 * sigma)))))
+    dirs, w = _texel_subsamples(in_size, sub)              # (in^2, S, 3), (in^2, S)
+    norm = (exponent + 1.0) / (2.0 * math.pi)
+    dense = np.zeros((out_size ** 2, in_size ** 2))
+    chunk = max(1, 2 ** 22 // (in_size * in_size * sub * sub))
+    for start in range(0, out_size ** 2, chunk):          # NumPy set-up, in chunks of output rows
+        c = np.einsum("od,isd->ois", out_dir[start:start + chunk], dirs)
+        lobe = np.where(c > 0.0, np.exp(exponent * np.log(np.maximum(c, 1e-300))), 0.0)
+        dense[start:start + chunk] = norm * np.einsum("ois,is->oi", lobe, w)
+    return dense
+
+
+@functools.lru_cache(maxsize=64)
+def downsample_operator(in_size: int, out_size: int) -> TexelOperator:
+    """Solid-angle-weighted box filter ``in_size -> out_size`` (outside texels: the nearest inside one)."""
+    fine, coarse = paraboloid_grid(in_size), paraboloid_grid(out_size)
+    f = in_size // out_size
+    if f * out_size != in_size:
+        raise ValueError(f"{in_size} is not a multiple of {out_size}")
+    dense = np.zeros((out_size ** 2, in_size ** 2))
+    j, i = np.divmod(np.arange(in_size ** 2), in_size)
+    dense[(j // f) * out_size + (i // f), np.arange(in_size ** 2)] = fine.solid_angle
+    sums = dense.sum(axis=1, keepdims=True)
+    dense = np.where(sums > 0, dense / np.maximum(sums, 1e-30), 0.0)
+    outside = ~coarse.inside
+    dense[outside] = dense[coarse.traced[coarse.fill_index[outside]]]
+    return _csr(dense, in_size, out_size)
+
+
+@functools.lru_cache(maxsize=64)
+def upsample_operator(in_size: int, out_size: int) -> TexelOperator:
+    """Bilinear resampling by direction: ``out[o] = L_in(d_o)`` (4 taps per output texel)."""
+    out_grid = paraboloid_grid(out_size)
+    u, v = direction_to_map(out_grid.direction)
+    x = np.clip((u + 1.0) * 0.5 * in_size - 0.5, 0.0, in_size - 1.0)
+    y = np.clip((v + 1.0) * 0.5 * in_size - 0.5, 0.0, in_size - 1.0)
+    x0 = np.minimum(np.floor(x), in_size - 2).astype(np.int64)
+    y0 = np.minimum(np.floor(y), in_size - 2).astype(np.int64)
+    fx, fy = x - x0, y - y0
+    dense = np.zeros((out_size ** 2, in_size ** 2))
+    rows = np.arange(out_size ** 2)
+    for dx, dy, w in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        np.add.at(dense, (rows, (y0 + dy) * in_size + x0 + dx), w)
+    return _csr(dense, in_size, out_size)
+
+
+class _JitOperator:
+    """A :class:`TexelOperator` uploaded once as Dr.Jit arrays."""
+
+    def __init__(self, op: TexelOperator):
+        self.op = op
+        counts = np.diff(op.row_start)
+        # Operators with the same number of taps per row (box filters, bilinear resampling) run as straight
+        # line code: tap j of row o at o K + j.
+        self.uniform = int(counts[0]) if counts.size and np.all(counts == counts[0]) else 0
+        self.row_start = mi.UInt32(op.row_start.astype(np.uint32))
+        self.col = mi.UInt32(op.col.astype(np.uint32))
+        self.weight = mi.Float(op.weight.astype(np.float32))
+        dr.make_opaque(self.row_start, self.col, self.weight)
+
+    def apply(self, src, rows: int):
+        """``out[r M_out^2 + o] = sum_k w[k] src[r M_in^2 + col[k]]`` for ``rows`` maps (cache-major)."""
+        m_in, m_out = self.op.in_size ** 2, self.op.out_size ** 2
+        lanes = m_out * rows
+        idx = dr.arange(mi.UInt32, lanes)
+        r = idx // m_out
+        o = idx - r * m_out
+        base = r * m_in
+        if not self.uniform:
+            return self._apply_loop(src, o, base, lanes)
+        K = self.uniform
+        acc = dr.zeros(mi.Float, lanes)                      # out[o]: running weighted sum
+        for j in range(K):                                   # the taps of a row (4), unrolled
+            col = dr.gather(mi.UInt32, self.col, o * K + j)
+            w = dr.gather(mi.Float, self.weight, o * K + j)
+            acc = dr.fma(w, dr.gather(mi.Float, src, base + col), acc)
+        return acc
+
+    @dr.syntax
+    def _apply_loop(self, src, o, base, lanes):
+        acc = dr.zeros(mi.Float, lanes)                      # out[o]: running weighted sum
+        k = dr.gather(mi.UInt32, self.row_start, o)
+        end = dr.gather(mi.UInt32, self.row_start, o + 1)
+        while dr.hint(k < end, label="texel operator"):
+            col = dr.gather(mi.UInt32, self.col, k)
+            w = dr.gather(mi.Float, self.weight, k)
+            acc = dr.fma(w, dr.gather(mi.Float, src, base + col), acc)
+            k += 1
+        return acc
+
+
+@functools.lru_cache(maxsize=64)
+def _jit_operator(kind: str, in_size: int, out_size: int) -> _JitOperator:
+    make = {"down": downsample_operator, "up": upsample_operator}[kind]
+    return _JitOperator(make(in_size, out_size))
+
+
+def apply_operator(kind: str, src, in_size: int, out_size: int, n_caches: int):
+    """Apply :func:`downsample_operator` (``"down"``) or :func:`upsample_operator` (``"up"``) to the RGB
+    maps of ``n_caches`` caches (cache-major Float, ``3 C in_size^2`` lanes)."""
+    if in_size == out_size:
+        return src
+    return _jit_operator(kind, in_size, out_size).apply(src, 3 * n_caches)
+
+
+# ---------------------------------------------------------------------------------------------------
+#  The pyramid
+# ---------------------------------------------------------------------------------------------------
+
+@dataclass
+class Pyramid:
+    """All levels of all caches in one flat Float array (module docstring: layout).
+
+    Attributes
+    ----------
+    levels : tuple of Level
+        The levels present, widest lobe first.
+    n_caches : int
+    data : mi.Float
+    offsets, strides : list of int
+        Level ``l``'s texel ``o`` of channel ``k`` of cache ``c`` is ``data[offsets[l] + (3c + k) strides[l] + o]``.
+    interpolation : str
+        ``log`` (default) or ``variance``: see :meth:`lookup`.
+    """
+    levels: tuple
+    n_caches: int
+    data: object
+    offsets: list
+    strides: list
+    interpolation: str = "log"
+
+    def __post_init__(self):
+        exps = np.asarray([effective_exponent(l) for l in self.levels], dtype=np.float64)
+        keys = np.log(exps) if self.interpolation == "log" else -1.0 / exps
+        self._key = mi.Float(keys.astype(np.float32))
+        self._size = mi.UInt32(np.asarray([l.size for l in self.levels], dtype=np.uint32))
+        self._offset = mi.UInt32(np.asarray(self.offsets, dtype=np.uint32))
+        self._stride = mi.UInt32(np.asarray(self.strides, dtype=np.uint32))
+        dr.make_opaque(self._key, self._size, self._offset, self._stride)
+
+    @property
+    def max_exponent(self) -> float:
+        return self.levels[-1].exponent
+
+    def level_numpy(self, level: int) -> np.ndarray:
+        """One level as NumPy ``(C, size^2, 3)``."""
+        m, c = self.levels[level].size, self.n_caches
+        stride, off = self.strides[level], self.offsets[level]
+        a = np.asarray(self.data)[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m]
+        return np.ascontiguousarray(a.transpose(0, 2, 1))
+
+    def _bilinear(self, level, cache, u, v, active):
+        size = dr.gather(mi.UInt32, self._size, level, active)
+        offset = dr.gather(mi.UInt32, self._offset, level, active)
+        stride = dr.gather(mi.UInt32, self._stride, level, active)
+        sizef = mi.Float(size)
+        x, y = texel_coords(u, v, sizef)
+        x = dr.clip(x, 0.0, sizef - 1.0)
+        y = dr.clip(y, 0.0, sizef - 1.0)
+        x0 = dr.minimum(mi.UInt32(x), size - 2)             # x >= 0: truncation is floor
+        y0 = dr.minimum(mi.UInt32(y), size - 2)
+        fx, fy = x - mi.Float(x0), y - mi.Float(y0)
+        base = offset + 3 * cache * stride + y0 * size + x0
+        out = []
+        for k in range(3):                                   # channels
+            b = base + k * stride
+            v00 = dr.gather(mi.Float, self.data, b, active)
+            v10 = dr.gather(mi.Float, self.data, b + 1, active)
+            v01 = dr.gather(mi.Float, self.data, b + size, active)
+            v11 = dr.gather(mi.Float, self.data, b + size + 1, active)
+            out.append(dr.lerp(dr.lerp(v00, v10, fx), dr.lerp(v01, v11, fx), fy))
+        return mi.Color3f(*out)
+
+    def lookup_level(self, level, cache, u, v, active=True):
+        """Bilinear lookup of one level (``level`` a Python int or a UInt32 per lane)."""
+        cache = mi.UInt32(cache)
+        level = mi.UInt32(level) + dr.zeros(mi.UInt32, dr.width(cache))
+        return self._bilinear(level, cache, u, v, mi.Bool(active))
+
+    def level_weights(self, alpha):
+        """The two levels around each ``alpha`` and the weight of the upper one: ``(lo, hi, t)``.
+
+        Between the two levels whose (effective, :func:`effective_exponent`) exponents bracket ``alpha``,
+        linear in ``log alpha`` (default) or in the lobe variance ``1/alpha`` (``interpolation="variance"``:
+        the mixture then has the target's second moment, but it measured worse on the Cornell box's
+        lumitexels). Below the cosine level's exponent: the cosine level; above the sharpest level's: that
+        level.
+        """
+        n = len(self.levels)
+        width = dr.width(alpha)
+        a = dr.maximum(alpha, 1e-6)
+        key = dr.log(a) if self.interpolation == "log" else -dr.rcp(a)
+        lo = dr.zeros(mi.UInt32, width)
+        for l in range(1, n - 1):                            # a loop over levels, not lanes
+            le = dr.gather(mi.Float, self._key, mi.UInt32(l) + dr.zeros(mi.UInt32, width))
+            lo = dr.select(key >= le, l, lo)
+        hi = dr.minimum(lo + 1, n - 1)
+        e_lo = dr.gather(mi.Float, self._key, lo)
+        e_hi = dr.gather(mi.Float, self._key, hi)
+        t = dr.clip((key - e_lo) / dr.maximum(e_hi - e_lo, 1e-6), 0.0, 1.0)
+        return lo, hi, t
+
+    def lookup_between(self, lo, hi, t, cache, u, v, active=True):
+        """``(1 - t) level_lo + t level_hi`` at ``(u, v)`` (see :meth:`level_weights`)."""
+        active = mi.Bool(active)
+        a = self._bilinear(lo, cache, u, v, active & (t < 1.0))
+        b = self._bilinear(hi, cache, u, v, active & (t > 0.0))
+        return dr.select(t <= 0.0, a, dr.select(t >= 1.0, b, dr.lerp(a, b, t)))
+
+    def lookup(self, cache, u, v, alpha, active=True):
+        """Pre-convolved radiance ``P_alpha`` at map coordinates ``(u, v)`` of each lane's cache.
+
+        Bilinear within each level, interpolated between levels by :meth:`level_weights`.
+        """
+        cache = mi.UInt32(cache)
+        alpha = alpha + dr.zeros(mi.Float, dr.width(cache))
+        lo, hi, t = self.level_weights(alpha)
+        return self.lookup_between(lo, hi, t, cache, u, v, active)
+
+
+def _level_matrix(src: int, level: Level) -> np.ndarray:
+    m = lobe_matrix(src, level.size, float(level.exponent))
+    if level.normalised:
+        m = m / np.maximum(m.sum(axis=1, keepdims=True), 1e-30)
+    return m
+
+
+class PyramidBuilder:
+    """Pre-convolves raw lumitexels into a :class:`Pyramid` (matrices built once).
+
+    Parameters
+    ----------
+    size : int
+        Raw lumitexel size ``N``.
+    levels : tuple of Level, optional
+        Default :func:`level_plan` ``(size)``.
+    """
+
+    def __init__(self, size: int, levels: tuple | None = None):
+        self.size = int(size)
+        self.levels = tuple(levels) if levels is not None else level_plan(self.size)
+        raws = [l for l in self.levels if l.raw]
+        if not raws or raws[-1].size != self.size or not self.levels[-1].raw:
+            raise ValueError("the last level must be the raw map")
+        self.input_size = raws[0].size
+        self.conv_levels = [l for l in self.levels if not l.raw]
+        # One dense matrix per input size: the levels convolved from it, stacked.
+        self.groups = {}
+        for l in self.conv_levels:
+            src = l.input_size or self.input_size
+            if self.input_size % src:
+                raise ValueError(f"level input size {src} must divide {self.input_size}")
+            self.groups.setdefault(src, []).append(l)
+        self.matrices = {}
+        self.group_rows = {}
+        for src, group in self.groups.items():
+            dense = np.concatenate([_level_matrix(src, l) for l in group], axis=0)
+            self.matrices[src] = mi.TensorXf(mi.Float(dense.astype(np.float32).reshape(-1)), shape=dense.shape)
+            self.group_rows[src] = int(dense.shape[0])
+
+    @property
+    def flops_per_cache(self) -> int:
+        """Multiply-adds per cache and channel of the convolutions (the cost model)."""
+        return sum(int(m.shape[0]) * int(m.shape[1]) for m in self.matrices.values())
+
+    def convolution_input(self, raw, n_caches: int):
+        """The raw maps box-filtered to the convolution input size ``S`` (cache-major Float)."""
+        return apply_operator("down", raw, self.size, self.input_size, n_caches)
+
+    def build(self, raw, n_caches: int, *, add_input=None, add_raw=None, include_raw: bool = True) -> Pyramid:
+        """All levels of raw maps (cache-major Float, ``3 C size^2`` lanes, outside texels filled).
+
+        Parameters
+        ----------
+        raw : mi.Float or None
+            Raw maps (None: the convolution input is ``add_input`` alone; then ``include_raw``
+            must be False unless ``S = N``).
+        add_input : mi.Float, optional
+            Added to the convolution input (cache-major, ``3C S^2``): a part of the radiance known at ``S``.
+        add_raw : mi.Float, optional
+            Added to the raw level (cache-major, ``3C N^2``).
+        include_raw : bool
+            Whether the raw ``N x N`` level is part of the pyramid (default True; iterations leave it out
+            when ``S < N``: their lookups then stop at the ``S x S`` raw level).
+
+        Returns
+        -------
+        Pyramid
+            Evaluated.
+        """
+        x = self.convolution_input(raw, n_caches) if raw is not None else None
+        if add_input is not None:
+            x = add_input if x is None else x + add_input
+        dr.eval(x)
+        rows = 3 * n_caches
+        inputs = {self.input_size: x}
+        for src in sorted(self.groups, reverse=True):
+            if src not in inputs:
+                inputs[src] = apply_operator("down", x, self.input_size, src, n_caches)
+        parts, offsets, strides, total = [], {}, {}, 0
+        for src, group in self.groups.items():
+            # (3C, S^2) @ (S^2, R): every level of the group for every cache and channel.
+            y = dr.matmul(mi.TensorXf(inputs[src], shape=(rows, src * src)), self.matrices[src], Bt=True)
+            parts.append(y.array)
+            base = 0
+            for l in group:
+                offsets[l] = total + base
+                strides[l] = self.group_rows[src]
+                base += l.size ** 2
+            total += rows * self.group_rows[src]
+        levels = list(self.conv_levels)
+        raw_s = next(l for l in self.levels if l.raw)
+        levels.append(raw_s)
+        offsets[raw_s], strides[raw_s] = total, raw_s.size ** 2
+        total += raw_s.size ** 2 * rows
+        parts.append(x)
+        if self.input_size < self.size and include_raw:
+            full = raw if add_raw is None else raw + add_raw
+            levels.append(self.levels[-1])
+            offsets[self.levels[-1]], strides[self.levels[-1]] = total, self.size ** 2
+            parts.append(full)
+        data = dr.concat(parts) if len(parts) > 1 else parts[0]
+        dr.eval(data)
+        return Pyramid(levels=tuple(levels), n_caches=n_caches, data=data,
+                       offsets=[offsets[l] for l in levels], strides=[strides[l] for l in levels])

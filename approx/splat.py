@@ -1,0 +1,483 @@
+"""Splatting interpolation: every cache splats its pre-convolved radiance over the pixels it may affect.
+
+Radiance cache splatting (Gautron et al. 2005) inverts the usual "for each pixel, find the caches" of
+irradiance caching: each cache ``c`` covers a screen-space box around the projection of its validity sphere
+(centre ``x_c``, radius ``r_c``), and for each (cache, subpixel sample) pair of that box a weight ``w_c(x)``
+is computed from the sample's position ``x`` and facing normal ``n``. The indirect radiance of the sample is
+the normalised sum over its pairs (:func:`shade_pairs`):
+
+    L_ind(x, wo) = sum_c w_c [kd P_1^c(n) + ks (alpha+2)/(alpha+1) (n.wo) P_alpha^c(R(wo))] / sum_c w_c
+
+(``P_1`` is the cosine level normalised to the cache's hemisphere, see :mod:`approx.preconvolve`)
+with ``P_a^c`` the cache's pre-convolved levels looked up in its own frame (:mod:`approx.preconvolve`). The
+same function shades arbitrary points from precomputed neighbour lists -- the lumitexels' hit records
+(:mod:`approx.lumitexel`).
+
+Weights (``d = |x - x_c|``, ``cn = n . n_c``, both zero beyond ``r_c`` and beyond ``max_normal_deg``):
+
+``gautron`` -- Ward's irradiance-cache weight as Gautron et al. 2005 splat it, ``1/eps - 1/a`` with
+    ``eps = d/R + sqrt(1 - cn)``; here normalised so that the zone of influence ``w > 0`` is
+    ``d/r_c + kappa sqrt(1 - cn) < 1``, ``kappa = 1/sqrt(1 - cos(max_normal_deg))``:
+    ``w = 1/max(d/r_c + kappa sqrt(1 - cn), 1e-4) - 1``. Interpolating (infinite at the cache).
+``gaussian`` -- the seed report's radial basis function: ``w = (exp(-d^2 / 2 sigma^2) - exp(-r_c^2 / 2
+    sigma^2)) * max(0, (cn - cos_max) / (1 - cos_max))``, ``sigma = r_c/2``. Smooth, not interpolating.
+
+The benchmark measures which is better (``scripts/bench_prc.py``, weight comparison).
+
+Coverage and fill: a sample whose weight sum ``W`` is below ``min_weight`` gets one more pair, its nearest
+cache with a compatible normal (3D, found once), weighted ``min_weight - W``; its coverage
+``min(1, W / min_weight)`` goes into the coverage map. So no sample with a surface is left black or NaN where
+a cache exists at all.
+
+Pairs are built once for the fixed view and geometry (:func:`build_splat_pairs`: box areas, prefix sums, a
+binary search per lane, then the weights and each pair's lookup coordinates), and re-shaded after every
+BRDF change (:func:`shade_pairs`). The splat itself -- one lane per (cache, pixel) pair, accumulated with
+``dr.scatter_reduce`` -- is ``mode="scatter"``; the default ``mode="gather"`` is its transpose: pairs grouped
+by sample once (CSR), one lane per sample summing its pairs. Same result (``tests/test_splat.py``), but no
+atomics, the alpha-level choice made once per sample, and glossy lookups only where ``ks > 0``: 3-4x
+faster on the CPU, and deterministic (atomic float adds are not). The weight sums that normalise the
+pairs are taken in float64 once, at set-up.
+
+References
+----------
+.. [1] P. Gautron, J. Krivanek, K. Bouatouch, S. Pattanaik, "Radiance Cache Splatting: A GPU-Friendly
+   Global Illumination Algorithm", EGSR 2005.
+.. [2] G. Ward, F. Rubinstein, R. Clear, "A ray tracing solution for diffuse interreflection",
+   SIGGRAPH 1988 (the weight).
+.. [3] D. Scherzer et al., "Pre-convolved Radiance Caching", CGF 31(4), 2012, section 4.4.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from reference.phong import reflect
+
+from .paraboloid import direction_to_map
+
+__all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
+           "SplatPairs", "build_splat_pairs", "neighbour_pairs", "camera_projection"]
+
+#: Weight functions :func:`splat_weight` knows.
+WEIGHTS = ("gautron", "gaussian")
+#: Largest weight (the Ward weight is infinite at the cache itself).
+_W_MAX = 1e4
+
+
+def splat_weight(kind: str, d, cn, radius, max_normal_deg: float):
+    """The splat weight (Dr.Jit): see the module docstring. ``d`` distance, ``cn`` normal cosine."""
+    cos_max = math.cos(math.radians(max_normal_deg))
+    if kind == "gautron":
+        kappa = 1.0 / math.sqrt(1.0 - cos_max)
+        eps = d / radius + kappa * dr.safe_sqrt(1.0 - cn)
+        w = dr.rcp(dr.maximum(eps, 1.0 / _W_MAX)) - 1.0
+    elif kind == "gaussian":
+        inv2s2 = 2.0 / dr.square(radius)                     # 1 / (2 sigma^2), sigma = r/2
+        g = dr.exp(-dr.square(d) * inv2s2) - math.exp(-2.0)
+        w = g * dr.maximum((cn - cos_max) * (1.0 / (1.0 - cos_max)), 0.0)
+    else:
+        raise ValueError(f"unknown splat weight '{kind}' (use one of {', '.join(WEIGHTS)})")
+    ok = (d < radius) & (cn > cos_max) & dr.isfinite(w)
+    return dr.select(ok, dr.maximum(w, 0.0), 0.0)
+
+
+def splat_weight_numpy(kind: str, d, cn, radius, max_normal_deg: float):
+    """:func:`splat_weight` in NumPy (set-up code: neighbour lists)."""
+    cos_max = math.cos(math.radians(max_normal_deg))
+    if kind == "gautron":
+        kappa = 1.0 / math.sqrt(1.0 - cos_max)
+        eps = d / radius + kappa * np.sqrt(np.maximum(1.0 - cn, 0.0))
+        w = 1.0 / np.maximum(eps, 1.0 / _W_MAX) - 1.0
+    elif kind == "gaussian":
+        g = np.exp(-2.0 * d * d / (radius * radius)) - math.exp(-2.0)
+        w = g * np.maximum((cn - cos_max) / (1.0 - cos_max), 0.0)
+    else:
+        raise ValueError(f"unknown splat weight '{kind}' (use one of {', '.join(WEIGHTS)})")
+    ok = (d < radius) & (cn > cos_max) & np.isfinite(w)
+    return np.where(ok, np.maximum(w, 0.0), 0.0)
+
+
+def lookup_coords(caches, cache, n, wo, active=True):
+    """Map coordinates of the normal ``n`` and the mirror direction ``R(wo)`` in caches' frames.
+
+    Returns ``(u_n, v_n, u_r, v_r)``: where the diffuse (cosine level) and the glossy lookups read.
+    """
+    n_local = caches.to_local(cache, n, active)
+    r_local = caches.to_local(cache, reflect(wo, n), active)
+    u_n, v_n = direction_to_map(n_local)
+    u_r, v_r = direction_to_map(r_local)
+    return u_n, v_n, u_r, v_r
+
+
+@dataclass
+class CachePairs:
+    """(query, cache) pairs with normalised weights and lookup coordinates, grouped by query (CSR).
+
+    The pairs of query slot ``s`` are lanes ``start[s] .. start[s + 1] - 1``; slot ``s`` shades target
+    ``order[s]`` (a G-buffer sample, a hit record; ``order`` None = the identity). Weights of one query sum
+    to 1 (a query no cache reaches has no pairs and stays black -- the fill in :func:`build_splat_pairs`
+    and :func:`neighbour_pairs` makes sure that only happens where no cache exists at all).
+    """
+    query: object
+    cache: object
+    weight: object
+    u_n: object
+    v_n: object
+    u_r: object
+    v_r: object
+    start: object
+    n_queries: int
+    order: object = None
+
+    @property
+    def count(self) -> int:
+        return dr.width(self.cache)
+
+    @classmethod
+    def grouped(cls, query, cache, weight, u_n, v_n, u_r, v_r, n_queries: int, order=None) -> "CachePairs":
+        """Sort pairs by query slot (stable: deterministic sums) and build the CSR offsets."""
+        q = np.asarray(query, dtype=np.int64)
+        perm = np.argsort(q, kind="stable")
+        counts = np.bincount(q, minlength=n_queries)
+        start = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
+        idx = mi.UInt32(perm.astype(np.uint32))
+
+        def take(a, kind):
+            return dr.gather(kind, a, idx)
+
+        pairs = cls(query=mi.UInt32(q[perm].astype(np.uint32)), cache=take(cache, mi.UInt32),
+                    weight=take(weight, mi.Float), u_n=take(u_n, mi.Float), v_n=take(v_n, mi.Float),
+                    u_r=take(u_r, mi.Float), v_r=take(v_r, mi.Float), start=mi.UInt32(start),
+                    n_queries=int(n_queries), order=order)
+        dr.eval(pairs.query, pairs.cache, pairs.weight, pairs.u_n, pairs.v_n, pairs.u_r, pairs.v_r, pairs.start)
+        return pairs
+
+
+def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None, mode: str = "gather"):
+    """Indirect radiance of every target from its pairs (module docstring formula).
+
+    Parameters
+    ----------
+    pairs : CachePairs
+    pyramid : approx.preconvolve.Pyramid
+    kd, ks : mi.Color3f
+        Per target.
+    alpha : mi.Float
+        Per target.
+    cos_o : mi.Float
+        Per target: ``n . wo`` with the facing normal (>= 0).
+    valid : mi.Bool, optional
+        Per target: 0 radiance where False.
+    mode : str
+        ``gather`` (default): one lane per query slot loops over its pairs and sums (no atomics; the level
+        weights of ``alpha`` are computed once per query). ``scatter``: one lane per pair, accumulated with
+        ``dr.scatter_reduce`` -- splatting as Gautron et al. write it; same result up to float rounding,
+        3x slower on the CPU (atomics; measured in ``scripts/bench_prc.py``).
+
+    Returns
+    -------
+    mi.Color3f
+        Per target (not evaluated).
+    """
+    if mode == "scatter":
+        return _shade_scatter(pairs, pyramid, kd, ks, alpha, cos_o, valid)
+    if mode != "gather":
+        raise ValueError(f"unknown shading mode '{mode}' (use gather or scatter)")
+    slot = dr.arange(mi.UInt32, pairs.n_queries)
+    target = slot if pairs.order is None else dr.gather(mi.UInt32, pairs.order, slot)
+    kd_s, ks_s = dr.gather(mi.Color3f, kd, target), dr.gather(mi.Color3f, ks, target)
+    a_s, c_s = dr.gather(mi.Float, alpha, target), dr.gather(mi.Float, cos_o, target)
+    ok = mi.Bool(True) if valid is None else dr.gather(mi.Bool, valid, target)
+    d_sum = _diffuse_sums(pairs, pyramid, slot, ok & (dr.max(kd_s) > 0.0))
+    # The glossy lookups (two levels, bilinear) cost twice the diffuse one: run them only on the query
+    # slots whose ks is non-zero now (found after every edit by a compress: data, no recompile).
+    glossy = ok & (dr.max(ks_s) > 0.0)
+    dr.eval(glossy)
+    g_slots = dr.compress(glossy)
+    g_sum = dr.zeros(mi.Color3f, pairs.n_queries)
+    if dr.width(g_slots):
+        g_part = _glossy_sums(pairs, pyramid, g_slots, dr.gather(mi.Float, a_s, g_slots))
+        dr.scatter(g_sum, g_part, g_slots)
+    out = combine_lobes(d_sum, g_sum, kd_s, ks_s, a_s, c_s, ok)
+    if pairs.order is None:
+        return out
+    result = dr.zeros(mi.Color3f, dr.width(kd))
+    dr.scatter(result, out, target)
+    return result
+
+
+@dr.syntax
+def _diffuse_sums(pairs, pyramid, slot, active):
+    k = dr.gather(mi.UInt32, pairs.start, slot)
+    end = dr.gather(mi.UInt32, pairs.start, slot + 1)
+    k = dr.select(active, k, end)
+    d_sum = dr.zeros(mi.Color3f, dr.width(slot))            # sum_c w_c P_1^c(n)
+    while dr.hint(k < end, label="cache pairs (diffuse)", exclude=[pairs, pyramid]):
+        c = dr.gather(mi.UInt32, pairs.cache, k)
+        w = dr.gather(mi.Float, pairs.weight, k)
+        d_sum += w * pyramid.lookup_level(0, c, dr.gather(mi.Float, pairs.u_n, k),
+                                          dr.gather(mi.Float, pairs.v_n, k))
+        k += 1
+    return d_sum
+
+
+@dr.syntax
+def _glossy_sums(pairs, pyramid, slot, alpha):
+    lo, hi, t = pyramid.level_weights(alpha)
+    k = dr.gather(mi.UInt32, pairs.start, slot)
+    end = dr.gather(mi.UInt32, pairs.start, slot + 1)
+    g_sum = dr.zeros(mi.Color3f, dr.width(slot))            # sum_c w_c P_alpha^c(R(wo))
+    while dr.hint(k < end, label="cache pairs (glossy)", exclude=[pairs, pyramid]):
+        c = dr.gather(mi.UInt32, pairs.cache, k)
+        w = dr.gather(mi.Float, pairs.weight, k)
+        g_sum += w * pyramid.lookup_between(lo, hi, t, c, dr.gather(mi.Float, pairs.u_r, k),
+                                            dr.gather(mi.Float, pairs.v_r, k))
+        k += 1
+    return g_sum
+
+
+def _shade_scatter(pairs, pyramid, kd, ks, alpha, cos_o, valid):
+    slot = pairs.query
+    target = slot if pairs.order is None else dr.gather(mi.UInt32, pairs.order, slot)
+    a = dr.gather(mi.Float, alpha, target)
+    diffuse = pyramid.lookup_level(0, pairs.cache, pairs.u_n, pairs.v_n) * pairs.weight
+    glossy = pyramid.lookup(pairs.cache, pairs.u_r, pairs.v_r, a) * pairs.weight
+    n = dr.width(kd)
+    d_sum = dr.zeros(mi.Color3f, n)
+    g_sum = dr.zeros(mi.Color3f, n)
+    dr.scatter_reduce(dr.ReduceOp.Add, d_sum, diffuse, target)
+    dr.scatter_reduce(dr.ReduceOp.Add, g_sum, glossy, target)
+    return combine_lobes(d_sum, g_sum, kd, ks, alpha, cos_o, valid)
+
+
+def combine_lobes(d_sum, g_sum, kd, ks, alpha, cos_o, valid=None):
+    """``kd P_1 + ks (alpha+2)/(alpha+1) cos_o P_alpha`` (the two lobes of the Phong BRDF)."""
+    out = kd * d_sum + ks * ((alpha + 2.0) / (alpha + 1.0) * dr.maximum(cos_o, 0.0)) * g_sum
+    ok = dr.isfinite(out.x) & dr.isfinite(out.y) & dr.isfinite(out.z)
+    if valid is not None:
+        ok &= valid
+    return dr.select(ok, out, mi.Color3f(0.0))
+
+
+# ---------------------------------------------------------------------------------------------------
+#  Pairs from 3D neighbours (hit records, fill)
+# ---------------------------------------------------------------------------------------------------
+
+def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weight: str, max_normal_deg: float,
+                    k: int, search: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` best caches of every query point by splat weight, from its ``search`` nearest.
+
+    The nearest caches come from a k-d tree (``scipy.spatial.cKDTree``, set-up code); their weights are
+    computed in Dr.Jit (:func:`splat_weight`).
+
+    Parameters
+    ----------
+    caches : approx.caches.CacheSet
+    positions, normals : numpy.ndarray (Q, 3)
+        Query points and their facing normals.
+
+    Returns
+    -------
+    cache : numpy.ndarray (Q, k) of int
+    weight : numpy.ndarray (Q, k)
+        Normalised per query. A query no cache's zone reaches gets its nearest cache with a compatible
+        normal (``n . n_c > 0``; failing that, its nearest) with weight 1.
+    """
+    from scipy.spatial import cKDTree
+    c = caches.count
+    search = min(search, c)
+    k = min(k, search)
+    q = positions.shape[0]
+    _, idx = cKDTree(caches.positions).query(positions, k=search, workers=-1)
+    idx = np.asarray(idx, dtype=np.int64).reshape(q, search)
+    lanes = mi.UInt32(idx.reshape(-1).astype(np.uint32))
+    row = dr.arange(mi.UInt32, q * search) // search
+    p = dr.gather(mi.Point3f, mi.Point3f(np.ascontiguousarray(positions.T, dtype=np.float32)), row)
+    n = dr.gather(mi.Vector3f, mi.Vector3f(np.ascontiguousarray(normals.T, dtype=np.float32)), row)
+    cn = dr.dot(n, dr.gather(mi.Vector3f, caches.n, lanes))
+    w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, lanes)), cn,
+                     dr.gather(mi.Float, caches.radius, lanes), max_normal_deg)
+    w = np.asarray(w, dtype=np.float64).reshape(q, search)
+    cn = np.asarray(cn, dtype=np.float64).reshape(q, search)
+    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
+    top_w = np.take_along_axis(w, order, axis=1)
+    top_c = np.take_along_axis(idx, order, axis=1)
+    total = top_w.sum(axis=1)
+    none = total <= 0
+    if none.any():
+        facing = cn[none] > 0
+        first = np.where(facing.any(axis=1), np.argmax(facing, axis=1), 0)
+        top_c[none, 0] = idx[none, first]
+        top_w[none] = 0.0
+        top_w[none, 0] = 1.0
+        total = np.where(none, 1.0, total)
+    return top_c, top_w / total[:, None]
+
+
+# ---------------------------------------------------------------------------------------------------
+#  Screen-space splatting
+# ---------------------------------------------------------------------------------------------------
+
+def camera_projection(scene_data) -> tuple[np.ndarray, np.ndarray, float]:
+    """The camera's world-to-camera (4x4) and camera-to-sample (4x4) matrices (NumPy), and its near clip.
+
+    Sample space: ``[0, 1]^2`` over the film (x right, y down) after the homogeneous divide, as Mitsuba's
+    ``perspective`` sensor builds it (``mi.perspective_projection``).
+    """
+    params = mi.traverse(scene_data.sensor)
+    film = scene_data.sensor.film()
+    fov = float(np.asarray(params["x_fov"]).reshape(-1)[0])
+    near = float(np.asarray(params["near_clip"]).reshape(-1)[0])
+    far = float(np.asarray(params["far_clip"]).reshape(-1)[0])
+    proj = mi.perspective_projection(film.size(), film.crop_size(), film.crop_offset(), fov, near, far)
+    to_world = np.asarray(scene_data.sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
+    return np.linalg.inv(to_world), np.asarray(proj.matrix, dtype=np.float64).reshape(4, 4), near
+
+
+@dataclass
+class SplatPairs:
+    """Everything screen-space splatting needs for a fixed view (see :func:`build_splat_pairs`).
+
+    Attributes
+    ----------
+    pairs : CachePairs
+        (sample, cache) pairs, fill pairs included; ``query`` = G-buffer sample index.
+    coverage : mi.Float
+        Per sample: ``min(1, W / min_weight)`` (0 for samples without a surface).
+    filled : mi.Bool
+        Per sample: it got a fill pair (its weight sum was below ``min_weight``).
+    raw_pairs : int
+        Pairs generated from the boxes, before dropping zero weights.
+    """
+    pairs: CachePairs
+    coverage: object
+    filled: object
+    raw_pairs: int
+
+
+def _boxes(scene_data, caches):
+    """Pixel boxes ``x0, y0, w, h`` (NumPy int) covering each cache's validity sphere on screen."""
+    w2c, c2s, near = camera_projection(scene_data)
+    W, H = scene_data.width, scene_data.height
+    p = np.concatenate([caches.positions, np.ones((caches.count, 1))], axis=1)
+    cam = p @ w2c.T
+    s = cam @ c2s.T
+    z = cam[:, 2]
+    r = caches.radii
+    ahead = z - r > near
+    zs = np.where(ahead, z, 1.0)
+    cx, cy = s[:, 0] / np.where(ahead, s[:, 3], 1.0) * W, s[:, 1] / np.where(ahead, s[:, 3], 1.0) * H
+    # Sample-space scale per unit at depth z: |c2s[0,0]| / z (x) and |c2s[1,1]| / z (y); a sphere of radius
+    # r at depth z covers at most r / (z - r) of that (conservative).
+    rx = r * abs(c2s[0, 0]) * W / np.maximum(zs - r, 1e-6)
+    ry = r * abs(c2s[1, 1]) * H / np.maximum(zs - r, 1e-6)
+    x0 = np.where(ahead, np.floor(cx - rx), 0)
+    x1 = np.where(ahead, np.ceil(cx + rx), W)
+    y0 = np.where(ahead, np.floor(cy - ry), 0)
+    y1 = np.where(ahead, np.ceil(cy + ry), H)
+    x0, x1 = np.clip(x0, 0, W).astype(np.int64), np.clip(x1, 0, W).astype(np.int64)
+    y0, y1 = np.clip(y0, 0, H).astype(np.int64), np.clip(y1, 0, H).astype(np.int64)
+    return x0, y0, np.maximum(x1 - x0, 0), np.maximum(y1 - y0, 0)
+
+
+def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", max_normal_deg: float = 30.0,
+                      min_weight: float = 0.02) -> SplatPairs:
+    """All (cache, subpixel sample) pairs with non-zero weight, normalised, plus fill pairs.
+
+    Parameters
+    ----------
+    gbuffer : approx.gbuffer.GBuffer
+    caches : approx.caches.CacheSet
+    scene_data : approx.scene_data.SceneData
+    weight : str
+        ``gaussian`` (default) or ``gautron`` (module docstring).
+    max_normal_deg : float
+        Normal tolerance of the weight (default 30 degrees).
+    min_weight : float
+        Weight sum below which a sample is filled from its nearest cache (default 0.02).
+
+    Returns
+    -------
+    SplatPairs
+        Evaluated.
+    """
+    x0, y0, bw, bh = _boxes(scene_data, caches)
+    spp, W = gbuffer.spp, gbuffer.width
+    counts = bw * bh * spp
+    ends = np.cumsum(counts)
+    total = int(ends[-1]) if ends.size else 0
+    n_samples = gbuffer.size
+    pts = gbuffer.points
+    n_face = dr.select(dr.dot(pts.n, gbuffer.wo) < 0.0, -pts.n, pts.n)
+
+    if total > 0:
+        ends_j = mi.UInt32(ends.astype(np.uint32))
+        box = [mi.UInt32(np.ascontiguousarray(a, dtype=np.uint32)) for a in (x0, y0, bw, ends - counts)]
+        dr.make_opaque(ends_j, *box)
+        t = dr.arange(mi.UInt32, total)
+        # The cache of lane t: the first whose (inclusive) prefix end exceeds t.
+        c = mi.UInt32(dr.binary_search(0, caches.count - 1, lambda i: dr.gather(mi.UInt32, ends_j, i) <= t))
+        bx = dr.gather(mi.UInt32, box[0], c)
+        by = dr.gather(mi.UInt32, box[1], c)
+        # At least 1: lanes past the end of the last packet gather 0, and integer division by 0 traps.
+        bwid = dr.maximum(dr.gather(mi.UInt32, box[2], c), 1)
+        local = t - dr.gather(mi.UInt32, box[3], c)
+        pix = local // spp
+        s = local - pix * spp
+        px = bx + pix % bwid
+        py = by + pix // bwid
+        sample = (py * W + px) * spp + s
+        valid = dr.gather(mi.Bool, pts.valid, sample)
+        p = dr.gather(mi.Point3f, pts.p, sample, valid)
+        n = dr.gather(mi.Vector3f, n_face, sample, valid)
+        w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, c, valid)),
+                         dr.dot(n, dr.gather(mi.Vector3f, caches.n, c, valid)),
+                         dr.gather(mi.Float, caches.radius, c, valid), max_normal_deg)
+        keep = valid & (w > 0.0)
+        dr.eval(keep, w)
+        idx = dr.compress(keep)
+        q_sample = dr.gather(mi.UInt32, sample, idx)
+        q_cache = dr.gather(mi.UInt32, c, idx)
+        q_w = dr.gather(mi.Float, w, idx)
+    else:
+        q_sample, q_cache, q_w = mi.UInt32(), mi.UInt32(), mi.Float()
+    # Weight sums per sample. (In NumPy, float64: an atomic scatter_reduce would add in thread order and
+    # make the image depend on scheduling in its last bits; DESIGN.md section 7 wants it reproducible.)
+    w_np = np.bincount(np.asarray(q_sample, dtype=np.int64), weights=np.asarray(q_w, dtype=np.float64),
+                       minlength=n_samples) if dr.width(q_w) else np.zeros(n_samples)
+    w_sum = mi.Float(w_np.astype(np.float32))
+
+    # Fill: samples with a surface whose weight sum is below min_weight get their nearest cache.
+    valid_np = np.asarray(pts.valid, dtype=bool)
+    weak = np.flatnonzero(valid_np & (w_np < min_weight))
+    if weak.size:
+        p_np = np.asarray(dr.gather(mi.Point3f, pts.p, mi.UInt32(weak.astype(np.uint32)))).T
+        n_np = np.asarray(dr.gather(mi.Vector3f, n_face, mi.UInt32(weak.astype(np.uint32)))).T
+        # The nearest cache facing the same way (else the nearest at all).
+        from scipy.spatial import cKDTree
+        kk = min(8, caches.count)
+        d, cand = cKDTree(caches.positions).query(p_np, k=kk, workers=-1)
+        cand = cand.reshape(-1, kk)
+        facing = np.einsum("qj,qkj->qk", n_np, caches.normals[cand]) > 0.0
+        first = np.where(facing.any(axis=1), np.argmax(facing, axis=1), 0)
+        fill_cache = cand[np.arange(weak.size), first]
+        fill_w = (min_weight - w_np[weak]).astype(np.float32)
+        q_sample = dr.concat([q_sample, mi.UInt32(weak.astype(np.uint32))]) if dr.width(q_sample) else \
+            mi.UInt32(weak.astype(np.uint32))
+        q_cache = dr.concat([q_cache, mi.UInt32(fill_cache.astype(np.uint32))]) if dr.width(q_cache) else \
+            mi.UInt32(fill_cache.astype(np.uint32))
+        q_w = dr.concat([q_w, mi.Float(fill_w)]) if dr.width(q_w) else mi.Float(fill_w)
+    norm = dr.maximum(w_sum, min_weight)
+    weight_n = q_w / dr.gather(mi.Float, norm, q_sample)
+    n_q = dr.gather(mi.Vector3f, n_face, q_sample)
+    wo_q = dr.gather(mi.Vector3f, gbuffer.wo, q_sample)
+    u_n, v_n, u_r, v_r = lookup_coords(caches, q_cache, n_q, wo_q)
+    pairs = CachePairs.grouped(q_sample, q_cache, weight_n, u_n, v_n, u_r, v_r, n_samples)
+    coverage = dr.select(pts.valid, dr.minimum(w_sum / min_weight, 1.0), 0.0)
+    filled = pts.valid & (w_sum < min_weight)
+    dr.eval(coverage, filled)
+    return SplatPairs(pairs=pairs, coverage=coverage, filled=filled, raw_pairs=total)

@@ -1,0 +1,248 @@
+"""``matedit edit SCENE --paint P -o DIR``: paint in, edited scene and renders out (DESIGN.md sections 6, 8).
+
+Wire into ``matedit/cli.py`` with ``edit.cli.add_parser(sub)`` (it sets ``run``). Writes, into ``OUTDIR``:
+
+==================  ==================================================================================
+``scene.xml``       the edited scene (loads with ``reference.load_scene`` and in Mitsuba via our plugin),
+                    maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``)
+``before.exr/png``  approx render of the input scene
+``after.exr/png``   approx render after the edit
+``edit.json``       what was solved per object, warnings, timings, settings, provenance
+``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene
+``metrics.json``    with ``--verify``: :func:`edit.verify.verify_edit`'s metrics
+``*_delta_e.png``   with ``--verify``: ΔE2000 maps (re-render vs paint, approx vs Mitsuba, change outside)
+==================  ==================================================================================
+
+Everything is written into a staging folder beside ``OUTDIR`` and moved in only when all of it succeeded;
+the input scene is never touched. A non-empty ``OUTDIR`` is refused without ``--overwrite``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from matedit.errors import UserError
+
+__all__ = ["add_parser", "run"]
+
+
+def _int_at_least(option, lo):
+    def parse(text):
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{option} must be >= {lo}, got {v}")
+        return v
+    return parse
+
+
+def _float_positive(option):
+    def parse(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} takes a number, got '{text}'") from None
+        if not (v > 0 and v != float("inf")):
+            raise argparse.ArgumentTypeError(f"{option} must be a finite number > 0, got {text}")
+        return v
+    return parse
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``edit`` sub-command to an argparse sub-parser collection; returns its parser."""
+    from matedit.cli import HelpFormatter as fmt  # one help style for every sub-command
+    p = subparsers.add_parser(
+        "edit", formatter_class=fmt, help="paint-driven BRDF edit (direct or indirect), checked against Mitsuba",
+        description="Change the BRDFs of a scene so that its approx rendering shows the painted colours; "
+                    "write the edited scene, before/after renders and (with --verify) a Mitsuba re-render "
+                    "with metrics into OUTDIR.")
+    p.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml); never modified")
+    p.add_argument("--paint", required=True, metavar="PAINT",
+                   help="RGBA PNG at the render resolution (alpha > 0 = painted) or stroke JSON "
+                        "(see scenes/paint/README.md)")
+    p.add_argument("-o", "--output", default=None, metavar="OUTDIR",
+                   help="output folder (default: out/<scene>_<paint>)")
+    p.add_argument("--mode", choices=("direct", "indirect", "auto"), default="direct",
+                   help="direct: edit the painted surfaces; indirect: edit the surfaces that light them "
+                        "(their BRDF stays); auto: direct where it reaches the paint, else indirect")
+    p.add_argument("--source", default=None, metavar="OBJECT",
+                   help="indirect mode: the object to edit (default: the one lighting the paint most)")
+    p.add_argument("--res", default=None, metavar="WxH", help="render resolution (default: the scene's)")
+    p.add_argument("--caches", type=_int_at_least("--caches", 0), default=12000,
+                   help="PRC radiance caches for the indirect light; 0 = direct light only")
+    p.add_argument("--refine", type=_int_at_least("--refine", 0), default=2,
+                   help="Newton refinements of the solve on the rendered residual")
+    p.add_argument("--map-size", type=_int_at_least("--map-size", 4), default=128,
+                   help="texels per side of the bitmap maps written for edited rectangles/spheres/disks")
+    p.add_argument("--sigma-normal", type=_float_positive("--sigma-normal"), default=0.5,
+                   help="similarity: normal term sigma_n (edit/propagate.py)")
+    p.add_argument("--sigma-brdf", type=_float_positive("--sigma-brdf"), default=0.1,
+                   help="similarity: BRDF term sigma_b")
+    p.add_argument("--sigma-position", type=_float_positive("--sigma-position"), default=None,
+                   help="similarity: position term sigma_p in scene units (default: twice the edit samples' "
+                        "median spacing)")
+    p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
+    p.add_argument("--verify-spp", type=_int_at_least("--verify-spp", 2), default=256,
+                   help="samples per pixel of the Mitsuba re-render")
+    p.add_argument("--verify-before", action="store_true",
+                   help="also path-trace the input scene, to measure the change outside the paint in Mitsuba")
+    p.add_argument("--seed", type=_int_at_least("--seed", 0), default=0, help="seed of every random choice")
+    p.add_argument("--exposure", type=_float_positive("--exposure"), default=1.0,
+                   help="display exposure the paint was made under")
+    p.add_argument("--variant", default=None,
+                   help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
+    p.add_argument("--overwrite", action="store_true", help="write into a non-empty OUTDIR, replacing its files")
+    p.set_defaults(run=run)
+    return p
+
+
+def _check_outdir(outdir: Path, overwrite: bool) -> None:
+    if outdir.exists() and not outdir.is_dir():
+        raise UserError(outdir, "exists and is not a folder", "choose another -o OUTDIR")
+    if outdir.is_dir() and any(outdir.iterdir()) and not overwrite:
+        raise UserError(outdir, "the output folder is not empty", "pass --overwrite, or choose another -o OUTDIR")
+    probe = outdir
+    while not probe.exists():
+        probe = probe.parent
+    if not os.access(probe, os.W_OK):
+        raise UserError(outdir, f"cannot be written ({probe} is not writable)", "choose a folder you can write to")
+
+
+def run(args) -> int:
+    """Run ``matedit edit`` with parsed arguments; returns the exit status (UserError propagates)."""
+    import warnings
+
+    import reference
+    from reference.scene import parse_resolution
+
+    scene_path = Path(args.scene)
+    paint_path = Path(args.paint)
+    if not scene_path.is_file():
+        raise UserError(scene_path, "scene file not found", "check the path (scenes are in scenes/)")
+    if not paint_path.is_file():
+        raise UserError(paint_path, "paint file not found", "check the path (demo paint files are in scenes/paint/)")
+    outdir = Path(args.output) if args.output else Path("out") / f"{scene_path.stem}_{paint_path.stem}"
+    _check_outdir(outdir, args.overwrite)
+    res = parse_resolution(args.res) if args.res else None
+    if outdir.resolve() == scene_path.resolve().parent:
+        raise UserError(outdir, "is the input scene's folder (scene.xml could overwrite the input)",
+                        "choose another -o OUTDIR")
+    variant = reference.use_variant(args.variant)
+
+    import numpy as np
+
+    from matedit.imageio import write_exr, write_json, write_png, write_png_uint8
+    from matedit.metrics import error_map_image
+    from matedit.provenance import provenance
+
+    from .paint import load_paint
+    from .propagate import Similarity
+    from .scene_writer import write_edited_scene
+    from .session import EditSession
+
+    t0 = time.perf_counter()
+    similarity = Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
+                            sigma_brdf=args.sigma_brdf).validate()
+    # The paint's size is checked against the scene's film before the renderer starts.
+    from reference.scene import describe_scene
+    import mitsuba as mi
+    w_h = res
+    if w_h is None:
+        film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
+        w_h = (int(film[0]), int(film[1]))
+    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=args.exposure)
+    print(f"matedit edit: {scene_path} at {w_h[0]}x{w_h[1]}, {args.caches} caches, paint {paint_path} "
+          f"({paint.pixel_count} px), mode {args.mode}", flush=True)
+    session = EditSession(scene_path, res=w_h, caches=args.caches, map_size=args.map_size, similarity=similarity,
+                          seed=args.seed, exposure=args.exposure)
+    print(f"  renderer ready in {session.timings['cold_s']:.1f} s", flush=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = session.apply_paint(paint, mode=args.mode, refine=args.refine, source=args.source)
+    for note in result.warnings:
+        print(f"  warning: {note}", file=sys.stderr)
+    for e in result.edits:
+        print(f"  edited '{e.name}' ({e.mode}, {e.option}, alpha {e.alpha:g}); approx median ΔE2000 in the paint: "
+              + ", ".join(f"{k} {v:.2f}" for k, v in result.painted_delta_e.items()), flush=True)
+    gb = session.gbuffer
+    coverage = gb.resolve(gb.points.valid)
+    edit_meta = {
+        "scene": str(scene_path), "paint": paint.source, "mode": args.mode, "resolution": list(w_h),
+        "caches": args.caches, "refine": args.refine, "map_size": args.map_size, "seed": args.seed,
+        "exposure": args.exposure, "similarity": similarity.asdict(),
+        "edits": [e.__dict__ for e in result.edits], "warnings": result.warnings,
+        "approx_painted_delta_e_median": result.painted_delta_e, "timings": result.timings,
+        "renderer_timings": session.renderer.timings(), "provenance": provenance(variant),
+    }
+    outdir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
+    try:
+        maps = {session.names[o]: m for o, m in session.maps.items()}
+        shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
+        write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir)
+        reference.load_scene(staging / "scene.xml", res=w_h)              # it must load back (validated)
+        for name, img in (("before", result.before), ("after", result.after)):
+            write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
+            write_png(staging / f"{name}.png", img, exposure=args.exposure)
+        if args.verify:
+            from .verify import verify_edit
+            print(f"  verifying with Mitsuba ({args.verify_spp} spp) ...", flush=True)
+            ref_before = None
+            if args.verify_before:
+                from reference.render import ReferenceSettings, render_reference
+                ref_before = render_reference(reference.load_scene(scene_path, res=w_h), "full",
+                                              ReferenceSettings(spp=args.verify_spp, seed=args.seed),
+                                              progress=False).image
+                write_exr(staging / "verify_before.exr", ref_before)
+            image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, result.before, result.after, res=w_h,
+                                                spp=args.verify_spp, seed=args.seed, exposure=args.exposure,
+                                                coverage=coverage, reference_before=ref_before)
+            write_exr(staging / "verify.exr", image)
+            write_png(staging / "verify.png", image, exposure=args.exposure)
+            vmax = {}
+            for key, m in dmaps.items():
+                vmax[key] = 10.0
+                write_png_uint8(staging / f"{key}.png", error_map_image(m, vmax=10.0))
+            metrics["images"] = {k: f"{k}.png (ΔE2000, colour map 0..{v:g})" for k, v in vmax.items()}
+            metrics["provenance"] = provenance(variant)
+            write_json(staging / "metrics.json", metrics)
+            p = metrics["painted"]
+            print(f"  Mitsuba re-render vs paint: median ΔE2000 {p.get('median', float('nan')):.2f}; approx vs "
+                  f"Mitsuba: median ΔE2000 {metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
+                  f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint); outside the paint "
+                  f"{100 * metrics['outside_paint']['approx']['fraction_above_2']:.1f}% of pixels changed by "
+                  f"> 2 ΔE", flush=True)
+        edit_meta["total_s"] = time.perf_counter() - t0
+        write_json(staging / "edit.json", edit_meta)
+        outdir.mkdir(parents=True, exist_ok=True)
+        for f in sorted(staging.iterdir()):
+            os.replace(f, outdir / f.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    print(f"matedit edit: results in {outdir}/ (scene.xml, before.png, after.png"
+          + (", verify.png, metrics.json" if args.verify else "") + ")")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (until ``matedit edit`` is wired): same error handling as ``matedit.cli.main``."""
+    parser = argparse.ArgumentParser(prog="matedit")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except UserError as exc:
+        print(f"matedit: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Indirect edit: reach the paint by changing the surfaces that light the painted region.
+
+The painted *receiver* keeps its BRDF; a *source* object seen by the receiver's lobes changes. The PRC
+gives the receiver's indirect light at a painted sample ``s`` as a sum over its splat caches ``c`` (weights
+``w_sc``) and their lumitexel texels ``t``, each of which sees one hit record ``y_ct`` (the precomputed
+visibility of :mod:`approx.lumitexel`) with radiance ``L_ct``:
+
+    L_ind(s) = sum_c w_sc sum_t a_t(s, c) L_ct,
+    a_t = kd_s W_t^1(n_s) + ks_s (alpha+2)/(alpha+1) (n.wo) W_t^alpha(R(wo_s))
+
+with ``W_t^a(d) = (a+1)/(2 pi) max(0, d_t . d)^a Omega_t`` the receiver's normalised lobe over texel ``t``
+(direction ``d_t``, solid angle ``Omega_t``, in the cache's frame): the lobe weighting of PRC's
+pre-convolution, evaluated exactly per texel. The part due to the source ``o`` is ``G_so = sum over
+y_ct on o``. A diffuse source's radiance scales with its ``kd``, so to change the sample by
+``Delta_s = T_s - L_s`` its source records must be brightened by ``m_s = 1 + Delta_s / G_so`` (per channel).
+Each source record gets the lobe-weighted mean of the factors of the samples that see it,
+
+    m_ct = sum_s w_sc a_t(s, c) m_s / sum_s w_sc a_t(s, c),
+
+its new ``kd = clip(m_ct kd_ct, 0, 1 - ks)`` -- the direct solve of :mod:`edit.solve` for a diffuse surface
+whose target radiance is ``m_ct L_ct`` -- and the records become the edit samples that
+:mod:`edit.propagate` interpolates over the source surface. Rounds of refinement redo this with the
+re-rendered residual (the lumitexels re-shaded with the new source), which also absorbs what the linear
+model leaves out (the source's light reaching the receiver over longer paths).
+
+Known simplifications: the source is assumed diffuse (a glossy source's lobe is scaled as if it followed
+``kd``); one source object per painted receiver (the one with the largest ``G_so``, or ``--source``).
+"""
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from matedit.errors import UserError
+
+from .propagate import EditSamples
+from .session import ObjectEdit
+from .solve import sub_pairs
+
+__all__ = ["plan", "apply", "MAX_RECEIVER_SAMPLES"]
+
+#: Painted samples the propagation uses at most per receiver (a seeded subset beyond).
+MAX_RECEIVER_SAMPLES = 512
+
+
+def _lum(c):
+    return 0.2126 * c[..., 0] + 0.7152 * c[..., 1] + 0.0722 * c[..., 2]
+
+
+def _transport(session, receiver: int, mask: np.ndarray):
+    """Pairs (painted sample, cache, texel) with their lobe weights and the records they see (NumPy)."""
+    from approx.paraboloid import paraboloid_grid
+
+    gb = session.gbuffer
+    spp = gb.spp
+    pixels = np.flatnonzero(mask.reshape(-1))
+    ids = np.asarray(gb.points.object_id, dtype=np.int64).reshape(-1, spp)[pixels]
+    first = np.argmax(ids == receiver, axis=1)                       # a sample of the pixel on the receiver
+    lanes = pixels * spp + first
+    rng = np.random.default_rng(session.seed)
+    if lanes.size > MAX_RECEIVER_SAMPLES:
+        keep = np.sort(rng.choice(lanes.size, MAX_RECEIVER_SAMPLES, replace=False))
+        lanes, pixels = lanes[keep], pixels[keep]
+    pairs = sub_pairs(session.renderer.splat_pairs().pairs, lanes, session.pair_start)
+    row_lane = np.asarray(pairs.query, dtype=np.int64)               # index into lanes
+    cache = np.asarray(pairs.cache, dtype=np.int64)
+    weight = np.asarray(pairs.weight, dtype=np.float64)
+    li = mi.UInt32(lanes[row_lane].astype(np.uint32))
+    n = np.asarray(dr.gather(mi.Vector3f, gb.points.n, li), dtype=np.float64).T
+    wo = np.asarray(dr.gather(mi.Vector3f, gb.wo, li), dtype=np.float64).T
+    kd = np.asarray(dr.gather(mi.Color3f, gb.points.kd, li), dtype=np.float64).T
+    ks = np.asarray(dr.gather(mi.Color3f, gb.points.ks, li), dtype=np.float64).T
+    alpha = session.alpha_of(receiver)
+    caches = session.renderer.caches()
+    s, t, cn = caches.frames_numpy()
+    n = np.where((np.einsum("rc,rc->r", n, wo) < 0)[:, None], -n, n)   # facing normal
+    r = 2.0 * np.einsum("rc,rc->r", n, wo)[:, None] * n - wo
+    local = lambda v: np.stack([np.einsum("rc,rc->r", v, s[cache]), np.einsum("rc,rc->r", v, t[cache]),
+                                np.einsum("rc,rc->r", v, cn[cache])], axis=1)
+    n_l, r_l = local(n), local(r)
+    lum = session.renderer.lumitexels()
+    grid = paraboloid_grid(lum.size)
+    d = grid.direction[grid.traced]                                  # (T, 3)
+    omega = grid.solid_angle[grid.traced]
+    cos_o = np.clip(np.einsum("rc,rc->r", n, wo), 0.0, 1.0)
+    w1 = np.clip(n_l @ d.T, 0.0, None) * omega / np.pi              # (R, T)
+    wa = (alpha + 1.0) / (2.0 * np.pi) * np.clip(r_l @ d.T, 0.0, None) ** alpha * omega
+    k_spec = (alpha + 2.0) / (alpha + 1.0) * cos_o
+    a = weight[:, None, None] * (kd[:, None, :] * w1[..., None] + (ks * k_spec[:, None])[:, None, :] * wa[..., None])
+    records = cache[:, None] * grid.traced_count + np.arange(grid.traced_count)[None, :]   # (R, T)
+    return dict(lanes=lanes, pixels=pixels, row_lane=row_lane, a=a, records=records)
+
+
+def plan(session, receiver: int, mask: np.ndarray, paint, *, source=None):
+    """Precompute the receiver's transport and pick the source object; see :func:`apply`."""
+    tr = _transport(session, receiver, mask)
+    rec_obj = session._record_objects()[tr["records"]]
+    contrib = _lum(tr["a"]).reshape(-1)
+    totals = np.bincount(np.where(rec_obj.reshape(-1) >= 0, rec_obj.reshape(-1), 0), weights=contrib,
+                         minlength=len(session.names))
+    totals[receiver] = 0.0
+    if source is not None:
+        src = session.scene_data.materials.index(source)
+        if src == receiver:
+            raise UserError(f"--source {source}", "the source is the painted object itself",
+                            "name another object, or use --mode direct")
+    else:
+        totals_ok = totals * session.scene_data.materials.reflects
+        if totals_ok.max() <= 0:
+            raise UserError(paint.source, f"no other surface lights the paint on '{session.names[receiver]}'",
+                            "paint where the object reflects other objects, or use --mode direct")
+        src = int(np.argmax(totals_ok))
+    share = float(totals[src] / max(totals.sum(), 1e-30))
+    return ("indirect", receiver, mask, tr, src, share)
+
+
+def apply(session, pl, paint, rnd: int) -> ObjectEdit:
+    """One round of the indirect edit (module docstring): update the source's map from the current render."""
+    _, receiver, mask, tr, src, share = pl
+    current = (session.render() if rnd == 0 else session._last_render).reshape(-1, 3)
+    target = paint.target.reshape(-1, 3)
+    lum = session.renderer.lumitexels()
+    state = session.renderer.lumitexel_state()
+    records = tr["records"]
+    on_src = session._record_objects()[records] == src                     # (R, T)
+    flat = records[on_src]
+    uniq, inv = np.unique(flat, return_inverse=True)
+    rad = session._record_radiance(lum, state, uniq)                       # (U, 3)
+    a = tr["a"][on_src]                                                    # (K, 3)
+    g = np.zeros((tr["lanes"].size, 3))
+    np.add.at(g, tr["row_lane"][np.nonzero(on_src)[0]], a * rad[inv])
+    delta = target[tr["pixels"]] - current[tr["pixels"]]
+    m = np.clip(1.0 + delta / np.maximum(g, 1e-6), 0.0, 50.0)
+    m_row = m[tr["row_lane"][np.nonzero(on_src)[0]]]
+    num = np.zeros((uniq.size, 3))
+    den = np.zeros((uniq.size, 3))
+    np.add.at(num, inv, a * m_row)
+    np.add.at(den, inv, a)
+    seen = den.max(axis=1) > 1e-9 * max(den.max(), 1e-30)
+    m_rec = np.where(den > 0, num / np.maximum(den, 1e-30), 1.0)[seen]
+    idx = mi.UInt32(uniq[seen].astype(np.uint32))
+    pts = lum.records.points
+    kd_cur = np.asarray(dr.gather(mi.Color3f, pts.kd, idx), dtype=np.float64).T
+    ks_cur = np.asarray(dr.gather(mi.Color3f, pts.ks, idx), dtype=np.float64).T
+    kd0 = np.asarray(dr.gather(mi.Color3f, session._original[1][0], idx), dtype=np.float64).T
+    ks0 = np.asarray(dr.gather(mi.Color3f, session._original[1][1], idx), dtype=np.float64).T
+    kd_new = np.clip(kd_cur * m_rec, 0.0, np.maximum(1.0 - ks_cur, 0.0))
+    clamped = float(np.mean(np.any(np.abs(kd_new - kd_cur * m_rec) > 1e-6, axis=1)))
+    p = np.asarray(dr.gather(mi.Point3f, pts.p, idx), dtype=np.float64).T
+    nrm = np.asarray(dr.gather(mi.Vector3f, pts.n, idx), dtype=np.float64).T
+    samples = EditSamples(position=p, normal=nrm, brdf=np.concatenate([kd0, ks0], axis=1),
+                          delta_kd=kd_new - kd0, delta_ks=np.zeros_like(kd0))
+    if rnd == 0:
+        session._indirect_base = getattr(session, "_indirect_base", {})
+        session._indirect_base[src] = session.current_map(src)
+    base = session._indirect_base[src]
+    mp, info = session.build_map(src, samples, base, "diffuse", base.alpha)
+    session.set_map(src, mp)
+    return ObjectEdit(object_id=src, name=session.names[src], mode="indirect", option="diffuse", alpha=base.alpha,
+                      painted_pixels=int(mask.sum()), edit_samples=int(samples.count),
+                      predicted_delta_e_median=float("nan"), clamped_fraction=clamped,
+                      receivers=[session.names[receiver]],
+                      info={"similarity": info, "source_share": share,
+                            "receiver_samples": int(tr["lanes"].size)})

@@ -1,0 +1,160 @@
+"""Edit samples and their interpolation over a surface by similarity (seed report section 2.2).
+
+A solve gives the wanted BRDF change ``delta_i`` (``kd``, ``ks``) at a few surface points, the *edit
+samples* ``i`` (painted pixels, or the hit records that light a painted region). The change at any other
+point ``p`` of the object is a similarity-weighted blend of theirs:
+
+    log w_i(p) = - |p - p_i|^2 / sigma_p^2  -  (1 - n . n_i) / sigma_n  -  |b(p) - b_i|^2 / sigma_b^2
+
+    delta(p) = g(p) * sum_i softmax_i(log w(p)) delta_i,
+    g(p)     = max_i exp(-(1 - n . n_i) / sigma_n - |b(p) - b_i|^2 / sigma_b^2)
+
+with ``n`` the unit normal and ``b`` the *original* BRDF (``kd``, ``ks``, 6 numbers). The softmax (weights
+normalised by their sum, computed stably from the log-weights) makes the position term decide *which* edit
+samples a point follows: inside a stroke each point follows its nearest samples (the paint is reproduced),
+outside it the nearest ones (the change extends over the surface, as in the report's Figure 2, where one
+stroke turns a whole wall red). The gate ``g`` decides *whether* the point takes the change at all: a point
+whose normal or original BRDF differs from every edit sample's keeps its BRDF (a different face of a box,
+the blue stripe of a textured wall).
+
+Parameters (:class:`Similarity`): ``sigma_p`` defaults to twice the median spacing of the edit samples
+(so that neighbouring samples blend and a single noisy one does not show), ``sigma_n = 0.5`` (normals 60
+degrees apart: ``e^-1``), ``sigma_b = 0.1`` (BRDFs 0.1 apart in kd/ks: ``e^-1``). Only the ``neighbours``
+(default 16) nearest samples by position enter each blend (a k-d tree, ``scipy.spatial.cKDTree``).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from matedit.errors import UserError
+
+__all__ = ["Similarity", "EditSamples", "interpolate", "median_spacing"]
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """Parameters of the similarity (module docstring).
+
+    Attributes
+    ----------
+    sigma_position : float or None
+        ``sigma_p`` in world units; None (default) = ``position_scale`` times the median spacing of the
+        edit samples.
+    position_scale : float
+        See ``sigma_position`` (default 2).
+    sigma_normal : float
+        ``sigma_n`` (default 0.5).
+    sigma_brdf : float
+        ``sigma_b`` (default 0.1).
+    neighbours : int
+        Edit samples per blend (default 16).
+    """
+
+    sigma_position: float | None = None
+    position_scale: float = 2.0
+    sigma_normal: float = 0.5
+    sigma_brdf: float = 0.1
+    neighbours: int = 16
+
+    def validate(self) -> "Similarity":
+        for name in ("position_scale", "sigma_normal", "sigma_brdf"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise UserError(f"similarity {name}={v}", "must be a finite number > 0",
+                                f"use e.g. {getattr(Similarity, name)}")
+        if self.sigma_position is not None and not (np.isfinite(self.sigma_position) and self.sigma_position > 0):
+            raise UserError(f"similarity sigma_position={self.sigma_position}", "must be a number > 0 or None",
+                            "leave it out (automatic) or give a length in scene units")
+        if not (isinstance(self.neighbours, int) and 1 <= self.neighbours <= 256):
+            raise UserError(f"similarity neighbours={self.neighbours}", "must be a whole number from 1 to 256",
+                            "use e.g. 16")
+        return self
+
+    def asdict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class EditSamples:
+    """Surface points with a wanted BRDF change (NumPy, one row each).
+
+    Attributes
+    ----------
+    position, normal : numpy.ndarray (N, 3)
+    brdf : numpy.ndarray (N, 6)
+        Original ``kd``, ``ks`` at the sample.
+    delta_kd, delta_ks : numpy.ndarray (N, 3)
+        Wanted change of ``kd`` and ``ks``.
+    """
+
+    position: np.ndarray
+    normal: np.ndarray
+    brdf: np.ndarray
+    delta_kd: np.ndarray
+    delta_ks: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.position.shape[0])
+
+    def subset(self, index) -> "EditSamples":
+        return EditSamples(self.position[index], self.normal[index], self.brdf[index], self.delta_kd[index],
+                           self.delta_ks[index])
+
+
+def median_spacing(points: np.ndarray) -> float:
+    """Median distance of each point to its nearest other point (0 for fewer than two points)."""
+    from scipy.spatial import cKDTree
+    if points.shape[0] < 2:
+        return 0.0
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(d[:, 1]))
+
+
+def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, brdf: np.ndarray,
+                similarity: Similarity | None = None, *, extent: float = 1.0) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The change of ``kd`` and ``ks`` at query points (module docstring formula).
+
+    Parameters
+    ----------
+    samples : EditSamples
+    position, normal : numpy.ndarray (Q, 3)
+    brdf : numpy.ndarray (Q, 6)
+        The query points' original ``kd``, ``ks``.
+    similarity : Similarity, optional
+    extent : float
+        Size of the object (bounding-box diagonal): floor of the automatic ``sigma_p`` at ``1e-3 extent``.
+
+    Returns
+    -------
+    delta_kd, delta_ks : numpy.ndarray (Q, 3)
+    info : dict
+        The parameters used (``sigma_position`` resolved).
+    """
+    from scipy.spatial import cKDTree
+
+    s = (similarity or Similarity()).validate()
+    q = position.shape[0]
+    if samples.count == 0 or q == 0:
+        return np.zeros((q, 3)), np.zeros((q, 3)), {"sigma_position": None}
+    sigma_p = s.sigma_position
+    if sigma_p is None:
+        sigma_p = max(s.position_scale * median_spacing(samples.position), 1e-3 * extent, 1e-6)
+    k = min(s.neighbours, samples.count)
+    _, idx = cKDTree(samples.position).query(position, k=k, workers=-1)
+    idx = np.asarray(idx, dtype=np.int64).reshape(q, k)
+    dp = position[:, None, :] - samples.position[idx]                       # (Q, k, 3)
+    log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / sigma_p ** 2
+    cos_n = np.einsum("qc,qkc->qk", normal, samples.normal[idx])
+    db = brdf[:, None, :] - samples.brdf[idx]
+    log_alike = -(1.0 - cos_n) / s.sigma_normal - np.einsum("qkc,qkc->qk", db, db) / s.sigma_brdf ** 2
+    log_w = log_pos + log_alike
+    w = np.exp(log_w - log_w.max(axis=1, keepdims=True))                    # stable softmax
+    w /= w.sum(axis=1, keepdims=True)
+    gate = np.exp(log_alike.max(axis=1))[:, None]
+    delta_kd = gate * np.einsum("qk,qkc->qc", w, samples.delta_kd[idx])
+    delta_ks = gate * np.einsum("qk,qkc->qc", w, samples.delta_ks[idx])
+    return delta_kd, delta_ks, {"sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
+                                "sigma_brdf": s.sigma_brdf, "neighbours": k}

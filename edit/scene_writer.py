@@ -1,0 +1,144 @@
+"""The edited scene on disk: ``OUTDIR/scene.xml`` with its maps beside it (DESIGN.md section 6).
+
+The XML is the input's own tree (:func:`reference.scene.describe_scene`) with, for every edited object:
+
+- ``bitmap`` maps: the shape's BSDF replaced by a ``phong`` BSDF (same id) whose ``kd`` and ``ks`` are
+  ``bitmap`` textures -- float32 EXR files ``<object>_kd.exr``, ``<object>_ks.exr``, ``raw`` (linear),
+  ``wrap_mode = clamp``, bilinear, row ``j`` at ``v = (j + 1/2) / S`` -- and ``alpha`` a constant;
+- ``vertex`` maps: the shape written as ``<object>.ply`` (world-space vertices, so its ``to_world`` is
+  dropped) with per-vertex attributes ``vertex_kd``, ``vertex_ks`` read by ``mesh_attribute`` textures.
+
+Every other asset path is rewritten relative to ``OUTDIR`` (the input's files are referenced, not copied).
+All files are written to a temporary folder beside ``OUTDIR`` and moved into place only when all succeeded.
+"""
+from __future__ import annotations
+
+import copy
+import os
+from pathlib import Path
+
+import mitsuba as mi
+import numpy as np
+
+from matedit.imageio import atomic_write, write_exr
+from reference.scene import Node
+
+__all__ = ["write_edited_scene", "bsdf_node"]
+
+
+def _rgb(name: str, value) -> Node:
+    v = np.asarray(value, dtype=np.float64).reshape(-1)
+    return Node("rgb", {"name": name, "value": ", ".join(f"{float(c):.9g}" for c in v)}, 0)
+
+
+def bsdf_node(bsdf_id: str, m, files: dict) -> Node:
+    """A ``phong`` BSDF node for map ``m`` (``files``: parameter -> file name, or absent for a constant)."""
+    node = Node("bsdf", {"type": "phong", "id": bsdf_id}, 0)
+    for name in ("kd", "ks"):
+        data = getattr(m, name).reshape(-1, 3)
+        if name not in files:
+            node.children.append(_rgb(name, data[0]))
+        elif m.kind == "bitmap":
+            node.children.append(Node("texture", {"type": "bitmap", "name": name}, 0, [
+                Node("string", {"name": "filename", "value": files[name]}, 0),
+                Node("boolean", {"name": "raw", "value": "true"}, 0),
+                Node("string", {"name": "wrap_mode", "value": "clamp"}, 0),
+            ]))
+        else:
+            node.children.append(Node("texture", {"type": "mesh_attribute", "name": name}, 0, [
+                Node("string", {"name": "name", "value": f"vertex_{name}"}, 0)]))
+    node.children.append(Node("float", {"name": "alpha", "value": f"{float(m.alpha):.9g}"}, 0))
+    return node
+
+
+def _uniform(a: np.ndarray) -> bool:
+    a = a.reshape(-1, 3)
+    return bool(np.all(np.abs(a - a[0]) <= 1e-6))
+
+
+def _write_ply(path: str, shape, m) -> None:
+    """The mesh with world-space vertices and per-vertex ``vertex_kd``, ``vertex_ks``."""
+    pos = mi.TensorXf(shape.vertex_positions_buffer()).numpy().reshape(-1, 3)
+    faces = mi.TensorXu(shape.faces_buffer()).numpy().reshape(-1, 3)
+    has_n = shape.has_vertex_normals()
+    has_uv = shape.has_vertex_texcoords()
+    mesh = mi.Mesh(shape.id() or "mesh", pos.shape[0], faces.shape[0], has_vertex_normals=has_n,
+                   has_vertex_texcoords=has_uv)
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(pos.ravel())
+    params["faces"] = mi.UInt32(faces.ravel().astype(np.uint32))
+    if has_n:
+        params["vertex_normals"] = mi.Float(mi.TensorXf(shape.vertex_normals_buffer()).numpy().ravel())
+    if has_uv:
+        params["vertex_texcoords"] = mi.Float(mi.TensorXf(shape.vertex_texcoords_buffer()).numpy().ravel())
+    params.update()
+    mesh.add_attribute("vertex_kd", 3, mi.Float(np.ascontiguousarray(m.kd, np.float32).ravel()))
+    mesh.add_attribute("vertex_ks", 3, mi.Float(np.ascontiguousarray(m.ks, np.float32).ravel()))
+    mesh.write_ply(path)
+
+
+def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relative_to=None) -> Path:
+    """Write the edited scene and its maps into ``outdir`` (module docstring).
+
+    Parameters
+    ----------
+    description : reference.scene.SceneDescription
+        The input scene (its XML tree is copied, never modified).
+    maps : dict of str to edit.session.ObjectMap
+        Edited objects by shape id.
+    shapes : dict of str to mi.Shape
+        The loaded shapes by id (for per-vertex maps).
+    outdir : str or Path
+        Existing folder to write into (the caller checks it is empty or allowed to be overwritten).
+    relative_to : str or Path, optional
+        The folder the scene will finally live in (asset paths are made relative to it); default
+        ``outdir``. A staging folder beside the final one gives the same relative paths.
+
+    Returns
+    -------
+    Path
+        ``outdir / "scene.xml"``.
+    """
+    outdir = Path(outdir)
+    final = Path(relative_to) if relative_to is not None else outdir
+    src_dir = Path(description.path).parent
+    root = copy.deepcopy(description.root)
+    by_id = {n.get("id"): n for n in root.iter() if n.get("id")}
+    for node in root.iter():
+        if node.tag == "string" and node.get("name") == "filename":
+            node.attrib["value"] = os.path.relpath((src_dir / node.get("value")).resolve(), final.resolve())
+    written = []
+    for name, m in maps.items():
+        shape_node = by_id[name]
+        files = {}
+        if m.kind == "bitmap":
+            for p in ("kd", "ks"):
+                data = getattr(m, p)
+                if not _uniform(data):
+                    files[p] = f"{name}_{p}.exr"
+                    write_exr(outdir / files[p], data.astype(np.float32), overwrite=True)
+                    written.append(files[p])
+        else:
+            files = {"kd": "", "ks": ""}
+            ply = f"{name}.ply"
+            with atomic_write(outdir / ply, overwrite=True) as tmp:
+                _write_ply(tmp, shapes[name], m)
+            shape_node.attrib["type"] = "ply"
+            shape_node.children = [c for c in shape_node.children
+                                   if not (c.tag == "transform" or (c.tag == "string" and c.get("name") == "filename"))]
+            shape_node.children.insert(0, Node("string", {"name": "filename", "value": ply}, 0))
+            written.append(ply)
+        # The shape's BSDF: a child or a reference; an edited object gets its own BSDF in place.
+        for k, c in enumerate(shape_node.children):
+            if c.tag == "bsdf":
+                shape_node.children[k] = bsdf_node(c.get("id") or f"{name}_bsdf", m, files)
+                break
+            if c.tag == "ref" and by_id.get(c.get("id")) is not None and by_id[c.get("id")].tag == "bsdf":
+                shape_node.children[k] = bsdf_node(f"{name}_edited_bsdf", m, files)
+                break
+    text = '<?xml version="1.0" encoding="utf-8"?>\n<!-- edited by matedit edit; maps beside this file -->\n' \
+        + root.to_xml() + "\n"
+    target = outdir / "scene.xml"
+    with atomic_write(target, overwrite=True) as tmp:
+        Path(tmp).write_text(text)
+    return target

@@ -1,0 +1,107 @@
+"""Check an edit against Mitsuba: re-render the edited scene and measure it against the paint.
+
+:func:`verify_edit` path-traces the edited scene (``reference.render_reference``, stage ``full``, through
+our ``phong`` plugin) at the edit's resolution and returns the image and the metrics DESIGN.md section 6
+asks for:
+
+``painted``            ΔE2000 of the Mitsuba re-render against the paint colour, in the painted pixels that
+                       lie on a surface (median, mean, 90th percentile)
+``approx_vs_mitsuba``  ΔE2000 of the approx after-render against the re-render: median over the covered
+                       image and over the paint; the standard metrics (:func:`matedit.metrics.compare`)
+``outside_paint``      change before -> after outside the paint, ΔE2000 (approx renders, and Mitsuba's when a
+                       before re-render is given): median, 99th percentile, fraction of pixels above 1 and 2
+``noise_floor``        the re-render's own noise: relMSE of its halves and the median ΔE2000 between them in
+                       the paint (a ΔE below it cannot be told from noise)
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from matedit.color import display
+from matedit.metrics import compare, delta_e2000
+
+__all__ = ["verify_edit", "delta_e_map", "change_stats"]
+
+
+def delta_e_map(a, b, *, exposure: float = 1.0) -> np.ndarray:
+    """ΔE2000 between two radiance images (HxW)."""
+    return delta_e2000(display(np.nan_to_num(a), exposure=exposure), display(np.nan_to_num(b), exposure=exposure))
+
+
+def _stats(v: np.ndarray) -> dict:
+    if v.size == 0:
+        return {"pixels": 0}
+    return {"pixels": int(v.size), "median": float(np.median(v)), "mean": float(np.mean(v)),
+            "p90": float(np.percentile(v, 90)), "max": float(np.max(v))}
+
+
+def change_stats(before, after, outside: np.ndarray, *, exposure: float = 1.0) -> tuple[dict, np.ndarray]:
+    """ΔE2000 of before vs after over ``outside`` pixels, and the HxW ΔE map."""
+    de = delta_e_map(before, after, exposure=exposure)
+    v = de[outside]
+    out = {"pixels": int(v.size), "median": float(np.median(v)) if v.size else 0.0,
+           "p99": float(np.percentile(v, 99)) if v.size else 0.0,
+           "fraction_above_1": float(np.mean(v > 1.0)) if v.size else 0.0,
+           "fraction_above_2": float(np.mean(v > 2.0)) if v.size else 0.0}
+    return out, de
+
+
+def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: int = 256, seed: int = 0,
+                exposure: float = 1.0, coverage=None, reference_before=None, progress: bool = False):
+    """Re-render the edited scene with Mitsuba and measure it (module docstring).
+
+    Parameters
+    ----------
+    edited_scene : str or Path
+        The edited ``scene.xml``.
+    paint : edit.paint.Paint
+    approx_before, approx_after : numpy.ndarray (H, W, 3)
+    res : (int, int)
+        Resolution of the edit.
+    spp : int
+        Samples per pixel of the re-render (default 256).
+    coverage : numpy.ndarray (H, W), optional
+        Fraction of each pixel on a surface (the painted pixels scored are those with coverage > 0).
+    reference_before : numpy.ndarray (H, W, 3), optional
+        A Mitsuba render of the input scene (same settings), for the change outside the paint in Mitsuba.
+
+    Returns
+    -------
+    image : numpy.ndarray (H, W, 3)
+    metrics : dict
+    maps : dict of str to numpy.ndarray (H, W)
+        ``delta_e_paint`` (re-render vs paint, 0 outside), ``delta_e_approx`` (approx vs Mitsuba),
+        ``change_approx`` (and ``change_mitsuba``): ΔE maps.
+    """
+    import reference
+    from reference.render import ReferenceSettings, render_reference
+
+    scene = reference.load_scene(edited_scene, res=tuple(res))
+    result = render_reference(scene, "full", ReferenceSettings(spp=int(spp), seed=int(seed)), progress=progress)
+    image = np.nan_to_num(result.image).astype(np.float32)
+    covered = np.ones(paint.mask.shape, bool) if coverage is None else coverage > 0
+    scored = paint.mask & covered
+    disp = display(image, exposure=exposure)
+    de_paint = np.where(scored, delta_e2000(disp, np.where(paint.mask[..., None], paint.srgb, disp)), 0.0)
+    de_approx = delta_e_map(approx_after, image, exposure=exposure)
+    halves = delta_e_map(result.half_a, result.half_b, exposure=exposure)
+    outside = ~paint.mask & covered
+    change_a, map_a = change_stats(approx_before, approx_after, outside, exposure=exposure)
+    metrics = {
+        "painted": _stats(de_paint[scored]),
+        "approx_vs_mitsuba": {"delta_e_median_image": float(np.median(de_approx[covered])),
+                              "delta_e_median_paint": float(np.median(de_approx[scored])) if scored.any() else None,
+                              **compare(approx_after, image)},
+        "outside_paint": {"approx": change_a},
+        "noise_floor": {"relmse": float(result.noise_relmse),
+                        "delta_e_halves_median_paint": float(np.median(halves[scored])) if scored.any() else None,
+                        "delta_e_halves_median_image": float(np.median(halves[covered]))},
+        "reference": {"spp": int(result.spp), "seed": int(seed), "method": result.method,
+                      "timings": result.timings, "nonfinite": int(result.nonfinite)},
+    }
+    maps = {"delta_e_paint": de_paint, "delta_e_approx": de_approx, "change_approx": map_a}
+    if reference_before is not None:
+        change_m, map_m = change_stats(reference_before, image, outside, exposure=exposure)
+        metrics["outside_paint"]["mitsuba"] = change_m
+        maps["change_mitsuba"] = map_m
+    return image, metrics, maps

@@ -1,0 +1,301 @@
+#!/usr/bin/env python3
+"""Benchmark of pre-convolved radiance caching (approx/prc.py): speed, accuracy, and where it fails.
+
+Sections (each can be skipped; all write into one JSON, ``-o``):
+
+``speed``      cold start (placement, tracing the lumitexels' hit records, splat pairs) and the warm
+               re-render after a BRDF change (re-shade, iterate, re-convolve, re-splat, + direct), at the
+               given resolution and cache counts; kernels compiled during the warm re-renders; peak memory.
+``accuracy``   ``full`` (and ``indirect1``, ``indirect``) against a converged reference
+               (``reference.cache``, 4096 spp), FLIP and relMSE, with the reference's noise floor.
+``speedup``    the time Mitsuba's ``path`` integrator (same machine, same variant) needs to reach the same
+               relMSE, over the approx's warm re-render time, both measured in this run.
+``compare``    placement (poisson vs view) and splat weight (gaussian vs gautron) at equal cache count.
+``sweeps``     error against alpha (1 -> 10,000), cache count (500 -> 60,000) and lumitexel size
+               (8 -> 64), at ``--sweep-res``; the curves go into the JSON.
+
+Examples::
+
+    .venv/bin/python scripts/bench_prc.py -o bench_prc.json                      # everything (long)
+    .venv/bin/python scripts/bench_prc.py --sections speed --res 128 --caches 2000 -o quick.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SECTIONS = ("speed", "accuracy", "speedup", "compare", "sweeps")
+
+
+def peak_rss_gib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20
+
+
+def kernels_compiled(history) -> int:
+    import drjit as dr
+    return sum(1 for k in history if k.get("type") == dr.KernelType.JIT and not k.get("cache_hit"))
+
+
+def release() -> None:
+    """Free what the last renderer held (Dr.Jit keeps freed blocks in its allocator cache)."""
+    import gc
+
+    import drjit as dr
+    gc.collect()
+    dr.flush_malloc_cache()
+
+
+def load(scene_path, res):
+    import reference
+    return reference.load_scene(scene_path, res=(res, res))
+
+
+def make_renderer(scene, **prc):
+    from approx.prc import PRCRenderer, PRCSettings
+    return PRCRenderer(scene, prc=PRCSettings(**prc))
+
+
+def cold_and_warm(scene_path, res, caches, *, warm_runs=3, **prc):
+    """Cold start, first render, then ``warm_runs`` BRDF changes each followed by a full re-render."""
+    import drjit as dr
+    out = {"scene": str(scene_path), "res": res, "caches": caches, "settings": prc}
+    scene = load(scene_path, res)
+    r = make_renderer(scene, caches=caches, **prc)
+    t0 = time.perf_counter()
+    r.cold_start()
+    dr.sync_thread()
+    out["cold_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    img = r.render("full").image
+    out["first_render_s"] = time.perf_counter() - t0          # includes compiling every kernel
+    cold = r.timings()
+    out["cold_breakdown_s"] = {k: v["first_s"] for k, v in cold.items()}
+    names = r.scene_data.names
+    glossy = "floor" if "floor" in names else names[0]
+    edits = [dict(kd=[0.2, 0.3, 0.4]), dict(alpha=120.0), dict(kd=[0.3, 0.3, 0.3], alpha=40.0),
+             dict(ks=[0.3, 0.3, 0.3])]
+    warm = []
+    compiled = []
+    for i in range(warm_runs + 1):                            # the first is a warm-up of the edit path
+        r.set_material(glossy, **edits[i % len(edits)])
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        img = r.render("full").image
+        dr.sync_thread()
+        dt = time.perf_counter() - t0
+        hist = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        if i > 0:
+            warm.append(dt)
+            compiled.append(kernels_compiled(hist))
+    t = r.timings()
+    out["warm_s"] = warm
+    out["warm_median_s"] = float(np.median(warm))
+    out["warm_kernels_compiled"] = compiled
+    out["warm_breakdown_s"] = {k: v["last_s"] for k, v in t.items()
+                               if k in ("shade", "reshade_lumitexels", "iterate_bounces", "preconvolve_indirect",
+                                        "splat_indirect")}
+    out["stats"] = {k: v for k, v in r.stats().items() if k != "changes"}
+    out["peak_rss_gib"] = peak_rss_gib()
+    r.reset_material()
+    return out
+
+
+def accuracy(scene_path, res, caches, ref_spp, **prc):
+    from matedit.metrics import flip, relmse
+    from reference.cache import cached_reference
+    scene = load(scene_path, res)
+    r = make_renderer(scene, caches=caches, **prc)
+    out = {"scene": str(scene_path), "res": res, "caches": caches, "ref_spp": ref_spp}
+    t0 = time.perf_counter()
+    for stage in ("indirect1", "indirect", "full"):
+        ref = cached_reference(scene_path, stage, res=(res, res), spp=ref_spp)
+        img = r.render(stage).image
+        out[stage] = {"relmse": relmse(img, ref.image), "flip": flip(img, ref.image)[0],
+                      "mean_ratio": float(img.mean() / max(ref.image.mean(), 1e-12)),
+                      "ref_noise_relmse": ref.noise_relmse,
+                      "converged": bool(ref.noise_relmse < 0.1 * relmse(img, ref.image))}
+    out["total_s"] = time.perf_counter() - t0
+    return out
+
+
+def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4096):
+    """Mitsuba path tracing until its relMSE against the converged reference is below the target."""
+    import drjit as dr
+    import mitsuba as mi
+    from matedit.metrics import relmse
+    from reference.cache import cached_reference
+    ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp).image
+    scene = load(scene_path, res)
+    integrator = mi.load_dict({"type": "path", "max_depth": -1})
+    curve = []
+    spp = 1
+    mi.render(scene, integrator=integrator, spp=1, seed=999)     # compile
+    dr.sync_thread()
+    reached = None
+    while spp <= max_spp:
+        t0 = time.perf_counter()
+        img = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=spp), dtype=np.float32)
+        dr.sync_thread()
+        dt = time.perf_counter() - t0
+        img = np.where(np.isfinite(img), img, 0.0)[..., :3]
+        err = relmse(img, ref)
+        curve.append({"spp": spp, "s": dt, "relmse": err})
+        print(f"  path {spp:5d} spp: {dt:7.2f} s, relMSE {err:.4f}", file=sys.stderr)
+        if err <= target_relmse:
+            reached = curve[-1]
+            break
+        spp *= 2
+    out = {"target_relmse": target_relmse, "approx_s": approx_s, "path_curve": curve}
+    if reached is not None:
+        # Interpolate the time at which relMSE (~1/spp) crosses the target between the last two points.
+        if len(curve) >= 2 and curve[-2]["relmse"] > target_relmse:
+            a, b = curve[-2], curve[-1]
+            f = (np.log(a["relmse"]) - np.log(target_relmse)) / (np.log(a["relmse"]) - np.log(b["relmse"]))
+            t_path = float(np.exp(np.log(a["s"]) + f * (np.log(b["s"]) - np.log(a["s"]))))
+        else:
+            t_path = reached["s"]
+        out.update(path_s_at_target=t_path, speedup=t_path / approx_s)
+    else:
+        out.update(path_s_at_target=None, speedup=f"> {curve[-1]['s'] / approx_s:.1f} (not reached at {max_spp} spp)")
+    return out
+
+
+def scene_with_alpha(scene_path: Path, alpha: float) -> Path:
+    """A copy of the scene with every glossy (ks > 0) Phong exponent replaced by ``alpha``."""
+    text = scene_path.read_text()
+    out = []
+    for block in re.split(r"(<bsdf type=\"phong\".*?</bsdf>)", text, flags=re.S):
+        if block.startswith("<bsdf") and not re.search(r'name="ks" value="0, 0, 0"', block):
+            block = re.sub(r'(<float name="alpha" value=")[^"]*(")', rf"\g<1>{alpha:g}\2", block)
+        out.append(block)
+    folder = Path(tempfile.mkdtemp(prefix="bench_prc_"))
+    path = folder / scene_path.name
+    path.write_text("".join(out))
+    meshes = scene_path.parent / "meshes"
+    if meshes.exists():
+        (folder / "meshes").symlink_to(meshes)
+    return path
+
+
+def sweep_error(scene_path, res, ref_spp, **prc):
+    from matedit.metrics import flip, relmse
+    from reference.cache import cached_reference
+    ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp, progress=False)
+    scene = load(scene_path, res)
+    r = make_renderer(scene, **prc)
+    t0 = time.perf_counter()
+    img = r.render("full").image
+    dt = time.perf_counter() - t0
+    surface = r.base.gbuffer().resolve(r.base.gbuffer().points.valid) > 0.5
+    del r
+    release()
+    return {"relmse": relmse(img, ref.image), "flip": flip(img, ref.image)[0], "finite": bool(np.isfinite(img).all()),
+            "black_surface_fraction": float((img.sum(axis=-1)[surface] <= 0).mean()), "ref_noise": ref.noise_relmse,
+            "render_s": dt,
+            **{k: v for k, v in prc.items()}}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("-o", "--output", default="bench_prc.json", help="JSON output")
+    p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
+    p.add_argument("--res", type=int, default=512, help="image size (square) of speed/accuracy/speedup")
+    p.add_argument("--caches", default="12000,60000", help="cache counts of the speed section")
+    p.add_argument("--scenes", default="scenes/cornell.xml,scenes/bunny.xml", help="accuracy scenes")
+    p.add_argument("--ref-spp", type=int, default=4096, help="spp of the converged references")
+    p.add_argument("--sweep-res", type=int, default=128, help="image size of the sweeps")
+    p.add_argument("--sweep-spp", type=int, default=2048, help="reference spp of the sweeps")
+    p.add_argument("--sweeps", default="alpha,caches,lumitexel_size", help="which sweeps to run")
+    p.add_argument("--variant", default=None, help="Mitsuba variant (default $MATEDIT_VARIANT or llvm_ad_rgb)")
+    args = p.parse_args(argv)
+
+    import reference
+    reference.use_variant(args.variant)
+    from matedit.provenance import provenance
+
+    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    result = {"provenance": provenance(), "args": vars(args)}
+    out_path = Path(args.output)
+
+    def save():
+        out_path.write_text(json.dumps(result, indent=2, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+    cornell = ROOT / "scenes" / "cornell.xml"
+    counts = [int(c) for c in args.caches.split(",") if c]
+    warm_12k = None
+    if "speed" in sections:
+        result["speed"] = []
+        for c in counts:
+            print(f"speed: {c} caches at {args.res}", file=sys.stderr)
+            rec = cold_and_warm(cornell, args.res, c)
+            release()
+            result["speed"].append(rec)
+            if warm_12k is None:
+                warm_12k = rec["warm_median_s"]
+            save()
+    if "accuracy" in sections:
+        result["accuracy"] = []
+        for sc in args.scenes.split(","):
+            print(f"accuracy: {sc}", file=sys.stderr)
+            result["accuracy"].append(accuracy(ROOT / sc, args.res, counts[0], args.ref_spp))
+            release()
+            save()
+    if "speedup" in sections:
+        acc = next((a for a in result.get("accuracy", []) if a["scene"].endswith("cornell.xml")), None)
+        if acc is None:
+            acc = accuracy(cornell, args.res, counts[0], args.ref_spp)
+        if warm_12k is None:
+            warm_12k = cold_and_warm(cornell, args.res, counts[0], warm_runs=2)["warm_median_s"]
+            release()
+        print("speedup", file=sys.stderr)
+        result["speedup"] = speedup(cornell, args.res, acc["full"]["relmse"], warm_12k, ref_spp=args.ref_spp)
+        save()
+    if "compare" in sections:
+        result["compare"] = []
+        for placement in ("poisson", "view"):
+            for weight in ("gaussian", "gautron"):
+                print(f"compare: {placement} {weight}", file=sys.stderr)
+                result["compare"].append(sweep_error(cornell, args.res, args.ref_spp, caches=counts[0],
+                                                     placement=placement, weight=weight))
+                save()
+    if "sweeps" in sections:
+        res, spp = args.sweep_res, args.sweep_spp
+        sw = {"res": res, "ref_spp": spp, "alpha": [], "caches": [], "lumitexel_size": []}
+        result["sweeps"] = sw
+        which = args.sweeps.split(",")
+        for alpha in ((1, 10, 100, 1000, 10000) if "alpha" in which else ()):
+            path = scene_with_alpha(cornell, alpha)
+            print(f"sweep alpha {alpha}", file=sys.stderr)
+            sw["alpha"].append({"alpha": alpha, **sweep_error(path, res, spp, caches=4000)})
+            save()
+        for c in ((500, 2000, 6000, 12000, 30000, 60000) if "caches" in which else ()):
+            print(f"sweep caches {c}", file=sys.stderr)
+            sw["caches"].append(sweep_error(cornell, res, spp, caches=c))
+            save()
+        for n in ((8, 16, 32, 64) if "lumitexel_size" in which else ()):
+            print(f"sweep lumitexel {n}", file=sys.stderr)
+            sw["lumitexel_size"].append(sweep_error(cornell, res, spp, caches=4000, lumitexel_size=n,
+                                                    bounce_size=min(16, n)))
+            save()
+    save()
+    print(f"wrote {out_path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
