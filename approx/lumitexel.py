@@ -484,7 +484,18 @@ class Lumitexels:
         dr.eval(state.indirect)
         return state
 
+    def maps(self, state: LumitexelState):
+        """The lumitexels ``D + I`` at ``N x N``, cache-major Float (``(3c + k) N^2 + o``; not evaluated).
+
+        The indirect term is upsampled bilinearly from ``bounce_size``; texel ``o`` of compact texel ``t``
+        is ``paraboloid_grid(N).traced[t]``, so hit record ``c T + t`` sees texel ``o`` of cache ``c``.
+        """
+        return state.direct + self._resample(state.indirect, self.bounce_size, self.size)
+
+    def resample(self, maps, in_size: int, out_size: int):
+        """Resample cache-major maps between resolutions (bilinear up, solid-angle box filter down)."""
+        return self._resample(maps, in_size, out_size)
+
     def atlas(self, state: LumitexelState) -> np.ndarray:
         """The lumitexels ``D + I`` at ``N x N`` as NumPy ``(C, N, N, 3)``."""
-        full = state.direct + self._resample(state.indirect, self.bounce_size, self.size)
-        return maps_to_numpy(full, self.size, self.n_caches)
+        return maps_to_numpy(self.maps(state), self.size, self.n_caches)

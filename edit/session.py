@@ -247,8 +247,7 @@ class EditSession:
         T, M2 = grid.traced_count, lum.size * lum.size
         c, t = records // T, records % T
         o = grid.traced[t]
-        # (Lumitexels._resample is not public yet; see the report.)
-        full = state.direct + lum._resample(state.indirect, lum.bounce_size, lum.size)
+        full = lum.maps(state)
         out = []
         for k in range(3):
             out.append(np.asarray(dr.gather(mi.Float, full, mi.UInt32(((3 * c + k) * M2 + o).astype(np.uint32)))))

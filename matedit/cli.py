@@ -19,7 +19,12 @@ STAGES = ("gbuffer", "shadow", "direct", "lumitexel", "preconvolved", "indirect1
 #: Stages the reference renderer produces as images (the others are compared inside their own tests).
 REFERENCE_STAGES = ("direct", "indirect1", "indirect", "translucent", "full")
 #: Stages the fast path renders so far (approx.pipeline.STAGES; kept here so --help needs no Dr.Jit).
-APPROX_STAGES = ("gbuffer", "shadow", "direct")
+#: Stages the fast path compares with their ground truth in ``matedit compare`` (matedit/compare.py).
+COMPARE_STAGES = ("gbuffer", "shadow", "direct")
+#: Stages of the radiance caches (approx/prc.py); they need --caches.
+PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
+#: Stages ``matedit render --method approx`` renders as images.
+APPROX_STAGES = COMPARE_STAGES + ("indirect1", "indirect", "full")
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -80,7 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stage", choices=_stage_choices(), default="full",
                    help="what to render. reference: direct (paths of length 2), indirect1 (length 3), indirect "
                         "(length >= 3), translucent (volpath), full (all light); approx: gbuffer (albedo, "
-                        "with position/normal/... channels), shadow (shadow-map visibility), direct")
+                        "with position/normal/... channels), shadow (shadow-map visibility), direct, indirect1, indirect, "
+                        "full (radiance caches; translucent objects are not in the approx full yet)")
     r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")
@@ -97,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "approx.exr/png, reference.exr/png, error.png (relMSE map) and metrics.json "
                                    "into the output folder.")
     c.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
-    c.add_argument("--stage", choices=APPROX_STAGES, default="direct",
+    c.add_argument("--stage", choices=COMPARE_STAGES, default="direct",
                    help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct (vs the direct "
                         "reference, cached)")
     c.add_argument("--ref-spp", type=_positive_int("--ref-spp"), default=256,
@@ -137,6 +143,8 @@ def _add_approx_options(parser) -> None:
                         metavar="N", help="approx: N x N G-buffer samples per pixel (stratum centres)")
     parser.add_argument("--shadow-res", type=_positive_int("--shadow-res"), default=ShadowSettings.resolution,
                         metavar="TEXELS", help="approx: shadow-map texels per face side")
+    parser.add_argument("--caches", type=_positive_int("--caches"), default=12000, metavar="N",
+                        help="approx: radiance caches for the indirect1/indirect/full stages")
     parser.add_argument("--pcf-radius", type=_nonneg_int_option("--pcf-radius"),
                         default=ShadowSettings.pcf_radius, metavar="R",
                         help="approx: percentage-closer filtering with (2R+1)^2 bilinear taps")
@@ -259,14 +267,22 @@ def cmd_render_approx(args) -> int:
     scene = reference.load_scene(scene_path, res=res)
     load_s = time.perf_counter() - t0
     t1 = time.perf_counter()
-    renderer = ApproxRenderer(scene, settings)
+    if args.stage in PRC_STAGES:
+        from approx.prc import PRCRenderer, PRCSettings
+        prc = PRCSettings(caches=args.caches, seed=args.seed)
+        renderer = PRCRenderer(scene, settings, prc)
+        settings_json = {**settings.asdict(), "prc": renderer.prc.asdict()}
+    else:
+        renderer = ApproxRenderer(scene, settings)
+        settings_json = settings.asdict()
     result = renderer.render(args.stage)
     total_s = time.perf_counter() - t1
 
     sidecar = {
         "scene": str(scene_path), "scene_hash": scene_hash(scene_path), "stage": args.stage,
-        "method": args.method, "resolution": list(result.image.shape[1::-1]), "seed": None,
-        "settings": settings.asdict(), "exposure": args.exposure,
+        "method": args.method, "resolution": list(result.image.shape[1::-1]),
+        "seed": args.seed if args.stage in PRC_STAGES else None,
+        "settings": settings_json, "exposure": args.exposure,
         "channels": sorted(result.channels),
         "timings": {"load_s": load_s, "total_s": total_s, "stages": renderer.timings()},
         **provenance(variant),

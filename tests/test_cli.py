@@ -137,3 +137,18 @@ def test08_entry_point_exit_status(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "not found" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o.exr").exists()
+
+
+def test09_approx_full_stage_with_radiance_caches(write_scene, outdir, capsys):
+    """`render --method approx --stage full` runs the radiance caches and records their settings."""
+    sphere = f'<shape type="sphere" id="ball"><transform name="to_world"><scale value="0.4"/>' \
+             f'<translate z="0.5"/></transform>{phong_xml(kd="0.6, 0.2, 0.2", ks="0.2, 0.2, 0.2")}</shape>'
+    out = outdir / "f.exr"
+    code, _, err = run_cli(["render", write_scene(scene_xml(sphere)), "--method", "approx", "--stage", "full",
+                            "--caches", "300", "-o", out], capsys)
+    assert code == 0, err
+    from matedit.imageio import read_exr
+    img = read_exr(out)
+    assert np.isfinite(img).all() and img.max() > 0
+    meta = json.loads((outdir / "f.json").read_text())
+    assert meta["settings"]["prc"]["caches"] == 300 and meta["stage"] == "full"
