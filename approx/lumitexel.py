@@ -355,6 +355,12 @@ class Lumitexels:
         n = np.asarray(rec.normal, dtype=np.float64).T[q]
         cache, w = neighbour_pairs(self.caches, p, n, weight=weight, max_normal_deg=max_normal_deg, k=k)
         keep = w > 0.0                                        # (Q, k)
+        if q.size == 0:
+            # No lumitexel ray hit a surface (e.g. a lone plane): one zero-weight pair on record 0 keeps every
+            # array non-empty; the indirect light it carries is 0, as it should be.
+            q = np.zeros(1, dtype=np.int64)
+            cache, w = np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1))
+            keep = np.ones((1, 1), dtype=bool)
         # Query slots in the order of their best cache: consecutive lanes read the same caches' maps.
         slot_order = np.argsort(cache[:, 0], kind="stable")
         records = q[slot_order]

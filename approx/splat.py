@@ -292,6 +292,8 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
     search = min(search, c)
     k = min(k, search)
     q = positions.shape[0]
+    if q == 0:  # no query point (e.g. every lumitexel ray left the scene): no pairs
+        return np.zeros((0, k), dtype=np.int64), np.zeros((0, k))
     _, idx = cKDTree(caches.positions).query(positions, k=search, workers=-1)
     idx = np.asarray(idx, dtype=np.int64).reshape(q, search)
     lanes = mi.UInt32(idx.reshape(-1).astype(np.uint32))

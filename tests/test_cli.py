@@ -152,3 +152,16 @@ def test09_approx_full_stage_with_radiance_caches(write_scene, outdir, capsys):
     assert np.isfinite(img).all() and img.max() > 0
     meta = json.loads((outdir / "f.json").read_text())
     assert meta["settings"]["prc"]["caches"] == 300 and meta["stage"] == "full"
+
+
+def test10_approx_full_on_a_lone_plane_is_its_direct_light(write_scene, outdir, capsys):
+    """No surface sees another: every lumitexel ray escapes, indirect light is 0 and full == direct."""
+    from matedit.imageio import read_exr
+    path = write_scene(scene_xml())
+    for stage in ("direct", "full"):
+        code, _, err = run_cli(["render", path, "--method", "approx", "--stage", stage, "--caches", "200",
+                                "-o", outdir / f"{stage}.exr"], capsys)
+        assert code == 0, err
+    direct, full = read_exr(outdir / "direct.exr"), read_exr(outdir / "full.exr")
+    assert direct.max() > 0
+    assert np.abs(full - direct).max() <= 1e-6 * direct.max()  # measured: 0 (no indirect light at all)

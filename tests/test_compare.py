@@ -114,7 +114,7 @@ def test04_compare_cli_and_bad_options(write_scene, tmp_path, capsys, monkeypatc
     assert (out / "metrics.json").read_bytes() == before
 
     empty = tmp_path / "empty"
-    for args in (["render", scene, "--method", "approx", "--stage", "full"],
+    for args in (
                  ["render", scene, "--method", "approx", "--stage", "lumitexel"],
                  ["render", scene, "--method", "reference", "--stage", "gbuffer"],
                  ["render", scene, "--method", "approx", "--stage", "direct", "--shadow-res", "3"],
