@@ -26,33 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from matedit.cli import int_at_least as _int_at_least, positive_float as _float_positive  # shared parsers
 from matedit.errors import UserError
 
 __all__ = ["add_parser", "run"]
-
-
-def _int_at_least(option, lo):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
-        if v < lo:
-            raise argparse.ArgumentTypeError(f"{option} must be >= {lo}, got {v}")
-        return v
-    return parse
-
-
-def _float_positive(option):
-    def parse(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} takes a number, got '{text}'") from None
-        if not (v > 0 and v != float("inf")):
-            raise argparse.ArgumentTypeError(f"{option} must be a finite number > 0, got {text}")
-        return v
-    return parse
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

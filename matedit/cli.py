@@ -36,29 +36,28 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def _positive_int(option):
+def int_at_least(option: str, lo: int):
+    """argparse type: a whole number >= ``lo``, with a message naming ``option``."""
     def parse(text):
         try:
             v = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
-        if v <= 0:
-            raise argparse.ArgumentTypeError(f"{option} must be > 0, got {v}")
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"{option} must be >= {lo}, got {v}")
         return v
     return parse
 
 
-def _nonneg_int(text):
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--seed takes a whole number, got '{text}'") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"--seed must be >= 0, got {v}")
-    return v
+def _positive_int(option):
+    return int_at_least(option, 1)
 
 
-def _positive_float(option):
+_nonneg_int = int_at_least("--seed", 0)
+
+
+def positive_float(option: str):
+    """argparse type: a finite number > 0, with a message naming ``option``."""
     def parse(text):
         try:
             v = float(text)
@@ -88,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "with position/normal/... channels), shadow (shadow-map visibility), direct, indirect1, indirect, "
                         "full (radiance caches; translucent objects are not in the approx full yet)")
     r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
-    r.add_argument("--time-budget", type=_positive_float("--time-budget"), default=None, metavar="SECONDS",
+    r.add_argument("--time-budget", type=positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")
     _add_common_options(r, seed_help="random seed (same seed -> same image)",
                         exposure_help="exposure of the PNG preview: srgb(clip(exposure * L))")
@@ -126,7 +125,7 @@ def _add_common_options(p, *, seed_help: str, exposure_help: str) -> None:
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant: llvm_ad_rgb (CPU) or cuda_ad_rgb (GPU) "
                         "(default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
-    p.add_argument("--exposure", type=_positive_float("--exposure"), default=1.0, help=exposure_help)
+    p.add_argument("--exposure", type=positive_float("--exposure"), default=1.0, help=exposure_help)
     p.add_argument("--overwrite", action="store_true", help="replace outputs that already exist")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -151,15 +150,7 @@ def _add_approx_options(parser) -> None:
 
 
 def _nonneg_int_option(option):
-    def parse(text):
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
-        if v < 0:
-            raise argparse.ArgumentTypeError(f"{option} must be >= 0, got {v}")
-        return v
-    return parse
+    return int_at_least(option, 0)
 
 
 def approx_settings_from(args):
