@@ -34,7 +34,7 @@ from matedit.timing import StageTimer
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
 #: Stages the fast path renders so far, in pipeline order (DESIGN.md section 4).
-STAGES = ("gbuffer", "shadow", "direct")
+STAGES = ("gbuffer", "shadow", "direct", "translucent")
 
 
 @dataclass
@@ -90,6 +90,7 @@ class ApproxRenderer:
         self._samples: LightSamples | None = None
         self._radiance = None
         self._coverage = None
+        self._translucent = None
 
     # -- cached stages ----------------------------------------------------------------------------
 
@@ -135,7 +136,27 @@ class ApproxRenderer:
         if geometry or lights:
             self._atlas = None
             self._samples = None
+            self._translucent = None
         self._radiance = None
+
+    def translucent_renderer(self):
+        """The dipole splatting renderer of the scene's translucent objects (approx/translucent.py), built once.
+
+        Its irradiance comes from the lights through this renderer's shadow maps and, by default, a
+        one-bounce traced gather (:class:`approx.translucent.TranslucentSettings`); the radiance caches do not
+        feed it yet (issue #5).
+        """
+        if self._translucent is None:
+            from .translucent import TranslucentRenderer
+            atlas = self.shadow_maps()
+            with self.timer("translucent_setup"):
+                self._translucent = TranslucentRenderer(self.scene_data, visibility=atlas.visibility)
+            if not self._translucent.objects:
+                self._translucent = None
+                raise UserError("--stage translucent", "this scene has no translucent object (no medium)",
+                                "render the direct or full stage instead, or add a closed shape with a null "
+                                "BSDF and a homogeneous interior")
+        return self._translucent
 
     # -- edits ------------------------------------------------------------------------------------
 
@@ -192,6 +213,17 @@ class ApproxRenderer:
             for name, v in zip(_light_names(self.scene_data.lights), samples.visibility):
                 channels[f"visibility.{name}"] = gb.resolve(v)
             return StageImage(stage, np.repeat(image[..., None], 3, axis=2), channels)
+        if stage == "translucent":
+            # Direct light on opaque surfaces plus the light leaving the translucent objects (their null
+            # boundary shades to 0 in the direct stage).
+            translucent = self.translucent_renderer()
+            with self.timer("translucent"):
+                result = translucent.render(gb)
+                dr.eval(result.radiance)
+            image = gb.resolve(self.direct_radiance() + result.radiance)
+            mask = gb.resolve(dr.select(result.mask, mi.Float(1.0), mi.Float(0.0)))
+            return StageImage(stage, image, {"coverage": coverage, "translucent_mask": mask,
+                                             "translucent": gb.resolve(result.radiance)})
         image = gb.resolve(self.direct_radiance())
         return StageImage(stage, image, {"coverage": coverage})
 

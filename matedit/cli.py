@@ -24,7 +24,7 @@ COMPARE_STAGES = ("gbuffer", "shadow", "direct")
 #: Stages of the radiance caches (approx/prc.py); they need --caches.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
 #: Stages ``matedit render --method approx`` renders as images.
-APPROX_STAGES = COMPARE_STAGES + ("indirect1", "indirect", "full")
+APPROX_STAGES = COMPARE_STAGES + ("translucent", "indirect1", "indirect", "full")
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -84,8 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--stage", choices=_stage_choices(), default="full",
                    help="what to render. reference: direct (paths of length 2), indirect1 (length 3), indirect "
                         "(length >= 3), translucent (volpath), full (all light); approx: gbuffer (albedo, "
-                        "with position/normal/... channels), shadow (shadow-map visibility), direct, indirect1, indirect, "
-                        "full (radiance caches; translucent objects are not in the approx full yet)")
+                        "with position/normal/... channels), shadow (shadow-map visibility), direct, translucent (direct + "
+                        "dipole splatting), indirect1, indirect, full (radiance caches; translucent objects are not "
+                        "in the approx full yet)")
     r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")

@@ -202,3 +202,31 @@ def test09_open_mesh_is_refused(write_scene):
              '<rgb name="sigma_t" value="10"/><phase type="isotropic"/></medium></shape>')
     with pytest.raises(UserError):
         reference.load_scene(write_scene(scene_xml(shape)))
+
+
+def test_pipeline_translucent_stage_on_the_bundled_scene():
+    """`ApproxRenderer.render('translucent')` = direct light + dipole splats, finite, only on the object.
+
+    Checked against volpath on the object's pixels at 48x48 (64 spp reference). Measured here: relMSE 0.107
+    with the default one-bounce gather (the 512x512 bench: 0.118); without the translucent term 0.65;
+    reference noise (whole image) 0.019. The threshold 0.3 catches a lost translucent term.
+    """
+    import reference
+    from approx.pipeline import ApproxRenderer
+    from matedit.metrics import relmse
+    from reference.render import ReferenceSettings, render_reference
+
+    from .conftest import SCENES
+
+    scene = reference.load_scene(SCENES / "translucent.xml", res=(48, 48))
+    renderer = ApproxRenderer(scene)
+    direct = renderer.render("direct").image
+    out = renderer.render("translucent")
+    mask = out.channels["translucent_mask"] > 0.99
+    assert np.isfinite(out.image).all() and mask.sum() > 20
+    assert np.allclose(out.image[~mask & (out.channels["translucent_mask"] == 0)],
+                       direct[~mask & (out.channels["translucent_mask"] == 0)])
+    assert out.image[mask].mean() > 0.02
+    ref = render_reference(scene, "translucent", ReferenceSettings(spp=64, seed=1), progress=False)
+    err = relmse(out.image, ref.image, mask=mask)
+    assert err < 0.3, err  # measured 0.107
