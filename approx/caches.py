@@ -199,7 +199,14 @@ def _conflict_pairs(points: np.ndarray, radius: float, compatible) -> np.ndarray
     pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
     if pairs.size == 0:
         return pairs.reshape(0, 2)
-    return pairs[compatible(pairs[:, 0], pairs[:, 1])]
+    return pairs if compatible is None else pairs[compatible(pairs[:, 0], pairs[:, 1])]
+
+
+def greedy_poisson(points: np.ndarray, radius: float, priority: np.ndarray, *, compatible=None) -> np.ndarray:
+    """Boolean mask of the greedy (by decreasing ``priority``) maximal subset of ``points`` whose pairwise
+    distances are >= ``radius`` (only pairs ``compatible(i, j)`` conflict, if given): Poisson-disk sample
+    elimination shared by the radiance caches and the translucent irradiance samples."""
+    return _greedy_mis(len(points), _conflict_pairs(points, radius, compatible), priority)
 
 
 def poisson_disk_subset(points: np.ndarray, target: int, rng: np.random.Generator, *, compatible=None,

@@ -43,6 +43,8 @@ from scipy.spatial import cKDTree
 
 from reference.lights import incident_light
 
+from .caches import greedy_poisson
+
 __all__ = [
     "SamplePatches",
     "IrradianceSamples",
@@ -86,30 +88,6 @@ def _candidates(shape, count: int, rng) -> tuple[np.ndarray, np.ndarray]:
     return p[ok], n[ok] / norm[ok]
 
 
-def _maximal_independent_set(points: np.ndarray, radius: float, priority: np.ndarray) -> np.ndarray:
-    """Indices of the greedy (by decreasing ``priority``) maximal set with pairwise distances >= radius."""
-    m = len(points)
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
-    i, j = pairs[:, 0], pairs[:, 1]
-    state = np.zeros(m, dtype=np.int8)          # 0 undecided, 1 accepted, -1 rejected
-    while True:
-        undecided = state == 0
-        if not undecided.any():
-            break
-        live = undecided[i] & undecided[j]
-        i, j = i[live], j[live]
-        best = np.full(m, -1, dtype=np.int64)   # highest undecided neighbour priority
-        np.maximum.at(best, i, priority[j])
-        np.maximum.at(best, j, priority[i])
-        accept = undecided & (priority > best)
-        state[accept] = 1
-        reject = np.zeros(m, dtype=bool)
-        reject[j[accept[i]]] = True
-        reject[i[accept[j]]] = True
-        state[reject & (state == 0)] = -1
-    return np.flatnonzero(state == 1)
-
-
 def poisson_disk_samples(shape, spacing: float, *, seed: int = 0, candidates_per_sample: int = 8,
                          area_points_per_sample: int = 64, max_samples: int = 2_000_000) -> SamplePatches:
     """Poisson-disk irradiance samples on a closed shape (module docstring).
@@ -143,7 +121,7 @@ def poisson_disk_samples(shape, spacing: float, *, seed: int = 0, candidates_per
                          f"{expected:.0f} samples (> {max_samples}); use a larger spacing.")
     rng = np.random.default_rng(np.random.PCG64(seed))
     p, n = _candidates(shape, max(64, int(candidates_per_sample * expected)), rng)
-    chosen = _maximal_independent_set(p, spacing, rng.permutation(len(p)))
+    chosen = np.flatnonzero(greedy_poisson(p, spacing, rng.permutation(len(p))))
     sp, sn = p[chosen], n[chosen]
     # Voronoi areas, estimated by the nearest sample of many more uniform points (relative noise
     # 1 / sqrt(area_points_per_sample)).
