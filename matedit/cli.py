@@ -196,7 +196,25 @@ def write_image_outputs(paths, image, sidecar, *, exposure=1.0, channels=None) -
         keep(write_json(paths["json"], sidecar))
 
 
-# --- render --------------------------------------------------------------------------------------------
+# --- render ----------------------------------------------------------------------------------------------
+def _open_render(args):
+    """What every render starts with, before any work: the variant, outputs checked, the scene loaded.
+
+    Returns (variant, scene_path, output paths, scene, load seconds).
+    """
+    import reference
+    from reference.scene import parse_resolution
+
+    variant = reference.use_variant(args.variant)
+    res = parse_resolution(args.res) if args.res else None
+    scene_path = Path(args.scene)
+    paths = output_paths(args.output, scene_path, args.method, args.stage)
+    check_outputs(paths, overwrite=args.overwrite)
+    t0 = time.perf_counter()
+    scene = reference.load_scene(scene_path, res=res)
+    return variant, scene_path, paths, scene, time.perf_counter() - t0
+
+
 def cmd_render(args) -> int:
     if args.method == "approx":
         return cmd_render_approx(args)
@@ -204,24 +222,15 @@ def cmd_render(args) -> int:
         raise UserError(f"--stage {args.stage}", "the reference renders no image for this stage",
                         f"use --method approx, 'matedit compare --stage {args.stage}' for its ground truth, or a "
                         f"reference stage: {', '.join(REFERENCE_STAGES)}")
-    import reference
     from reference.render import ReferenceSettings, render_reference
-    from reference.scene import parse_resolution, scene_hash
+    from reference.scene import scene_hash
 
     from .provenance import provenance
 
     if args.spp < 2:
         raise UserError(f"--spp {args.spp}", "a reference needs at least 2 samples per pixel (its noise estimate "
                         "compares two independent halves)", "use --spp 2 or more")
-    variant = reference.use_variant(args.variant)
-    res = parse_resolution(args.res) if args.res else None
-    scene_path = Path(args.scene)
-    paths = output_paths(args.output, scene_path, args.method, args.stage)
-    check_outputs(paths, overwrite=args.overwrite)
-
-    t0 = time.perf_counter()
-    scene = reference.load_scene(scene_path, res=res)
-    load_s = time.perf_counter() - t0
+    variant, scene_path, paths, scene, load_s = _open_render(args)
     settings = ReferenceSettings(spp=args.spp, seed=args.seed, time_budget_s=args.time_budget)
     result = render_reference(scene, args.stage, settings, progress=not args.no_progress)
 
@@ -239,9 +248,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_render_approx(args) -> int:
-    import reference
     from approx.pipeline import ApproxRenderer
-    from reference.scene import parse_resolution, scene_hash
+    from reference.scene import scene_hash
 
     from .provenance import provenance
 
@@ -249,15 +257,7 @@ def cmd_render_approx(args) -> int:
         raise UserError(f"--stage {args.stage}", "the approx method does not render this stage yet",
                         f"use --stage {', '.join(APPROX_STAGES)} (or --method reference)")
     settings = approx_settings_from(args)
-    variant = reference.use_variant(args.variant)
-    res = parse_resolution(args.res) if args.res else None
-    scene_path = Path(args.scene)
-    paths = output_paths(args.output, scene_path, args.method, args.stage)
-    check_outputs(paths, overwrite=args.overwrite)
-
-    t0 = time.perf_counter()
-    scene = reference.load_scene(scene_path, res=res)
-    load_s = time.perf_counter() - t0
+    variant, scene_path, paths, scene, load_s = _open_render(args)
     t1 = time.perf_counter()
     if args.stage in PRC_STAGES:
         from approx.prc import PRCRenderer, PRCSettings
