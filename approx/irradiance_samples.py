@@ -22,6 +22,24 @@ shadow-map visibility (or any ``visibility(light_index, p, ng, active)`` callabl
 light is added by the caller: from the radiance caches of :mod:`approx.prc` where they exist, or from
 :func:`traced_indirect_irradiance`, a one-bounce gather (stand-in and check).
 
+**Indirect irradiance from the radiance caches** (:class:`CacheIrradiance`, set up once per view, shaded per
+frame with no ray traced). The caches lie on the Phong surfaces only (a ``null`` boundary reflects nothing,
+:mod:`approx.caches`), so at the samples themselves no cache is near with a matching normal. Two ways:
+
+- ``gather`` (default): a final gather through the caches. ``rays`` cosine-distributed rays per sample are
+  traced once (the directions of :func:`traced_indirect_irradiance`); at each hit ``y`` on a Phong surface
+  the outgoing radiance towards the sample is the one the fast path gives every pixel,
+  ``Lo(y) = direct(y) + L_ind(y)`` -- direct light through the shadow maps (:func:`approx.direct.shade_direct`)
+  and the caches' pre-convolved light (:func:`approx.splat.shade_pairs` over the hit's best caches,
+  :func:`approx.splat.neighbour_pairs`) -- and ``E_ind = pi / K sum_k Lo(y_k)``: every bounce, as the caches
+  hold it, re-shaded after a BRDF edit like the lumitexels' hit records.
+- ``lookup``: the cosine level of the samples' best caches at the samples' own positions and normals,
+  ``E_ind = pi P_1(n)`` (one lookup per pair, no ray): what the caches give a point of a Phong surface there.
+  Caches farther than their validity radius, or facing elsewhere, are used as the fill of
+  :func:`~approx.splat.neighbour_pairs` (nearest with ``n . n_c > 0`` among ``search``): a cache on the
+  floor beside the object stands for the object's top. Cheap, and biased (``scripts/bench_translucent.py``
+  measures both).
+
 References
 ----------
 .. [1] H. W. Jensen, J. Buhler, "A rapid hierarchical rendering technique for translucent materials",
@@ -44,6 +62,9 @@ from scipy.spatial import cKDTree
 from reference.lights import incident_light
 
 from .caches import greedy_poisson
+from .direct import light_samples, shade_direct
+from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_pairs
+from .surface import SurfacePoints
 
 __all__ = [
     "SamplePatches",
@@ -52,6 +73,8 @@ __all__ = [
     "direct_irradiance",
     "traced_indirect_irradiance",
     "exact_visibility_fn",
+    "cache_pairs",
+    "CacheIrradiance",
 ]
 
 
@@ -227,6 +250,31 @@ def _fibonacci_cosine_directions(count: int, seed: int) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(1.0 - u, 0.0))], axis=1)
 
 
+def _gather_rays(samples: IrradianceSamples, rays: int, seed: int):
+    """``rays`` cosine-distributed rays leaving every sample outwards (lane ``s rays + k``).
+
+    The same spherical-Fibonacci directions in every sample's frame, rotated about the normal by a
+    per-sample angle from the seed (decorrelates neighbours; deterministic).
+    """
+    n_s = samples.count
+    dirs = _fibonacci_cosine_directions(rays, seed)
+    lane = dr.arange(mi.UInt32, n_s * rays)
+    s_idx, k_idx = lane // rays, lane % rays
+    local = mi.Vector3f(dr.gather(mi.Float, mi.Float(dirs[:, 0].astype(np.float32)), k_idx),
+                        dr.gather(mi.Float, mi.Float(dirs[:, 1].astype(np.float32)), k_idx),
+                        dr.gather(mi.Float, mi.Float(dirs[:, 2].astype(np.float32)), k_idx))
+    angle = mi.Float(mi.PCG32(size=n_s, initstate=seed, initseq=dr.arange(mi.UInt64, n_s)).next_float32())
+    angle = dr.gather(mi.Float, angle, s_idx) * (2.0 * math.pi)
+    ca, sa = dr.cos(angle), dr.sin(angle)
+    local = mi.Vector3f(ca * local.x - sa * local.y, sa * local.x + ca * local.y, local.z)
+    p = dr.gather(mi.Point3f, samples.p, s_idx)
+    n = dr.gather(mi.Vector3f, samples.n, s_idx)
+    d = mi.Frame3f(n).to_world(local)
+    it = dr.zeros(mi.Interaction3f, n_s * rays)
+    it.p, it.n = p, mi.Normal3f(n)
+    return it.spawn_ray(d)
+
+
 def traced_indirect_irradiance(scene_data, samples: IrradianceSamples, visibility, *, rays: int = 32,
                                seed: int = 0, integrator=None) -> "mi.Color3f":
     """One-bounce indirect irradiance at the samples, gathered by tracing (a stand-in for the caches).
@@ -249,23 +297,7 @@ def traced_indirect_irradiance(scene_data, samples: IrradianceSamples, visibilit
     n_s = samples.count
     if n_s == 0:
         return mi.Color3f(0.0)
-    dirs = _fibonacci_cosine_directions(rays, seed)
-    lane = dr.arange(mi.UInt32, n_s * rays)
-    s_idx, k_idx = lane // rays, lane % rays
-    local = mi.Vector3f(dr.gather(mi.Float, mi.Float(dirs[:, 0].astype(np.float32)), k_idx),
-                        dr.gather(mi.Float, mi.Float(dirs[:, 1].astype(np.float32)), k_idx),
-                        dr.gather(mi.Float, mi.Float(dirs[:, 2].astype(np.float32)), k_idx))
-    # Per-sample rotation about the normal, decorrelating neighbours (hash of the index).
-    angle = mi.Float(mi.PCG32(size=n_s, initstate=seed, initseq=dr.arange(mi.UInt64, n_s)).next_float32())
-    angle = dr.gather(mi.Float, angle, s_idx) * (2.0 * math.pi)
-    ca, sa = dr.cos(angle), dr.sin(angle)
-    local = mi.Vector3f(ca * local.x - sa * local.y, sa * local.x + ca * local.y, local.z)
-    p = dr.gather(mi.Point3f, samples.p, s_idx)
-    n = dr.gather(mi.Vector3f, samples.n, s_idx)
-    d = mi.Frame3f(n).to_world(local)
-    it = dr.zeros(mi.Interaction3f, n_s * rays)
-    it.p, it.n = p, mi.Normal3f(n)
-    ray = it.spawn_ray(d)
+    ray = _gather_rays(samples, rays, seed)
     si = scene_data.scene.ray_intersect(ray)
     hit = si.is_valid()
     # Light of translucent objects (their own, or another's) is not gathered here.
@@ -295,3 +327,150 @@ def traced_indirect_irradiance(scene_data, samples: IrradianceSamples, visibilit
     E = dr.block_sum(L, rays) * (math.pi / rays)
     dr.eval(E)
     return E
+
+
+# --- indirect irradiance from the radiance caches ------------------------------------------------------
+def cache_pairs(caches, p: np.ndarray, n: np.ndarray, *, weight: str = "gaussian", max_normal_deg: float = 30.0,
+                neighbours: int = 2, search: int = 8, queries=None, wo=None) -> CachePairs:
+    """(query, cache) pairs of points with their best caches, grouped for :func:`approx.splat.shade_pairs`.
+
+    Parameters
+    ----------
+    caches : approx.caches.CacheSet
+    p, n : numpy.ndarray (Q, 3)
+        Query points and their facing unit normals.
+    weight, max_normal_deg, neighbours, search :
+        As :func:`approx.splat.neighbour_pairs` (``neighbours`` is its ``k``).
+    queries : numpy.ndarray (Q,) of int, optional
+        Target lane of each query (e.g. the valid hit records among all); default ``0 .. Q-1``.
+    wo : mi.Vector3f, optional
+        Per target lane: the direction towards the viewer of the glossy lookup (default: the normal).
+
+    Returns
+    -------
+    CachePairs
+        Ordered by each query's best cache (consecutive lanes read the same maps); ``order`` maps query
+        slots to target lanes.
+    """
+    q_n = p.shape[0]
+    queries = np.arange(q_n) if queries is None else np.asarray(queries, dtype=np.int64)
+    cache, w = neighbour_pairs(caches, p, n, weight=weight, max_normal_deg=max_normal_deg, k=neighbours,
+                               search=search)
+    keep = w > 0.0
+    if q_n == 0:     # nothing to shade: one zero-weight pair keeps the arrays non-empty
+        queries = np.zeros(1, dtype=np.int64)
+        cache, w, keep = np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1)), np.ones((1, 1), dtype=bool)
+        n = np.array([[0.0, 0.0, 1.0]])
+    slot_order = np.argsort(cache[:, 0], kind="stable")
+    slot_of = np.empty(len(queries), dtype=np.int64)
+    slot_of[slot_order] = np.arange(len(queries))
+    slot = np.broadcast_to(slot_of[:, None], keep.shape)[keep]
+    row = np.broadcast_to(np.arange(len(queries))[:, None], keep.shape)[keep]
+    c_j = mi.UInt32(cache[keep].astype(np.uint32))
+    n_j = mi.Vector3f(np.ascontiguousarray(n[row].T, dtype=np.float32))
+    if wo is None:
+        wo_j = n_j
+    else:
+        wo_j = dr.gather(mi.Vector3f, wo, mi.UInt32(queries[row].astype(np.uint32)))
+    u_n, v_n, u_r, v_r = lookup_coords(caches, c_j, n_j, wo_j)
+    return CachePairs.grouped(slot, c_j, mi.Float(w[keep].astype(np.float32)), u_n, v_n, u_r, v_r,
+                              len(queries), order=mi.UInt32(queries[slot_order].astype(np.uint32)))
+
+
+class CacheIrradiance:
+    """Indirect irradiance at the irradiance samples from the radiance caches (module docstring).
+
+    Parameters
+    ----------
+    scene_data : approx.scene_data.SceneData
+    samples : IrradianceSamples
+    caches : approx.caches.CacheSet
+    visibility : callable
+        ``visibility(light_index, p, ng, active)`` of the lights at the gather hits (the shadow maps).
+    method : str
+        ``gather`` (default) or ``lookup``.
+    rays : int
+        Gather rays per sample (default 32).
+    seed : int
+        Seed of the gather directions (default 0).
+    weight, max_normal_deg, neighbours :
+        Splat weight and caches per query (:func:`cache_pairs`; default the PRC's gaussian, 30 degrees, 2).
+    search : int
+        Nearest caches searched per query (default 8; ``lookup`` uses at least 32, see the module docstring).
+
+    Notes
+    -----
+    Construction traces (``gather``) and finds the pairs, once per view and geometry; :meth:`irradiance`
+    shades them for the current materials and caches without tracing or compiling.
+    """
+
+    METHODS = ("gather", "lookup")
+
+    def __init__(self, scene_data, samples: IrradianceSamples, caches, visibility, *, method: str = "gather",
+                 rays: int = 32, seed: int = 0, weight: str = "gaussian", max_normal_deg: float = 30.0,
+                 neighbours: int = 2, search: int = 8):
+        if method not in self.METHODS:
+            raise ValueError(f"unknown cache irradiance method '{method}' (use gather or lookup)")
+        self.method = method
+        self.rays = int(rays)
+        self.samples = samples
+        self.scene_data = scene_data
+        kw = dict(weight=weight, max_normal_deg=max_normal_deg, neighbours=neighbours)
+        if samples.count == 0:
+            self.pairs = None
+            return
+        if method == "lookup":
+            p = np.asarray(samples.p, dtype=np.float64).T
+            n = np.asarray(samples.n, dtype=np.float64).T
+            self.pairs = cache_pairs(caches, p, n, search=max(search, 32), **kw)
+            return
+        ray = _gather_rays(samples, self.rays, seed)
+        si = scene_data.scene.ray_intersect(ray)
+        pts = SurfacePoints.from_interaction(si, scene_data)
+        # Only Phong surfaces reflect: a hit on a translucent object (its own light is the profile's, or
+        # another object's, not gathered here, as in traced_indirect_irradiance) adds nothing.
+        reflects = mi.Bool(np.append(scene_data.materials.reflects, False))
+        pts.valid &= dr.gather(mi.Bool, reflects, dr.minimum(pts.object_id, len(scene_data.materials.reflects)))
+        self.points = pts
+        self.wo = dr.select(pts.valid, -ray.d, mi.Vector3f(0.0))
+        self.facing = dr.select(dr.dot(pts.n, self.wo) < 0.0, -pts.n, pts.n)
+        self.light = light_samples(pts, self.wo, scene_data.lights, visibility)
+        dr.eval(self.points, self.wo, self.facing, self.light)
+        valid = np.asarray(pts.valid, dtype=bool)
+        q = np.flatnonzero(valid)
+        p = np.asarray(pts.p, dtype=np.float64).T[q]
+        n = np.asarray(self.facing, dtype=np.float64).T[q]
+        self.pairs = cache_pairs(caches, p, n, queries=q, wo=self.wo, search=search, **kw)
+
+    def irradiance(self, materials, pyramid=None) -> "mi.Color3f":
+        """Indirect irradiance per sample (evaluated).
+
+        Parameters
+        ----------
+        materials : approx.materials.MaterialTable
+            The current BRDFs (gather hits are re-shaded with them).
+        pyramid : approx.preconvolve.Pyramid, optional
+            The caches' pre-convolved lumitexels. Without it, ``gather`` gives the hits' direct light only
+            (one-bounce irradiance) and ``lookup`` gives 0.
+        """
+        if self.pairs is None:
+            return mi.Color3f(0.0)
+        if self.method == "lookup":
+            if pyramid is None:
+                return dr.zeros(mi.Color3f, self.samples.count)
+            one = dr.full(mi.Color3f, 1.0, self.samples.count)
+            zero = dr.zeros(mi.Color3f, self.samples.count)
+            P1 = shade_pairs(self.pairs, pyramid, one, zero, dr.full(mi.Float, 1.0, self.samples.count),
+                             dr.full(mi.Float, 1.0, self.samples.count))
+            E = P1 * math.pi
+        else:
+            pts, wo = self.points, self.wo
+            L = shade_direct(pts, wo, self.light, materials)
+            if pyramid is not None:
+                kd, ks, alpha = materials.resolve(pts)
+                L += shade_pairs(self.pairs, pyramid, kd, ks, alpha, dr.dot(self.facing, wo), valid=pts.valid)
+            ok = pts.valid & dr.isfinite(L.x) & dr.isfinite(L.y) & dr.isfinite(L.z)
+            L = dr.select(ok, dr.maximum(L, 0.0), mi.Color3f(0.0))
+            E = dr.block_sum(L, self.rays) * (math.pi / self.rays)
+        dr.eval(E)
+        return E

@@ -65,7 +65,7 @@ from reference.phong import phong_lobes, reflect
 
 from .direct import light_samples
 from .paraboloid import paraboloid_grid
-from .preconvolve import PyramidBuilder, apply_operator
+from .preconvolve import PyramidBuilder, apply_operator, level_plan
 from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_pairs
 from .surface import SurfacePoints
 
@@ -229,17 +229,19 @@ def to_maps(values, size: int, n_caches: int):
     grid = paraboloid_grid(size)
     fill = mi.UInt32(grid.fill_index.astype(np.uint32))
     T, M2 = grid.traced_count, size * size
-    lanes = M2 * n_caches
-    idx = dr.arange(mi.UInt32, lanes)
-    c = idx // M2
-    o = idx - c * M2
-    v = dr.gather(mi.Color3f, values, c * T + dr.gather(mi.UInt32, fill, o))
-    out = dr.zeros(mi.Float, 3 * lanes)
-    base = 3 * c * M2 + o
-    dr.scatter(out, v.x, base)
-    dr.scatter(out, v.y, base + M2)
-    dr.scatter(out, v.z, base + 2 * M2)
-    return out
+    # One lane per output float, gathering its record's channel: no zero fill, no scatter. A map row (one
+    # cache and channel) spans M2 >= 16 lanes, so a SIMD packet reads one channel; the other two gathers
+    # are masked off entirely.
+    idx = dr.arange(mi.UInt32, 3 * M2 * n_caches)
+    row = idx // M2
+    o = idx - row * M2
+    c = row // 3
+    k = row - 3 * c
+    src = c * T + dr.gather(mi.UInt32, fill, o)
+    x = dr.gather(mi.Float, values.x, src, k == 0)
+    y = dr.gather(mi.Float, values.y, src, k == 1)
+    z = dr.gather(mi.Float, values.z, src, k == 2)
+    return x + y + z
 
 
 def maps_to_numpy(maps, size: int, n_caches: int) -> np.ndarray:
@@ -266,6 +268,9 @@ class LumitexelState:
         Whether the last change was below the tolerance.
     extrapolation : float
         Factor of the last step added as the series' geometric tail (0: none); see :meth:`Lumitexels.solve`.
+    direct_input : mi.Float, optional
+        The direct term box-filtered to the pyramid's convolution input (kept so that it is filtered once
+        per edit, for the iteration and the final pyramid).
     """
     direct: object
     indirect: object
@@ -273,6 +278,7 @@ class LumitexelState:
     changes: list = field(default_factory=list)
     converged: bool = False
     extrapolation: float = 0.0
+    direct_input: object = None
 
 
 class Lumitexels:
@@ -294,15 +300,25 @@ class Lumitexels:
         Splat weight of those neighbours (:func:`approx.splat.splat_weight`).
     levels : tuple of approx.preconvolve.Level, optional
         Pyramid plan (default :func:`approx.preconvolve.level_plan`).
+    iteration_input : int
+        Convolution input size of the bounce iteration's pyramid (default 8; at most the final pyramid's).
+        The iteration only feeds the bounce records' lookups, i.e. light after two or more bounces: on the
+        Cornell box at 128x128 with 12,000 caches, full relMSE 0.00305 with an 8x8 input against 0.00307
+        with 16x16 (FLIP 0.0520 vs 0.0517), at a sixteenth of the matrix product (levels 9x9 instead of
+        17x17). Coarser *records* are another matter: ``bounce_size`` 8 instead of 16 gave 0.0050.
     """
 
     def __init__(self, scene_data, caches, visibility, *, size: int = 32, bounce_size: int = 16,
-                 neighbours: int = 2, weight: str = "gaussian", max_normal_deg: float = 30.0, levels=None):
+                 neighbours: int = 2, weight: str = "gaussian", max_normal_deg: float = 30.0, levels=None,
+                 iteration_input: int = 8):
         self.scene_data = scene_data
         self.caches = caches
         self.size = int(size)
         self.bounce_size = int(min(bounce_size, size))
         self.builder = PyramidBuilder(self.size, levels)
+        # The iteration's pyramid: its own, coarser plan (see :meth:`solve`).
+        s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
+        self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))
         self.records = trace_hit_records(scene_data, caches, self.size)
         self.light = light_samples(self.records.points, self.records.wo, scene_data.lights, visibility)
         dr.eval(self.light)
@@ -423,10 +439,9 @@ class Lumitexels:
         """
         b, m = self.builder, self.bounce_size
         add_input = self._resample(state.indirect, m, b.input_size)
-        add_raw = None
-        if include_raw and b.input_size < self.size:
-            add_raw = self._resample(state.indirect, m, self.size)
-        return b.build(state.direct, self.n_caches, add_input=add_input, add_raw=add_raw, include_raw=include_raw)
+        addend = (state.indirect, m) if include_raw and b.input_size < self.size else None
+        return b.build(state.direct, self.n_caches, add_input=add_input, raw_addend=addend,
+                       include_raw=include_raw, raw_input=state.direct_input)
 
     def solve(self, materials, *, tolerance: float = 0.01, max_iterations: int = 32, initial=None,
               direct=None, extrapolate: bool = True) -> LumitexelState:
@@ -455,20 +470,23 @@ class Lumitexels:
         -------
         LumitexelState
         """
-        b = self.builder
+        bb = self.bounce_builder
         d = self.direct(materials) if direct is None else direct
-        x_d = b.convolution_input(d, self.n_caches)
-        dr.eval(x_d)
         m = self.bounce_size
+        # The direct term at the final pyramid's convolution input, then at the iteration's coarser one.
+        d_in = self.builder.convolution_input(d, self.n_caches)
+        dr.eval(d_in)
+        x_d = self._resample(d_in, self.builder.input_size, bb.input_size)
+        dr.eval(x_d)
         i_cur = initial if initial is not None else dr.zeros(mi.Float, m * m * 3 * self.n_caches)
-        state = LumitexelState(direct=d, indirect=i_cur)
+        state = LumitexelState(direct=d, indirect=i_cur, direct_input=d_in)
         if max_iterations <= 0:
             return state
         mean_d = float(dr.mean(dr.abs(x_d))[0]) if dr.width(x_d) else 0.0
         deltas, step = [], None
         for it in range(max_iterations):                  # iterations, not a loop over data
-            x = x_d + self._resample(i_cur, m, b.input_size)
-            pyr = b.build(None, self.n_caches, add_input=x, include_raw=False)
+            x = x_d + self._resample(i_cur, m, bb.input_size)
+            pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
             i_new = self.indirect_at_hits(pyr, materials)
             step = i_new - i_cur
             delta = float(dr.mean(dr.abs(step))[0])

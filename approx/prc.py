@@ -13,8 +13,10 @@ warm (per BRDF edit)   re-shade the lumitexels' direct term, iterate the bounces
 =====================  ==========================================================================
 
 ``indirect1`` splats the one-bounce lumitexels (the hit points' direct light: paths of length 3);
-``indirect`` the iterated ones (length >= 3); ``full = direct + indirect`` (scenes with translucent objects
-add the translucent stage of their own module; not wired here yet).
+``indirect`` the iterated ones (length >= 3); ``full = direct + indirect + translucent``: scenes with
+translucent objects add the dipole splats of :mod:`approx.translucent`, lit by the lights and by a final
+gather through the caches (:meth:`PRCRenderer.translucent_radiance`), and the caches' lumitexels see the
+objects' light (:meth:`PRCRenderer.add_translucent_light`).
 
 References
 ----------
@@ -82,6 +84,9 @@ class PRCSettings:
     bounce_size : int
         Resolution of the iterated indirect term of the lumitexels (default 16, at most
         ``lumitexel_size``).
+    iteration_input : int
+        Convolution input size of the bounce iteration's pyramid (default 8; see
+        :class:`approx.lumitexel.Lumitexels`).
     texels_per_sigma : float
         MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
     weight : str
@@ -111,6 +116,7 @@ class PRCSettings:
     spacing_neighbours: int = 3
     lumitexel_size: int = 32
     bounce_size: int = 16
+    iteration_input: int = 8
     texels_per_sigma: float = 1.0
     weight: str = "gaussian"
     max_normal_deg: float = 30.0
@@ -134,6 +140,8 @@ class PRCSettings:
         _need(isinstance(m, int) and m in (4, 8, 16, 32, 64) and m <= n, f"bounce_size={m}",
               "the bounce resolution must be a power of two from 4 up to the lumitexel size",
               f"use e.g. {min(16, n)}")
+        _need(isinstance(self.iteration_input, int) and self.iteration_input in (4, 8, 16, 32, 64),
+              f"iteration_input={self.iteration_input}", "must be a power of two from 4 to 64", "use e.g. 8")
         _need(self.weight in WEIGHTS, f"weight={self.weight}", "unknown splat weight",
               f"use one of {', '.join(WEIGHTS)}")
         for name in ("overlap", "texels_per_sigma", "min_weight", "tolerance"):
@@ -176,6 +184,14 @@ class PRCRenderer:
     settings : ApproxSettings, optional
         G-buffer and shadow settings (the wrapped :class:`ApproxRenderer`'s).
     prc : PRCSettings, optional
+    translucent : approx.translucent.TranslucentSettings, optional
+        Dipole splatting of translucent objects in ``full`` (its ``indirect`` is replaced, see below).
+    translucent_indirect : str
+        Indirect irradiance of the translucent objects' samples: ``gather`` (default; a final gather through
+        the caches, :class:`approx.irradiance_samples.CacheIrradiance`), ``lookup`` (the caches' cosine
+        level at the samples), or the translucent module's ``traced``, ``path``, ``none``. On
+        translucent.xml at 64x64 the object's relMSE against volpath measured 0.042, 0.174, 0.104 (traced),
+        ``tests/test_translucent.py::test11``.
 
     Examples
     --------
@@ -186,9 +202,21 @@ class PRCRenderer:
     """
 
     def __init__(self, scene, settings: ApproxSettings | None = None, prc: PRCSettings | None = None, *,
-                 base: ApproxRenderer | None = None):
+                 base: ApproxRenderer | None = None, translucent=None, translucent_indirect: str = "gather"):
         self.base = base or ApproxRenderer(scene, settings)
         self.prc = (prc or PRCSettings()).validate()
+        # Translucent objects in ``full`` (approx/translucent.py): their settings, and where the indirect
+        # irradiance of their samples comes from -- the caches (``gather``, default: a final gather through
+        # them; ``lookup``: their cosine level at the samples) or the translucent module's own
+        # ``traced``/``path``/``none``. See :meth:`translucent_radiance`.
+        _need(translucent_indirect in ("gather", "lookup", "traced", "path", "none"),
+              f"translucent_indirect={translucent_indirect}", "unknown indirect source of translucent objects",
+              "use gather, lookup, traced, path or none")
+        self.translucent_settings = translucent
+        self.translucent_indirect = translucent_indirect
+        self._translucent = None            # TranslucentRenderer, False when the scene has none
+        self._translucent_source = None     # approx.irradiance_samples.CacheIrradiance
+        self._translucent_records = None    # LaneLookup of the lumitexel hit records on translucent objects
         self.scene_data = self.base.scene_data
         self.timer = self.base.timer
         self._caches: CacheSet | None = None
@@ -219,6 +247,7 @@ class PRCRenderer:
                 self._lumitexels = Lumitexels(
                     self.scene_data, caches, atlas.visibility, size=s.lumitexel_size, bounce_size=s.bounce_size,
                     neighbours=s.record_neighbours, weight=s.weight, max_normal_deg=s.max_normal_deg,
+                    iteration_input=s.iteration_input,
                     levels=level_plan(s.lumitexel_size, texels_per_sigma=s.texels_per_sigma))
         return self._lumitexels
 
@@ -245,7 +274,7 @@ class PRCRenderer:
         materials = self.scene_data.materials
         if self._state1 is None:
             with self.timer("reshade_lumitexels"):
-                d = lum.direct(materials)
+                d = self.add_translucent_light(lum.direct(materials))
                 self._state1 = LumitexelState(direct=d, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches),
                                               converged=True)
         if not bounces:
@@ -275,6 +304,142 @@ class PRCRenderer:
             self._images[key] = radiance
             self._images[f"{key}_pyramid"] = pyramid
         return self._images[key]
+
+    # -- translucent objects -------------------------------------------------------------------------
+
+    def translucent_renderer(self):
+        """The dipole splatting of the scene's translucent objects for ``full`` (None without any).
+
+        Built once, with the shadow maps as the lights' visibility and, for ``translucent_indirect`` =
+        ``gather``/``lookup``, indirect irradiance ``external`` (set from the caches each frame).
+        """
+        if self._translucent is None:
+            from .translucent import TranslucentRenderer, TranslucentSettings, translucent_objects
+            if not translucent_objects(self.scene_data):
+                self._translucent = False
+                return None
+            mode = self.translucent_indirect
+            settings = self.translucent_settings or TranslucentSettings()
+            settings = TranslucentSettings(**{**asdict(settings),
+                                              "indirect": "external" if mode in ("gather", "lookup") else mode})
+            # No timer here: this may run inside the lumitexel re-shading's (see translucent_setup).
+            self._translucent = TranslucentRenderer(self.scene_data, settings,
+                                                    visibility=self.base.shadow_maps().visibility)
+        return self._translucent or None
+
+    def translucent_source(self):
+        """Indirect irradiance of the translucent samples from the caches (cold: traced once), or None."""
+        tr = self.translucent_renderer()
+        if tr is None or self.translucent_indirect not in ("gather", "lookup"):
+            return None
+        if self._translucent_source is None:
+            from .irradiance_samples import CacheIrradiance
+            s = self.prc
+            self._translucent_source = CacheIrradiance(
+                self.scene_data, tr.samples, self.caches(), self.base.shadow_maps().visibility,
+                method=self.translucent_indirect, rays=tr.settings.indirect_rays, seed=tr.settings.seed,
+                weight=s.weight, max_normal_deg=s.max_normal_deg, neighbours=s.record_neighbours)
+        return self._translucent_source
+
+    def translucent_records(self):
+        """The lumitexel hit records on translucent objects, prepared for their light (cold), or None."""
+        tr = self.translucent_renderer()
+        if tr is None:
+            return None
+        if self._translucent_records is None:
+            rec = self.lumitexels().records
+            self._translucent_records = tr.prepare_lanes(rec.points.p, rec.points.object_id, rec.points.valid)
+        return self._translucent_records
+
+    def translucent_setup(self) -> None:
+        """Everything translucent that does not depend on the BRDF, timed: the sample placement and
+        hierarchy, the caches' gather rays and pairs, the hit records on the objects (once per view)."""
+        self.base.shadow_maps()             # stages with timers of their own: not nested in the ones below
+        if self._translucent is None:
+            with self.timer("translucent_setup"):
+                self.translucent_renderer()
+        if self._translucent and self._translucent_source is None and self.translucent_indirect in ("gather", "lookup"):
+            self.lumitexels()
+            with self.timer("translucent_gather_setup"):
+                self.translucent_source()
+        if self._translucent and self._translucent_records is None:
+            self.lumitexels()
+            with self.timer("translucent_records"):
+                self.translucent_records()
+
+    def add_translucent_light(self, direct_maps):
+        """The one-bounce lumitexels plus the light of translucent objects their texels see.
+
+        A texel whose ray hits a translucent object reads the object's outgoing light there
+        (:meth:`approx.translucent.TranslucentRenderer.radiance_at`, multiple scattering), so it lights and
+        tints the surfaces near it through the caches; its null boundary reflects nothing else. The
+        objects' samples are lit by the lights (shadow maps) and an indirect term that cannot be the
+        converged caches' (they need these lumitexels first): for ``gather``, two bounces -- the gather hits'
+        direct light plus their light from the one-bounce caches (these maps, pre-convolved once more, no
+        iteration); 0 for ``lookup``; the translucent module's own source otherwise. Measured on
+        ``translucent.xml`` (64x64, 1,500 caches; relMSE of the floor and walls next to the object against
+        volpath): 0.033 without the object's light in the lumitexels, 0.018 with one bounce, 0.014 with two,
+        0.013 with the converged caches (a second solve).
+
+        Parameters
+        ----------
+        direct_maps : mi.Float
+            :meth:`approx.lumitexel.Lumitexels.direct` (cache-major ``N x N`` maps).
+
+        Returns
+        -------
+        mi.Float
+            The same layout (``direct_maps`` itself without translucent objects or hits on them).
+        """
+        tr = self.translucent_renderer()
+        if tr is None:
+            return direct_maps
+        from .lumitexel import to_maps
+        lum = self.lumitexels()
+        rec = lum.records
+        lanes = self.translucent_records()
+        if lanes.points is None:
+            return direct_maps
+        # No timer here: this runs inside lumitexel_state's "reshade_lumitexels".
+        source = self.translucent_source()
+        if source is not None:
+            if source.method == "gather":
+                # Two bounces: the gather hits' direct light and their light from the one-bounce caches
+                # (these maps, pre-convolved without their raw level; no iteration).
+                one = LumitexelState(direct=direct_maps, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches))
+                indirect = source.irradiance(self.scene_data.materials, lum.pyramid(one, include_raw=False))
+            else:
+                indirect = dr.zeros(mi.Color3f, tr.samples.count)
+        else:
+            indirect = tr.indirect_irradiance()
+        power = tr.sample_irradiance(indirect) * tr.samples.area
+        terms = tr.sample_radiance(power)
+        radiance = tr.radiance_at_lanes(lanes, rec.points.n, rec.wo, terms)
+        out = direct_maps + to_maps(radiance, lum.size, lum.n_caches)
+        dr.eval(out)
+        return out
+
+    def translucent_radiance(self):
+        """Per G-buffer sample: the translucent objects' light (:class:`approx.translucent.TranslucentResult`).
+
+        None for a scene without translucent objects. The samples' irradiance is the lights' (shadow maps)
+        plus, by default, the final gather through the converged caches (:meth:`translucent_source`).
+        """
+        tr = self.translucent_renderer()
+        if tr is None:
+            return None
+        if "translucent" not in self._images:
+            self.indirect_radiance()                        # the caches (and their pyramid) for this frame
+            source = self.translucent_source()
+            if source is not None:
+                with self.timer("translucent_indirect"):
+                    pyramid = self._images.get("indirect_pyramid")
+                    if pyramid is None:
+                        pyramid = self.lumitexels().pyramid(self.lumitexel_state())
+                    tr.set_indirect(source.irradiance(self.scene_data.materials, pyramid))
+            with self.timer("translucent"):
+                self._images["translucent"] = tr.render(self.base.gbuffer())
+        return self._images["translucent"]
 
     # -- edits ---------------------------------------------------------------------------------------
 
@@ -326,7 +491,16 @@ class PRCRenderer:
         elif stage == "indirect":
             image = gb.resolve(self.indirect_radiance())
         else:
-            image = gb.resolve(self.base.direct_radiance() + self.indirect_radiance())
+            self.translucent_setup()
+            radiance = self.base.direct_radiance() + self.indirect_radiance()
+            translucent = self.translucent_radiance()
+            if translucent is not None:
+                # Null boundaries reflect nothing (direct and indirect are 0 there): their pixels show the
+                # light scattered out of the medium, as volpath's ``full`` does.
+                radiance = radiance + translucent.radiance
+                channels["translucent"] = gb.resolve(translucent.radiance)
+                channels["translucent_mask"] = gb.resolve(dr.select(translucent.mask, mi.Float(1.0), mi.Float(0.0)))
+            image = gb.resolve(radiance)
         return StageImage(stage, image, channels)
 
     def stats(self) -> dict:

@@ -357,26 +357,72 @@ def apply_operator(kind: str, src, in_size: int, out_size: int, n_caches: int):
 #  The pyramid
 # ---------------------------------------------------------------------------------------------------
 
+def _bilinear_taps(arrays, which, size, offset, stride, cache, u, v, active):
+    """Bilinear RGB lookup in cache-major maps held in one of ``arrays`` (``which`` per lane)."""
+    sizef = mi.Float(size)
+    x, y = texel_coords(u, v, sizef)
+    x = dr.clip(x, 0.0, sizef - 1.0)
+    y = dr.clip(y, 0.0, sizef - 1.0)
+    x0 = dr.minimum(mi.UInt32(x), size - 2)                 # x >= 0: truncation is floor
+    y0 = dr.minimum(mi.UInt32(y), size - 2)
+    fx, fy = x - mi.Float(x0), y - mi.Float(y0)
+    base = offset + 3 * cache * stride + y0 * size + x0
+    masks = [active] if len(arrays) == 1 else [active & (which == i) for i in range(len(arrays))]
+    out = []
+    for k in range(3):                                       # channels
+        b = base + k * stride
+        taps = []
+        for off in (0, 1, size, size + 1):
+            t = None
+            for data, m in zip(arrays, masks):               # masked: each lane reads its own array
+                g = dr.gather(mi.Float, data, b + off, m)
+                t = g if t is None else t + g
+            taps.append(t)
+        out.append(dr.lerp(dr.lerp(taps[0], taps[1], fx), dr.lerp(taps[2], taps[3], fx), fy))
+    return mi.Color3f(*out)
+
+
+def _upsample_numpy(maps: np.ndarray, in_size: int, out_size: int, n_caches: int) -> np.ndarray:
+    """:func:`upsample_operator` on NumPy cache-major maps, ``(C, 3, out^2)`` (for inspection only)."""
+    if in_size == out_size:
+        return maps.reshape(n_caches, 3, out_size ** 2).astype(np.float64)
+    dense = upsample_operator(in_size, out_size).dense()
+    return np.einsum("oi,cki->cko", dense, maps.reshape(n_caches, 3, in_size ** 2).astype(np.float64))
+
+
 @dataclass
 class Pyramid:
-    """All levels of all caches in one flat Float array (module docstring: layout).
+    """All levels of all caches, in a few flat Float arrays (module docstring: layout).
+
+    The convolved levels and the raw ``S x S`` level share one buffer (``arrays[0]``). The raw ``N x N``
+    level, the largest by far, is read where it already lies: the lumitexels' direct term (``arrays[1]``),
+    with the iterated term added at lookup time from its own coarser maps (``addend``: bilinear at the same
+    ``(u, v)``, the same as upsampling it bilinearly first up to the second bilinear pass). Building it
+    used to cost a 16-tap upsampling and a copy of ``3 C N^2`` floats per re-render (more than the
+    convolutions' matrix product); now only lookups that may reach that level pay, with a masked gather.
 
     Attributes
     ----------
     levels : tuple of Level
         The levels present, widest lobe first.
     n_caches : int
-    data : mi.Float
-    offsets, strides : list of int
-        Level ``l``'s texel ``o`` of channel ``k`` of cache ``c`` is ``data[offsets[l] + (3c + k) strides[l] + o]``.
+    arrays : tuple of mi.Float
+        The storage.
+    array_of, offsets, strides : list of int
+        Level ``l``'s texel ``o`` of channel ``k`` of cache ``c`` is
+        ``arrays[array_of[l]][offsets[l] + (3c + k) strides[l] + o]``.
+    addend : tuple (mi.Float, int), optional
+        Maps of size ``M`` (cache-major, ``3 C M^2``) added to the *last* level's lookups.
     interpolation : str
         ``log`` (default) or ``variance``: see :meth:`lookup`.
     """
     levels: tuple
     n_caches: int
-    data: object
+    arrays: tuple
+    array_of: list
     offsets: list
     strides: list
+    addend: tuple | None = None
     interpolation: str = "log"
 
     def __post_init__(self):
@@ -386,7 +432,8 @@ class Pyramid:
         self._size = mi.UInt32(np.asarray([l.size for l in self.levels], dtype=np.uint32))
         self._offset = mi.UInt32(np.asarray(self.offsets, dtype=np.uint32))
         self._stride = mi.UInt32(np.asarray(self.strides, dtype=np.uint32))
-        dr.make_opaque(self._key, self._size, self._offset, self._stride)
+        self._array = mi.UInt32(np.asarray(self.array_of, dtype=np.uint32))
+        dr.make_opaque(self._key, self._size, self._offset, self._stride, self._array)
 
     @property
     def max_exponent(self) -> float:
@@ -396,35 +443,47 @@ class Pyramid:
         """One level as NumPy ``(C, size^2, 3)``."""
         m, c = self.levels[level].size, self.n_caches
         stride, off = self.strides[level], self.offsets[level]
-        a = np.asarray(self.data)[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m]
-        return np.ascontiguousarray(a.transpose(0, 2, 1))
+        data = np.asarray(self.arrays[self.array_of[level]])
+        a = data[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m].astype(np.float64)
+        if self.addend is not None and level == len(self.levels) - 1:
+            add, size = self.addend
+            a = a + _upsample_numpy(np.asarray(add), size, m, c)
+        return np.ascontiguousarray(a.transpose(0, 2, 1)).astype(np.float32)
 
-    def _bilinear(self, level, cache, u, v, active):
-        size = dr.gather(mi.UInt32, self._size, level, active)
-        offset = dr.gather(mi.UInt32, self._offset, level, active)
-        stride = dr.gather(mi.UInt32, self._stride, level, active)
-        sizef = mi.Float(size)
-        x, y = texel_coords(u, v, sizef)
-        x = dr.clip(x, 0.0, sizef - 1.0)
-        y = dr.clip(y, 0.0, sizef - 1.0)
-        x0 = dr.minimum(mi.UInt32(x), size - 2)             # x >= 0: truncation is floor
-        y0 = dr.minimum(mi.UInt32(y), size - 2)
-        fx, fy = x - mi.Float(x0), y - mi.Float(y0)
-        base = offset + 3 * cache * stride + y0 * size + x0
-        out = []
-        for k in range(3):                                   # channels
-            b = base + k * stride
-            v00 = dr.gather(mi.Float, self.data, b, active)
-            v10 = dr.gather(mi.Float, self.data, b + 1, active)
-            v01 = dr.gather(mi.Float, self.data, b + size, active)
-            v11 = dr.gather(mi.Float, self.data, b + size + 1, active)
-            out.append(dr.lerp(dr.lerp(v00, v10, fx), dr.lerp(v01, v11, fx), fy))
-        return mi.Color3f(*out)
+    def _bilinear(self, level, cache, u, v, active, *, may_be_top: bool = True):
+        """Bilinear lookup of ``level`` (a Python int, or a UInt32 per lane).
+
+        Only lanes that may read the last level pay for its separate storage (masked gathers from both
+        arrays and the addend); ``may_be_top=False`` promises that ``level`` is not the last.
+        """
+        top_level = len(self.levels) - 1
+        split = len(self.arrays) > 1
+        if isinstance(level, int):
+            lv = self.levels[level]
+            which = self.array_of[level]
+            out = _bilinear_taps((self.arrays[which],), None, mi.UInt32(lv.size), mi.UInt32(self.offsets[level]),
+                                 mi.UInt32(self.strides[level]), cache, u, v, active)
+            is_top = active if level == top_level else None
+        else:
+            size = dr.gather(mi.UInt32, self._size, level, active)
+            offset = dr.gather(mi.UInt32, self._offset, level, active)
+            stride = dr.gather(mi.UInt32, self._stride, level, active)
+            if split and may_be_top:
+                which = dr.gather(mi.UInt32, self._array, level, active)
+                out = _bilinear_taps(self.arrays, which, size, offset, stride, cache, u, v, active)
+            else:
+                out = _bilinear_taps(self.arrays[:1], None, size, offset, stride, cache, u, v, active)
+            is_top = active & (level == top_level) if may_be_top else None
+        if self.addend is not None and is_top is not None:
+            add, m = self.addend
+            out += _bilinear_taps((add,), None, mi.UInt32(m), mi.UInt32(0), mi.UInt32(m * m), cache, u, v, is_top)
+        return out
 
     def lookup_level(self, level, cache, u, v, active=True):
         """Bilinear lookup of one level (``level`` a Python int or a UInt32 per lane)."""
         cache = mi.UInt32(cache)
-        level = mi.UInt32(level) + dr.zeros(mi.UInt32, dr.width(cache))
+        if not isinstance(level, int):
+            level = mi.UInt32(level) + dr.zeros(mi.UInt32, dr.width(cache))
         return self._bilinear(level, cache, u, v, mi.Bool(active))
 
     def level_weights(self, alpha):
@@ -453,7 +512,7 @@ class Pyramid:
     def lookup_between(self, lo, hi, t, cache, u, v, active=True):
         """``(1 - t) level_lo + t level_hi`` at ``(u, v)`` (see :meth:`level_weights`)."""
         active = mi.Bool(active)
-        a = self._bilinear(lo, cache, u, v, active & (t < 1.0))
+        a = self._bilinear(lo, cache, u, v, active & (t < 1.0), may_be_top=False)   # lo < the last level
         b = self._bilinear(hi, cache, u, v, active & (t > 0.0))
         return dr.select(t <= 0.0, a, dr.select(t >= 1.0, b, dr.lerp(a, b, t)))
 
@@ -517,7 +576,8 @@ class PyramidBuilder:
         """The raw maps box-filtered to the convolution input size ``S`` (cache-major Float)."""
         return apply_operator("down", raw, self.size, self.input_size, n_caches)
 
-    def build(self, raw, n_caches: int, *, add_input=None, add_raw=None, include_raw: bool = True) -> Pyramid:
+    def build(self, raw, n_caches: int, *, add_input=None, raw_addend=None, include_raw: bool = True,
+              raw_input=None) -> Pyramid:
         """All levels of raw maps (cache-major Float, ``3 C size^2`` lanes, outside texels filled).
 
         Parameters
@@ -527,18 +587,24 @@ class PyramidBuilder:
             must be False unless ``S = N``).
         add_input : mi.Float, optional
             Added to the convolution input (cache-major, ``3C S^2``): a part of the radiance known at ``S``.
-        add_raw : mi.Float, optional
-            Added to the raw level (cache-major, ``3C N^2``).
+        raw_addend : tuple (mi.Float, int), optional
+            Maps of size ``M`` added to the raw ``N x N`` level at lookup time (:class:`Pyramid`, ``addend``);
+            that part of the radiance must be in ``add_input`` as well.
         include_raw : bool
             Whether the raw ``N x N`` level is part of the pyramid (default True; iterations leave it out
             when ``S < N``: their lookups then stop at the ``S x S`` raw level).
+        raw_input : mi.Float, optional
+            :meth:`convolution_input` of ``raw``, if already computed.
 
         Returns
         -------
         Pyramid
-            Evaluated.
+            Evaluated. The raw ``N x N`` level is ``raw`` itself (not copied).
         """
-        x = self.convolution_input(raw, n_caches) if raw is not None else None
+        if raw is not None:
+            x = raw_input if raw_input is not None else self.convolution_input(raw, n_caches)
+        else:
+            x = None
         if add_input is not None:
             x = add_input if x is None else x + add_input
         dr.eval(x)
@@ -551,25 +617,28 @@ class PyramidBuilder:
         for src, group in self.groups.items():
             # (3C, S^2) @ (S^2, R): every level of the group for every cache and channel.
             y = dr.matmul(mi.TensorXf(inputs[src], shape=(rows, src * src)), self.matrices[src], Bt=True)
-            parts.append(y.array)
             base = 0
             for l in group:
-                offsets[l] = total + base
-                strides[l] = self.group_rows[src]
+                offsets[l], strides[l] = total + base, self.group_rows[src]
                 base += l.size ** 2
+            parts.append(y.array)
             total += rows * self.group_rows[src]
         levels = list(self.conv_levels)
         raw_s = next(l for l in self.levels if l.raw)
         levels.append(raw_s)
         offsets[raw_s], strides[raw_s] = total, raw_s.size ** 2
-        total += raw_s.size ** 2 * rows
         parts.append(x)
+        arrays = [dr.concat(parts) if len(parts) > 1 else parts[0]]   # the small levels: one buffer
+        array_of = {l: 0 for l in levels}
+        addend = None
         if self.input_size < self.size and include_raw:
-            full = raw if add_raw is None else raw + add_raw
-            levels.append(self.levels[-1])
-            offsets[self.levels[-1]], strides[self.levels[-1]] = total, self.size ** 2
-            parts.append(full)
-        data = dr.concat(parts) if len(parts) > 1 else parts[0]
-        dr.eval(data)
-        return Pyramid(levels=tuple(levels), n_caches=n_caches, data=data,
-                       offsets=[offsets[l] for l in levels], strides=[strides[l] for l in levels])
+            top = self.levels[-1]                                  # the raw N x N maps: not copied
+            levels.append(top)
+            array_of[top], offsets[top], strides[top] = 1, 0, self.size ** 2
+            arrays.append(raw)
+            if raw_addend is not None:
+                addend = (raw_addend[0], int(raw_addend[1]))
+        dr.eval(*arrays)
+        return Pyramid(levels=tuple(levels), n_caches=n_caches, arrays=tuple(arrays),
+                       array_of=[array_of[l] for l in levels], offsets=[offsets[l] for l in levels],
+                       strides=[strides[l] for l in levels], addend=addend)

@@ -26,6 +26,17 @@ brought back to the pixels by bilinear interpolation weighted by receiver proxim
 upsampling in 3D: a coarse receiver far from the pixel's own point -- across a silhouette of the object
 itself -- gets no weight).
 
+**What is fixed per view** (:meth:`TranslucentRenderer._static`, once per G-buffer): the object's lanes
+(everything after the splats runs on them only, not on the whole frame), each level's receiver pyramid
+and the upsampling taps with their final weights, and the splat pairs -- level 0's (sample, pixel) pairs
+inside its band, with their profile terms (cached until the medium changes), and for coarser levels the
+(cluster, pixel) pairs a cluster can reach whatever the lighting (its power-weighted centroid stays
+within the largest sample distance of its area-weighted centre). Pairs are sorted by receiver, so the
+atomic adds to one pixel come from neighbouring lanes. Per frame: cluster sums, a profile evaluation per
+reachable pair of the coarse levels, the scatter-adds and four gathers per level and lane. On
+translucent.xml at 512x512 with 20,000 samples this cut the warm pass from 0.27-0.42 s to 0.04-0.05 s
+(2 loaded CPU cores): of the footprints' 4.3 M lanes, 0.45 M pairs remain.
+
 **Everywhere else** (:meth:`TranslucentRenderer.radiance_at`): the object's outgoing light at arbitrary
 surface points (texels of lumitexels, DESIGN.md section 4), from the same bands with receivers at the
 irradiance samples (static pair lists), interpolated from the nearest samples.
@@ -51,7 +62,7 @@ from . import dipole
 from .irradiance_samples import (IrradianceSamples, direct_irradiance, exact_visibility_fn, poisson_disk_samples,
                                  traced_indirect_irradiance)
 
-__all__ = ["TranslucentSettings", "TranslucentMedium", "TranslucentResult", "SurfaceLookup",
+__all__ = ["TranslucentSettings", "TranslucentMedium", "TranslucentResult", "SurfaceLookup", "LaneLookup",
            "TranslucentRenderer", "translucent_objects", "medium_of"]
 
 
@@ -68,6 +79,10 @@ class TranslucentSettings:
         Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
     sample_count : int or None
         If given, the spacing is chosen to give about this many samples per object instead.
+    min_samples : int
+        At least about this many samples per object (default 1024): the spacing is at most
+        ``sqrt(area / (1.86 min_samples))``. An optically thin or small object (a slab 0.5 mfp thick,
+        1 x 1 wide: 22 samples at one mfp) would otherwise alias the irradiance of a light near it.
     near_spacings : float
         ``d0`` in sample spacings: level 0 (individual samples) handles distances below ``2 d0``
         (default 2.0). Larger is more accurate and slower (level-0 footprint grows as its square).
@@ -95,6 +110,7 @@ class TranslucentSettings:
     model: str = "jensen"
     spacing_mfp: float = 1.0
     sample_count: int | None = None
+    min_samples: int = 1024
     near_spacings: float = 2.0
     reach_tolerance: float = 1e-3
     single_scattering: bool = False
@@ -114,6 +130,8 @@ class TranslucentSettings:
              "the sample spacing must be 0.05 to 100 mean free paths", "use e.g. 1.0")
         need(self.sample_count is None or (isinstance(self.sample_count, int) and 16 <= self.sample_count <= 2_000_000),
              f"sample_count={self.sample_count}", "the sample count must be 16 to 2,000,000", "use e.g. 20000")
+        need(isinstance(self.min_samples, int) and 1 <= self.min_samples <= 200_000, f"min_samples={self.min_samples}",
+             "the minimum sample count must be 1 to 200,000", "use e.g. 1024")
         need(1.0 <= self.near_spacings <= 8.0, f"near_spacings={self.near_spacings}",
              "the near-field radius must be 1 to 8 sample spacings", "use e.g. 2.0")
         need(1e-6 <= self.reach_tolerance <= 0.1, f"reach_tolerance={self.reach_tolerance}",
@@ -223,6 +241,9 @@ class _Level:
     count: int                       # clusters
     inner: float                     # band: weight > 0 for inner < d < outer
     outer: float
+    center: mi.Point3f | None = None  # per cluster: area-weighted centroid of its samples
+    extent: mi.Float | None = None    # per cluster: largest distance of a sample from ``center``
+    extent_max: float = 0.0
 
 
 @dataclass
@@ -237,6 +258,20 @@ class _Object:
     levels: list
     sigma_t: mi.Color3f = None       # opaque data (edits do not recompile)
     albedo: mi.Color3f = None
+
+
+#: Scatter-reduction strategy of the splats (their pairs are sorted by receiver; see _by_receiver).
+_SPLAT_MODE = dr.ReduceMode.Auto
+
+
+def _by_receiver(lanes, receiver):
+    """``lanes`` reordered by their receiver (stable; set-up code): the splats' atomic adds to one receiver
+    then come from neighbouring lanes, which a local reduction merges before the atomic."""
+    lanes_np = np.asarray(lanes, dtype=np.int64)
+    if lanes_np.size == 0:
+        return lanes
+    q = np.asarray(dr.gather(mi.UInt32, receiver, lanes), dtype=np.int64)
+    return mi.UInt32(lanes_np[np.argsort(q, kind="stable")].astype(np.uint32))
 
 
 def _band_weight(d, level: int, levels: int, d0: float, reach: float):
@@ -282,6 +317,40 @@ class SurfaceLookup:
     index: list             # k arrays of mi.UInt32: nearest samples (global lanes)
     weight: list            # k arrays of mi.Float: normalised weights (0 where the point is not translucent)
     mask: mi.Bool
+
+
+@dataclass
+class _ViewLevel:
+    """One level's receivers and footprint for a fixed view, and its upsampling taps at the object's lanes."""
+    Wl: int
+    Hl: int
+    cnt: mi.Float
+    pos: mi.Point3f
+    h: int                  # footprint half-size (coarse pixels)
+    cut: bool
+    taps: list              # [(mi.UInt32, mi.Float)]: receiver index and normalised weight per lane
+    pairs: tuple = None     # levels >= 1: (cluster, receiver, receiver position) it can reach
+
+
+@dataclass
+class _ViewData:
+    """An object's view-dependent splat data (:meth:`TranslucentRenderer._static`)."""
+    gbuffer: object
+    lanes: mi.UInt32        # G-buffer lanes on the object
+    px: mi.UInt32
+    py: mi.UInt32
+    levels: list            # of _ViewLevel
+    pairs0: tuple           # level 0: (sample, receiver, distance) of the pairs inside the band
+    lanes0: int             # level-0 footprint lanes before compaction (stats)
+    terms0: tuple | None    # (albedo array they were computed with, t_phi, t_E)
+
+
+@dataclass
+class LaneLookup:
+    """:class:`SurfaceLookup` of the lanes of a larger array that lie on translucent objects."""
+    lanes: mi.UInt32        # those lanes
+    points: SurfaceLookup | None
+    width: int              # lanes of the full array
 
 
 class TranslucentRenderer:
@@ -333,14 +402,16 @@ class TranslucentRenderer:
             obj.levels = self._hierarchy(obj, patch)
         self._indirect = None
         self._sample_pairs = None
+        self._views = {}
         self.setup_s = time.perf_counter() - t0
 
     # -- construction -----------------------------------------------------------------------------
     def _spacing(self, shape, medium: TranslucentMedium) -> float:
+        area = float(np.asarray(shape.surface_area()).reshape(-1)[0])
         if self.settings.sample_count is not None:
-            area = float(np.asarray(shape.surface_area()).reshape(-1)[0])
             return math.sqrt(area / (1.86 * self.settings.sample_count))   # measured area per sample 1.86 s^2
-        return self.settings.spacing_mfp * medium.mean_free_path
+        cap = math.sqrt(area / (1.86 * self.settings.min_samples))
+        return min(self.settings.spacing_mfp * medium.mean_free_path, cap)
 
     def _hierarchy(self, obj: _Object, patch) -> list:
         levels_n = 1
@@ -359,7 +430,17 @@ class TranslucentRenderer:
             inverse = inverse.reshape(-1).astype(np.uint32)
             cluster_of = mi.UInt32(inverse)
             dr.make_opaque(cluster_of)
-            out.append(_Level(cluster_of, int(inverse.max()) + 1, inner, outer))
+            n_c = int(inverse.max()) + 1
+            # A cluster's power-weighted centroid (per frame) lies in the convex hull of its samples: within
+            # ``extent`` of the area-weighted one, which fixes the receivers it can reach (see _static).
+            a = np.bincount(inverse, patch.area, n_c)
+            center = np.stack([np.bincount(inverse, patch.p[:, i] * patch.area, n_c) for i in range(3)], 1)
+            center /= np.maximum(a, 1e-30)[:, None]
+            extent = np.zeros(n_c)
+            np.maximum.at(extent, inverse, np.linalg.norm(patch.p - center[inverse], axis=1))
+            out.append(_Level(cluster_of, n_c, inner, outer,
+                              center=mi.Point3f(np.ascontiguousarray(center.T, dtype=np.float32)),
+                              extent=mi.Float(extent.astype(np.float32)), extent_max=float(extent.max())))
         return out
 
     def _set_medium_arrays(self, obj: _Object) -> None:
@@ -399,10 +480,16 @@ class TranslucentRenderer:
                                                         integrator=integrator)
         return self._indirect
 
-    def sample_irradiance(self) -> "mi.Color3f":
-        """Irradiance entering every sample: lights through ``visibility``, plus indirect (not evaluated)."""
+    def sample_irradiance(self, indirect=None) -> "mi.Color3f":
+        """Irradiance entering every sample: lights through ``visibility``, plus indirect (not evaluated).
+
+        Parameters
+        ----------
+        indirect : mi.Color3f, optional
+            Indirect irradiance per sample to use instead of :meth:`indirect_irradiance`.
+        """
         E = direct_irradiance(self.samples, self.scene_data.lights, self.visibility)
-        return E + self.indirect_irradiance()
+        return E + (self.indirect_irradiance() if indirect is None else indirect)
 
     # -- frame ------------------------------------------------------------------------------------
     def render(self, gbuffer) -> TranslucentResult:
@@ -431,18 +518,20 @@ class TranslucentRenderer:
         for obj in self.objects:
             mine = pts.valid & (pts.object_id == obj.object_id)
             mask |= mine
-            s_phi, s_E, st = self._splat_object(obj, power, gbuffer, mine)
+            s_phi, s_E, st, view = self._splat_object(obj, power, gbuffer, mine)
             stats["levels"].append(st)
             w = dipole.profile_weights(self.settings.model)
-            mu_o = dr.abs(dr.dot(pts.n, gbuffer.wo))
+            mu_o = dr.abs(dr.dot(dr.gather(mi.Vector3f, pts.n, view.lanes), dr.gather(mi.Vector3f, gbuffer.wo, view.lanes)))
             L = w.w_phi * s_phi + (w.w_E + w.w_mu * mu_o) * s_E
-            multiple = dr.select(mine, L, multiple)
+            dr.scatter(multiple, L, view.lanes)
             if self.settings.single_scattering:
                 single = dr.select(mine, self._single(obj, pts, gbuffer.wo, mine), single)
         radiance = multiple + single
         ok = dr.isfinite(radiance.x) & dr.isfinite(radiance.y) & dr.isfinite(radiance.z)
         radiance = dr.select(mask & ok, dr.maximum(radiance, 0.0), mi.Color3f(0.0))
-        dr.eval(radiance, multiple, single, mask)
+        dr.eval(radiance, multiple, mask)
+        if self.settings.single_scattering:   # else a literal zero: nothing allocated for it
+            dr.eval(single)
         dr.sync_thread()
         t2 = time.perf_counter()
         return TranslucentResult(radiance=radiance, multiple=multiple, single=single, mask=mask,
@@ -523,61 +612,151 @@ class TranslucentRenderer:
         h = int(math.ceil(want)) + 1 if math.isfinite(want) else self.settings.max_footprint + 1
         return min(h, self.settings.max_footprint), h > self.settings.max_footprint
 
-    def _splat_object(self, obj: _Object, power, gbuffer, mine):
-        pts = gbuffer.points
+    def _static(self, obj: _Object, gbuffer, mine) -> "_ViewData":
+        """What the splats of one object need that depends on the view only (cached per G-buffer).
+
+        The object's lanes (compressed), per level the receiver pyramid and, at the lanes, the four upsampling
+        taps with their final weights; and level 0's (sample, pixel) pairs that fall inside the band (the
+        samples do not move; their profile terms are cached per medium, :meth:`_level0_terms`).
+        """
+        key = (self.objects.index(obj), id(gbuffer))
+        view = self._views.get(key)
+        if view is not None and view.gbuffer is gbuffer:
+            return view
+        dr.eval(mine)
+        lanes = dr.compress(mine)
+        pix = lanes // gbuffer.spp
+        px, py = pix % gbuffer.width, pix // gbuffer.width
+        p = dr.gather(mi.Point3f, gbuffer.points.p, lanes)
         host_p = self.samples.host[self.objects.index(obj)].p
         z_min = float(np.min(self.camera.depth_np(host_p))) if obj.count else 1.0
-        levels_n = len(obj.levels)
-        s_phi = dr.zeros(mi.Color3f, gbuffer.size)
-        s_E = dr.zeros(mi.Color3f, gbuffer.size)
-        stats = []
-        lane = dr.arange(mi.UInt32, gbuffer.size)
-        pix = lane // gbuffer.spp
-        px, py = pix % gbuffer.width, pix // gbuffer.width
+        levels = []
         for l, level in enumerate(obj.levels):
             Wl, Hl, cnt, pos = self._receivers(gbuffer, mine, l)
-            c_p, c_phi, c_foot, c_spread2 = self._clusters(obj, level, power)
             h, cut = self._footprint(obj, level, l, z_min)
-            k = 2 * h + 1
-            n_c = level.count
-            # Lanes: cluster-major, then the k x k footprint.
-            idx = dr.arange(mi.UInt32, n_c * k * k)
-            c, o = idx // (k * k), idx % (k * k)
-            dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
-            cp = dr.gather(mi.Point3f, c_p, c)
-            u, v, z = self.camera.project(cp)
-            scale = 1.0 / (1 << l)
-            qx = mi.Int32(dr.floor(u * scale)) + dx
-            qy = mi.Int32(dr.floor(v * scale)) + dy
-            inside = (qx >= 0) & (qy >= 0) & (qx < Wl) & (qy < Hl) & (z > 0.0)
-            q = mi.UInt32(dr.select(inside, qy * Wl + qx, 0))
-            rc = dr.gather(mi.Float, cnt, q, inside)
-            active = inside & (rc > 0.0)
-            rp = dr.gather(mi.Point3f, pos, q, active)
-            d = dr.norm(rp - cp)
-            wband = _band_weight(d, l, levels_n, obj.d0, obj.reach)
-            active &= (wband > 0.0) & (d < level.outer)
-            r_eff = dr.sqrt(dr.square(d) + dr.gather(mi.Float, c_spread2, c))
-            t_phi, t_E = dipole.profile_terms(r_eff, obj.sigma_t, obj.albedo, self.settings.model,
-                                              footprint=dr.gather(mi.Float, c_foot, c))
-            flux = dr.gather(mi.Color3f, c_phi, c) * wband
-            acc_phi = dr.zeros(mi.Color3f, Wl * Hl)
-            acc_E = dr.zeros(mi.Color3f, Wl * Hl)
-            dr.scatter_reduce(dr.ReduceOp.Add, acc_phi, flux * t_phi, q, active)
-            dr.scatter_reduce(dr.ReduceOp.Add, acc_E, flux * t_E, q, active)
-            dr.eval(acc_phi, acc_E)
-            a_phi, a_E = self._upsample(acc_phi, acc_E, cnt, pos, Wl, Hl, l, px, py, pts.p, mine, obj)
+            taps = self._upsample_taps(cnt, pos, Wl, Hl, l, px, py, p, obj)
+            lv = _ViewLevel(Wl, Hl, cnt, pos, h, cut, taps)
+            if l > 0:
+                lv.pairs = self._candidate_pairs(obj, level, l, lv, z_min)
+            levels.append(lv)
+        # Level 0: the pairs of the fixed samples that reach a receiver within the band.
+        lv0 = levels[0]
+        k = 2 * lv0.h + 1
+        idx = dr.arange(mi.UInt32, obj.count * k * k)
+        c, o = idx // (k * k), idx % (k * k)
+        cp = dr.gather(mi.Point3f, self.samples.p, c + obj.first)
+        q, active, d = self._footprint_lanes(cp, o, k, lv0.h, 0, lv0, obj, obj.levels[0])
+        dr.eval(active)
+        keep = _by_receiver(dr.compress(active), q)
+        pairs0 = (dr.gather(mi.UInt32, c, keep), dr.gather(mi.UInt32, q, keep), dr.gather(mi.Float, d, keep))
+        dr.eval(pairs0)
+        view = _ViewData(gbuffer, lanes, px, py, levels, pairs0, dr.width(idx), None)
+        self._views[key] = view
+        return view
+
+    def _candidate_pairs(self, obj: _Object, level: _Level, l: int, lv: "_ViewLevel", z_min: float):
+        """(cluster, receiver) pairs a cluster of level ``l >= 1`` can reach, whatever the lighting.
+
+        Its centroid moves with the power, within ``extent`` of the area-weighted centre: receivers within
+        ``outer + extent`` of that centre, searched in the footprint widened by the extent's projection.
+        Per frame only these pairs are evaluated (about a tenth of the footprint's lanes on translucent.xml).
+        """
+        near = z_min - level.outer - level.extent_max
+        grow = level.extent_max / near * self.camera.focal_px / (1 << l) if near > 1e-6 else self.settings.max_footprint
+        h = min(lv.h + int(math.ceil(grow)) + 1, self.settings.max_footprint + 1)
+        k = 2 * h + 1
+        idx = dr.arange(mi.UInt32, level.count * k * k)
+        c, o = idx // (k * k), idx % (k * k)
+        cp = dr.gather(mi.Point3f, level.center, c)
+        dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
+        u, v, z = self.camera.project(cp)
+        scale = 1.0 / (1 << l)
+        qx = mi.Int32(dr.floor(u * scale)) + dx
+        qy = mi.Int32(dr.floor(v * scale)) + dy
+        inside = (qx >= 0) & (qy >= 0) & (qx < lv.Wl) & (qy < lv.Hl) & (z > 0.0)
+        q = mi.UInt32(dr.select(inside, qy * lv.Wl + qx, 0))
+        active = inside & (dr.gather(mi.Float, lv.cnt, q, inside) > 0.0)
+        rp = dr.gather(mi.Point3f, lv.pos, q, active)
+        active &= dr.norm(rp - cp) < level.outer + dr.gather(mi.Float, level.extent, c)
+        dr.eval(active)
+        keep = _by_receiver(dr.compress(active), q)
+        out = (dr.gather(mi.UInt32, c, keep), dr.gather(mi.UInt32, q, keep), dr.gather(mi.Point3f, rp, keep))
+        dr.eval(out)
+        return out
+
+    def _footprint_lanes(self, cp, o, k: int, h: int, l: int, lv, obj: _Object, level: _Level):
+        """Receiver index, activity and distance of the ``k x k`` footprint lanes around cluster points ``cp``."""
+        dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
+        u, v, z = self.camera.project(cp)
+        scale = 1.0 / (1 << l)
+        qx = mi.Int32(dr.floor(u * scale)) + dx
+        qy = mi.Int32(dr.floor(v * scale)) + dy
+        inside = (qx >= 0) & (qy >= 0) & (qx < lv.Wl) & (qy < lv.Hl) & (z > 0.0)
+        q = mi.UInt32(dr.select(inside, qy * lv.Wl + qx, 0))
+        rc = dr.gather(mi.Float, lv.cnt, q, inside)
+        active = inside & (rc > 0.0)
+        rp = dr.gather(mi.Point3f, lv.pos, q, active)
+        d = dr.norm(rp - cp)
+        wband = _band_weight(d, l, len(obj.levels), obj.d0, obj.reach)
+        active &= (wband > 0.0) & (d < level.outer)
+        return q, active, d
+
+    def _level0_terms(self, obj: _Object, view: "_ViewData"):
+        """Band-weighted profile terms of level 0's pairs (cached until the medium changes)."""
+        if view.terms0 is None or view.terms0[0] is not obj.albedo:
+            c, q, d = view.pairs0
+            wband = _band_weight(d, 0, len(obj.levels), obj.d0, obj.reach)
+            foot = dr.sqrt(dr.gather(mi.Float, self.samples.area, c + obj.first) * (1.0 / math.pi))
+            t_phi, t_E = dipole.profile_terms(d, obj.sigma_t, obj.albedo, self.settings.model, footprint=foot)
+            t_phi, t_E = t_phi * wband, t_E * wband
+            dr.eval(t_phi, t_E)
+            view.terms0 = (obj.albedo, t_phi, t_E)
+        return view.terms0[1], view.terms0[2]
+
+    def _splat_object(self, obj: _Object, power, gbuffer, mine):
+        """Diffusion sums ``(S_phi, S_E)`` at the object's lanes (``view.lanes``), per-level stats, view data."""
+        view = self._static(obj, gbuffer, mine)
+        n_obj = dr.width(view.lanes)
+        s_phi = dr.zeros(mi.Color3f, n_obj)
+        s_E = dr.zeros(mi.Color3f, n_obj)
+        stats = []
+        for l, level in enumerate(obj.levels):
+            lv = view.levels[l]
+            acc_phi = dr.zeros(mi.Color3f, lv.Wl * lv.Hl)
+            acc_E = dr.zeros(mi.Color3f, lv.Wl * lv.Hl)
+            k = 2 * lv.h + 1
+            if l == 0:
+                c, q, _ = view.pairs0
+                t_phi, t_E = self._level0_terms(obj, view)
+                flux = dr.gather(mi.Color3f, power, c + obj.first)
+                dr.scatter_reduce(dr.ReduceOp.Add, acc_phi, flux * t_phi, q, mode=_SPLAT_MODE)
+                dr.scatter_reduce(dr.ReduceOp.Add, acc_E, flux * t_E, q, mode=_SPLAT_MODE)
+                lanes_n = dr.width(c)
+            else:
+                c_p, c_phi, c_foot, c_spread2 = self._clusters(obj, level, power)
+                c, q, rp = lv.pairs                     # the pairs it can reach (_candidate_pairs)
+                d = dr.norm(rp - dr.gather(mi.Point3f, c_p, c))
+                wband = _band_weight(d, l, len(obj.levels), obj.d0, obj.reach)
+                active = (wband > 0.0) & (d < level.outer)
+                r_eff = dr.sqrt(dr.square(d) + dr.gather(mi.Float, c_spread2, c))
+                t_phi, t_E = dipole.profile_terms(r_eff, obj.sigma_t, obj.albedo, self.settings.model,
+                                                  footprint=dr.gather(mi.Float, c_foot, c))
+                flux = dr.gather(mi.Color3f, c_phi, c) * wband
+                dr.scatter_reduce(dr.ReduceOp.Add, acc_phi, flux * t_phi, q, active, mode=_SPLAT_MODE)
+                dr.scatter_reduce(dr.ReduceOp.Add, acc_E, flux * t_E, q, active, mode=_SPLAT_MODE)
+                lanes_n = dr.width(c)
+            a_phi, a_E = self._upsample(acc_phi, acc_E, lv.taps)
             s_phi += a_phi
             s_E += a_E
-            stats.append({"level": l, "clusters": n_c, "footprint": k, "lanes": n_c * k * k,
-                          "band": [level.inner, level.outer], "cut": cut})
-        return s_phi, s_E, stats
+            stats.append({"level": l, "clusters": level.count, "footprint": k, "lanes": lanes_n,
+                          "band": [level.inner, level.outer], "cut": lv.cut})
+        return s_phi, s_E, stats, view
 
-    def _upsample(self, acc_phi, acc_E, cnt, pos, Wl, Hl, l, px, py, p, mine, obj):
-        """Level-``l`` sums at every lane: bilinear, weighted by receiver proximity (module docstring)."""
+    def _upsample_taps(self, cnt, pos, Wl, Hl, l, px, py, p, obj):
+        """Upsampling of level ``l`` to lanes at pixels ``(px, py)``, points ``p``: bilinear, weighted by
+        receiver proximity (module docstring); returns four ``(index, weight)`` taps, weights normalised."""
         if l == 0:
-            q = py * Wl + px
-            return dr.gather(mi.Color3f, acc_phi, q, mine), dr.gather(mi.Color3f, acc_E, q, mine)
+            return [(py * Wl + px, dr.full(mi.Float, 1.0, dr.width(px)))]
         scale = 1.0 / (1 << l)
         fx = (mi.Float(px) + 0.5) * scale - 0.5
         fy = (mi.Float(py) + 0.5) * scale - 0.5
@@ -585,30 +764,38 @@ class TranslucentRenderer:
         tx, ty = fx - x0, fy - y0
         sigma = self.settings.upsample_sigma * obj.spacing * (1 << l)
         inv2s2 = 1.0 / (2.0 * sigma * sigma)
-        out_phi, out_E = mi.Color3f(0.0), mi.Color3f(0.0)
+        taps = []
         wsum, wsum_plain = mi.Float(0.0), mi.Float(0.0)
-        plain_phi, plain_E = mi.Color3f(0.0), mi.Color3f(0.0)
         for ox, oy in ((0, 0), (1, 0), (0, 1), (1, 1)):
             qx, qy = mi.Int32(x0) + ox, mi.Int32(y0) + oy
-            ok = mine & (qx >= 0) & (qy >= 0) & (qx < Wl) & (qy < Hl)
+            ok = (qx >= 0) & (qy >= 0) & (qx < Wl) & (qy < Hl)
             q = mi.UInt32(dr.select(ok, qy * Wl + qx, 0))
             ok &= dr.gather(mi.Float, cnt, q, ok) > 0.0
             bil = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
             rp = dr.gather(mi.Point3f, pos, q, ok)
             w_plain = dr.select(ok, bil + 1e-6, 0.0)
             w = w_plain * dr.exp(-dr.squared_norm(rp - p) * inv2s2)
-            v_phi, v_E = dr.gather(mi.Color3f, acc_phi, q, ok), dr.gather(mi.Color3f, acc_E, q, ok)
-            out_phi += w * v_phi
-            out_E += w * v_E
+            taps.append((q, w, w_plain))
             wsum += w
-            plain_phi += w_plain * v_phi
-            plain_E += w_plain * v_E
             wsum_plain += w_plain
+        # Where every proximity weight vanishes (a receiver far from all four coarse ones), plain bilinear.
         good = wsum > 1e-4 * wsum_plain
         inv = dr.select(good, 1.0 / dr.maximum(wsum, 1e-30), 1.0 / dr.maximum(wsum_plain, 1e-30))
-        phi = dr.select(good, out_phi, plain_phi) * inv
-        E = dr.select(good, out_E, plain_E) * inv
-        return dr.select(mine, phi, mi.Color3f(0.0)), dr.select(mine, E, mi.Color3f(0.0))
+        out = []
+        for q, w, w_plain in taps:
+            wt = dr.select(good, w, w_plain) * inv
+            dr.eval(q, wt)
+            out.append((q, wt))
+        return out
+
+    def _upsample(self, acc_phi, acc_E, taps):
+        """A level's sums at the object's lanes from its precomputed taps."""
+        phi, E = mi.Color3f(0.0), mi.Color3f(0.0)
+        for q, w in taps:
+            active = w > 0.0
+            phi += w * dr.gather(mi.Color3f, acc_phi, q, active)
+            E += w * dr.gather(mi.Color3f, acc_E, q, active)
+        return phi, E
 
     # -- light at arbitrary surface points (lumitexels) -----------------------------------------------
     def _pairs(self):
@@ -725,6 +912,51 @@ class TranslucentRenderer:
         L = wts.w_phi * phi + (wts.w_E + wts.w_mu * dr.abs(dr.dot(n, wo))) * E
         ok = lookup.mask & dr.isfinite(L.x) & dr.isfinite(L.y) & dr.isfinite(L.z)
         return dr.select(ok, dr.maximum(L, 0.0), mi.Color3f(0.0))
+
+    def prepare_lanes(self, p, object_id, active=True) -> "LaneLookup":
+        """:meth:`prepare_points` for the lanes of a large Dr.Jit array that lie on translucent objects.
+
+        Only those lanes are looked up (compressed on the device, then prepared on the host): the hit
+        records of the lumitexels are millions of lanes, of which the few on translucent objects matter.
+
+        Parameters
+        ----------
+        p : mi.Point3f
+        object_id : mi.UInt32
+        active : mi.Bool, optional
+        """
+        width = dr.width(object_id)
+        on = dr.zeros(mi.Bool, width)
+        for obj in self.objects:                              # translucent objects (a handful), not lanes
+            on |= object_id == obj.object_id                  # set-up code: a literal id is fine
+        on &= mi.Bool(active)
+        dr.eval(on)
+        lanes = dr.compress(on)
+        n = dr.width(lanes)
+        if n == 0:
+            return LaneLookup(lanes, None, width)
+        sub = self.prepare_points(dr.gather(mi.Point3f, p, lanes), dr.gather(mi.UInt32, object_id, lanes))
+        return LaneLookup(lanes, sub, width)
+
+    def radiance_at_lanes(self, lookup: "LaneLookup", n, wo, sample_terms=None) -> "mi.Color3f":
+        """:meth:`radiance_at` on prepared lanes (:meth:`prepare_lanes`), zero on the other lanes (evaluated).
+
+        Parameters
+        ----------
+        lookup : LaneLookup
+        n, wo : mi.Vector3f
+            Per lane of the full array: normals and directions towards the viewer.
+        sample_terms : (mi.Color3f, mi.Color3f), optional
+            :meth:`sample_radiance` of this frame.
+        """
+        out = dr.zeros(mi.Color3f, lookup.width)
+        if lookup.points is None:
+            return out
+        L = self.radiance_at(lookup.points, dr.gather(mi.Vector3f, n, lookup.lanes),
+                             dr.gather(mi.Vector3f, wo, lookup.lanes), sample_terms)
+        dr.scatter(out, L, lookup.lanes)
+        dr.eval(out)
+        return out
 
     def describe(self) -> dict:
         """Settings and per-object hierarchy, for sidecars."""

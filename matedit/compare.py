@@ -16,7 +16,15 @@ shadow      light-weighted shadow-map visibility             the same with exact
                                                              same G-buffer samples
 direct      Phong direct light with shadow maps              ``direct`` reference (paths of length
                                                              2), cached (:mod:`reference.cache`)
+translucent direct light + dipole splatting                  ``translucent`` reference (volpath),
+                                                             cached
+indirect1   radiance caches, one-bounce lumitexels           ``indirect1`` (paths of length 3)
+indirect    radiance caches, iterated lumitexels             ``indirect`` (length >= 3)
+full        direct + indirect (+ translucent objects)        ``full`` (path tracing), cached
 ==========  ===============================================  ====================================
+
+The cache stages render with :class:`approx.prc.PRCRenderer` (``prc_settings``); their references come
+from one depth-split render (:mod:`reference.cache` stores all four depth stages together).
 
 The helpers :func:`exact_light_samples`, :func:`shadow_disagreement` and :func:`shadow_edge_mask` are the
 shared definitions the tests and ``scripts/bench_direct.py`` use too.
@@ -47,7 +55,9 @@ __all__ = [
 ]
 
 #: Stages :func:`compare_stage` knows.
-COMPARE_STAGES = ("gbuffer", "shadow", "direct")
+COMPARE_STAGES = ("gbuffer", "shadow", "direct", "translucent", "indirect1", "indirect", "full")
+#: Of those, the stages rendered by the radiance caches.
+_PRC_STAGES = ("indirect1", "indirect", "full")
 #: A pixel's shadow-map visibility *disagrees* with the exact one when they differ by more than this
 #: (visibility of a pixel: the mean over its lit samples, in [0, 1]).
 DISAGREEMENT_THRESHOLD = 0.5
@@ -312,7 +322,7 @@ class StageComparison:
 def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref_spp: int = 256,
                   out_dir=None, seed: int = 0, variant: str | None = None, exposure: float = 1.0,
                   edge_radius: int | None = None, progress: bool = False,
-                  overwrite: bool = True) -> StageComparison:
+                  overwrite: bool = True, prc_settings=None) -> StageComparison:
     """Render one stage with approx and with its ground truth, and compare them.
 
     Parameters
@@ -343,6 +353,8 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
         Progress bar while a reference renders.
     overwrite : bool
         Replace existing files in ``out_dir`` (default True).
+    prc_settings : approx.prc.PRCSettings, optional
+        Radiance caches of ``indirect1``, ``indirect`` and ``full`` (default :class:`~approx.prc.PRCSettings`).
 
     Returns
     -------
@@ -377,9 +389,14 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
     scene_path = Path(scene_path)
     settings = (approx_settings or ApproxSettings()).validate()
     scene = reference.load_scene(scene_path, res=res)
-    renderer = ApproxRenderer(scene, settings)
+    if stage in _PRC_STAGES:
+        from approx.prc import PRCRenderer, PRCSettings
+        prc = PRCRenderer(scene, settings, prc=(prc_settings or PRCSettings()))
+        renderer = prc.base
+    else:
+        prc, renderer = None, ApproxRenderer(scene, settings)
     t0 = time.perf_counter()
-    result = renderer.render(stage)
+    result = (prc or renderer).render(stage)
     approx_s = time.perf_counter() - t0
     gb = renderer.gbuffer()
     width, height = gb.width, gb.height
@@ -415,6 +432,13 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
         extra["away_from_all_edges"] = {
             "relmse": relmse(result.image, ref_image, mask=smooth) if smooth.any() else 0.0,
             "masked_out_fraction": float(1.0 - smooth.mean())}
+    elif stage != "gbuffer":
+        from reference.cache import cached_reference
+        ref = cached_reference(scene_path, stage, res=(width, height), spp=ref_spp, seed=seed,
+                               variant=variant, progress=progress)
+        ref_image = ref.image
+        ref_info = {"method": f"reference {stage} ({ref.method}, cached)", "spp": ref.spp,
+                    "noise_relmse": ref.noise_relmse, "timings": ref.timings}
     else:
         aov = gbuffer_reference(scene, spp=ref_spp, seed=seed)
         ref_image = aov["kd"]
@@ -434,6 +458,8 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
         "reference": ref_info, "noise_floor_relmse": ref_info.get("noise_relmse", 0.0),
         "error_map": {"quantity": "relMSE per pixel", "vmax": vmax},
         "settings": settings.asdict(), "exposure": exposure,
+        **({"prc_settings": prc.prc.asdict(), "prc_stats": {k: v for k, v in prc.stats().items() if k != "changes"}}
+           if prc is not None else {}),
         "timings": {"approx_s": approx_s, "reference_s": ref_s, "stages": renderer.timings()},
         **provenance(variant),
     }

@@ -81,7 +81,11 @@ class KernelCounter:
     def __exit__(self, *exc) -> None:
         if _history_supported():
             _drain()
-        _ACTIVE.remove(self.entries)
+        # By identity: ``list.remove`` compares by value, and two counters' lists are equal while empty.
+        for i in range(len(_ACTIVE) - 1, -1, -1):
+            if _ACTIVE[i] is self.entries:
+                del _ACTIVE[i]
+                break
         if _history_supported():
             dr.set_flag(dr.JitFlag.KernelHistory, self._previous)
 

@@ -1,21 +1,26 @@
 """Benchmark of the translucent stage (issue 5): accuracy against volpath, speed, and where the dipole fails.
 
-    python scripts/bench_translucent.py -o out/bench_translucent.json [--res 512] [--spp 512]
+    python scripts/bench_translucent.py -o out/bench_translucent.json [--res 512] [--spp 512] [--parts ...]
 
 Writes JSON with
 - ``accuracy``: relMSE on the object's pixels (full coverage in the G-buffer) against a cached volpath
   reference (``reference.cache``), with the reference's own noise on the same pixels (from its halves),
-  for the indirect sources ``traced`` (one-bounce gather, the stand-in until the radiance caches land)
-  and ``path`` (path-traced gather: every bounce, what converged caches should give), plus the
-  transmitted light alone (Figure 3 right) as EXR images beside the JSON;
+  for the translucent stage's indirect sources ``traced`` (one-bounce gather), ``path`` (path-traced
+  gather: every bounce) and ``none``, plus the transmitted light alone (Figure 3 right) as EXR images;
+- ``prc``: the PRC renderer's ``full`` (``--caches``) against the same reference (volpath's ``full`` and
+  ``translucent`` are one render for a scene with media): object, near-object (pixels within ``res/12``
+  of it) and rest-of-frame relMSE for the samples' indirect irradiance ``gather`` (final gather through the
+  caches, the default), ``lookup`` and ``traced``, and ``gather`` without the object's light in the
+  lumitexels; with the timings of the translucent parts;
 - ``timing``: the translucent pass with ``--samples`` irradiance samples (default 20,000), after warm-up,
-  and the first run (compile) separately;
-- ``sweeps``: relMSE against optical thickness (sigma_t scaled) and albedo, at ``--sweep-res``.
+  and the first run (compile and view set-up) separately;
+- ``sweeps``: object relMSE against optical thickness (creature height in mean free paths, 0.5 to 50, by
+  scaling sigma_t) and albedo (0.3 to 0.99), at ``--sweep-res``, for the translucent stage with the
+  path-traced gather (the dipole alone) and the PRC ``full`` (``--sweep-caches``).
 """
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 import time
@@ -47,14 +52,17 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
     t0 = time.perf_counter()
     tr.indirect_irradiance()
     indirect_s = time.perf_counter() - t0
-    first = tr.render(gb)
-    runs = [tr.render(gb) for _ in range(repeats)]
-    r = runs[-1]
+    first = tr.render(gb).timings
+    runs = []
+    for _ in range(repeats):        # keep the timings only: results held alive would make every run allocate
+        r = tr.render(gb)
+        runs.append(r.timings)
     img = gb.resolve(r.radiance)
     mask = gb.resolve(r.mask) > 0.999
     out = {"settings": settings_kw, "samples": tr.samples.count, "setup_s": setup, "indirect_precompute_s": indirect_s,
-           "first_s": first.timings["total_s"], "warm_s": float(np.median([x.timings["total_s"] for x in runs])),
-           "warm_splat_s": float(np.median([x.timings["splat_s"] for x in runs])),
+           "first_s": first["total_s"], "warm_s": float(np.median([x["total_s"] for x in runs])),
+           "warm_splat_s": float(np.median([x["splat_s"] for x in runs])),
+           "warm_runs_s": [x["total_s"] for x in runs],
            "stats": r.stats, "object_pixels": int(mask.sum()), "finite": bool(np.all(np.isfinite(img)))}
     if ref is not None:
         from matedit.metrics import relmse
@@ -66,6 +74,41 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
         out["mean_test"] = img[mask].mean(axis=0).tolist()
         out["mean_ref"] = ref.image[mask].mean(axis=0).tolist()
     return out, img, mask
+
+
+def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, indirect="gather",
+              object_light=True):
+    """PRC ``full`` against ``ref``: object / near-object / rest relMSE, translucent timings."""
+    import reference
+    from scipy.ndimage import binary_dilation
+
+    from approx.prc import PRCRenderer, PRCSettings
+    from matedit.metrics import relmse
+    scene = reference.load_scene(scene_path, res=(res, res))
+    settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
+    r = PRCRenderer(scene, prc=settings, translucent_indirect=indirect)
+    if not object_light:
+        r.add_translucent_light = lambda maps: maps
+    t0 = time.perf_counter()
+    out = r.render("full")
+    cold = time.perf_counter() - t0
+    r.set_material("floor", kd=[0.3, 0.3, 0.3])          # an edit: the warm path (re-shade, re-splat)
+    t0 = time.perf_counter()
+    out = r.render("full")
+    warm = time.perf_counter() - t0
+    tmask = out.channels["translucent_mask"]
+    mask = tmask > 0.999
+    near = binary_dilation(mask, iterations=max(2, res // 12)) & (tmask == 0)
+    timings = r.timings()
+    keys = [k for k in timings if k.startswith("translucent")] + ["reshade_lumitexels", "iterate_bounces"]
+    return {"indirect": indirect, "object_light": object_light, "caches": caches,
+            "lumitexel_size": lumitexel_size, "relmse": relmse(out.image, ref.image, mask=mask),
+            "relmse_near": relmse(out.image, ref.image, mask=near), "relmse_rest": relmse(out.image, ref.image, mask=~mask),
+            "relmse_image": relmse(out.image, ref.image), "mean_test": out.image[mask].mean(axis=0).tolist(),
+            "mean_ref": ref.image[mask].mean(axis=0).tolist(), "finite": bool(np.isfinite(out.image).all()),
+            "cold_s": cold, "warm_s": warm,
+            "timings": {k: {"first_s": timings[k]["first_s"], "last_s": timings[k]["last_s"]}
+                        for k in keys if k in timings}}, out.image
 
 
 def _variant_scene(folder: Path, *, scale=None, albedo=None) -> Path:
@@ -86,11 +129,16 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--output", default="out/bench_translucent.json", help="JSON output")
     p.add_argument("--res", type=int, default=512, help="square resolution of the accuracy test")
     p.add_argument("--spp", type=int, default=512, help="reference samples per pixel (cached)")
+    p.add_argument("--caches", type=int, default=12000, help="radiance caches of the PRC accuracy test")
     p.add_argument("--samples", type=int, default=20000, help="irradiance samples of the timing run")
-    p.add_argument("--sweep-res", type=int, default=64, help="resolution of the sweeps (0: skip)")
+    p.add_argument("--sweep-res", type=int, default=64, help="resolution of the sweeps")
     p.add_argument("--sweep-spp", type=int, default=256, help="reference spp of the sweeps")
+    p.add_argument("--sweep-caches", type=int, default=1500, help="radiance caches of the sweeps' PRC runs")
     p.add_argument("--path-rays", type=int, default=64, help="rays per sample of the path-traced gather")
+    p.add_argument("--parts", default="accuracy,prc,timing,sweeps",
+                   help="comma-separated parts to run (default: accuracy,prc,timing,sweeps)")
     args = p.parse_args(argv)
+    parts = set(args.parts.split(","))
 
     import reference
     variant = reference.use_variant()
@@ -100,51 +148,71 @@ def main(argv=None) -> int:
 
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    report = {"machine": provenance(variant), "scene": str(SCENE.relative_to(ROOT)), "res": args.res}
+    report = {"machine": provenance(variant), "scene": str(SCENE.relative_to(ROOT)), "res": args.res,
+              "parts": sorted(parts)}
 
-    ref = cached_reference(SCENE, "translucent", res=(args.res, args.res), spp=args.spp, progress=False)
-    report["reference"] = {"spp": ref.spp, "noise_relmse_image": ref.noise_relmse}
-    acc = {}
-    for name, kw in (("traced", {"indirect": "traced"}),
-                     ("path", {"indirect": "path", "indirect_rays": args.path_rays}),
-                     ("none", {"indirect": "none"})):
-        res, img, mask = _object_pixels(args.res, kw, ref)
-        acc[name] = res
-        write_exr(out_path.with_name(f"translucent_{name}.exr"), img)
-        print(name, {k: res[k] for k in ("relmse", "noise_relmse", "warm_s")}, flush=True)
-    write_exr(out_path.with_name("translucent_reference.exr"), ref.image)
-    # Figure 3 right: the transmitted light alone -- the object's pixels, everything else black.
-    m3 = np.repeat(mask[..., None], 3, axis=2)
-    write_exr(out_path.with_name("transmitted_reference.exr"), np.where(m3, ref.image, 0.0).astype(np.float32))
-    report["accuracy"] = acc
+    if parts & {"accuracy", "prc"}:
+        ref = cached_reference(SCENE, "translucent", res=(args.res, args.res), spp=args.spp, progress=False)
+        report["reference"] = {"spp": ref.spp, "noise_relmse_image": ref.noise_relmse}
+    if "accuracy" in parts:
+        acc = {}
+        for name, kw in (("traced", {"indirect": "traced"}),
+                         ("path", {"indirect": "path", "indirect_rays": args.path_rays}),
+                         ("none", {"indirect": "none"})):
+            res, img, mask = _object_pixels(args.res, kw, ref)
+            acc[name] = res
+            write_exr(out_path.with_name(f"translucent_{name}.exr"), img)
+            print(name, {k: res[k] for k in ("relmse", "noise_relmse", "warm_s")}, flush=True)
+        write_exr(out_path.with_name("translucent_reference.exr"), ref.image)
+        # Figure 3 right: the transmitted light alone -- the object's pixels, everything else black.
+        m3 = np.repeat(mask[..., None], 3, axis=2)
+        write_exr(out_path.with_name("transmitted_reference.exr"), np.where(m3, ref.image, 0.0).astype(np.float32))
+        report["accuracy"] = acc
+    if "prc" in parts:
+        runs = []
+        for kw in ({"indirect": "gather"}, {"indirect": "gather", "object_light": False},
+                   {"indirect": "lookup"}, {"indirect": "traced"}):
+            res, img = _prc_full(args.res, ref, caches=args.caches, **kw)
+            runs.append(res)
+            tag = kw["indirect"] + ("" if kw.get("object_light", True) else "_no_object_light")
+            write_exr(out_path.with_name(f"prc_full_{tag}.exr"), img)
+            print("prc", tag, {k: res[k] for k in ("relmse", "relmse_near", "relmse_rest", "cold_s", "warm_s")},
+                  flush=True)
+        report["prc"] = runs
 
-    timing, _, _ = _object_pixels(args.res, {"sample_count": args.samples, "indirect": "traced"}, None, repeats=5)
-    report["timing"] = timing
-    print("timing", {k: timing[k] for k in ("samples", "first_s", "warm_s", "warm_splat_s")}, flush=True)
+    if "timing" in parts:
+        timing, _, _ = _object_pixels(args.res, {"sample_count": args.samples, "indirect": "traced"}, None,
+                                      repeats=7)
+        report["timing"] = timing
+        print("timing", {k: timing[k] for k in ("samples", "first_s", "warm_s", "warm_splat_s")}, flush=True)
 
-    if args.sweep_res:
+    if "sweeps" in parts:
         sweeps = {"thickness": [], "albedo": []}
         folder = ROOT / ".cache" / "sweeps"
-        for scale in (5, 12, 25, 50, 100):
-            path = _variant_scene(folder, scale=scale)
-            r = cached_reference(path, "translucent", res=(args.sweep_res,) * 2, spp=args.sweep_spp, progress=False)
-            for indirect in ("traced", "path"):
-                res, _, _ = _object_pixels(args.sweep_res, {"indirect": indirect, "indirect_rays": args.path_rays},
-                                           r, scene_path=path, repeats=1)
-                sweeps["thickness"].append({"mfp_across": THICKNESS * scale, "sigma_t": scale, "indirect": indirect,
-                                            **{k: res[k] for k in ("relmse", "noise_relmse", "mean_test", "mean_ref",
-                                                                   "finite", "samples")}})
-                print("thickness", scale, indirect, res["relmse"], flush=True)
-        for albedo in (0.5, 0.8, 0.9, 0.95, 0.99):
-            path = _variant_scene(folder, albedo=albedo)
-            r = cached_reference(path, "translucent", res=(args.sweep_res,) * 2, spp=args.sweep_spp, progress=False)
-            for indirect in ("traced", "path"):
-                res, _, _ = _object_pixels(args.sweep_res, {"indirect": indirect, "indirect_rays": args.path_rays},
-                                           r, scene_path=path, repeats=1)
-                sweeps["albedo"].append({"albedo": albedo, "indirect": indirect,
-                                         **{k: res[k] for k in ("relmse", "noise_relmse", "mean_test", "mean_ref",
-                                                                "finite", "samples")}})
-                print("albedo", albedo, indirect, res["relmse"], flush=True)
+        res_s = args.sweep_res
+
+        def point(path, **extra):
+            r = cached_reference(path, "translucent", res=(res_s, res_s), spp=args.sweep_spp, progress=False)
+            rows = []
+            res, _, _ = _object_pixels(res_s, {"indirect": "path", "indirect_rays": args.path_rays}, r,
+                                       scene_path=path, repeats=1)
+            # "indirect" names the series in the report (matedit.report): the translucent stage with the
+            # path-traced gather (the dipole alone), and the PRC full frame (final gather through the caches).
+            rows.append({**extra, "indirect": "path", **{k: res[k] for k in (
+                "relmse", "noise_relmse", "mean_test", "mean_ref", "finite", "samples")}})
+            noise = res["noise_relmse"]
+            res, _ = _prc_full(res_s, r, scene_path=path, caches=args.sweep_caches, lumitexel_size=16)
+            rows.append({**extra, "indirect": "prc_gather", "noise_relmse": noise, **{k: res[k] for k in (
+                "relmse", "relmse_near", "mean_test", "mean_ref", "finite")}})
+            for row in rows:
+                print(extra, row["indirect"], round(row["relmse"], 4), flush=True)
+            return rows
+
+        for mfp in (0.5, 1, 2, 5, 10, 20, 50):
+            scale = round(mfp / THICKNESS, 4)
+            sweeps["thickness"] += point(_variant_scene(folder, scale=scale), mfp_across=mfp, sigma_t=scale)
+        for albedo in (0.3, 0.5, 0.8, 0.9, 0.95, 0.99):
+            sweeps["albedo"] += point(_variant_scene(folder, albedo=albedo), albedo=albedo)
         report["sweeps"] = sweeps
     write_json(out_path, report)
     print(f"wrote {out_path}")

@@ -185,7 +185,10 @@ def test07_albedo_edit_needs_no_compile(write_scene):
 
 @pytest.mark.parametrize("medium, match", [
     ('<rgb name="albedo" value="1.5"/><rgb name="sigma_t" value="1"/>', "albedo"),
+    ('<rgb name="albedo" value="-0.1"/><rgb name="sigma_t" value="1"/>', "albedo"),
     ('<rgb name="albedo" value="0.9"/><rgb name="sigma_t" value="0"/>', "sigma_t"),
+    ('<rgb name="albedo" value="0.9"/><rgb name="sigma_t" value="-2"/>', "sigma_t"),
+    ('<rgb name="albedo" value="0.9"/><rgb name="sigma_t" value="1"/><float name="scale" value="0"/>', "scale"),
 ])
 def test08_bad_media_are_refused(write_scene, medium, match):
     import reference
@@ -230,3 +233,180 @@ def test_pipeline_translucent_stage_on_the_bundled_scene():
     ref = render_reference(scene, "translucent", ReferenceSettings(spp=64, seed=1), progress=False)
     err = relmse(out.image, ref.image, mask=mask)
     assert err < 0.3, err  # measured 0.107
+
+
+# --- the translucent objects in the PRC renderer's `full` ------------------------------------------------
+_PRC_RES = 64
+
+
+@pytest.fixture(scope="module")
+def prc_translucent():
+    """PRC `full` of translucent.xml at 64x64 (1,500 caches, 16x16 lumitexels) and volpath `full` (128 spp)."""
+    import reference
+    from approx.prc import PRCRenderer, PRCSettings
+    from reference.render import ReferenceSettings, render_reference
+
+    from .conftest import SCENES
+    scene = reference.load_scene(SCENES / "translucent.xml", res=(_PRC_RES, _PRC_RES))
+    settings = PRCSettings(caches=1500, lumitexel_size=16, bounce_size=16)
+    renderer = PRCRenderer(scene, prc=settings)
+    out = renderer.render("full")
+    ref = render_reference(scene, "full", ReferenceSettings(spp=128, seed=1), progress=False)
+    return scene, settings, renderer, out, ref
+
+
+def _near_object(mask, tmask, grow):
+    from scipy.ndimage import binary_dilation
+    return binary_dilation(mask, iterations=grow) & (tmask == 0)
+
+
+def test10_prc_full_includes_translucent_objects(prc_translucent):
+    """`full` = PRC direct + indirect + dipole splats lit through the caches, against volpath's `full`.
+
+    Measured (64x64, reference 128 spp seed 1): object relMSE 0.042 (against a 256-spp reference 0.036;
+    the translucent module's one-bounce traced gather: 0.104; no indirect light on the samples: 0.32);
+    the rest of the frame 0.0145 (0.0097 against 256 spp). The object's mean is 16 % darker than volpath:
+    the dipole's own bias here (the path-traced gather measures the same, scripts/bench_translucent.py).
+    """
+    from matedit.metrics import relmse
+    scene, settings, renderer, out, ref = prc_translucent
+    tmask = out.channels["translucent_mask"]
+    mask = tmask > 0.99
+    assert np.isfinite(out.image).all() and mask.sum() > 80
+    assert renderer.translucent_indirect == "gather"
+    assert renderer.translucent_renderer().settings.indirect == "external"
+    # The null boundary reflects nothing: on the object `full` is the translucent light alone.
+    np.testing.assert_allclose(out.image[mask], out.channels["translucent"][mask], rtol=1e-5, atol=1e-7)
+    err_obj = relmse(out.image, ref.image, mask=mask)
+    err_rest = relmse(out.image, ref.image, mask=~mask)
+    print("PRC full: object relMSE", err_obj, "rest", err_rest, "mean ratio", out.image[mask].mean() / ref.image[mask].mean())
+    assert err_obj < 0.06, err_obj          # measured 0.042
+    assert err_rest < 0.02, err_rest        # measured 0.0145
+    assert 0.7 < out.image[mask].mean() / ref.image[mask].mean() < 1.1     # measured 0.84
+
+
+def test11_cache_gather_beats_the_traced_one_bounce_gather(prc_translucent):
+    """The default (final gather through the caches) against the alternatives, same caches and pixels.
+
+    Measured object relMSE (64x64, reference 128 spp): gather 0.042, traced (one bounce) 0.104, lookup
+    (cosine level at the samples, the caches being on other surfaces) 0.174.
+    """
+    from approx.prc import PRCRenderer
+    from matedit.metrics import relmse
+    scene, settings, renderer, out, ref = prc_translucent
+    mask = out.channels["translucent_mask"] > 0.99
+    errs = {"gather": relmse(out.image, ref.image, mask=mask)}
+    for mode in ("traced", "lookup"):
+        other = PRCRenderer(scene, prc=settings, translucent_indirect=mode).render("full").image
+        assert np.isfinite(other).all()
+        errs[mode] = relmse(other, ref.image, mask=mask)
+    print("object relMSE by indirect source", errs)
+    assert errs["gather"] < errs["traced"] < errs["lookup"]
+    with pytest.raises(UserError, match="indirect source"):
+        PRCRenderer(scene, prc=settings, translucent_indirect="caches")
+
+
+def test12_lumitexels_see_the_translucent_light(prc_translucent, monkeypatch):
+    """Texels whose rays hit the object read its light, and the floor and walls near it get closer to volpath.
+
+    Measured relMSE of the pixels within 5 px of the object (64x64, reference 128 spp): 0.021 with the
+    object's light in the lumitexels (two-bounce irradiance on its samples), 0.039 without it.
+    """
+    from approx.prc import PRCRenderer
+    from matedit.metrics import relmse
+    scene, settings, renderer, out, ref = prc_translucent
+    tmask = out.channels["translucent_mask"]
+    near = _near_object(tmask > 0.99, tmask, 5)
+    lanes = renderer.translucent_records()
+    assert lanes.points is not None and dr.width(lanes.lanes) > 100
+    # Those texels are lit in the one-bounce maps (the null boundary alone would leave them black).
+    lum = renderer.lumitexels()
+    base = np.asarray(lum.direct(renderer.scene_data.materials))
+    with_light = np.asarray(renderer.lumitexel_state(bounces=False).direct)
+    assert with_light.sum() > base.sum() and np.all(with_light >= base - 1e-6)
+    without = PRCRenderer(scene, prc=settings)
+    monkeypatch.setattr(without, "add_translucent_light", lambda maps: maps)
+    dark = without.render("full").image
+    e_with, e_without = relmse(out.image, ref.image, mask=near), relmse(dark, ref.image, mask=near)
+    print("near-object relMSE with / without the object's light in the lumitexels", e_with, e_without)
+    assert e_with < 0.8 * e_without          # measured 0.021 vs 0.039
+
+
+def test13_cache_gather_one_bounce_matches_the_traced_gather(write_scene):
+    """Without caches' light, the cache gather is the traced one-bounce gather (same rays, same shading)."""
+    import reference
+    from approx.caches import place_caches
+    from approx.irradiance_samples import CacheIrradiance, traced_indirect_irradiance
+    from approx.scene_data import SceneData
+    from approx.shadowmap import build_shadow_maps
+    from approx.translucent import TranslucentRenderer, TranslucentSettings
+
+    from .conftest import SCENES
+    sd = SceneData.from_scene(reference.load_scene(SCENES / "translucent.xml", res=(16, 16)))
+    vis = build_shadow_maps(sd).visibility
+    tr = TranslucentRenderer(sd, TranslucentSettings(sample_count=2000, indirect="none"), visibility=vis)
+    caches = place_caches(sd, 200, method="poisson", seed=0)
+    gather = CacheIrradiance(sd, tr.samples, caches, vis, rays=16, seed=3)
+    a = np.array(gather.irradiance(sd.materials))
+    b = np.array(traced_indirect_irradiance(sd, tr.samples, vis, rays=16, seed=3))
+    assert np.all(np.isfinite(a)) and a.sum() > 0
+    np.testing.assert_allclose(a.sum(axis=1), b.sum(axis=1), rtol=2e-3, atol=1e-6)
+    lookup = CacheIrradiance(sd, tr.samples, caches, vis, method="lookup")
+    assert np.array(lookup.irradiance(sd.materials)).max() == 0.0     # no pyramid: nothing to look up
+    with pytest.raises(ValueError, match="unknown"):
+        CacheIrradiance(sd, tr.samples, caches, vis, method="photons")
+
+
+def test14_prc_full_with_an_unlit_translucent_object(write_scene):
+    """A translucent object the light cannot see: finite, and its light is what the room sends it (here 0)."""
+    import reference
+    from approx.prc import PRCRenderer, PRCSettings
+    below = ('<emitter type="point"><point name="position" x="0" y="0" z="-2"/>'
+             '<rgb name="intensity" value="5"/></emitter>')
+    scene = reference.load_scene(write_scene(scene_xml(_medium_sphere(), width=24, height=24, emitters=below)))
+    out = PRCRenderer(scene, prc=PRCSettings(caches=64, lumitexel_size=8, bounce_size=8)).render("full")
+    # Measured: translucent light at most 2.6e-8 (a shadow-map leak of 0.9 % of the light's irradiance on a
+    # few bottom samples, 0.4 from the nearest visible pixel); the whole frame at most 5.8e-6 (the PRC's
+    # indirect light of the floor lit from below).
+    assert np.isfinite(out.image).all() and out.image.max() < 1e-4
+    assert out.channels["translucent"].max() < 1e-6
+    assert out.channels["translucent_mask"].max() == 1.0
+
+
+def _slab(write_scene, *, half=0.05, scale=5.0, albedo=0.3, gap=0.1, res=32):
+    """A 1 x 1 slab of thickness 2 half (optical thickness 2 half scale), a weak light `gap` above it."""
+    shape = (f'<shape type="cube" id="slab"><transform name="to_world"><scale x="0.5" y="0.5" z="{half}"/>'
+             f'<translate z="0.3"/></transform><bsdf type="null"/>'
+             f'<medium type="homogeneous" name="interior"><rgb name="albedo" value="{albedo}"/>'
+             f'<rgb name="sigma_t" value="1"/><float name="scale" value="{scale}"/><phase type="isotropic"/>'
+             f'</medium></shape>')
+    light = (f'<emitter type="point"><point name="position" x="0.1" y="0.05" z="{0.3 + half + gap}"/>'
+             '<rgb name="intensity" value="0.2"/></emitter>')
+    return write_scene(scene_xml(shape, width=res, height=res, emitters=light))
+
+
+@pytest.mark.parametrize("scale, albedo, ref_mean, measured", [
+    (5.0, 0.3, 0.0494, 0.098),      # 0.5 mfp thick, albedo 0.3: 4x too dark (volpath sees the floor through it)
+    (5.0, 0.99, 0.1217, 0.080),     # 0.5 mfp, albedo 0.99: 21 % too bright
+    (20.0, 0.3, 0.0205, 0.0079),    # 2 mfp, albedo 0.3: 37 % too dark
+])
+def test15_where_the_dipole_fails_stays_finite_and_plausible(write_scene, scale, albedo, ref_mean, measured):
+    """Thin slab, low albedo, light 0.1 above it: the dipole is wrong there, but finite, non-negative, no
+    brighter than a white diffuser under the brightest sample's light, and within a factor 5 of volpath.
+
+    ``ref_mean`` is volpath's mean on the slab's pixels (32x32, 256 spp, measured once; the test does not
+    re-render it), ``measured`` the relMSE then. With one sample per mean free path the 0.5-mfp slab had 22
+    samples (relMSE 0.142 and 0.121): ``TranslucentSettings.min_samples`` (1024) keeps them above a floor.
+    """
+    import reference
+    from approx.pipeline import ApproxRenderer
+    renderer = ApproxRenderer(reference.load_scene(_slab(write_scene, scale=scale, albedo=albedo)))
+    out = renderer.render("translucent")
+    mask = out.channels["translucent_mask"] > 0.99
+    tr = renderer.translucent_renderer()
+    assert tr.samples.count >= 1000
+    L = out.channels["translucent"]
+    assert np.all(np.isfinite(out.image)) and L.min() >= 0.0 and mask.sum() > 100
+    E_max = float(np.max(np.array(tr.sample_irradiance())))
+    assert L.max() <= E_max / math.pi
+    assert ref_mean / 5 < out.image[mask].mean() < 5 * ref_mean
