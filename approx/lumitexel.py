@@ -55,6 +55,7 @@ References
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -244,6 +245,34 @@ def to_maps(values, size: int, n_caches: int):
     return x + y + z
 
 
+def slots_to_maps(values, map_slot, n_slots: int, size: int, n_caches: int):
+    """Per-slot Color3f values to square maps (as :func:`to_maps`), texel ``c M^2 + o`` reading slot
+    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0)."""
+    M2 = size * size
+    idx = dr.arange(mi.UInt32, 3 * M2 * n_caches)
+    row = idx // M2
+    o = idx - row * M2
+    c = row // 3
+    k = row - 3 * c
+    src = dr.gather(mi.UInt32, map_slot, c * M2 + o)
+    ok = src < n_slots
+    x = dr.gather(mi.Float, values.x, src, ok & (k == 0))
+    y = dr.gather(mi.Float, values.y, src, ok & (k == 1))
+    z = dr.gather(mi.Float, values.z, src, ok & (k == 2))
+    return x + y + z
+
+
+@dataclass
+class _BounceSlots:
+    """The bounce records in query-slot order (:meth:`Lumitexels._slot_data`)."""
+    points: SurfacePoints
+    footprint: object
+    cos_o: object
+    pairs: CachePairs
+    map_slot: object
+    n_slots: int
+
+
 def maps_to_numpy(maps, size: int, n_caches: int) -> np.ndarray:
     """Cache-major maps as NumPy ``(C, size, size, 3)`` (row ``j`` along ``v``, column ``i`` along ``u``)."""
     a = np.asarray(maps, dtype=np.float32).reshape(n_caches, 3, size * size)
@@ -353,6 +382,7 @@ class Lumitexels:
                 pts.ks = dr.gather(mi.Color3f, table.base_ks, pts.object_id, pts.valid)
                 pts.alpha = dr.select(pts.valid, dr.gather(mi.Float, table.base_alpha, pts.object_id, pts.valid), 1.0)
         self.pairs = self._bounce_pairs(neighbours, weight, max_normal_deg)
+        self._slots = self._slot_data()
 
     @property
     def n_caches(self) -> int:
@@ -393,6 +423,37 @@ class Lumitexels:
         return CachePairs.grouped(slot, c_j, mi.Float(w_np.astype(np.float32)), u_n, v_n, u_r, v_r, q.size,
                                   order=mi.UInt32(records.astype(np.uint32)))
 
+    def _slot_data(self) -> "_BounceSlots":
+        """What shading the bounce records reads, gathered once into query-slot order.
+
+        :func:`approx.splat.shade_pairs` with ``order`` would gather every record's normal, ``wo``,
+        footprint and BRDF parameters through the permutation on every iteration, and scatter the result
+        back; here they are read in slot order, and the maps are made straight from the slots
+        (:func:`slots_to_maps`).
+        """
+        rec, order = self.bounce_records, self.pairs.order
+        pts = rec.points
+
+        def g(kind, a):
+            return dr.gather(kind, a, order)
+
+        slot_points = SurfacePoints(p=mi.Point3f(0.0), n=mi.Vector3f(0.0), ng=mi.Vector3f(0.0), uv=mi.Point2f(0.0),
+                                    object_id=g(mi.UInt32, pts.object_id), valid=g(mi.Bool, pts.valid),
+                                    kd=g(mi.Color3f, pts.kd), ks=g(mi.Color3f, pts.ks), alpha=g(mi.Float, pts.alpha))
+        footprint = g(mi.Float, self.bounce_footprint)
+        cos_o = g(mi.Float, dr.dot(rec.normal, rec.wo))
+        q = self.pairs.n_queries
+        grid = paraboloid_grid(self.bounce_size)
+        rec_to_slot = np.full(self.n_caches * grid.traced_count, q, dtype=np.uint32)
+        rec_to_slot[np.asarray(order, dtype=np.int64)] = np.arange(q, dtype=np.uint32)
+        map_slot = rec_to_slot.reshape(self.n_caches, grid.traced_count)[:, grid.fill_index].reshape(-1)
+        slots = _BounceSlots(points=slot_points, footprint=footprint, cos_o=cos_o,
+                             pairs=dataclasses.replace(self.pairs, order=None),
+                             map_slot=mi.UInt32(map_slot), n_slots=q)
+        dr.eval(slot_points.object_id, slot_points.valid, slot_points.kd, slot_points.ks, slot_points.alpha,
+                footprint, cos_o, slots.map_slot)
+        return slots
+
     # -- shading ------------------------------------------------------------------------------------
 
     def direct(self, materials):
@@ -414,13 +475,12 @@ class Lumitexels:
 
     def indirect_at_hits(self, pyramid, materials):
         """The bounce records' indirect light from ``pyramid``, ``bounce_size^2`` maps (evaluated)."""
-        rec = self.bounce_records
-        kd, ks, alpha = materials.resolve(rec.points)
-        alpha = widened_exponent(alpha, self.bounce_footprint)
-        cos_o = dr.dot(rec.normal, rec.wo)
-        radiance = shade_pairs(self.pairs, pyramid, kd, ks, alpha, cos_o, valid=rec.points.valid)
+        sl = self._slots
+        kd, ks, alpha = materials.resolve(sl.points)
+        alpha = widened_exponent(alpha, sl.footprint)
+        radiance = shade_pairs(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
         dr.eval(radiance)
-        out = to_maps(radiance, self.bounce_size, self.n_caches)
+        out = slots_to_maps(radiance, sl.map_slot, sl.n_slots, self.bounce_size, self.n_caches)
         dr.eval(out)
         return out
 

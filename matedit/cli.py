@@ -20,11 +20,11 @@ STAGES = ("gbuffer", "shadow", "direct", "lumitexel", "preconvolved", "indirect1
 REFERENCE_STAGES = ("direct", "indirect1", "indirect", "translucent", "full")
 #: Stages the fast path renders so far (approx.pipeline.STAGES; kept here so --help needs no Dr.Jit).
 #: Stages the fast path compares with their ground truth in ``matedit compare`` (matedit/compare.py).
-COMPARE_STAGES = ("gbuffer", "shadow", "direct")
+COMPARE_STAGES = ("gbuffer", "shadow", "direct", "translucent", "indirect1", "indirect", "full")
 #: Stages of the radiance caches (approx/prc.py); they need --caches.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
 #: Stages ``matedit render --method approx`` renders as images.
-APPROX_STAGES = COMPARE_STAGES + ("translucent", "indirect1", "indirect", "full")
+APPROX_STAGES = COMPARE_STAGES
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -73,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="matedit", formatter_class=HelpFormatter,
         description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare,edit}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare,edit,report,bench}")
 
     r = sub.add_parser("render", formatter_class=HelpFormatter,
                        help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
@@ -104,8 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "into the output folder.")
     c.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
     c.add_argument("--stage", choices=COMPARE_STAGES, default="direct",
-                   help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct (vs the direct "
-                        "reference, cached)")
+                   help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct, translucent, "
+                        "indirect1, indirect, full (vs the cached path-traced reference of that stage)")
     c.add_argument("--ref-spp", type=_positive_int("--ref-spp"), default=256,
                    help="samples per pixel of the reference (direct, gbuffer)")
     _add_common_options(c, seed_help="reference seed", exposure_help="exposure of the PNGs and of SSIM/FLIP")
@@ -116,6 +116,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     from edit.cli import add_parser as add_edit_parser  # the editor sits above approx and reference
     add_edit_parser(sub)
+    from .report import add_parser as add_report_parser  # report and bench sit on top of everything
+    from .bench import add_parser as add_bench_parser
+    add_report_parser(sub)
+    add_bench_parser(sub)
     return p
 
 
@@ -300,9 +304,11 @@ def cmd_compare(args) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"-o {out}", "is a file, not a folder", "give a folder for the comparison's outputs")
     check_outputs({n: out / n for n in output_names(args.stage)}, overwrite=args.overwrite)
+    from approx.prc import PRCSettings
+    prc = PRCSettings(caches=args.caches).validate()      # the cache seed stays 0: --seed is the reference's
     result = compare_stage(scene_path, args.stage, res=res, approx_settings=settings, ref_spp=args.ref_spp,
                            out_dir=out, seed=args.seed, variant=args.variant, exposure=args.exposure,
-                           progress=not args.no_progress, overwrite=args.overwrite)
+                           progress=not args.no_progress, overwrite=args.overwrite, prc_settings=prc)
     m = result.metrics
     line = (f"wrote {out}/ (approx, reference, error, metrics.json): {args.stage}, relMSE "
             f"{m['metrics']['relmse']:.2e} (reference noise {m['noise_floor_relmse']:.1e})")

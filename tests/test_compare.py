@@ -18,7 +18,7 @@ import pytest
 
 from matedit.cli import main
 from matedit.compare import compare_stage, output_names, shadow_disagreement, shadow_edge_mask
-from matedit.imageio import read_exr_channels, read_json
+from matedit.imageio import read_exr, read_exr_channels, read_json
 from reference.scene import scene_hash
 
 from . import reference_data
@@ -120,7 +120,7 @@ def test04_compare_cli_and_bad_options(write_scene, tmp_path, capsys, monkeypatc
                  ["render", scene, "--method", "approx", "--stage", "direct", "--shadow-res", "3"],
                  ["render", scene, "--method", "approx", "--stage", "direct", "--subpixel", "0"],
                  ["render", scene, "--method", "approx", "--stage", "direct", "--pcf-radius", "-1"],
-                 ["compare", scene, "--stage", "full"],
+                 ["compare", scene, "--stage", "lumitexel"],
                  ["compare", scene, "--stage", "shadow", "--res", "0x4"],
                  ["compare", scene, "--stage", "gbuffer", "--ref-spp", "1"]):
         target = ["-o", empty / "x.exr"] if args[0] == "render" else ["-o", empty]
@@ -143,3 +143,24 @@ def test05_disagreement_and_edge_mask_helpers():
     assert np.isclose(d["acne"], 1 / 63) and np.isclose(d["leak"], 1 / 63)
     keep = shadow_edge_mask(exact, 1)
     assert keep[:, 0:2].all() and keep[:, 4:].all() and not keep[:, 2:4].any()
+
+
+def test06_compare_cache_stages(write_scene, tmp_path, capsys, monkeypatch):
+    """``matedit compare --stage full|indirect``: PRC against the cached path-traced reference of the stage."""
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))
+    scene = ROOT / "scenes" / "cornell.xml"
+    results = {}
+    for stage in ("indirect", "full"):
+        out = tmp_path / stage
+        code, stdout, err = run_cli(["compare", scene, "--stage", stage, "--res", "32x32", "--ref-spp", "256",
+                                     "--caches", "400", "-o", out, "--no-progress"], capsys)
+        assert code == 0, err
+        meta = json.loads((out / "metrics.json").read_text())
+        assert meta["stage"] == stage and meta["prc_settings"]["caches"] == 400
+        assert meta["prc_stats"]["caches"] == 400 and meta["reference"]["spp"] == 256
+        img = read_exr(out / "approx.exr")
+        assert np.isfinite(img).all() and img.min() >= 0.0
+        results[stage] = meta["metrics"]["relmse"]
+    # Measured on the Cornell box at 32x32 with 400 caches: full 0.0127, indirect 0.0174 (256 spp references).
+    # An indirect term of zero would give relMSE near 1 on `indirect` (every lit pixel wrong by 100 %).
+    assert results["full"] < 0.04 and results["indirect"] < 0.06, results

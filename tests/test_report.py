@@ -1,0 +1,289 @@
+"""The HTML report (matedit/report.py), the benchmark command (matedit/bench.py) and stability regimes.
+
+What each test establishes:
+
+- test01: in the regimes where the fast path is weakest -- a point light 1e-3 from a surface, alpha 10,000,
+  8x8 lumitexels, 500 caches -- the ``full`` image is finite, non-negative and its mean and relMSE stay
+  within stated bounds of the reference (measured values next to each bound).
+- test02: ``matedit report`` at 32x32 writes index.html + report.json with no NaN; in headless Chromium every
+  <img> loads, every chart renders (non-empty SVG boxes with data marks) and the slider script works; nothing
+  is fetched from the network; a re-run re-uses every section.
+- test03: bad input (missing scene, unknown stage, foreign non-empty folder, unwritable folder, bad sweep file)
+  exits 2 with one message and writes nothing.
+- test04: the chart, speedup and comparison helpers on hand-made data.
+- test05: ``matedit bench`` writes comparable JSON and ``--compare`` prints a ratio per entry.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from matedit.bench import compare_entries, equal_error_speedup, flatten_entries
+from matedit.cli import main
+from matedit.report import parse_sweeps, scene_variant, stability_point, svg_chart
+
+from .conftest import ROOT
+
+CORNELL = ROOT / "scenes" / "cornell.xml"
+TRANSLUCENT = ROOT / "scenes" / "translucent.xml"
+
+
+@pytest.fixture(scope="module")
+def ref_cache(tmp_path_factory):
+    """One reference cache for the module, outside the repository."""
+    folder = tmp_path_factory.mktemp("refcache")
+    old = os.environ.get("MATEDIT_CACHE")
+    os.environ["MATEDIT_CACHE"] = str(folder)
+    yield folder
+    if old is None:
+        os.environ.pop("MATEDIT_CACHE", None)
+    else:
+        os.environ["MATEDIT_CACHE"] = old
+
+
+# --------------------------------------------------------------------------------------------------------
+# test01: finite and bounded where the approximation is weakest
+# --------------------------------------------------------------------------------------------------------
+
+# Bounds at 32x32, 500 caches unless the case says otherwise, references of ``ref_spp`` (seed 0). Measured
+# values (llvm_ad_rgb) are in the comments: the bounds leave room for noise, not for a regression.
+CASES = {
+    # light 1e-3 under the ceiling: mean ratio 0.663, relMSE 0.034 (reference noise 0.020). The fast path
+    # misses part of the hot spot's indirect light; the reference is heavy-tailed (fireflies) and needs the
+    # 1024 spp: at 64 spp its mean is 35 % low and the ratio reads 0.92.
+    "light_1e-3": dict(variant=dict(light_distance=1e-3), kw={}, ref_spp=1024, mean_factor=2.0, max_relmse=0.2),
+    # every glossy exponent 10,000: mean ratio 0.813, relMSE 0.036 (reference noise 0.016)
+    "alpha_1e4": dict(variant=dict(alpha=10000.0), kw={}, ref_spp=256, mean_factor=1.5, max_relmse=0.2),
+    # 8x8 lumitexels: mean ratio 1.011, relMSE 0.019 (reference noise 0.005)
+    "lumitexel_8": dict(variant=None, kw=dict(lumitexel=8), ref_spp=256, mean_factor=1.5, max_relmse=0.1),
+    # 500 caches: mean ratio 0.977, relMSE 0.012 (reference noise 0.005)
+    "caches_500": dict(variant=None, kw={}, ref_spp=256, mean_factor=1.5, max_relmse=0.1),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test01_weak_regimes_stay_finite_and_bounded(case, ref_cache, tmp_path):
+    c = CASES[case]
+    path = scene_variant(CORNELL, tmp_path, **c["variant"]) if c["variant"] else CORNELL
+    p = stability_point(path, res=32, ref_spp=c["ref_spp"], caches=500, seed=0, **c["kw"])
+    img, f = p["image"], c["mean_factor"]
+    assert p["finite"] and np.isfinite(img).all(), "the fast path emitted NaN/Inf"
+    assert img.min() >= 0.0, f"negative radiance {img.min()}"
+    assert 1 / f <= p["mean_ratio"] <= f, f"{case}: mean approx/reference {p['mean_ratio']:.3f} outside [1/{f}, {f}]"
+    assert p["relmse"] <= c["max_relmse"], f"{case}: relMSE {p['relmse']:.4f} > {c['max_relmse']}"
+    assert p["black_surface_fraction"] < 0.01
+
+
+def test01b_scene_variant_moves_the_light_and_keeps_assets(tmp_path):
+    from reference.scene import describe_scene
+    path = scene_variant(CORNELL, tmp_path, light_distance=1e-3, alpha=500.0)
+    root = describe_scene(path).root
+    pos = next(n for n in root.iter() if n.tag == "point" and n.get("name") == "position")
+    assert abs(float(pos.get("y")) - 0.999) < 1e-6          # the ceiling is the plane y = 1 (float32 ray)
+    alphas = {n.get("value") for n in root.iter() if n.tag == "float" and n.get("name") == "alpha"}
+    assert "500" in alphas and "10" in alphas                 # glossy ones changed, diffuse ones kept
+    assert scene_variant(CORNELL, tmp_path, light_distance=1e-3, alpha=500.0) == path   # deterministic
+
+
+# --------------------------------------------------------------------------------------------------------
+# test02: the report, opened in headless Chromium
+# --------------------------------------------------------------------------------------------------------
+
+_CHECK = """<script>
+window.addEventListener('load', function () {
+  var imgs = [].slice.call(document.images);
+  var bad = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); })
+                .map(function (i) { return i.getAttribute('src'); });
+  var svgs = [].slice.call(document.querySelectorAll('svg.chart'));
+  var boxes = svgs.map(function (s) { var b = s.getBoundingClientRect(); var g = s.getBBox();
+                                      return [b.width, b.height, g.width, g.height]; });
+  var marks = svgs.map(function (s) { return s.querySelectorAll('circle').length; });
+  var slider = 'none', c = document.querySelector('.cmp');
+  if (c) { var r = c.querySelector('input'); r.value = 20; r.dispatchEvent(new Event('input'));
+           slider = c.querySelector('img.top').style.clipPath; }
+  var pre = document.createElement('pre'); pre.id = 'selfcheck';
+  pre.textContent = JSON.stringify({images: imgs.length, bad: bad, charts: svgs.length, boxes: boxes,
+                                    marks: marks, slider: slider});
+  document.body.appendChild(pre);
+});
+</script>"""
+
+
+def _chromium() -> str:
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None and hasattr(os, "geteuid") and os.geteuid() == 0 and shutil.which("apt-get"):
+        subprocess.run("apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium",
+                       shell=True, capture_output=True, timeout=900, check=False)
+        exe = shutil.which("chromium")
+    if exe is None:
+        pytest.skip("chromium is not installed and could not be installed here (needs root and apt-get): "
+                    "run scripts/setup as root, or 'apt-get install chromium'")
+    return exe
+
+
+def _browser_check(index, tmp_path) -> dict:
+    """Open a copy of ``index`` (same folder, so relative images resolve) with the check script in Chromium."""
+    page = index.with_name("selfcheck.html")
+    page.write_text(index.read_text(encoding="utf-8").replace("</body>", _CHECK + "</body>"), encoding="utf-8")
+    try:
+        res = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                              "--no-first-run", f"--user-data-dir={tmp_path / 'chromium-profile'}",
+                              "--virtual-time-budget=10000", "--dump-dom", page.as_uri()],
+                             capture_output=True, text=True, timeout=180, check=False)
+    finally:
+        page.unlink()
+    m = re.search(r'<pre id="selfcheck">(.*?)</pre>', res.stdout, flags=re.S)
+    assert m, f"chromium gave no check result (rc {res.returncode}): {res.stderr[-2000:]}"
+    import html
+    return json.loads(html.unescape(m.group(1)))
+
+
+def _sweep_files(folder):
+    prc = folder / "bench_prc.json"
+    prc.write_text(json.dumps({"sweeps": {
+        "res": 128, "ref_spp": 2048,
+        "alpha": [{"alpha": a, "relmse": 0.002 * a ** 0.2, "flip": 0.04 + 0.01 * i, "finite": True, "ref_noise": 1e-4,
+                   "black_surface_fraction": 0.0} for i, a in enumerate((1, 10, 100, 1000, 10000))],
+        "caches": [{"caches": c, "relmse": 3 / c, "flip": 0.1, "finite": True, "ref_noise": 1e-4} for c in (500, 2000)],
+        "lumitexel_size": []}}))
+    tr = folder / "bench_translucent.json"
+    tr.write_text(json.dumps({"sweeps": {
+        "thickness": [{"mfp_across": m, "sigma_t": m, "indirect": i, "relmse": 0.05 / m ** 0.5, "noise_relmse": 1e-3}
+                      for m in (2, 5, 20) for i in ("traced", "path")],
+        "albedo": [{"albedo": a, "indirect": "traced", "relmse": 0.1 * (1 - a) + 0.01, "noise_relmse": 1e-3}
+                   for a in (0.5, 0.9, 0.99)]}}))
+    return [str(prc), str(tr)]
+
+
+SMALL = ["--res", "32x32", "--ref-spp", "16", "--caches", "300", "--speed-caches", "100", "--speed-base-caches", "100",
+         "--speed-lumitexel", "16", "--speed-shadow", "64", "--pt-max-spp", "4", "--pt-max-s", "5", "--warm-runs", "1",
+         "--stability-sweeps", "light:0.3,0.001 lumitexel:8", "--stability-res", "32", "--stability-spp", "16",
+         "--stability-caches", "300", "--edit-spp", "8", "--no-progress"]
+
+
+def test02_report_opens_in_chromium_with_every_image_and_chart(ref_cache, tmp_path, capsys):
+    out = tmp_path / "report"
+    sweeps = _sweep_files(tmp_path)
+    assert main(["report", str(CORNELL), str(TRANSLUCENT), "-o", str(out), *SMALL, "--sweeps", *sweeps]) == 0
+    index = out / "index.html"
+    text = index.read_text(encoding="utf-8")
+    assert not re.search(r'(src|href)="(https?:)?//', text), "the report must not fetch anything from the network"
+    data = json.loads((out / "report.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in report.json"))
+    stages = {Path(s["scene"]).stem: [r["stage"] for r in s["stages"]] for s in data["scenes"]}
+    assert "translucent" in stages["translucent"] and "translucent" not in stages["cornell"]
+    assert {"gbuffer", "shadow", "direct", "indirect1", "indirect", "full"} <= set(stages["cornell"])
+    for sc in data["scenes"]:
+        for r in sc["stages"]:
+            if not r.get("per_texel"):
+                assert r["finite"] and r["min"] >= 0 and np.isfinite(r["metrics"]["relmse"])
+                assert r["noise_floor_relmse"] >= 0
+    assert data["speed"]["path"] and len(data["speed"]["points"]) >= 2
+    assert data["edits"], "the bundled Cornell paint must give an edit section"
+
+    check = _browser_check(index, tmp_path)
+    assert check["images"] >= 30 and check["bad"] == [], f"images that did not load: {check['bad']}"
+    # speed (2) + computed sweeps (2) + bench_prc file (2) + bench_translucent file (2)
+    assert check["charts"] >= 8
+    for box, marks in zip(check["boxes"], check["marks"]):
+        assert min(box) > 0, f"a chart rendered empty: {box}"
+        assert marks > 0, "a chart without data points"
+    assert check["slider"].replace(" ", "") == "inset(0px80%0px0px)", check["slider"]
+
+    # A re-run into the same folder re-uses every section.
+    capsys.readouterr()
+    assert main(["report", str(CORNELL), str(TRANSLUCENT), "-o", str(out), *SMALL, "--sweeps", *sweeps]) == 0
+    again = json.loads((out / "report.json").read_text())
+    assert again["cache"]["misses"] == 0 and again["cache"]["hits"] == data["cache"]["hits"] + data["cache"]["misses"]
+
+
+# --------------------------------------------------------------------------------------------------------
+# test03: bad input
+# --------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("bad", ["missing_scene", "unknown_stage", "foreign_folder", "unwritable", "bad_sweeps",
+                                 "bad_sweep_spec"])
+def test03_bad_input_exits_2_and_writes_nothing(bad, tmp_path, capsys):
+    out = tmp_path / "report"
+    args = ["report", str(CORNELL), "-o", str(out), "--res", "16x16", "--no-progress"]
+    if bad == "missing_scene":
+        args[1] = str(tmp_path / "nope.xml")
+    elif bad == "unknown_stage":
+        args += ["--stages", "direct,shiny"]
+    elif bad == "foreign_folder":
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+    elif bad == "unwritable":
+        (tmp_path / "afile").write_text("x")
+        out = tmp_path / "afile" / "report"
+        args[3] = str(out)
+    elif bad == "bad_sweeps":
+        (tmp_path / "s.json").write_text('{"speed": []}')
+        args += ["--sweeps", str(tmp_path / "s.json")]
+    else:
+        args += ["--stability-sweeps", "wobble:1,2"]
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("matedit: error:") and "Fix:" in err and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+
+
+# --------------------------------------------------------------------------------------------------------
+# test04: helpers
+# --------------------------------------------------------------------------------------------------------
+
+def test04_chart_speedup_and_sweep_spec():
+    svg = svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0]},
+                     {"label": "b", "x": [2, 20], "y": [float("nan"), 3e-3], "status": ["ok", "fails"]}],
+                    title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")], notes=["n"])
+    assert svg.startswith('<svg class="chart"') and svg.count("<circle") == 2 + 1 + 1   # two a, one b + its ring
+    assert "nan" not in svg.lower() and "inf" not in svg.lower()
+    assert "no data" in svg_chart([{"x": [], "y": []}], title="t", xlabel="x", ylabel="y")
+
+    curve = [{"spp": 1, "s": 1.0, "relmse": 1.0, "flip": 0.3}, {"spp": 4, "s": 4.0, "relmse": 0.25, "flip": 0.2}]
+    su = equal_error_speedup(curve, 0.5, 0.5, "relmse")
+    assert su["bound"] == "=" and su["path_s"] == pytest.approx(2.0) and su["speedup"] == pytest.approx(4.0)
+    assert equal_error_speedup(curve, 0.01, 0.5, "relmse")["bound"] == ">"
+    assert equal_error_speedup(curve, 2.0, 0.5, "relmse")["bound"] == "<"
+    assert parse_sweeps("alpha:1,100 light") == (("alpha", (1, 100)), ("light", (0.3, 0.1, 0.01, 0.001)))
+
+
+def test04b_bench_entries_compare():
+    def result(t):
+        return {"scenes": [{"scene": "scenes/cornell.xml", "res": [32, 32],
+                            "approx": {"caches=500": {"cold_s": 2 * t, "compile_s": t, "warm_s": t, "stages": {}}},
+                            "direct": {"cold_s": t, "warm_s": t / 2}, "reference": {"warm_pass_s": t}}]}
+    flat = flatten_entries(result(1.0))
+    assert flat["cornell.xml@32x32/approx[caches=500]/full/warm_s"] == 1.0
+    rows = compare_entries(result(2.0), result(1.0))
+    assert rows and all(r[3] == pytest.approx(2.0) for r in rows)
+
+
+# --------------------------------------------------------------------------------------------------------
+# test05: matedit bench
+# --------------------------------------------------------------------------------------------------------
+
+def test05_bench_writes_json_and_compares(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    args = ["bench", str(CORNELL), "--res", "32x32", "--caches", "200", "--warm-runs", "1", "--ref-spp", "4",
+            "-o", str(out), "--no-progress"]
+    assert main(args) == 0
+    data = json.loads(out.read_text())
+    sc = data["scenes"][0]
+    m = sc["approx"]["caches=200,lumitexel=32,shadow=256"]
+    assert m["warm_s"] > 0 and m["cold_s"] >= m["warm_s"] and m["compile_s"] >= 0
+    assert m["warm_compiled"] == [0], "a warm re-render after a BRDF change compiled kernels"
+    assert {"gbuffer", "trace_lumitexels", "splat_indirect"} <= set(m["stages"])
+    assert sc["reference"]["warm_pass_s"] > 0 and data["machine"]["device"]
+    assert main(args) == 2                                    # exists, no --overwrite
+    capsys.readouterr()
+    assert main([*args, "--overwrite", "--compare", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "compare with" in text and "/full/warm_s" in text and " x" in text
