@@ -454,6 +454,38 @@ class Lumitexels:
                 footprint, cos_o, slots.map_slot)
         return slots
 
+    def refresh_records(self, slots=None) -> None:
+        """Re-read the bounce records' BRDF (``kd``, ``ks``, ``alpha``) after they were written in place.
+
+        The bounce iteration shades from a copy of those parameters in query-slot order (:meth:`_slot_data`);
+        whoever writes per-record parameters into ``bounce_records.points`` (the editor's spatially varying
+        maps) calls this afterwards. ``slots`` (UInt32 slot indices, see :meth:`slots_of_records`) limits the
+        refresh to those slots; default all.
+        """
+        sl, src, order = self._slots, self.bounce_records.points, self.pairs.order
+        for name, kind in (("kd", mi.Color3f), ("ks", mi.Color3f), ("alpha", mi.Float)):
+            if slots is None:
+                value = dr.gather(kind, getattr(src, name), order)
+            else:
+                value = getattr(sl.points, name)
+                if dr.width(value) != sl.n_slots:
+                    value = value + dr.zeros(kind, sl.n_slots)
+                dr.scatter(value, dr.gather(kind, getattr(src, name), dr.gather(mi.UInt32, order, slots)), slots)
+            setattr(sl.points, name, value)
+        dr.eval(sl.points.kd, sl.points.ks, sl.points.alpha)
+
+    def slots_of_records(self, records) -> "mi.UInt32":
+        """Query slots of bounce-record lanes (NumPy int array of ``c T + t``); records without a slot (rays
+        that escaped) are left out."""
+        table = getattr(self, "_rec_to_slot", None)
+        if table is None:
+            order = np.asarray(self.pairs.order, dtype=np.int64)
+            table = np.full(dr.width(self.bounce_records.points.valid), -1, dtype=np.int64)
+            table[order] = np.arange(order.size)
+            self._rec_to_slot = table
+        s = table[np.asarray(records, dtype=np.int64)]
+        return mi.UInt32(s[s >= 0].astype(np.uint32))
+
     # -- shading ------------------------------------------------------------------------------------
 
     def direct(self, materials):

@@ -387,7 +387,7 @@ def _boxes(scene_data, caches):
 
 
 def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", max_normal_deg: float = 30.0,
-                      min_weight: float = 0.02) -> SplatPairs:
+                      min_weight: float = 0.02, prune: float = 0.0) -> SplatPairs:
     """All (cache, subpixel sample) pairs with non-zero weight, normalised, plus fill pairs.
 
     Parameters
@@ -399,6 +399,9 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         ``gaussian`` (default) or ``gautron`` (module docstring).
     max_normal_deg : float
         Normal tolerance of the weight (default 30 degrees).
+    prune : float
+        Pairs with less than this fraction of their sample's weight sum are dropped and their weight
+        given to the sample's other pairs (default 0: keep all; see :class:`approx.prc.PRCSettings`).
     min_weight : float
         Weight sum below which a sample is filled from its nearest cache (default 0.02).
 
@@ -475,6 +478,19 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         q_w = dr.concat([q_w, mi.Float(fill_w)]) if dr.width(q_w) else mi.Float(fill_w)
     norm = dr.maximum(w_sum, min_weight)
     weight_n = q_w / dr.gather(mi.Float, norm, q_sample)
+    if prune > 0.0 and dr.width(q_w):
+        # Drop the pairs that carry less than ``prune`` of their sample's weight (the rims of the caches'
+        # zones) and give their share back to the sample's other pairs, so each sample's sum is unchanged.
+        qs = np.asarray(q_sample, dtype=np.int64)
+        wn = np.asarray(weight_n, dtype=np.float64)
+        total_w = np.bincount(qs, weights=wn, minlength=n_samples)
+        keep = wn >= prune * total_w[qs]
+        kept_w = np.bincount(qs[keep], weights=wn[keep], minlength=n_samples)
+        scale = np.divide(total_w, kept_w, out=np.ones_like(total_w), where=kept_w > 0)
+        idx = np.flatnonzero(keep)
+        sel = mi.UInt32(idx.astype(np.uint32))
+        q_sample, q_cache = dr.gather(mi.UInt32, q_sample, sel), dr.gather(mi.UInt32, q_cache, sel)
+        weight_n = mi.Float((wn[idx] * scale[qs[idx]]).astype(np.float32))
     n_q = dr.gather(mi.Vector3f, n_face, q_sample)
     wo_q = dr.gather(mi.Vector3f, gbuffer.wo, q_sample)
     u_n, v_n, u_r, v_r = lookup_coords(caches, q_cache, n_q, wo_q)

@@ -229,3 +229,29 @@ def test05_iteration(cornell):
     zero = lum.solve(sd.materials, max_iterations=0)
     assert float(dr.max(dr.abs(zero.indirect))[0]) == 0.0
     assert isinstance(zero, LumitexelState)
+
+
+def test_refresh_records_after_in_place_writes():
+    """A per-record BRDF written into the bounce records reaches the iteration after ``refresh_records``."""
+    import approx.prc as prc_mod
+    reference.use_variant()
+    scene = reference.load_scene(SCENES / "cornell.xml", res=(16, 16))
+    r = prc_mod.PRCRenderer(scene, prc=prc_mod.PRCSettings(caches=200, lumitexel_size=16, bounce_size=8))
+    r.cold_start()
+    lum = r.lumitexels()
+    before = np.asarray(lum.indirect_at_hits(lum.pyramid(r.lumitexel_state(), include_raw=False),
+                                             r.scene_data.materials))
+    pts = lum.bounce_records.points
+    width = dr.width(pts.p)
+    pts.kd = dr.zeros(mi.Color3f, width)                      # every record black (diffuse)
+    pts.ks = dr.zeros(mi.Color3f, width)
+    lum.refresh_records()
+    r.scene_data.materials.reset()                            # no table overrides: the records' own values
+    after = np.asarray(lum.indirect_at_hits(lum.pyramid(r.lumitexel_state(), include_raw=False),
+                                            r.scene_data.materials))
+    assert before.max() > 0.0 and np.abs(after).max() == 0.0
+    # Partial refresh: the slots of some records only.
+    grid_T = dr.width(pts.p) // lum.n_caches
+    recs = np.arange(0, 3 * grid_T)
+    slots = lum.slots_of_records(recs)
+    assert 0 < dr.width(slots) <= recs.size
