@@ -7,10 +7,17 @@ Wire into ``matedit/cli.py`` with ``edit.cli.add_parser(sub)`` (it sets ``run``)
                     maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``)
 ``before.exr/png``  approx render of the input scene
 ``after.exr/png``   approx render after the edit
-``edit.json``       what was solved per object, warnings, timings, settings, provenance
-``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene
+``edit.json``       what was solved per object, warnings (with residuals), timings (editor / renderer
+                    split), settings, provenance, and ``reload_check``: the written scene rendered again
+                    by the fast path (direct light) against the session's own render
+``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene (``--verify-spp``, default 256)
+``verify_before.*`` with ``--verify`` (unless ``--no-verify-before``): Mitsuba render of the input scene at
+                    the same settings, from the reference cache when it was rendered before
 ``metrics.json``    with ``--verify``: :func:`edit.verify.verify_edit`'s metrics
-``*_delta_e.png``   with ``--verify``: ΔE2000 maps (re-render vs paint, approx vs Mitsuba, change outside)
+``delta_e_*.png``   with ``--verify``: ΔE2000 maps: ``delta_e_paint`` (re-render vs paint),
+                    ``delta_e_paint_before`` (input scene vs paint), ``delta_e_approx`` (approx vs Mitsuba)
+``change_*.png``    with ``--verify``: ΔE2000 before -> after, ``change_mitsuba`` and ``change_approx``
+                    (the difference images of what changed, inside and outside the paint)
 ==================  ==================================================================================
 
 Everything is written into a staging folder beside ``OUTDIR`` and moved in only when all of it succeeded;
@@ -68,8 +75,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
     p.add_argument("--verify-spp", type=_int_at_least("--verify-spp", 2), default=256,
                    help="samples per pixel of the Mitsuba re-render")
-    p.add_argument("--verify-before", action="store_true",
-                   help="also path-trace the input scene, to measure the change outside the paint in Mitsuba")
+    p.add_argument("--verify-before", action=argparse.BooleanOptionalAction, default=True,
+                   help="with --verify, also path-trace the input scene (same spp and seed; from the reference "
+                        "cache when already rendered) to measure in Mitsuba how far the paint's pixels moved and "
+                        "what changed outside the paint")
     p.add_argument("--seed", type=_int_at_least("--seed", 0), default=0, help="seed of every random choice")
     p.add_argument("--exposure", type=_float_positive("--exposure"), default=1.0,
                    help="display exposure the paint was made under")
@@ -128,8 +137,6 @@ def run(args) -> int:
     similarity = Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
                             sigma_brdf=args.sigma_brdf).validate()
     # The paint's size is checked against the scene's film before the renderer starts.
-    from reference.scene import describe_scene
-    import mitsuba as mi
     w_h = res
     if w_h is None:
         film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
@@ -165,6 +172,14 @@ def run(args) -> int:
         shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
         write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir)
         reference.load_scene(staging / "scene.xml", res=w_h)              # it must load back (validated)
+        # ... and render in matedit as the session rendered it: the fast path's direct light of the written
+        # scene (maps read back from disk) against the session's own.
+        reloaded = EditSession(staging / "scene.xml", res=w_h, caches=0, seed=args.seed)
+        diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance()))
+        edit_meta["reload_check"] = {
+            "what": "approx direct light of the written scene vs the session's, median/max |difference|",
+            "median_abs": float(np.median(diff)), "max_abs": float(np.max(diff))}
+        del reloaded
         for name, img in (("before", result.before), ("after", result.after)):
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
             write_png(staging / f"{name}.png", img, exposure=args.exposure)
@@ -173,14 +188,15 @@ def run(args) -> int:
             print(f"  verifying with Mitsuba ({args.verify_spp} spp) ...", flush=True)
             ref_before = None
             if args.verify_before:
-                from reference.render import ReferenceSettings, render_reference
-                ref_before = render_reference(reference.load_scene(scene_path, res=w_h), "full",
-                                              ReferenceSettings(spp=args.verify_spp, seed=args.seed),
-                                              progress=False).image
+                from reference.cache import cached_reference
+                ref_before = cached_reference(scene_path, "full", res=w_h, spp=args.verify_spp, seed=args.seed,
+                                              variant=variant, progress=False).image
                 write_exr(staging / "verify_before.exr", ref_before)
+                write_png(staging / "verify_before.png", ref_before, exposure=args.exposure)
             image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, result.before, result.after, res=w_h,
                                                 spp=args.verify_spp, seed=args.seed, exposure=args.exposure,
-                                                coverage=coverage, reference_before=ref_before)
+                                                coverage=coverage, reference_before=ref_before,
+                                                object_ids=session.object_id_image(), edited=list(session.maps))
             write_exr(staging / "verify.exr", image)
             write_png(staging / "verify.png", image, exposure=args.exposure)
             vmax = {}
@@ -191,11 +207,20 @@ def run(args) -> int:
             metrics["provenance"] = provenance(variant)
             write_json(staging / "metrics.json", metrics)
             p = metrics["painted"]
-            print(f"  Mitsuba re-render vs paint: median ΔE2000 {p.get('median', float('nan')):.2f}; approx vs "
-                  f"Mitsuba: median ΔE2000 {metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
-                  f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint); outside the paint "
-                  f"{100 * metrics['outside_paint']['approx']['fraction_above_2']:.1f}% of pixels changed by "
-                  f"> 2 ΔE", flush=True)
+            moved = metrics.get("painted_moved")
+            noise = metrics["noise_floor"]["delta_e_halves_median_paint"]
+            print(f"  Mitsuba re-render vs paint: median ΔE2000 {p.get('median', float('nan')):.2f}"
+                  + (f" (input scene {moved['median_before']:.2f})" if moved else "")
+                  + f", noise of the halves {noise or 0:.2f}; approx vs Mitsuba: median ΔE2000 "
+                  f"{metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
+                  f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint)", flush=True)
+            out_m = metrics["outside_paint"].get("mitsuba", metrics["outside_paint"]["approx"])
+            reg = out_m["regions"]
+            print(f"  change outside the paint ({'Mitsuba' if 'mitsuba' in metrics['outside_paint'] else 'approx'}, "
+                  f"ΔE2000 before -> after): on the edited surfaces {100 * reg['on_edited']['fraction_above_2']:.0f}% "
+                  f"of pixels > 2 (median {reg['on_edited']['median']:.1f}), elsewhere "
+                  f"{100 * reg['elsewhere']['fraction_above_2']:.0f}% > 2 (median {reg['elsewhere']['median']:.1f}: "
+                  "reflections and colour bleeding)", flush=True)
         edit_meta["total_s"] = time.perf_counter() - t0
         write_json(staging / "edit.json", edit_meta)
         outdir.mkdir(parents=True, exist_ok=True)
@@ -203,8 +228,18 @@ def run(args) -> int:
             os.replace(f, outdir / f.name)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    print(f"matedit edit: results in {outdir}/ (scene.xml, before.png, after.png"
-          + (", verify.png, metrics.json" if args.verify else "") + ")")
+    print(f"matedit edit: results in {outdir}/")
+    print(f"  edited scene     {outdir / 'scene.xml'} (maps beside it; the input {scene_path} is unchanged)")
+    print(f"  approx renders   {outdir / 'before.png'}, {outdir / 'after.png'} (+ .exr)")
+    if args.verify:
+        print(f"  Mitsuba          {outdir / 'verify.png'}"
+              + (f", {outdir / 'verify_before.png'}" if args.verify_before else "")
+              + f"; metrics {outdir / 'metrics.json'}")
+        print(f"  ΔE2000 maps      {outdir / 'delta_e_paint.png'} (re-render vs paint), "
+              f"{outdir / 'delta_e_approx.png'} (approx vs Mitsuba), "
+              + (f"{outdir / 'change_mitsuba.png'}" if args.verify_before else f"{outdir / 'change_approx.png'}")
+              + " (change before -> after)")
+    print(f"  render it again  matedit render {outdir / 'scene.xml'} --method reference --stage full")
     return 0
 
 

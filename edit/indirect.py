@@ -13,9 +13,10 @@ with ``W_t^a(d) = (a+1)/(2 pi) max(0, d_t . d)^a Omega_t`` the receiver's normal
 pre-convolution, evaluated exactly per texel. The part due to the source ``o`` is ``G_so = sum over
 y_ct on o``. A diffuse source's radiance scales with its ``kd``, so to change the sample by
 ``Delta_s = T_s - L_s`` its source records must be brightened by ``m_s = 1 + Delta_s / G_so`` (per channel).
-Each source record gets the lobe-weighted mean of the factors of the samples that see it,
+Each source record gets the factor that best serves the samples that see it, the ratio of sums weighted by
+what the record gives each sample (``c_s = w_sc a_t(s, c) L_ct``):
 
-    m_ct = sum_s w_sc a_t(s, c) m_s / sum_s w_sc a_t(s, c),
+    m_ct = sum_s c_s (G_so + Delta_s) / sum_s c_s G_so,
 
 its new ``kd = clip(m_ct kd_ct, 0, 1 - ks)`` -- the direct solve of :mod:`edit.solve` for a diffuse surface
 whose target radiance is ``m_ct L_ct`` -- and the records become the edit samples that
@@ -24,9 +25,15 @@ re-rendered residual (the lumitexels re-shaded with the new source), which also 
 model leaves out (the source's light reaching the receiver over longer paths).
 
 Known simplifications: the source is assumed diffuse (a glossy source's lobe is scaled as if it followed
-``kd``); one source object per painted receiver (the one with the largest ``G_so``, or ``--source``).
+``kd``); one source object per painted receiver (the one whose records carry the largest share of the
+receiver's lobe weights, or ``--source``). Cost: the transport is dense over (sample, cache, texel), about
+1 s to plan and 0.5-1 s per round at 256 px with 12,000 caches and 512 samples (``scripts/bench_edit.py
+--mode indirect``), far from interactive; most of a round is reading the records' current radiance (the
+lumitexels ``D + I`` of every cache are assembled to gather a few texels).
 """
 from __future__ import annotations
+
+import dataclasses
 
 import drjit as dr
 import mitsuba as mi
@@ -40,7 +47,17 @@ from .solve import sub_pairs
 
 __all__ = ["plan", "apply", "MAX_RECEIVER_SAMPLES"]
 
-#: Painted samples the propagation uses at most per receiver (a seeded subset beyond).
+#: Records whose weight ``sum c G`` is below this fraction of the largest are left out of the edit samples:
+#: seen that little, their factor is decided by one or two samples, and the propagation over the source
+#: would show them as patches; the well-seen records' change spreads over the surface instead.
+MIN_CONFIDENCE = 1e-2
+
+#: The indirect edit's automatic ``sigma_p`` is this many times the direct edit's (twice the neighbours).
+INDIRECT_SMOOTHING = 4.0
+
+#: Painted samples the propagation uses at most per receiver (a seeded subset beyond). On the Cornell
+#: back-wall edit (256 px, 12,000 caches, refine 2) the approx residual was 1.78 ΔE2000 with 512 and 2.35
+#: with 256 (at about half the cost of the transport).
 MAX_RECEIVER_SAMPLES = 512
 
 
@@ -84,11 +101,15 @@ def _transport(session, receiver: int, mask: np.ndarray):
     d = grid.direction[grid.traced]                                  # (T, 3)
     omega = grid.solid_angle[grid.traced]
     cos_o = np.clip(np.einsum("rc,rc->r", n, wo), 0.0, 1.0)
-    w1 = np.clip(n_l @ d.T, 0.0, None) * omega / np.pi              # (R, T)
-    wa = (alpha + 1.0) / (2.0 * np.pi) * np.clip(r_l @ d.T, 0.0, None) ** alpha * omega
+    # (R, T) lobe weights in float32 (they only weight a least-squares-like average).
+    f32 = np.float32
+    d32, om32 = d.astype(f32), omega.astype(f32)
+    w1 = np.clip(n_l.astype(f32) @ d32.T, 0.0, None) * (om32 / f32(np.pi))
+    wa = np.clip(r_l.astype(f32) @ d32.T, 0.0, None) ** f32(alpha) * (om32 * f32((alpha + 1.0) / (2.0 * np.pi)))
     k_spec = (alpha + 2.0) / (alpha + 1.0) * cos_o
-    a = weight[:, None, None] * (kd[:, None, :] * w1[..., None] + (ks * k_spec[:, None])[:, None, :] * wa[..., None])
-    records = cache[:, None] * grid.traced_count + np.arange(grid.traced_count)[None, :]   # (R, T)
+    a = (weight[:, None] * kd).astype(f32)[:, None, :] * w1[..., None] \
+        + (weight[:, None] * ks * k_spec[:, None]).astype(f32)[:, None, :] * wa[..., None]      # (R, T, 3)
+    records = (cache[:, None] * grid.traced_count + np.arange(grid.traced_count)[None, :]).astype(np.int64)
     return dict(lanes=lanes, pixels=pixels, row_lane=row_lane, a=a, records=records)
 
 
@@ -96,8 +117,9 @@ def plan(session, receiver: int, mask: np.ndarray, paint, *, source=None):
     """Precompute the receiver's transport and pick the source object; see :func:`apply`."""
     tr = _transport(session, receiver, mask)
     rec_obj = session._record_objects()[tr["records"]]
-    contrib = _lum(tr["a"]).reshape(-1)
-    totals = np.bincount(np.where(rec_obj.reshape(-1) >= 0, rec_obj.reshape(-1), 0), weights=contrib,
+    hit = rec_obj.reshape(-1) >= 0                                         # escaped rays light nothing
+    contrib = np.where(hit, _lum(tr["a"]).reshape(-1), 0.0)
+    totals = np.bincount(np.where(hit, rec_obj.reshape(-1), 0), weights=contrib,
                          minlength=len(session.names))
     totals[receiver] = 0.0
     if source is not None:
@@ -112,54 +134,77 @@ def plan(session, receiver: int, mask: np.ndarray, paint, *, source=None):
                             "paint where the object reflects other objects, or use --mode direct")
         src = int(np.argmax(totals_ok))
     share = float(totals[src] / max(totals.sum(), 1e-30))
-    return ("indirect", receiver, mask, tr, src, share)
+    if totals[src] <= 0:
+        raise UserError(f"--source {session.names[src]}", f"no light from '{session.names[src]}' reaches the paint "
+                        f"on '{session.names[receiver]}' (it is not seen by the painted surface's lobes)",
+                        "name an object the painted surface reflects, or leave --source out")
+    # What stays fixed over the rounds: the (sample, texel) pairs that see the source, their weights and the
+    # distinct records (only the records' radiance and the render change from round to round).
+    on_src = rec_obj == src                                                # (R, T)
+    rows = np.nonzero(on_src)[0]
+    uniq, inv = np.unique(tr["records"][on_src], return_inverse=True)
+    fixed = dict(lanes=tr["lanes"], pixels=tr["pixels"], a=tr["a"][on_src], row_lane=tr["row_lane"][rows],
+                 uniq=uniq, inv=inv)
+    return ("indirect", receiver, mask, fixed, src, share)
+
+
+def _sum_rows(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """``out[i] = sum of values[index == i]`` per channel, (n, 3) (``np.bincount``: vectorised, no ``add.at``)."""
+    return np.stack([np.bincount(index, weights=values[:, c], minlength=n) for c in range(values.shape[1])], axis=1)
 
 
 def apply(session, pl, paint, rnd: int) -> ObjectEdit:
-    """One round of the indirect edit (module docstring): update the source's map from the current render."""
+    """One round of the indirect edit (module docstring): update the source's map from the current render.
+
+    Round 0 starts from the render before the edit; later rounds from the previous round's render (the
+    lumitexels re-shaded with the new source), so the linear model's error is corrected.
+    """
     _, receiver, mask, tr, src, share = pl
-    current = (session.render() if rnd == 0 else session._last_render).reshape(-1, 3)
-    target = paint.target.reshape(-1, 3)
-    lum = session.renderer.lumitexels()
-    state = session.renderer.lumitexel_state()
-    records = tr["records"]
-    on_src = session._record_objects()[records] == src                     # (R, T)
-    flat = records[on_src]
-    uniq, inv = np.unique(flat, return_inverse=True)
-    rad = session._record_radiance(lum, state, uniq)                       # (U, 3)
-    a = tr["a"][on_src]                                                    # (K, 3)
-    g = np.zeros((tr["lanes"].size, 3))
-    np.add.at(g, tr["row_lane"][np.nonzero(on_src)[0]], a * rad[inv])
-    delta = target[tr["pixels"]] - current[tr["pixels"]]
-    m = np.clip(1.0 + delta / np.maximum(g, 1e-6), 0.0, 50.0)
-    m_row = m[tr["row_lane"][np.nonzero(on_src)[0]]]
-    num = np.zeros((uniq.size, 3))
-    den = np.zeros((uniq.size, 3))
-    np.add.at(num, inv, a * m_row)
-    np.add.at(den, inv, a)
-    seen = den.max(axis=1) > 1e-9 * max(den.max(), 1e-30)
-    m_rec = np.where(den > 0, num / np.maximum(den, 1e-30), 1.0)[seen]
-    idx = mi.UInt32(uniq[seen].astype(np.uint32))
-    pts = lum.records.points
-    kd_cur = np.asarray(dr.gather(mi.Color3f, pts.kd, idx), dtype=np.float64).T
-    ks_cur = np.asarray(dr.gather(mi.Color3f, pts.ks, idx), dtype=np.float64).T
-    kd0 = np.asarray(dr.gather(mi.Color3f, session._original[1][0], idx), dtype=np.float64).T
-    ks0 = np.asarray(dr.gather(mi.Color3f, session._original[1][1], idx), dtype=np.float64).T
-    kd_new = np.clip(kd_cur * m_rec, 0.0, np.maximum(1.0 - ks_cur, 0.0))
-    clamped = float(np.mean(np.any(np.abs(kd_new - kd_cur * m_rec) > 1e-6, axis=1)))
-    p = np.asarray(dr.gather(mi.Point3f, pts.p, idx), dtype=np.float64).T
-    nrm = np.asarray(dr.gather(mi.Vector3f, pts.n, idx), dtype=np.float64).T
-    samples = EditSamples(position=p, normal=nrm, brdf=np.concatenate([kd0, ks0], axis=1),
-                          delta_kd=kd_new - kd0, delta_ks=np.zeros_like(kd0))
+    with session.timed("solve"):
+        current = (session.render() if rnd == 0 else session._last_render).reshape(-1, 3)
+        target = paint.target.reshape(-1, 3)
+        lum = session.renderer.lumitexels()
+        state = session.renderer.lumitexel_state()
+        uniq, inv, a, row_lane = tr["uniq"], tr["inv"], tr["a"], tr["row_lane"]   # (U,), (K,), (K, 3), (K,)
+        rad = session._record_radiance(lum, state, uniq)                   # (U, 3): records' radiance now
+        g = _sum_rows(row_lane, a * rad[inv], tr["lanes"].size)            # G_so per painted sample
+        delta = target[tr["pixels"]] - current[tr["pixels"]]
+        # Per record, the ratio of sums over the samples that see it, weighted by what the record gives each
+        # one (c = a L): m = sum c (G + Delta) / sum c G. A mean of the samples' own factors 1 + Delta/G
+        # instead lets samples that see little of the source (G ~ 0) blow the factor up, which left the
+        # source blotchy (records 50x brighter next to unchanged ones).
+        c = a * rad[inv]                                                   # (K, 3)
+        num = _sum_rows(inv, c * (g + delta)[row_lane], uniq.size)
+        den = _sum_rows(inv, c * g[row_lane], uniq.size)
+        seen = den.max(axis=1) > MIN_CONFIDENCE * max(den.max(), 1e-30)
+        m_rec = np.clip(np.where(den > 0, num / np.maximum(den, 1e-30), 1.0), 0.0, 50.0)[seen]
+        idx = mi.UInt32(uniq[seen].astype(np.uint32))
+        pts = lum.records.points
+        kd_cur = np.asarray(dr.gather(mi.Color3f, pts.kd, idx), dtype=np.float64).T
+        ks_cur = np.asarray(dr.gather(mi.Color3f, pts.ks, idx), dtype=np.float64).T
+        kd0 = np.asarray(dr.gather(mi.Color3f, session._original[1][0], idx), dtype=np.float64).T
+        ks0 = np.asarray(dr.gather(mi.Color3f, session._original[1][1], idx), dtype=np.float64).T
+        kd_new = np.clip(kd_cur * m_rec, 0.0, np.maximum(1.0 - ks_cur, 0.0))
+        clamped = float(np.mean(np.any(np.abs(kd_new - kd_cur * m_rec) > 1e-6, axis=1)))
+        p = np.asarray(dr.gather(mi.Point3f, pts.p, idx), dtype=np.float64).T
+        nrm = np.asarray(dr.gather(mi.Vector3f, pts.n, idx), dtype=np.float64).T
+        samples = EditSamples(position=p, normal=nrm, brdf=np.concatenate([kd0, ks0], axis=1),
+                              delta_kd=kd_new - kd0, delta_ks=np.zeros_like(kd0))
     if rnd == 0:
         session._indirect_base = getattr(session, "_indirect_base", {})
         session._indirect_base[src] = session.current_map(src)
     base = session._indirect_base[src]
-    mp, info = session.build_map(src, samples, base, "diffuse", base.alpha)
+    # Smoother than a direct edit: the paint fixes what the receiver shows, which many source maps give
+    # (one record's factor is decided by a few samples); a wider blend keeps the source's change smooth.
+    sim = session.similarity
+    if sim.sigma_position is None:
+        sim = dataclasses.replace(sim, position_scale=sim.position_scale * INDIRECT_SMOOTHING,
+                                  neighbours=min(256, sim.neighbours * 2))
+    mp, info = session.build_map(src, samples, base, "diffuse", base.alpha, similarity=sim)
     session.set_map(src, mp)
     return ObjectEdit(object_id=src, name=session.names[src], mode="indirect", option="diffuse", alpha=base.alpha,
                       painted_pixels=int(mask.sum()), edit_samples=int(samples.count),
-                      predicted_delta_e_median=float("nan"), clamped_fraction=clamped,
+                      predicted_delta_e_median=None, clamped_fraction=clamped,
                       receivers=[session.names[receiver]],
                       info={"similarity": info, "source_share": share,
                             "receiver_samples": int(tr["lanes"].size)})

@@ -114,7 +114,8 @@ def median_spacing(points: np.ndarray) -> float:
 
 
 def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, brdf: np.ndarray,
-                similarity: Similarity | None = None, *, extent: float = 1.0) -> tuple[np.ndarray, np.ndarray, dict]:
+                similarity: Similarity | None = None, *, extent: float = 1.0,
+                cache: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """The change of ``kd`` and ``ks`` at query points (module docstring formula).
 
     Parameters
@@ -126,6 +127,9 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
     similarity : Similarity, optional
     extent : float
         Size of the object (bounding-box diagonal): floor of the automatic ``sigma_p`` at ``1e-3 extent``.
+    cache : dict, optional
+        Keeps the neighbour search (and the automatic ``sigma_p``) for sample and query positions seen before:
+        the refinement rounds of one edit move the samples' changes, not the samples.
 
     Returns
     -------
@@ -139,22 +143,32 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
     q = position.shape[0]
     if samples.count == 0 or q == 0:
         return np.zeros((q, 3)), np.zeros((q, 3)), {"sigma_position": None}
-    sigma_p = s.sigma_position
-    if sigma_p is None:
-        sigma_p = max(s.position_scale * median_spacing(samples.position), 1e-3 * extent, 1e-6)
     k = min(s.neighbours, samples.count)
-    _, idx = cKDTree(samples.position).query(position, k=k, workers=-1)
-    idx = np.asarray(idx, dtype=np.int64).reshape(q, k)
-    dp = position[:, None, :] - samples.position[idx]                       # (Q, k, 3)
-    log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / sigma_p ** 2
-    cos_n = np.einsum("qc,qkc->qk", normal, samples.normal[idx])
-    db = brdf[:, None, :] - samples.brdf[idx]
-    log_alike = -(1.0 - cos_n) / s.sigma_normal - np.einsum("qkc,qkc->qk", db, db) / s.sigma_brdf ** 2
+    key = (hash(samples.position.tobytes()), hash(position.tobytes()), k, s.sigma_position, s.position_scale, extent)
+    if cache is not None and key in cache:
+        idx, sigma_p = cache[key]
+    else:
+        sigma_p = s.sigma_position
+        if sigma_p is None:
+            sigma_p = max(s.position_scale * median_spacing(samples.position), 1e-3 * extent, 1e-6)
+        # One k-d tree query (single-threaded: thread start-up costs more than it saves at map sizes).
+        _, idx = cKDTree(samples.position).query(position, k=k)
+        idx = np.asarray(idx, dtype=np.int64).reshape(q, k)
+        if cache is not None:
+            cache.clear()                          # one entry: the edit in progress
+            cache[key] = (idx, sigma_p)
+    # One gather of everything a blend reads per neighbour, in float32: (Q, k, 21).
+    packed = np.concatenate([samples.position, samples.normal, samples.brdf, samples.delta_kd, samples.delta_ks],
+                            axis=1).astype(np.float32)[idx]
+    dp = position.astype(np.float32)[:, None, :] - packed[..., 0:3]
+    log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / np.float32(sigma_p ** 2)
+    cos_n = np.einsum("qc,qkc->qk", normal.astype(np.float32), packed[..., 3:6])
+    db = brdf.astype(np.float32)[:, None, :] - packed[..., 6:12]
+    log_alike = -(1.0 - cos_n) / np.float32(s.sigma_normal) - np.einsum("qkc,qkc->qk", db, db) / np.float32(s.sigma_brdf ** 2)
     log_w = log_pos + log_alike
     w = np.exp(log_w - log_w.max(axis=1, keepdims=True))                    # stable softmax
-    w /= w.sum(axis=1, keepdims=True)
-    gate = np.exp(log_alike.max(axis=1))[:, None]
-    delta_kd = gate * np.einsum("qk,qkc->qc", w, samples.delta_kd[idx])
-    delta_ks = gate * np.einsum("qk,qkc->qc", w, samples.delta_ks[idx])
+    w *= (np.exp(log_alike.max(axis=1)) / w.sum(axis=1))[:, None]           # ... times the gate g
+    delta = np.einsum("qk,qkc->qc", w, packed[..., 12:18]).astype(np.float64)
+    delta_kd, delta_ks = delta[:, :3], delta[:, 3:]
     return delta_kd, delta_ks, {"sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
                                 "sigma_brdf": s.sigma_brdf, "neighbours": k}

@@ -15,15 +15,23 @@
 5. optionally refines: the residual of the new render at the painted pixels updates the solve (a Newton
    step on the linear model), ``refine`` times.
 
-Maps are evaluated at the renderer's points exactly as Mitsuba's ``bitmap`` evaluates them (the same
-plugin, bilinear, clamped), so the after-render and the written scene agree. Per-vertex maps are evaluated
-at points by inverse-distance blending of the three nearest vertices (an approximation of the mesh
-attribute's barycentric interpolation; exact at vertices).
+Maps are evaluated at the renderer's points exactly as Mitsuba evaluates them in the written scene, so the
+after-render and the written scene agree: bitmaps with Mitsuba's own ``bitmap`` plugin (bilinear, clamped)
+at each point's UV -- recovered from position and normal where a point set keeps none (the lumitexel hit
+records: :meth:`EditSession.uv_from_geometry`) --, per-vertex maps barycentrically over the point's
+triangle as ``mesh_attribute`` does (:meth:`EditSession.vertex_weights`). A map write touches only the
+edited object's lanes of each point set (an in-place scatter) and only the parameters that changed.
+
+Timing: :meth:`EditSession.clock` splits an edit into the renderer's part (the approx re-render) and the
+editor's steps (``factors``, ``solve``, ``interpolate``, ``map_write``, ``resolve``, ``metrics``);
+:meth:`EditSession.apply_paint` returns the split in ``EditResult.timings`` and ``scripts/bench_edit.py``
+measures it warm.
 """
 from __future__ import annotations
 
 import time
 import warnings
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,7 +43,7 @@ from matedit.errors import UserError
 
 from .paint import Paint, painted_objects
 from .propagate import EditSamples, Similarity, interpolate
-from .solve import DEFAULT_ALPHAS, PixelFactors, pixel_factors, solve_pixels
+from .solve import DEFAULT_ALPHAS, pixel_factors, solve_pixels
 
 __all__ = ["ObjectMap", "ObjectEdit", "EditResult", "EditSession", "MODES", "BITMAP_SHAPES"]
 
@@ -76,7 +84,7 @@ class ObjectEdit:
     alpha: float
     painted_pixels: int
     edit_samples: int
-    predicted_delta_e_median: float
+    predicted_delta_e_median: float | None   # direct: the linear model's; indirect: None (no prediction)
     clamped_fraction: float
     receivers: list = field(default_factory=list)
     info: dict = field(default_factory=dict)
@@ -156,12 +164,18 @@ class EditSession:
         self._vertex_lookup: dict = {}
         self._pair_start = None
         self._quick_pyramid = None
+        self._ids_image = None
+        self._lane_cache: dict = {}
+        self._clock: dict[str, float] = {}
+        self._neighbour_cache: dict = {}
         if prc is not None:
             self.renderer.cold_start()
         else:
             self.base.light_samples()
         self._point_sets = self._collect_point_sets()
-        self._original = [(ps.kd, ps.ks) for ps in self._point_sets]
+        # Own Python handles on the unedited values: map writes scatter into the point sets' arrays in place
+        # (Dr.Jit copies an array shared with another handle before the first write, so these stay intact).
+        self._original = [(type(ps.kd)(ps.kd), type(ps.ks)(ps.ks)) for ps in self._point_sets]
         self.timings = {"cold_s": time.perf_counter() - t0}
 
     # -- what solvers read ---------------------------------------------------------------------------
@@ -207,11 +221,33 @@ class EditSession:
             return direct
         return direct + self.renderer.indirect_radiance()
 
+    @contextmanager
+    def timed(self, name: str):
+        """Add the wall time of the body (device synchronised at both ends) to ``self.clock()[name]``."""
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            dr.sync_thread()
+            self._clock[name] = self._clock.get(name, 0.0) + time.perf_counter() - t0
+
+    def clock(self, reset: bool = False) -> dict:
+        """Seconds spent per step since the last reset: ``renderer`` (the approx re-render: re-shading,
+        bounce iteration, pre-convolution, splatting, direct light), ``resolve`` (samples to image),
+        ``factors``, ``solve``, ``interpolate``, ``map_write``, ``metrics`` (the editor's own steps)."""
+        out = dict(self._clock)
+        if reset:
+            self._clock.clear()
+        return out
+
     def render(self) -> np.ndarray:
         """The current image (HxWx3 linear radiance): ``full`` with PRC, else ``direct``."""
-        rad = self.radiance()
-        dr.eval(rad)
-        return self.gbuffer.resolve(rad)
+        with self.timed("renderer"):
+            rad = self.radiance()
+            dr.eval(rad)
+        with self.timed("resolve"):
+            return self.gbuffer.resolve(rad)
 
     def alpha_of(self, obj: int) -> float:
         if obj in self.maps:
@@ -220,7 +256,10 @@ class EditSession:
         return float(np.asarray(table.alpha)[obj])
 
     def object_id_image(self) -> np.ndarray:
-        return self.gbuffer.object_id_image()
+        """Each pixel's majority object id (0xFFFFFFFF on the background); the G-buffer is fixed: cached."""
+        if self._ids_image is None:
+            self._ids_image = self.gbuffer.object_id_image()
+        return self._ids_image
 
     # -- point sets the maps are written into --------------------------------------------------------
 
@@ -313,63 +352,174 @@ class EditSession:
 
     # -- applying a map ------------------------------------------------------------------------------
 
-    def _values_at(self, obj: int, m: ObjectMap, k: int, points):
-        """kd, ks of map ``m`` at the lanes of point set ``k`` (full width; only the object's lanes matter)."""
+    def _object_lanes(self, obj: int, k: int, points):
+        """Valid lanes of point set ``k`` on object ``obj``, cached: ``(lanes (L,) NumPy, the same as UInt32)``."""
+        key = (obj, k)
+        if key not in self._lane_cache:
+            ids = np.asarray(points.object_id, dtype=np.int64)
+            valid = np.broadcast_to(np.asarray(points.valid, dtype=bool), ids.shape)
+            lanes = np.flatnonzero((ids == obj) & valid)
+            self._lane_cache[key] = (lanes, mi.UInt32(lanes.astype(np.uint32)))
+        return self._lane_cache[key]
+
+    def uv_from_geometry(self, obj: int, p, n):
+        """UVs of points ``p`` (normals ``n``) on object ``obj``: a ray from just off each point back along its
+        normal (from the other side where that misses), intersected with the object's shape alone
+        (``Shape.ray_intersect``): exact for rectangles, spheres and disks."""
+        shape = self.scene_data.shapes[obj]
+        eps = 1e-3 * max(self.surface(obj)["extent"], 1e-6)
+        ray = mi.Ray3f(p + n * eps, -n)
+        ray.maxt = 4.0 * eps
+        si = shape.ray_intersect(ray)
+        miss = ~si.is_valid()
+        back = mi.Ray3f(p - n * eps, n)
+        back.maxt = 4.0 * eps
+        uv = dr.select(miss, shape.ray_intersect(back, active=miss).uv, si.uv)
+        dr.eval(uv)
+        return uv
+
+    def vertex_weights(self, obj: int, p, n) -> tuple[np.ndarray, np.ndarray]:
+        """Per point: the 3 vertices of the mesh triangle it lies on and its barycentric weights, as
+        Mitsuba's ``mesh_attribute`` interpolates per-vertex values (``(L, 3)`` indices and weights).
+
+        The triangle is found as :meth:`uv_from_geometry` finds UVs (a short ray along the normal, both sides;
+        the scene's ``ray_intersect_preliminary``, hits on this object only); points no ray finds (none
+        expected) take their nearest vertex.
+        """
+        shape = self.scene_data.shapes[obj]
+        mine = mi.ShapePtr(shape)
+        eps = 1e-3 * max(self.surface(obj)["extent"], 1e-6)
+        ray = mi.Ray3f(p + n * eps, -n)
+        ray.maxt = 4.0 * eps
+        pi = self.scene.ray_intersect_preliminary(ray)
+        ok1 = pi.is_valid() & (pi.shape == mine)
+        back = mi.Ray3f(p - n * eps, n)
+        back.maxt = 4.0 * eps
+        pi2 = self.scene.ray_intersect_preliminary(back, active=~ok1)
+        ok2 = ~ok1 & pi2.is_valid() & (pi2.shape == mine)
+        prim = dr.select(ok1, pi.prim_index, pi2.prim_index)
+        b = dr.select(ok1, pi.prim_uv, pi2.prim_uv)
+        hit = ok1 | ok2
+        dr.eval(prim, b, hit)
+        faces = mi.TensorXu(shape.faces_buffer()).numpy().reshape(-1, 3).astype(np.int64)
+        prim, hit = np.asarray(prim, dtype=np.int64), np.asarray(hit, dtype=bool)
+        b = np.asarray(b, dtype=np.float64).reshape(2, -1).T
+        idx = faces[np.where(hit, prim, 0)]
+        w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1)
+        if not hit.all():
+            from scipy.spatial import cKDTree
+            pos = np.asarray(p, dtype=np.float64).reshape(3, -1).T[~hit]
+            _, near = cKDTree(self.surface(obj)["p"]).query(pos, k=1)
+            idx[~hit] = np.asarray(near)[:, None]
+            w[~hit] = [1.0, 0.0, 0.0]
+        return idx, np.clip(w, 0.0, 1.0)
+
+    def _object_uv(self, obj: int, k: int, points):
+        """UVs of the object's lanes of point set ``k`` (compact, cached).
+
+        Where the point set keeps no UVs (the fine lumitexel hit records drop them once set up,
+        :class:`approx.lumitexel.HitRecords`), they are found again exactly: a ray from just off the point
+        back along its normal, intersected with the object's shape alone (``Shape.ray_intersect``).
+        """
+        key = ("uv", obj, k)
+        if key not in self._lane_cache:
+            idx = self._object_lanes(obj, k, points)[1]
+            if dr.width(points.uv) == dr.width(points.p):
+                uv = dr.gather(mi.Point2f, points.uv, idx)
+                dr.eval(uv)
+            else:
+                uv = self.uv_from_geometry(obj, dr.gather(mi.Point3f, points.p, idx),
+                                           dr.gather(mi.Vector3f, points.n, idx))
+            self._lane_cache[key] = uv
+        return self._lane_cache[key]
+
+    def _values_at(self, obj: int, m: ObjectMap, k: int, points, names=("kd", "ks")):
+        """The parameters ``names`` of map ``m`` at the object's lanes of point set ``k`` (compact, one value
+        per lane of :meth:`_object_lanes`)."""
         if m.kind == "bitmap":
+            uv = self._object_uv(obj, k, points)
             out = []
-            for data in (m.kd, m.ks):
+            for data in (getattr(m, n) for n in names):
+                # Mitsuba's own bitmap plugin (bilinear, clamped): the after-render and the written scene agree.
                 tex = mi.load_dict({"type": "bitmap", "data": mi.TensorXf(np.ascontiguousarray(data, np.float32)),
                                     "raw": True, "wrap_mode": "clamp"})
-                si = dr.zeros(mi.SurfaceInteraction3f)
-                si.uv = points.uv
+                si = dr.zeros(mi.SurfaceInteraction3f, dr.width(uv))
+                si.uv = uv
                 out.append(tex.eval(si))
             return out
         key = (obj, k)
         if key not in self._vertex_lookup:
-            from scipy.spatial import cKDTree
-            ids = np.asarray(points.object_id, dtype=np.int64)
-            lanes = np.flatnonzero(ids == obj)
-            pos = np.asarray(points.p, dtype=np.float64).T[lanes]
-            d, idx = cKDTree(self.surface(obj)["p"]).query(pos, k=min(3, m.kd.shape[0]))
-            d, idx = d.reshape(lanes.size, -1), idx.reshape(lanes.size, -1)
-            w = 1.0 / np.maximum(d, 1e-9)
-            w /= w.sum(axis=1, keepdims=True)
-            slot = np.zeros(ids.size, dtype=np.uint32)
-            slot[lanes] = np.arange(lanes.size, dtype=np.uint32)
-            self._vertex_lookup[key] = (idx, w, mi.UInt32(slot))
-        idx, w, slot = self._vertex_lookup[key]
+            lane_idx = self._object_lanes(obj, k, points)[1]
+            self._vertex_lookup[key] = self.vertex_weights(obj, dr.gather(mi.Point3f, points.p, lane_idx),
+                                                           dr.gather(mi.Vector3f, points.n, lane_idx))
+        idx, w = self._vertex_lookup[key]
         out = []
-        for data in (m.kd, m.ks):
-            compact = np.einsum("lk,lkc->lc", w, data[idx]) if idx.size else np.zeros((1, 3))
-            out.append(dr.gather(mi.Color3f, mi.Color3f(np.ascontiguousarray(compact.T, np.float32)), slot))
+        for data in (getattr(m, n) for n in names):
+            compact = np.einsum("lk,lkc->lc", w, data[idx]) if idx.size else np.zeros((0, 3))
+            out.append(mi.Color3f(np.ascontiguousarray(compact.T, np.float32)))
         return out
 
     def set_map(self, obj: int, m: ObjectMap) -> None:
         """Give object ``obj`` the map ``m``: its points' kd/ks take the map's values; the next render re-shades."""
+        with self.timed("map_write"):
+            self._set_map(obj, m)
+
+    def _set_map(self, obj: int, m: ObjectMap) -> None:
         sum_max = float((m.kd.astype(np.float32) + m.ks.astype(np.float32)).max())
         if not (np.all(np.isfinite(m.kd)) and np.all(np.isfinite(m.ks)) and m.kd.min() >= 0 and m.ks.min() >= 0
                 and sum_max <= 1.0 + 1e-6):
             raise ValueError(f"set_map: inadmissible map for object {obj} (kd + ks up to {sum_max})")
-        if self.has_indirect:
-            # The pyramid of the state before the edit: what a quick preview splats with.
-            self._quick_pyramid = self.indirect_handles()[0]
-        oid = dr.opaque(mi.UInt32, obj)
-        for k, points in enumerate(self._point_sets):
-            kd, ks = self._values_at(obj, m, k, points)
-            mine = points.valid & (points.object_id == oid)
-            points.kd = dr.select(mine, kd, points.kd)
-            points.ks = dr.select(mine, ks, points.ks)
+        # Only what changed since the last write is written (a diffuse edit leaves ks as it was); before the
+        # first edit the points hold the scene's own values, which the unedited map samples.
+        last = self.maps.get(obj) or self.current_map(obj)
+        names = tuple(n for n in ("kd", "ks") if not np.array_equal(getattr(last, n), getattr(m, n)))
+        for k, points in enumerate(self._point_sets if names else ()):
+            lanes, idx = self._object_lanes(obj, k, points)
+            if lanes.size == 0:
+                continue
+            values = self._values_at(obj, m, k, points, names)
+            width = dr.width(points.p)
+            for name, value in zip(names, values):
+                arr = getattr(points, name)
+                if dr.width(arr) != width:                  # a constant (width 1): widen before writing lanes
+                    arr = arr + dr.zeros(mi.Color3f, width)
+                # Only the object's lanes are written (in place; the first write after a reset copies).
+                dr.scatter(arr, value, idx)
+                setattr(points, name, arr)
             dr.eval(points.kd, points.ks)
+        if names:
+            self._sync_record_copies(obj)
         self.maps[obj] = m.copy()
         self.renderer.reset_material(obj)                 # invalidates shading (and clears table overrides)
         table_alpha = float(np.asarray(self.scene_data.materials.alpha)[obj])
         if abs(m.alpha - table_alpha) > 1e-6 * max(1.0, table_alpha):
             self.renderer.set_material(obj, alpha=m.alpha)
 
+    def _sync_record_copies(self, obj=None) -> None:
+        """Tell the lumitexels that the bounce records' BRDF was written in place (object ``obj``'s, or all).
+
+        The bounce iteration shades from a query-slot-order copy of those parameters
+        (:meth:`approx.lumitexel.Lumitexels.refresh_records`).
+        """
+        if not self.has_indirect:
+            return
+        lum = self.renderer.lumitexels()
+        if obj is None:
+            lum.refresh_records()
+            return
+        k = next((i for i, pts in enumerate(self._point_sets) if pts is lum.bounce_records.points), None)
+        if k is None:
+            lum.refresh_records()
+            return
+        lanes, _ = self._object_lanes(obj, k, lum.bounce_records.points)
+        if lanes.size:
+            lum.refresh_records(lum.slots_of_records(lanes))
+
     def reset(self) -> None:
         """Undo every edit of the session."""
         for points, (kd, ks) in zip(self._point_sets, self._original):
-            points.kd, points.ks = kd, ks
+            points.kd, points.ks = type(kd)(kd), type(ks)(ks)      # new handles: the originals stay unwritten
+        self._sync_record_copies()
         self.maps.clear()
         self.renderer.reset_material()
 
@@ -377,18 +527,17 @@ class EditSession:
         """Preview without re-shading the lumitexels: new direct light plus the previous lumitexels splatted
         with the new BRDF (exact on the edited surface's own pixels up to its self-interreflection; the
         reflections of it elsewhere update in :meth:`render`)."""
-        direct = self.base.direct_radiance()
-        if not self.has_indirect or self._quick_pyramid is None:
-            dr.eval(direct)
-            return self.gbuffer.resolve(direct)
-        from approx.splat import shade_pairs
         gb = self.gbuffer
-        kd, ks, alpha = self.scene_data.materials.resolve(gb.points)
-        ind = shade_pairs(self.renderer.splat_pairs().pairs, self._quick_pyramid, kd, ks, alpha,
-                          dr.abs(dr.dot(gb.points.n, gb.wo)), valid=gb.points.valid)
-        rad = direct + ind
-        dr.eval(rad)
-        return gb.resolve(rad)
+        with self.timed("renderer"):
+            rad = self.base.direct_radiance()
+            if self.has_indirect and self._quick_pyramid is not None:
+                from approx.splat import shade_pairs
+                kd, ks, alpha = self.scene_data.materials.resolve(gb.points)
+                rad = rad + shade_pairs(self.renderer.splat_pairs().pairs, self._quick_pyramid, kd, ks, alpha,
+                                        dr.abs(dr.dot(gb.points.n, gb.wo)), valid=gb.points.valid)
+            dr.eval(rad)
+        with self.timed("resolve"):
+            return gb.resolve(rad)
 
     # -- the edit ------------------------------------------------------------------------------------
 
@@ -398,12 +547,19 @@ class EditSession:
         rng = np.random.default_rng(self.seed)
         return samples.subset(np.sort(rng.choice(samples.count, self.max_edit_samples, replace=False)))
 
-    def build_map(self, obj: int, samples: EditSamples, base: ObjectMap, option: str, alpha: float):
-        """``base`` plus the similarity interpolation of the samples' changes, made admissible."""
+    def build_map(self, obj: int, samples: EditSamples, base: ObjectMap, option: str, alpha: float, *,
+                  similarity: Similarity | None = None):
+        """``base`` plus the similarity interpolation of the samples' changes, made admissible
+        (``similarity``: instead of the session's)."""
+        with self.timed("interpolate"):
+            return self._build_map(obj, samples, base, option, alpha, similarity or self.similarity)
+
+    def _build_map(self, obj: int, samples: EditSamples, base: ObjectMap, option: str, alpha: float, similarity):
         s = self.surface(obj)
         samples = self._samples_subset(samples)
         brdf = np.concatenate([base.kd.reshape(-1, 3), base.ks.reshape(-1, 3)], axis=1)
-        dkd, dks, info = interpolate(samples, s["p"], s["n"], brdf, self.similarity, extent=s["extent"])
+        cache = self._neighbour_cache.setdefault(obj, {})       # kept over the rounds of one edit only
+        dkd, dks, info = interpolate(samples, s["p"], s["n"], brdf, similarity, extent=s["extent"], cache=cache)
         valid = s["valid"][:, None]
         kd = base.kd.reshape(-1, 3) + np.where(valid, dkd, 0.0)
         ks = base.ks.reshape(-1, 3) + np.where(valid, dks, 0.0)
@@ -431,7 +587,7 @@ class EditSession:
             :mod:`edit.indirect`; needs PRC) or ``auto`` (direct where it reaches the paint, median
             predicted ΔE <= 2, indirect otherwise).
         refine : int
-            Newton refinements on the rendered residual (default 1; 0 = one solve).
+            Newton refinements on the rendered residual (default 1; 0 = one solve, the interactive path).
         source : str or int, optional
             Indirect mode: the object to edit (default: the one that lights the painted region most).
         alphas : sequence of float
@@ -442,11 +598,22 @@ class EditSession:
         Returns
         -------
         EditResult
+            ``timings``: ``before_render_s`` (the render before the edit; free when the session is warm),
+            ``edit_s`` (paint -> solved edit -> updated preview), split into ``renderer_s`` (the approx
+            re-renders) and ``editor_s`` (everything else), with ``steps_s`` per step (:meth:`clock`).
 
         Raises
         ------
         UserError
-            Paint of the wrong size, only on the background, an unknown mode or source.
+            Paint of the wrong size, only on the background, on no editable object; an unknown mode or
+            source; indirect mode without radiance caches or without a surface lighting the paint.
+
+        Warns
+        -----
+        UserWarning
+            Painted pixels on the background or on objects without a phong BSDF (ignored), and a paint that
+            is not reachable with an admissible BRDF (the closest admissible one is kept; the message gives
+            the residual ΔE2000 of the after-render in the paint).
         """
         from . import indirect as indirect_mod
 
@@ -460,20 +627,21 @@ class EditSession:
             raise UserError("--mode indirect", "the indirect edit needs the PRC indirect light (caches > 0)",
                             "run with --caches N (e.g. 12000) or use --mode direct")
         t0 = time.perf_counter()
-        timings = {}
         before = self.render()
-        timings["before_render_s"] = time.perf_counter() - t0
+        timings = {"before_render_s": time.perf_counter() - t0}
+        self.clock(reset=True)
+        self._neighbour_cache = {}
+        t_edit = time.perf_counter()
         ids = self.object_id_image()
         per_object = painted_objects(paint, ids)
         notes = []
         background = int((paint.mask & (ids == 0xFFFFFFFF)).sum())
         if background:
-            notes.append(f"{background} painted pixel(s) lie on the background and were ignored")
+            notes.append(f"{paint.source}: {background} painted pixel(s) lie on the background and were ignored")
         target_flat = paint.target.reshape(-1, 3)
         srgb_flat = paint.srgb.reshape(-1, 3)
-        t1 = time.perf_counter()
         plans = []
-        for obj, mask in per_object.items():
+        for obj, mask in per_object.items():              # objects, each solved for itself
             name = self.names[obj]
             if not self.scene_data.materials.reflects[obj]:
                 notes.append(f"object '{name}' has no phong BSDF (translucent); its {int(mask.sum())} painted "
@@ -483,51 +651,63 @@ class EditSession:
             use_indirect = mode == "indirect"
             f = sol = None
             if mode in ("direct", "auto"):
-                f = pixel_factors(self, obj, mask, sorted({alpha0, *alphas}))
-                sol = solve_pixels(f, target_flat[f.pixels], srgb_flat[f.pixels], alphas=alphas,
-                                   exposure=self.exposure)
+                with self.timed("factors"):
+                    f = pixel_factors(self, obj, mask, sorted({alpha0, *alphas}))
+                with self.timed("solve"):
+                    sol = solve_pixels(f, target_flat[f.pixels], srgb_flat[f.pixels], alphas=alphas,
+                                       exposure=self.exposure)
                 if mode == "auto" and np.median(sol.delta_e) > 2.0 and self.has_indirect:
                     use_indirect = True
             if use_indirect:
-                plans.append(indirect_mod.plan(self, obj, mask, paint, source=source))
+                with self.timed("factors"):
+                    plans.append(indirect_mod.plan(self, obj, mask, paint, source=source))
             else:
                 plans.append(("direct", obj, mask, f, sol))
         if not plans:
             raise UserError(paint.source, "no painted pixel lies on an object that can be edited",
                             "paint over an object with a phong BSDF")
-        timings["solve_s"] = time.perf_counter() - t1
         edits = []
         for rnd in range(refine + 1):
-            t2 = time.perf_counter()
-            for k, pl in enumerate(plans):
-                if pl[0] == "direct":
-                    edits_k = self._apply_direct(pl, paint, rnd)
-                else:
-                    edits_k = indirect_mod.apply(self, pl, paint, rnd)
-                if rnd == refine:
-                    edits.append(edits_k)
-            timings[f"apply_{rnd}_s"] = time.perf_counter() - t2
-            t3 = time.perf_counter()
-            after = self.render() if (full_preview or rnd < refine) else self.quick_render()
-            timings[f"preview_{rnd}_s"] = time.perf_counter() - t3
+            quick = not full_preview and rnd == refine
+            if quick and self.has_indirect:
+                # The pyramid of the state before this round's change (rendered: cached, no work).
+                self._quick_pyramid = self.indirect_handles()[0]
+            edits = [self._apply_direct(pl, paint, rnd) if pl[0] == "direct" else indirect_mod.apply(self, pl, paint, rnd)
+                     for pl in plans]
+            after = self.quick_render() if quick else self.render()
             if rnd < refine:
                 self._last_render = after
+        with self.timed("metrics"):
+            from matedit.color import display
+            from matedit.metrics import delta_e2000
+            de = np.full((h, w), np.nan)
+            de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=self.exposure), paint.srgb[paint.mask])
+            painted = {self.names[obj]: float(np.median(de[mask])) for obj, mask in per_object.items()}
+            for e, pl in zip(edits, plans):
+                residual_mask = pl[2]
+                if e.mode == "direct":
+                    unreachable = np.zeros(h * w, dtype=bool)
+                    unreachable[pl[3].pixels[pl[4].clamped]] = True
+                    e.info["residual_delta_e_median_unreachable"] = (
+                        float(np.median(de.reshape(-1)[unreachable])) if unreachable.any() else 0.0)
+                e.info["residual_delta_e_median"] = float(np.median(de[residual_mask]))
+        timings["edit_s"] = time.perf_counter() - t_edit
         timings["total_s"] = time.perf_counter() - t0
-        timings["edit_s"] = timings["total_s"] - timings["before_render_s"]
+        steps = self.clock()
+        timings["steps_s"] = steps
+        timings["renderer_s"] = steps.get("renderer", 0.0)
+        timings["editor_s"] = timings["edit_s"] - timings["renderer_s"]
         for e in edits:
             if e.clamped_fraction > 0.01:
+                where = "painted pixels" if e.mode == "direct" else "edit samples (hit records it was solved on)"
+                extra = (f", {e.info['residual_delta_e_median_unreachable']:.2f} on the unreachable pixels"
+                         if e.mode == "direct" else "")
                 notes.append(f"object '{e.name}': the paint is not reachable with kd + ks <= 1 on "
-                             f"{100 * e.clamped_fraction:.1f}% of its {'painted pixels' if e.mode == 'direct' else 'edit samples'}; "
-                             "the closest admissible BRDF was kept (residual: median ΔE2000 in the paint "
-                             f"{np.median([v for v in [e.predicted_delta_e_median] if v == v] or [float('nan')]):.2f} predicted)")
+                             f"{100 * e.clamped_fraction:.1f}% of its {where}; the closest admissible BRDF was kept "
+                             f"(residual of the after-render: median ΔE2000 {e.info['residual_delta_e_median']:.2f} "
+                             f"in the paint{extra}); paint a darker or less saturated colour to reach it exactly")
         for n in notes:
             warnings.warn(n, stacklevel=2)
-        painted = {}
-        from matedit.color import display
-        from matedit.metrics import delta_e2000
-        de = delta_e2000(display(after, exposure=self.exposure), paint.srgb)
-        for obj, mask in per_object.items():
-            painted[self.names[obj]] = float(np.median(de[mask]))
         return EditResult(edits=edits, warnings=notes, before=before, after=after, timings=timings,
                           painted_delta_e=painted)
 

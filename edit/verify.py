@@ -11,7 +11,12 @@ asks for:
 ``outside_paint``      change before -> after outside the paint, ΔE2000 (approx renders, and Mitsuba's when a
                        before re-render is given): median, 99th percentile, fraction of pixels above 1 and 2
 ``noise_floor``        the re-render's own noise: relMSE of its halves and the median ΔE2000 between them in
-                       the paint (a ΔE below it cannot be told from noise)
+                       the paint (each half has half the samples, so the full re-render's own ΔE noise is
+                       about half of that; a ΔE below it cannot be told from noise)
+``painted_approx``     ΔE2000 of the approx before- and after-renders against the paint
+``painted_before``     with a Mitsuba render of the input scene: its ΔE2000 to the paint, and
+``painted_moved``      how far the edit moved Mitsuba's pixels towards the paint (median ΔE before and
+                       after, their difference, the fraction of painted pixels that came closer)
 """
 from __future__ import annotations
 
@@ -47,7 +52,8 @@ def change_stats(before, after, outside: np.ndarray, *, exposure: float = 1.0) -
 
 
 def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: int = 256, seed: int = 0,
-                exposure: float = 1.0, coverage=None, reference_before=None, progress: bool = False):
+                exposure: float = 1.0, coverage=None, reference_before=None, object_ids=None, edited=(),
+                progress: bool = False):
     """Re-render the edited scene with Mitsuba and measure it (module docstring).
 
     Parameters
@@ -64,6 +70,10 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
         Fraction of each pixel on a surface (the painted pixels scored are those with coverage > 0).
     reference_before : numpy.ndarray (H, W, 3), optional
         A Mitsuba render of the input scene (same settings), for the change outside the paint in Mitsuba.
+    object_ids : numpy.ndarray (H, W), optional
+        Each pixel's object id; with ``edited`` (ids of the objects whose BRDF changed), the change outside
+        the paint is also split into ``on_edited`` (the rest of the edited surfaces: the change spreading
+        over them, wanted) and ``elsewhere`` (other objects: reflections and colour bleeding of the edit).
 
     Returns
     -------
@@ -87,6 +97,19 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
     halves = delta_e_map(result.half_a, result.half_b, exposure=exposure)
     outside = ~paint.mask & covered
     change_a, map_a = change_stats(approx_before, approx_after, outside, exposure=exposure)
+    regions = {}
+    if object_ids is not None:
+        on_edited = np.isin(np.asarray(object_ids), np.asarray(list(edited), dtype=np.int64)) & outside
+        regions = {"on_edited": on_edited, "elsewhere": outside & ~on_edited}
+
+    def by_region(change_map):
+        out = {}
+        for name, region in regions.items():
+            v = change_map[region]
+            out[name] = {"pixels": int(v.size), "median": float(np.median(v)) if v.size else 0.0,
+                         "fraction_above_2": float(np.mean(v > 2.0)) if v.size else 0.0}
+        return out
+    change_a["regions"] = by_region(map_a)
     metrics = {
         "painted": _stats(de_paint[scored]),
         "approx_vs_mitsuba": {"delta_e_median_image": float(np.median(de_approx[covered])),
@@ -100,8 +123,23 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
                       "timings": result.timings, "nonfinite": int(result.nonfinite)},
     }
     maps = {"delta_e_paint": de_paint, "delta_e_approx": de_approx, "change_approx": map_a}
+    de_paint_approx = delta_e2000(display(np.nan_to_num(approx_before[scored]), exposure=exposure), paint.srgb[scored])
+    metrics["painted_approx"] = {"before": _stats(de_paint_approx),
+                                 "after": _stats(delta_e2000(display(np.nan_to_num(approx_after[scored]),
+                                                                     exposure=exposure), paint.srgb[scored]))}
     if reference_before is not None:
+        reference_before = np.nan_to_num(np.asarray(reference_before, dtype=np.float32))
         change_m, map_m = change_stats(reference_before, image, outside, exposure=exposure)
+        change_m["regions"] = by_region(map_m)
         metrics["outside_paint"]["mitsuba"] = change_m
         maps["change_mitsuba"] = map_m
+        de_before = np.where(scored, delta_e2000(display(reference_before, exposure=exposure),
+                                                 np.where(paint.mask[..., None], paint.srgb, disp)), 0.0)
+        metrics["painted_before"] = _stats(de_before[scored])
+        if scored.any():
+            metrics["painted_moved"] = {
+                "median_before": float(np.median(de_before[scored])), "median_after": float(np.median(de_paint[scored])),
+                "median_reduction": float(np.median(de_before[scored]) - np.median(de_paint[scored])),
+                "fraction_closer": float(np.mean(de_paint[scored] < de_before[scored]))}
+        maps["delta_e_paint_before"] = de_before
     return image, metrics, maps

@@ -1,70 +1,131 @@
 #!/usr/bin/env python
-"""Benchmark: warm paint -> solved edit -> updated preview latency (DESIGN.md section 2 timing rules).
+"""Benchmark: warm paint -> solved edit -> updated preview latency, split into editor and renderer parts.
 
-Opens scenes/cornell.xml at --res with --caches radius caches, warms up with one edit, then times
---repeats edits of the left-wall stroke (scenes/paint/cornell_left_wall_red.json, scaled to --res) with
-refine=0: solve + map + re-shade (quick preview: direct + re-splat) and the full preview (lumitexels
-re-shaded and iterated). Writes JSON (-o, default out/bench_edit.json).
+Opens ``scenes/cornell.xml`` at ``--res`` with ``--caches`` radiance caches (cold start timed apart), runs one
+edit as warm-up (its kernel compiles and compile time reported apart: DESIGN.md section 2), then times
+``--repeats`` edits per preview kind with a slightly different colour each (a real new solve every time),
+one after the other on the same session as a user would paint (``--from-reset``: each from the unedited
+scene instead, ``EditSession.reset`` and a re-render before the clock starts; the first map write after a
+reset also copies the point sets' BRDF arrays):
+
+- ``full`` preview: solve, interpolate the change over the surface, write the map into the G-buffer and the
+  lumitexel hit records, re-render (lumitexels re-shaded and iterated, pre-convolved, splatted);
+- ``quick`` preview: the same edit, previewed with new direct light and the previous lumitexels re-splatted
+  with the new BRDF (the reflections of the edited surface elsewhere lag one render behind).
+
+Each run reports ``edit_s`` (wall time, paint in -> preview image out), ``renderer_s`` (the approx
+re-render, approx/), ``editor_s`` (the rest, edit/) and the editor's steps (``factors``, ``solve``,
+``interpolate``, ``map_write``, ``resolve``, ``metrics``; :meth:`edit.session.EditSession.clock`), the
+renderer's own stages (``approx.prc.PRCRenderer.timings``, last run) and the kernels compiled (0 when warm).
+
+Usage::
+
+    .venv/bin/python scripts/bench_edit.py -o out/bench_edit.json                 # direct, 256 px, 12,000 caches
+    .venv/bin/python scripts/bench_edit.py --mode indirect --res 128 --caches 3000
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
+ROOT = Path(__file__).resolve().parents[1]
+PAINTS = {"direct": ROOT / "scenes/paint/cornell_left_wall_red.json",
+          "indirect": ROOT / "scenes/paint/cornell_back_wall_reflection_red.json"}
+RENDERER_STAGES = ("shade", "reshade_lumitexels", "iterate_bounces", "preconvolve_indirect", "splat_indirect")
+
+
+def _strokes(path: Path, res: int) -> list:
+    """The stroke file (made at 256 px) scaled to ``res``."""
+    k = res / 256
+    return [{**s, "points": [[x * k, y * k] for x, y in s["points"]], "radius": s["radius"] * k}
+            for s in json.loads(path.read_text())]
+
+
+def _run(session, paint, *, mode: str, refine: int, full: bool, reset: bool) -> dict:
+    """One timed edit (after a reset and a re-render, not timed, when ``reset``)."""
+    from matedit.timing import KernelCounter
+
+    if reset:
+        session.reset()
+    session.render()
+    with KernelCounter() as kernels, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = session.apply_paint(paint, mode=mode, refine=refine, full_preview=full)
+    stages = session.renderer.timings()
+    return {"preview": "full" if full else "quick", "edit_s": r.timings["edit_s"],
+            "renderer_s": r.timings["renderer_s"], "editor_s": r.timings["editor_s"],
+            "steps_s": r.timings["steps_s"], "before_render_s": r.timings["before_render_s"],
+            "renderer_stages_last_s": {k: stages[k]["last_s"] for k in RENDERER_STAGES if k in stages},
+            "approx_delta_e": r.painted_delta_e, "kernels_compiled": kernels.compiled,
+            "kernels_launched": kernels.launched}
+
 
 def main() -> int:
-    ap = argparse.ArgumentParser(formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap = argparse.ArgumentParser(formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--res", type=int, default=256, help="render width = height")
-    ap.add_argument("--caches", type=int, default=12000, help="PRC caches (0 = direct only)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed edits")
+    ap.add_argument("--caches", type=int, default=12000, help="PRC caches (0 = direct light only)")
+    ap.add_argument("--mode", choices=("direct", "indirect"), default="direct",
+                    help="edit: the left wall painted red (direct) or its reflection in the back wall (indirect)")
+    ap.add_argument("--refine", type=int, default=0, help="refinement rounds per edit (0: the interactive path)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed edits per preview kind")
+    ap.add_argument("--from-reset", action="store_true", help="time every edit from the unedited scene")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the session (cache placement, subsets)")
     ap.add_argument("-o", "--output", default="out/bench_edit.json", help="JSON output")
     args = ap.parse_args()
-    import drjit as dr
     import reference
     from edit.paint import paint_from_arrays, rasterize_strokes
     from edit.session import EditSession
+    from matedit.imageio import write_json
     from matedit.provenance import provenance
+    from matedit.timing import KernelCounter
 
     variant = reference.use_variant()
-    root = Path(__file__).resolve().parents[1]
-    strokes = json.loads((root / "scenes/paint/cornell_left_wall_red.json").read_text())
-    sc = args.res / 256
-    for s in strokes:
-        s["points"] = [[x * sc, y * sc] for x, y in s["points"]]
-        s["radius"] *= sc
-    mask, srgb = rasterize_strokes(strokes, args.res, args.res)
+    mask, srgb = rasterize_strokes(_strokes(PAINTS[args.mode], args.res), args.res, args.res)
     t = time.perf_counter()
-    session = EditSession(root / "scenes/cornell.xml", res=(args.res, args.res), caches=args.caches)
-    session.render()
-    cold = time.perf_counter() - t
-    out = {"res": args.res, "caches": args.caches, "cold_s": cold, "runs": []}
-    for k in range(args.repeats + 1):
-        # a slightly different colour each time: a real new solve
-        col = np.clip(srgb + 0.01 * k * mask[..., None], 0, 1)
-        paint = paint_from_arrays(mask, col)
+    with KernelCounter() as cold_kernels:
+        session = EditSession(ROOT / "scenes/cornell.xml", res=(args.res, args.res), caches=args.caches,
+                              seed=args.seed)
+        session.render()
+    out = {"scene": "scenes/cornell.xml", "paint": str(PAINTS[args.mode].relative_to(ROOT)), "mode": args.mode,
+           "res": args.res, "caches": args.caches, "refine": args.refine, "repeats": args.repeats,
+           "from_reset": args.from_reset,
+           "seed": args.seed, "cold_s": time.perf_counter() - t, "cold_kernels_compiled": cold_kernels.compiled,
+           "target_s": 0.5}
+    # Warm-up: the first edits compile the editor's and the re-render's kernels (reported, not timed): from
+    # the unedited scene (map writes copy) and on top of an edit (map writes in place), both previews.
+    warm = [_run(session, paint_from_arrays(mask, srgb), mode=args.mode, refine=args.refine, full=f, reset=r)
+            for r in (True, False) for f in (False, True)]
+    out["warmup"] = [{k: w[k] for k in ("preview", "edit_s", "kernels_compiled")} for w in warm]
+    out["load_average_1min"] = os.getloadavg()[0]           # the machine is shared: say how busy it was
+    runs = []
+    for k in range(args.repeats):
+        paint = paint_from_arrays(mask, np.clip(srgb + 0.01 * (k + 1) * mask[..., None], 0.0, 1.0))
         for full in (False, True):
-            session.reset()
-            session.render()
-            h0 = len(dr.kernel_history())
-            t = time.perf_counter()
-            r = session.apply_paint(paint, refine=0, full_preview=full)
-            wall = time.perf_counter() - t - r.timings["before_render_s"]
-            compiled = sum(1 for h in dr.kernel_history() if h.get("cache_hit") is False)
-            if k > 0:
-                out["runs"].append({"preview": "full" if full else "quick", "edit_s": wall,
-                                    "timings": r.timings, "approx_delta_e": r.painted_delta_e,
-                                    "kernels_compiled": compiled})
+            runs.append(_run(session, paint, mode=args.mode, refine=args.refine, full=full, reset=args.from_reset))
+    out["runs"] = runs
     for kind in ("quick", "full"):
-        v = [r["edit_s"] for r in out["runs"] if r["preview"] == kind]
-        out[f"{kind}_median_s"] = float(np.median(v))
+        sel = [r for r in runs if r["preview"] == kind]
+        med = lambda key: float(np.median([r[key] for r in sel]))
+        steps = sorted({s for r in sel for s in r["steps_s"]})
+        out[kind] = {"edit_median_s": med("edit_s"), "renderer_median_s": med("renderer_s"),
+                     "editor_median_s": med("editor_s"),
+                     "editor_steps_median_s": {s: float(np.median([r["steps_s"].get(s, 0.0) for r in sel]))
+                                               for s in steps if s != "renderer"},
+                     "renderer_stages_median_s": {s: float(np.median([r["renderer_stages_last_s"].get(s, 0.0)
+                                                                      for r in sel]))
+                                                  for s in RENDERER_STAGES},
+                     "kernels_compiled_max": max(r["kernels_compiled"] for r in sel)}
     out["provenance"] = provenance(variant)
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.output).write_text(json.dumps(out, indent=2, default=float))
-    print(json.dumps({k: out[k] for k in ("res", "caches", "cold_s", "quick_median_s", "full_median_s")}))
+    write_json(args.output, out)
+    print(json.dumps({k: out[k] for k in ("mode", "res", "caches", "cold_s", "quick", "full")}, indent=1))
     return 0
 
 

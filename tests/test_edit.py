@@ -4,6 +4,14 @@
 - test02: a direct edit of the Cornell left wall reaches the paint in the approx after-render, writes a
   scene that loads back (validated) and whose bitmap is admissible; the input scene is untouched.
 - test03: `matedit edit` refuses a non-empty OUTDIR and bad paint with exit 2 and writes nothing.
+- test04: the indirect edit (scenes/paint/cornell_back_wall_reflection_red.json): the back wall's reflection
+  of the left wall turns red by editing the left wall; the back wall's BRDF is unchanged; a Mitsuba re-render
+  moves towards the paint (64 px, 1,500 caches, 128 spp).
+- test05: a stroke over several objects solves each one for itself; an unreachable colour keeps an admissible
+  BRDF and warns with the residual.
+- test06: every bad input through the CLI (wrong size, no alpha, unreadable, bad schema, empty, missing, only
+  on the background, indirect without caches, unknown source): exit 2, one message naming it and the fix,
+  nothing written.
 """
 from __future__ import annotations
 
@@ -74,6 +82,23 @@ def test02_direct_edit_left_wall(tmp_path):
     assert _hash(CORNELL) == before_hash
 
 
+def test02b_uv_from_geometry():
+    """Hit records keep no UVs; the editor finds them again from position and normal (bitmap maps are
+    evaluated there). Checked on G-buffer samples, which keep theirs: rectangles and the sphere."""
+    import drjit as dr
+    import mitsuba as mi
+    from edit.session import EditSession
+
+    session = EditSession(CORNELL, res=(32, 32), caches=0)
+    pts = session.gbuffer.points
+    for name in ("left_wall", "back_wall", "floor", "sphere"):
+        obj = session.names.index(name)
+        idx = session._object_lanes(obj, 0, pts)[1]
+        uv = session.uv_from_geometry(obj, dr.gather(mi.Point3f, pts.p, idx), dr.gather(mi.Vector3f, pts.n, idx))
+        want = np.asarray(dr.gather(mi.Point2f, pts.uv, idx))
+        assert np.abs(np.asarray(uv) - want).max() < 1e-4, name        # measured max 1.5e-7 (sphere)
+
+
 def test03_cli_refuses(tmp_path, capsys):
     from edit.cli import main
     out = tmp_path / "o"
@@ -85,8 +110,213 @@ def test03_cli_refuses(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["x"]
     out2 = tmp_path / "o2"
     assert main(["edit", str(CORNELL), "--paint", str(tmp_path / "nope.json"), "-o", str(out2)]) == 2
-    bg = tmp_path / "bg.json"      # the top-left corner of the Cornell render at 32x32 is on the ceiling edge
+    bg = tmp_path / "bg.json"      # a stroke outside the 32x32 image: an empty mask (more cases: test06)
     bg.write_text(json.dumps([{"points": [[100, 100]], "radius": 2, "color": "#aa2010"}]))
     assert main(["edit", str(CORNELL), "--paint", str(bg), "-o", str(out2), "--res", "32x32", "--caches", "0"]) == 2
     assert not out2.exists()
     assert "error" in capsys.readouterr().err
+
+
+BACK_WALL_PAINT = ROOT / "scenes" / "paint" / "cornell_back_wall_reflection_red.json"
+
+
+def _scaled_strokes(path, res, base=256):
+    """A stroke file made at ``base`` px, scaled to ``res`` px (same place in the image)."""
+    strokes = json.loads(Path(path).read_text())
+    k = res / base
+    return [{**s, "points": [[x * k, y * k] for x, y in s["points"]], "radius": s["radius"] * k} for s in strokes]
+
+
+def test04_indirect_edit_back_wall_reflection(tmp_path):
+    """The glossy back wall's reflection of the left wall turns red by editing the left wall (through the
+    lumitexel hit records); the back wall's BRDF stays; a Mitsuba re-render moves towards the paint."""
+    import reference
+    from approx.prc import PRCSettings
+    from edit.scene_writer import write_edited_scene
+    from edit.session import EditSession
+    from edit.verify import verify_edit
+    from reference.render import ReferenceSettings, render_reference
+    from reference.scene import describe_scene
+
+    res = 64
+    before_hash = _hash(CORNELL)
+    session = EditSession(CORNELL, res=(res, res), prc=PRCSettings(caches=1500, lumitexel_size=16, seed=0),
+                          map_size=16, seed=0)
+    mask, srgb = rasterize_strokes(_scaled_strokes(BACK_WALL_PAINT, res), res, res)
+    paint = paint_from_arrays(mask, srgb, source=str(BACK_WALL_PAINT))
+    ids = session.object_id_image()
+    lw, bw = session.names.index("left_wall"), session.names.index("back_wall")
+    assert set(np.unique(ids[mask])) == {bw}
+    gb_kd0 = np.asarray(session.gbuffer.points.kd).copy()
+    with pytest.warns(UserWarning, match="not reachable"):      # green has to go to 0 on part of the wall
+        result = session.apply_paint(paint, mode="indirect", refine=1)
+    assert [(e.name, e.mode, e.receivers) for e in result.edits] == [("left_wall", "indirect", ["back_wall"])]
+    # The back wall's BRDF is untouched: no map, and its G-buffer samples keep their kd.
+    assert set(session.maps) == {lw}
+    on_bw = np.asarray(session.gbuffer.points.object_id) == bw
+    assert np.array_equal(np.asarray(session.gbuffer.points.kd)[:, on_bw], gb_kd0[:, on_bw])
+    # The left wall turned red: input kd (0.75, 0.62, 0.08); measured mean (0.93, 0.085, 0.049), and smoothly:
+    # measured std over the wall's map (0.067, 0.058, 0.044) (a blotchy solve, records 50x brighter than
+    # their neighbours, had 0.17 in green at 256 px).
+    kd = session.maps[lw].kd.reshape(-1, 3).mean(axis=0)
+    assert kd[0] > 0.7 and kd[1] < 0.25 and kd[2] < 0.08
+    assert session.maps[lw].kd.reshape(-1, 3).std(axis=0).max() < 0.12
+    # Approx: the reflection reached the paint (median ΔE2000 in the paint: measured 31.3 before, 1.23 after).
+    from matedit.color import display
+    from matedit.metrics import delta_e2000
+    de_before = np.median(delta_e2000(display(result.before[mask]), paint.srgb[mask]))
+    assert de_before > 20
+    assert result.painted_delta_e["back_wall"] < 3.0
+    # The written scene: back wall BSDF as in the input, left wall with maps; loads (validated) in Mitsuba.
+    out = tmp_path / "edited"
+    out.mkdir()
+    write_edited_scene(session.description, {"left_wall": session.maps[lw]}, {}, out)
+    written = describe_scene(out / "scene.xml")
+    back = lambda d: [n for n in d.root.iter() if n.get("id") == "back_wall_bsdf"][0].to_xml()
+    assert back(written) == back(session.description)
+    # Mitsuba re-render (64 px, 128 spp) of the edited and the input scene: the painted pixels moved towards
+    # the paint. Measured: median ΔE2000 30.7 -> 2.77, 100 % of the pixels closer; the halves (64 spp each)
+    # differ by 4.4 in the paint, so the re-render's own noise is about 2.2. Approx vs Mitsuba in the paint 2.48.
+    before_ref = render_reference(reference.load_scene(CORNELL, res=(res, res)), "full",
+                                  ReferenceSettings(spp=128, seed=0), progress=False).image
+    image, metrics, maps = verify_edit(out / "scene.xml", paint, result.before, result.after, res=(res, res),
+                                       spp=128, seed=0, reference_before=before_ref)
+    moved = metrics["painted_moved"]
+    assert moved["median_before"] > 20 and moved["median_after"] < 5.0 and moved["fraction_closer"] > 0.95
+    assert metrics["approx_vs_mitsuba"]["delta_e_median_paint"] < 5.0
+    assert _hash(CORNELL) == before_hash
+
+
+def test05_several_objects_and_unreachable():
+    """A stroke over three objects solves each for itself; an unreachable colour keeps an admissible BRDF and
+    warns with the residual."""
+    from edit.session import EditSession
+
+    session = EditSession(CORNELL, res=(48, 48), caches=0, map_size=16)
+    ids = session.object_id_image()
+    lw, bw, fl = (session.names.index(n) for n in ("left_wall", "back_wall", "floor"))
+    # A stroke from the left wall onto the back wall and one on the floor, the same dark green.
+    green = "#2a402a"
+    mask, srgb = rasterize_strokes([{"points": [[6, 20], [20, 22], [20, 30]], "radius": 1.5, "color": green},
+                                    {"points": [[24, 44], [28, 46]], "radius": 1.5, "color": green}], 48, 48)
+    assert set(np.unique(ids[mask])) == {lw, bw, fl}
+    result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", refine=1)
+    assert sorted(e.name for e in result.edits) == ["back_wall", "floor", "left_wall"]   # one edit per object
+    for obj in (lw, bw, fl):
+        m = session.maps[obj]
+        assert (m.kd.astype(np.float32) + m.ks.astype(np.float32)).max() <= 1.0
+    # Each object reaches the paint on its own pixels (measured medians: floor 0.02, back wall 0.16, left wall
+    # 0.42 ΔE2000; direct light only), and the three solves differ (a glossy wall is not a diffuse one).
+    assert max(result.painted_delta_e.values()) < 1.5
+    assert not np.allclose(session.maps[lw].kd.mean(axis=(0, 1)), session.maps[bw].kd.mean(axis=(0, 1)), atol=0.02)
+
+    # Unreachable: pure white on the (dimly lit) left wall; the closest admissible BRDF and a warning.
+    session.reset()
+    mask, srgb = rasterize_strokes([{"points": [[6, 20], [8, 28]], "radius": 2, "color": "#ffffff"}], 48, 48)
+    with pytest.warns(UserWarning, match=r"not reachable.*residual of the after-render: median ΔE2000 [0-9.]+"):
+        result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", refine=1)
+    e = [e for e in result.edits if e.name == "left_wall"][0]
+    assert e.clamped_fraction > 0.5
+    m = session.maps[lw]
+    assert m.kd.min() >= 0 and (m.kd.astype(np.float32) + m.ks.astype(np.float32)).max() <= 1.0
+    # The residual is real (measured median 31.1 ΔE2000: at kd = 1 the wall is still far darker than white).
+    assert e.info["residual_delta_e_median"] > 15.0
+    assert any("not reachable" in w for w in result.warnings)
+
+
+def test06_cli_bad_inputs(tmp_path, capsys, write_scene):
+    """Every bad input: exit status 2, one message naming the input and the fix, nothing written."""
+    from PIL import Image
+
+    from edit.cli import main
+    from tests.conftest import scene_xml
+
+    def refused(argv, where):
+        out = tmp_path / "never"
+        assert main(["edit", *argv, "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("error:") == 1 and str(where) in err and "Fix:" in err, err
+        assert not out.exists()
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".never")]   # no staging left over
+        return err
+
+    small = ["--res", "32x32", "--caches", "0"]
+    Image.fromarray(np.full((20, 20, 4), 200, np.uint8), "RGBA").save(tmp_path / "size.png")
+    assert "32x32" in refused([str(CORNELL), "--paint", str(tmp_path / "size.png"), *small], tmp_path / "size.png")
+    Image.fromarray(np.full((32, 32, 3), 200, np.uint8), "RGB").save(tmp_path / "rgb.png")
+    assert "alpha" in refused([str(CORNELL), "--paint", str(tmp_path / "rgb.png"), *small], tmp_path / "rgb.png")
+    (tmp_path / "junk.png").write_text("not an image")
+    refused([str(CORNELL), "--paint", str(tmp_path / "junk.png"), *small], tmp_path / "junk.png")
+    (tmp_path / "schema.json").write_text(json.dumps([{"points": [[5, 5]], "color": "#aa2010"}]))
+    assert "radius" in refused([str(CORNELL), "--paint", str(tmp_path / "schema.json"), *small], "stroke 0")
+    Image.fromarray(np.zeros((32, 32, 4), np.uint8), "RGBA").save(tmp_path / "empty.png")
+    assert "alpha is 0" in refused([str(CORNELL), "--paint", str(tmp_path / "empty.png"), *small],
+                                   tmp_path / "empty.png")
+    refused([str(CORNELL), "--paint", str(tmp_path / "missing.json"), *small], tmp_path / "missing.json")
+    # Only on the background: a floor seen from above, painted in the corner outside it.
+    floor = write_scene(scene_xml(width=32, height=32))
+    (tmp_path / "bg.json").write_text(json.dumps([{"points": [[1, 1]], "radius": 1, "color": "#aa2010"}]))
+    assert "background" in refused([str(floor), "--paint", str(tmp_path / "bg.json"), *small], tmp_path / "bg.json")
+    # Options: indirect without radiance caches; an unknown source object.
+    ok_paint = tmp_path / "ok.json"
+    ok_paint.write_text(json.dumps([{"points": [[16, 16]], "radius": 2, "color": "#aa2010"}]))
+    refused([str(CORNELL), "--paint", str(ok_paint), *small, "--mode", "indirect"], "--mode indirect")
+    refused([str(CORNELL), "--paint", str(ok_paint), "--res", "32x32", "--caches", "200", "--mode", "indirect",
+             "--source", "no_such_object"], "no_such_object")
+
+
+@pytest.mark.parametrize("mode, paint_file", [("direct", "cornell_left_wall_red.json"),
+                                              ("indirect", "cornell_back_wall_reflection_red.json")])
+def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
+    """`matedit edit --verify` (small): every output of DESIGN.md section 6, loadable, finite; input untouched."""
+    import reference
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))     # keep the repository's cache clean
+    from edit.cli import main
+    from matedit.imageio import read_exr
+
+    paint = tmp_path / paint_file
+    paint.write_text(json.dumps(_scaled_strokes(ROOT / "scenes" / "paint" / paint_file, 48)))
+    before_hash = _hash(CORNELL)
+    out = tmp_path / "out"
+    assert main(["edit", str(CORNELL), "--paint", str(paint), "--mode", mode, "--res", "48x48", "--caches", "800",
+                 "--refine", "1", "--map-size", "16", "--verify", "--verify-spp", "16", "-o", str(out)]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"scene.xml", "left_wall_kd.exr", "before.exr", "after.exr", "before.png", "after.png", "edit.json",
+            "verify.exr", "verify.png", "verify_before.exr", "metrics.json", "delta_e_paint.png",
+            "change_mitsuba.png", "change_approx.png"} <= names
+    meta = json.loads((out / "edit.json").read_text())
+    assert [e["name"] for e in meta["edits"]] == ["left_wall"]
+    assert meta["reload_check"]["max_abs"] < 1e-4          # measured 0: the written maps are the session's
+    metrics = json.loads((out / "metrics.json").read_text())
+    # Measured at 48 px, 16 spp (noisy: the halves differ by 4.7 and 10.1 in the paint): median ΔE2000 to the
+    # paint 44.2 -> 3.9 (direct), 31.4 -> 5.7 (indirect); 100 % of the painted pixels closer.
+    assert metrics["painted_moved"]["median_reduction"] > 15.0 and metrics["painted_moved"]["fraction_closer"] > 0.9
+    for f in ("before.exr", "after.exr", "verify.exr"):
+        assert np.all(np.isfinite(read_exr(out / f)))
+    reference.load_scene(out / "scene.xml", res=(48, 48))
+    assert _hash(CORNELL) == before_hash
+    assert "results in" in capsys.readouterr().out
+
+
+def test08_vertex_map_mesh(tmp_path):
+    """A mesh (the cube) gets a per-vertex map: written as PLY with vertex attributes, it loads back and
+    renders as the session rendered it."""
+    from edit.scene_writer import write_edited_scene
+    from edit.session import EditSession
+
+    session = EditSession(CORNELL, res=(48, 48), caches=0)
+    box = session.names.index("box")
+    mask, srgb = rasterize_strokes([{"points": [[30, 30]], "radius": 2.5, "color": "#283848"}], 48, 48)
+    mask &= session.object_id_image() == box
+    result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", refine=1)
+    m = session.maps[box]
+    assert m.kind == "vertex" and m.kd.shape[1] == 3
+    assert result.painted_delta_e["box"] < 2.0        # measured 0.90 (4 vertices a face: a smooth change only)
+    out = tmp_path / "edited"
+    out.mkdir()
+    write_edited_scene(session.description, {"box": m}, {"box": session.scene_data.shapes[box]}, out)
+    assert (out / "box.ply").is_file()
+    again = EditSession(out / "scene.xml", res=(48, 48), caches=0)
+    # Per-vertex values, interpolated barycentrically by Mitsuba's mesh_attribute and by the session alike.
+    diff = np.abs(again.render() - result.after)[mask]
+    assert diff.max() < 1e-4                               # measured max 7e-9
