@@ -38,12 +38,13 @@ from matedit.errors import UserError
 
 from .caches import CacheSet, place_caches
 from .lumitexel import LumitexelState, Lumitexels
+from .paraboloid import paraboloid_grid
 from .pipeline import ApproxRenderer, StageImage
-from .preconvolve import level_plan
+from .preconvolve import Pyramid, level_plan
 from .settings import ApproxSettings
 from .splat import WEIGHTS, SplatPairs, build_splat_pairs, shade_pairs
 
-__all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES"]
+__all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES", "TranslucentRecords"]
 
 #: Stages this module adds to the fast path.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
@@ -98,6 +99,12 @@ class PRCSettings:
         Normal tolerance of the weight (default 30 degrees).
     min_weight : float
         Weight sum under which a sample is filled from its nearest cache (default 0.02).
+    splat_prune : float
+        Screen splat pairs carrying less than this fraction of their sample's weight are dropped, their
+        weight given to the sample's other pairs (:func:`approx.splat.build_splat_pairs`; default 0.04).
+        Measured on the Cornell box at 128x128 with 12,000 caches (full vs 2048 spp): pairs / relMSE / FLIP
+        835,628 / 0.00305 / 0.0520 at 0, 644,471 / 0.00307 / 0.0521 at 0.02, 513,697 / 0.00311 / 0.0522 at
+        0.04, 333,656 / 0.00323 / 0.0526 at 0.08: 39 % fewer pairs to shade per edit for 2 % more error.
     record_neighbours : int
         Caches that shade each hit record's indirect light (default 2: the same error as 4 on the Cornell
         box at 512x512, full relMSE 0.0025 and FLIP 0.045, at half the cost of an iteration).
@@ -121,6 +128,7 @@ class PRCSettings:
     weight: str = "gaussian"
     max_normal_deg: float = 30.0
     min_weight: float = 0.02
+    splat_prune: float = 0.04
     record_neighbours: int = 2
     tolerance: float = 0.01
     max_iterations: int = 32
@@ -148,6 +156,8 @@ class PRCSettings:
             v = getattr(self, name)
             _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, f"{name}={v}",
                   "must be a finite number > 0", f"use e.g. {getattr(PRCSettings, name)}")
+        _need(isinstance(self.splat_prune, (int, float)) and 0.0 <= self.splat_prune < 0.5,
+              f"splat_prune={self.splat_prune}", "must lie in [0, 0.5)", "use e.g. 0.02")
         _need(0.0 < self.max_normal_deg < 90.0, f"max_normal_deg={self.max_normal_deg}",
               "the normal tolerance must lie in (0, 90) degrees", "use e.g. 30")
         for name in ("record_neighbours", "spacing_neighbours", "candidates_per_cache"):
@@ -174,6 +184,82 @@ def mosaic(tiles: np.ndarray, columns: int | None = None) -> np.ndarray:
     return out
 
 
+@dataclass
+class TranslucentRecords:
+    """The lumitexel hit records on translucent objects and the map floats their light goes to (cold).
+
+    Attributes
+    ----------
+    lanes : mi.UInt32
+        Their record lanes ``c T + t`` (cache ``c``, compact texel ``t`` of ``paraboloid_grid(N).traced``).
+    points : approx.translucent.SurfaceLookup or None
+        Their interpolation from the objects' samples; None when no record hits an object.
+    width : int
+        Hit records in all.
+    n, wo : mi.Vector3f
+        Their normals and directions towards the cache.
+    slot, target : mi.UInt32
+        Per (record, texel) pair: the record (index into ``lanes``) and the float of channel 0 it feeds
+        in the cache-major maps, ``3 c N^2 + o`` (channel ``k``: ``+ k N^2``). A record feeds its own
+        texel ``traced[t]`` and the outside-disk texels filled from it (``fill_index``), the layout of
+        :func:`approx.lumitexel.to_maps`; every map float has one record at most, so the adds do not
+        conflict. Sorted by target.
+    """
+    lanes: mi.UInt32
+    points: object
+    width: int
+    n: mi.Vector3f = None
+    wo: mi.Vector3f = None
+    slot: mi.UInt32 = None
+    target: mi.UInt32 = None
+
+    @property
+    def count(self) -> int:
+        return dr.width(self.lanes) if self.points is not None else 0
+
+    @property
+    def pairs(self) -> int:
+        return dr.width(self.target) if self.target is not None else 0
+
+
+def record_texels(lanes: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(record, channel-0 float) pairs of hit-record lanes in ``size x size`` cache-major maps (host).
+
+    Record lane ``c T + t`` goes to texel ``o`` of cache ``c`` for every ``o`` with ``fill_index[o] == t``
+    (:func:`approx.lumitexel.to_maps`: the traced texel ``traced[t]`` and the outside-disk texels that copy
+    it). Returns ``slot`` (index into ``lanes``) and ``target = 3 c N^2 + o``, sorted by target.
+    """
+    grid = paraboloid_grid(size)
+    fill = np.asarray(grid.fill_index, dtype=np.int64)
+    T, m2 = grid.traced_count, size * size
+    lanes = np.asarray(lanes, dtype=np.int64)
+    order = np.argsort(fill, kind="stable")                   # texels grouped by the record they copy
+    start = np.searchsorted(fill[order], np.arange(T + 1))
+    c, t = lanes // T, lanes % T
+    count = start[t + 1] - start[t]                           # >= 1: a traced texel copies itself
+    slot = np.repeat(np.arange(lanes.size), count)
+    within = np.arange(slot.size) - np.repeat(np.cumsum(count) - count, count)
+    o = order[np.repeat(start[t], count) + within]
+    target = 3 * c[slot] * m2 + o
+    k = np.argsort(target, kind="stable")
+    return slot[k], target[k]
+
+
+def coarse_pyramid(pyramid: Pyramid) -> Pyramid:
+    """``pyramid`` without its raw ``N x N`` level (what ``include_raw=False`` builds), sharing its storage.
+
+    Kept between edits for the translucent samples' indirect light (:meth:`PRCRenderer.add_translucent_light`):
+    only the small buffer (convolved levels and the raw ``S x S`` input) stays alive, not the previous
+    frame's full-size maps. A pyramid of another layout is returned as it is.
+    """
+    n = len(pyramid.levels)
+    if len(pyramid.arrays) != 2 or pyramid.array_of[-1] != 1 or any(a != 0 for a in pyramid.array_of[:-1]):
+        return pyramid
+    return Pyramid(levels=tuple(pyramid.levels[:n - 1]), n_caches=pyramid.n_caches, arrays=pyramid.arrays[:1],
+                   array_of=list(pyramid.array_of[:n - 1]), offsets=list(pyramid.offsets[:n - 1]),
+                   strides=list(pyramid.strides[:n - 1]), addend=None, interpolation=pyramid.interpolation)
+
+
 class PRCRenderer:
     """The fast path with indirect light by pre-convolved radiance caching.
 
@@ -192,6 +278,12 @@ class PRCRenderer:
         level at the samples), or the translucent module's ``traced``, ``path``, ``none``. On
         translucent.xml at 64x64 the object's relMSE against volpath measured 0.042, 0.174, 0.104 (traced),
         ``tests/test_translucent.py::test11``.
+    translucent_feedback : str
+        Indirect light of the objects' samples while the lumitexels are re-shaded, for ``gather``
+        (:meth:`add_translucent_light`): ``previous`` (default) -- the previous frame's converged caches,
+        re-shaded with the current BRDFs at the gather hits (warm-started, like the bounce iteration; the
+        first frame falls back to ``two_bounce``); ``two_bounce`` -- the one-bounce lumitexels
+        pre-convolved once more every frame (a second pyramid per edit).
 
     Examples
     --------
@@ -202,7 +294,8 @@ class PRCRenderer:
     """
 
     def __init__(self, scene, settings: ApproxSettings | None = None, prc: PRCSettings | None = None, *,
-                 base: ApproxRenderer | None = None, translucent=None, translucent_indirect: str = "gather"):
+                 base: ApproxRenderer | None = None, translucent=None, translucent_indirect: str = "gather",
+                 translucent_feedback: str = "previous"):
         self.base = base or ApproxRenderer(scene, settings)
         self.prc = (prc or PRCSettings()).validate()
         # Translucent objects in ``full`` (approx/translucent.py): their settings, and where the indirect
@@ -212,11 +305,15 @@ class PRCRenderer:
         _need(translucent_indirect in ("gather", "lookup", "traced", "path", "none"),
               f"translucent_indirect={translucent_indirect}", "unknown indirect source of translucent objects",
               "use gather, lookup, traced, path or none")
+        _need(translucent_feedback in ("previous", "two_bounce"), f"translucent_feedback={translucent_feedback}",
+              "unknown indirect light of translucent samples in the lumitexels", "use previous or two_bounce")
         self.translucent_settings = translucent
         self.translucent_indirect = translucent_indirect
+        self.translucent_feedback = translucent_feedback
+        self._translucent_pyramid = None    # coarse_pyramid of the last frame's converged caches (feedback)
         self._translucent = None            # TranslucentRenderer, False when the scene has none
         self._translucent_source = None     # approx.irradiance_samples.CacheIrradiance
-        self._translucent_records = None    # LaneLookup of the lumitexel hit records on translucent objects
+        self._translucent_records = None    # TranslucentRecords: lumitexel hit records on translucent objects
         self.scene_data = self.base.scene_data
         self.timer = self.base.timer
         self._caches: CacheSet | None = None
@@ -257,7 +354,7 @@ class PRCRenderer:
             with self.timer("splat_pairs"):
                 self._splat = build_splat_pairs(gb, caches, self.scene_data, weight=self.prc.weight,
                                                 max_normal_deg=self.prc.max_normal_deg,
-                                                min_weight=self.prc.min_weight)
+                                                min_weight=self.prc.min_weight, prune=self.prc.splat_prune)
         return self._splat
 
     def cold_start(self) -> None:
@@ -341,14 +438,28 @@ class PRCRenderer:
                 weight=s.weight, max_normal_deg=s.max_normal_deg, neighbours=s.record_neighbours)
         return self._translucent_source
 
-    def translucent_records(self):
-        """The lumitexel hit records on translucent objects, prepared for their light (cold), or None."""
+    def translucent_records(self) -> TranslucentRecords | None:
+        """The lumitexel hit records on translucent objects, prepared for their light (cold), or None.
+
+        Only those records are looked up (compressed on the device, interpolation weights on the host),
+        with the (record, map float) pairs their light is added to (:func:`record_texels`): re-shading then
+        touches these few texels, not the full-size maps.
+        """
         tr = self.translucent_renderer()
         if tr is None:
             return None
         if self._translucent_records is None:
-            rec = self.lumitexels().records
-            self._translucent_records = tr.prepare_lanes(rec.points.p, rec.points.object_id, rec.points.valid)
+            lum = self.lumitexels()
+            rec = lum.records
+            found = tr.prepare_lanes(rec.points.p, rec.points.object_id, rec.points.valid)
+            out = TranslucentRecords(found.lanes, found.points, found.width)
+            if found.points is not None:
+                out.n = dr.gather(mi.Vector3f, rec.points.n, found.lanes)
+                out.wo = dr.gather(mi.Vector3f, rec.wo, found.lanes)
+                slot, target = record_texels(np.asarray(found.lanes), lum.size)
+                out.slot, out.target = mi.UInt32(slot.astype(np.uint32)), mi.UInt32(target.astype(np.uint32))
+                dr.eval(out.n, out.wo, out.slot, out.target)
+            self._translucent_records = out
         return self._translucent_records
 
     def translucent_setup(self) -> None:
@@ -372,52 +483,75 @@ class PRCRenderer:
 
         A texel whose ray hits a translucent object reads the object's outgoing light there
         (:meth:`approx.translucent.TranslucentRenderer.radiance_at`, multiple scattering), so it lights and
-        tints the surfaces near it through the caches; its null boundary reflects nothing else. The
-        objects' samples are lit by the lights (shadow maps) and an indirect term that cannot be the
-        converged caches' (they need these lumitexels first): for ``gather``, two bounces -- the gather hits'
-        direct light plus their light from the one-bounce caches (these maps, pre-convolved once more, no
-        iteration); 0 for ``lookup``; the translucent module's own source otherwise. Measured on
+        tints the surfaces near it through the caches; its null boundary reflects nothing else. Only the
+        hit records on the objects are shaded, and their light is scatter-added into the texels they feed
+        (:class:`TranslucentRecords`; no full-size pass). The samples' diffusion sums use fixed clusters
+        (``sample_radiance(fixed_clusters=True)``: cached profile terms, linear in the power; on
+        translucent.xml within 0.1 % of the power-weighted clusters in total, median 0.4 % per sample).
+
+        The objects' samples are lit by the lights (shadow maps) and an indirect term that cannot be this
+        frame's converged caches (they need these lumitexels first). For ``gather``
+        (``translucent_feedback``): ``previous`` -- a final gather through the previous frame's converged
+        caches (:func:`coarse_pyramid`), the gather hits re-shaded with the current BRDFs (their direct
+        light exact, the light they receive one edit late); on the first frame, and for ``two_bounce``, the
+        gather hits' direct light plus their light from these one-bounce maps pre-convolved once more (a
+        second pyramid). 0 for ``lookup``; the translucent module's own source otherwise. Measured on
         ``translucent.xml`` (64x64, 1,500 caches; relMSE of the floor and walls next to the object against
         volpath): 0.033 without the object's light in the lumitexels, 0.018 with one bounce, 0.014 with two,
-        0.013 with the converged caches (a second solve).
+        0.013 with the converged caches (a second solve). At 128x128 with 12,000 caches against 256-spp
+        volpath, after one edit (``scripts/bench_translucent.py``, part ``prc``): object / near-object /
+        rest relMSE 0.0379 / 0.0110 / 0.0075 with ``previous``, 0.0385 / 0.0130 / 0.0077 with
+        ``two_bounce``; the extra CPU time of the object per warm edit fell from 0.5 s to 0.1-0.2 s
+        (part ``edit``).
 
         Parameters
         ----------
         direct_maps : mi.Float
-            :meth:`approx.lumitexel.Lumitexels.direct` (cache-major ``N x N`` maps).
+            :meth:`approx.lumitexel.Lumitexels.direct` (cache-major ``N x N`` maps). Updated in place (a
+            scatter-add into the texels that see an object; Dr.Jit copies it first if another array shares
+            it) and returned.
 
         Returns
         -------
         mi.Float
-            The same layout (``direct_maps`` itself without translucent objects or hits on them).
+            The same layout (``direct_maps`` unchanged without translucent objects or hits on them).
         """
         tr = self.translucent_renderer()
         if tr is None:
             return direct_maps
-        from .lumitexel import to_maps
-        lum = self.lumitexels()
-        rec = lum.records
-        lanes = self.translucent_records()
-        if lanes.points is None:
+        recs = self.translucent_records()
+        if recs.points is None:
             return direct_maps
-        # No timer here: this runs inside lumitexel_state's "reshade_lumitexels".
+        lum = self.lumitexels()
+        # Nested in lumitexel_state's "reshade_lumitexels" (timers nest): its translucent part.
+        with self.timer("translucent_lumitexels"):
+            power = tr.sample_irradiance(self._lumitexel_sample_indirect(direct_maps)) * tr.samples.area
+            terms = tr.sample_radiance(power, fixed_clusters=True)      # linear, cached terms
+            L = tr.radiance_at(recs.points, recs.n, recs.wo, terms)
+            dr.eval(L)
+            m2 = lum.size ** 2
+            for k, value in enumerate((L.x, L.y, L.z)):          # channels, not data
+                dr.scatter_reduce(dr.ReduceOp.Add, direct_maps, dr.gather(mi.Float, value, recs.slot),
+                                  recs.target + k * m2, mode=dr.ReduceMode.NoConflicts)
+            dr.eval(direct_maps)
+        return direct_maps
+
+    def _lumitexel_sample_indirect(self, direct_maps):
+        """Indirect irradiance of the translucent samples for :meth:`add_translucent_light` (evaluated)."""
+        tr = self.translucent_renderer()
         source = self.translucent_source()
-        if source is not None:
-            if source.method == "gather":
-                # Two bounces: the gather hits' direct light and their light from the one-bounce caches
-                # (these maps, pre-convolved without their raw level; no iteration).
-                one = LumitexelState(direct=direct_maps, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches))
-                indirect = source.irradiance(self.scene_data.materials, lum.pyramid(one, include_raw=False))
-            else:
-                indirect = dr.zeros(mi.Color3f, tr.samples.count)
-        else:
-            indirect = tr.indirect_irradiance()
-        power = tr.sample_irradiance(indirect) * tr.samples.area
-        terms = tr.sample_radiance(power)
-        radiance = tr.radiance_at_lanes(lanes, rec.points.n, rec.wo, terms)
-        out = direct_maps + to_maps(radiance, lum.size, lum.n_caches)
-        dr.eval(out)
-        return out
+        if source is None:
+            return tr.indirect_irradiance()
+        if source.method != "gather":
+            return dr.zeros(mi.Color3f, tr.samples.count)
+        pyramid = self._translucent_pyramid if self.translucent_feedback == "previous" else None
+        if pyramid is None:
+            # Two bounces: the gather hits' direct light and their light from the one-bounce caches
+            # (these maps, pre-convolved without their raw level; no iteration).
+            lum = self.lumitexels()
+            one = LumitexelState(direct=direct_maps, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches))
+            pyramid = lum.pyramid(one, include_raw=False)
+        return source.irradiance(self.scene_data.materials, pyramid)
 
     def translucent_radiance(self):
         """Per G-buffer sample: the translucent objects' light (:class:`approx.translucent.TranslucentResult`).
@@ -437,6 +571,9 @@ class PRCRenderer:
                     if pyramid is None:
                         pyramid = self.lumitexels().pyramid(self.lumitexel_state())
                     tr.set_indirect(source.irradiance(self.scene_data.materials, pyramid))
+                    if self.translucent_feedback == "previous" and source.method == "gather":
+                        # The next edit's lumitexels light the samples through these converged caches.
+                        self._translucent_pyramid = coarse_pyramid(pyramid)
             with self.timer("translucent"):
                 self._images["translucent"] = tr.render(self.base.gbuffer())
         return self._images["translucent"]
@@ -457,6 +594,47 @@ class PRCRenderer:
     def reset_material(self, obj=None) -> None:
         self.base.reset_material(obj)
         self._dirty()
+
+    def set_medium(self, obj, *, albedo=None, sigma_t=None) -> int:
+        """Change a translucent object's medium; the next ``full`` redoes what depends on it.
+
+        The object's light reaches the caches (:meth:`add_translucent_light`), so either edit redoes the
+        warm path of a BRDF edit: lumitexels re-shaded, bounces iterated (warm start), pre-convolved,
+        re-splatted, the translucent pass. An albedo edit is data (nothing compiled). A ``sigma_t`` edit
+        re-places the samples (:meth:`approx.translucent.TranslucentRenderer.set_medium`), so their gather
+        rays (:meth:`translucent_source`) and the hit records' interpolation (:meth:`translucent_records`)
+        are rebuilt as well: the translucent cold set-up, not the caches' (no lumitexel is traced again).
+        The wrapped renderer's ``translucent`` stage gets the edit too if it was built.
+
+        Parameters
+        ----------
+        obj : int or str
+            Object id or name of a shape with a medium.
+        albedo, sigma_t : float or sequence of 3 floats, optional
+            See :meth:`approx.translucent.TranslucentRenderer.set_medium`.
+
+        Returns
+        -------
+        int
+            The object id.
+
+        Raises
+        ------
+        UserError
+            For a scene or object without a medium, or values outside the model (nothing changed then).
+        """
+        tr = self.translucent_renderer()
+        if tr is None:
+            raise UserError(f"object '{obj}'", "the scene has no translucent object", "give a shape with a medium")
+        index = self.scene_data.object_index(obj)
+        if tr.set_medium(index, albedo=albedo, sigma_t=sigma_t):
+            self._translucent_source = None         # new samples: new gather rays and pairs
+            self._translucent_records = None        # and new interpolation weights of the hit records
+        other = getattr(self.base, "_translucent", None)   # the wrapped renderer's `translucent` stage
+        if other is not None and other is not tr:
+            other.set_medium(index, albedo=albedo, sigma_t=sigma_t)
+        self._dirty()
+        return index
 
     # -- images --------------------------------------------------------------------------------------
 

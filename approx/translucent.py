@@ -39,7 +39,9 @@ translucent.xml at 512x512 with 20,000 samples this cut the warm pass from 0.27-
 
 **Everywhere else** (:meth:`TranslucentRenderer.radiance_at`): the object's outgoing light at arbitrary
 surface points (texels of lumitexels, DESIGN.md section 4), from the same bands with receivers at the
-irradiance samples (static pair lists), interpolated from the nearest samples.
+irradiance samples (static pair lists), interpolated from the nearest samples. For the radiance caches the
+clusters may be fixed at their area-weighted centres (``sample_radiance(fixed_clusters=True)``): the sums
+are then a cached linear map of the power (12x less CPU on translucent.xml, totals within 0.1 %).
 
 Ground truth: volumetric path tracing (``reference.render_reference(scene, "translucent")``) on the same
 pixels.
@@ -371,18 +373,26 @@ class TranslucentRenderer:
     Dr.Jit data (:meth:`set_medium`), so an edit re-renders without compiling.
     """
 
-    def __init__(self, scene_data, settings: TranslucentSettings | None = None, *, visibility=None):
+    def __init__(self, scene_data, settings: TranslucentSettings | None = None, *, visibility=None,
+                 media: dict | None = None):
         self.settings = (settings or TranslucentSettings()).validate()
         self.scene_data = scene_data
         self.visibility = visibility or exact_visibility_fn(scene_data.scene)
         self.camera = _Camera.of(scene_data)
+        self._build(media or {})
+
+    def _build(self, media: dict) -> None:
+        """Samples, hierarchy and medium arrays of every translucent object (host, once per geometry).
+
+        ``media`` maps object ids to a :class:`TranslucentMedium` replacing the shape's own (an edit).
+        """
         t0 = time.perf_counter()
-        self.objects: list[_Object] = []
+        objects: list[_Object] = []          # assigned at the end: a refused edit leaves the renderer as it was
         patches = []
         first = 0
-        for oid in translucent_objects(scene_data):
-            shape = scene_data.shapes[oid]
-            medium = medium_of(shape)
+        for oid in translucent_objects(self.scene_data):
+            shape = self.scene_data.shapes[oid]
+            medium = media.get(oid) or medium_of(shape)
             spacing = self._spacing(shape, medium)
             try:
                 patch = poisson_disk_samples(shape, spacing, seed=self.settings.seed)
@@ -394,14 +404,16 @@ class TranslucentRenderer:
             obj = _Object(object_id=oid, medium=medium, first=first, count=patch.count, spacing=spacing,
                           reach=max(reach, spacing), d0=self.settings.near_spacings * spacing, levels=[])
             self._set_medium_arrays(obj)
-            self.objects.append(obj)
+            objects.append(obj)
             patches.append(patch)
             first += patch.count
-        self.samples = IrradianceSamples.from_patches([o.object_id for o in self.objects], patches)
-        for obj, patch in zip(self.objects, patches):
+        for obj, patch in zip(objects, patches):
             obj.levels = self._hierarchy(obj, patch)
+        self.objects = objects
+        self.samples = IrradianceSamples.from_patches([o.object_id for o in objects], patches)
         self._indirect = None
         self._sample_pairs = None
+        self._fixed_terms = None
         self._views = {}
         self.setup_s = time.perf_counter() - t0
 
@@ -448,18 +460,55 @@ class TranslucentRenderer:
         obj.albedo = mi.Color3f(*[mi.Float(float(v)) for v in obj.medium.albedo])
         dr.make_opaque(obj.sigma_t, obj.albedo)
 
-    def set_medium(self, key, *, albedo=None) -> None:
-        """Change an object's albedo without recompiling (sigma_t fixes the sample spacing: not editable here)."""
+    def set_medium(self, key, *, albedo=None, sigma_t=None) -> bool:
+        """Change a translucent object's medium.
+
+        An albedo edit is data (opaque arrays): the next :meth:`render` recompiles nothing, and the samples,
+        hierarchy and view data stay. A ``sigma_t`` edit changes the sample spacing (one mean free path),
+        the profile's reach and so the hierarchy: every object's samples and hierarchy are rebuilt
+        (:meth:`_build`, deterministic from the seed) and the view data dropped -- a cold start of this
+        renderer (seconds), after which ``samples`` is a new object.
+
+        Parameters
+        ----------
+        key : int or str
+            Object id or name.
+        albedo : float or sequence of 3 floats, optional
+            Single-scattering albedo in [0, 1].
+        sigma_t : float or sequence of 3 floats, optional
+            Extinction per unit length (the scene's ``scale`` applied), > 0.
+
+        Returns
+        -------
+        bool
+            Whether the samples were rebuilt (a ``sigma_t`` edit).
+
+        Raises
+        ------
+        UserError
+            For an object without a medium, or values outside the model.
+        """
         oid = self.scene_data.object_index(key)
         obj = next((o for o in self.objects if o.object_id == oid), None)
         if obj is None:
             raise UserError(f"object '{key}'", "it is not a translucent object", "give a shape with a medium")
-        if albedo is not None:
-            a = np.broadcast_to(np.asarray(albedo, dtype=np.float64).reshape(-1), (3,)).copy()
-            if not np.all(np.isfinite(a)) or np.any(a < 0) or np.any(a > 1):
-                raise UserError(f"object '{key}'", f"albedo = {a.tolist()} is outside [0, 1]", "give albedo in [0, 1]")
-            obj.medium = TranslucentMedium(obj.medium.sigma_t, a)
+
+        def rgb(value, name):
+            v = np.broadcast_to(np.asarray(value, dtype=np.float64).reshape(-1), (3,)).copy()
+            bad = np.any(v < 0) or np.any(v > 1) if name == "albedo" else np.any(v <= 0)
+            if not np.all(np.isfinite(v)) or bad:
+                want = "in [0, 1]" if name == "albedo" else "> 0"
+                raise UserError(f"object '{key}'", f"{name} = {v.tolist()} is not {want}", f"give {name} {want}")
+            return v
+        a = rgb(albedo, "albedo") if albedo is not None else obj.medium.albedo
+        st = rgb(sigma_t, "sigma_t") if sigma_t is not None else obj.medium.sigma_t
+        medium = TranslucentMedium(st, a)
+        if sigma_t is not None:
+            self._build({**{o.object_id: o.medium for o in self.objects}, oid: medium})
+            return True
+        obj.medium = medium
         self._set_medium_arrays(obj)
+        return False
 
     # -- irradiance -------------------------------------------------------------------------------
     def set_indirect(self, irradiance) -> None:
@@ -825,10 +874,78 @@ class TranslucentRenderer:
         self._sample_pairs = pairs
         return pairs
 
-    def sample_radiance(self, power=None):
-        """Diffusion terms ``(S_phi, S_E)`` at every irradiance sample (mi.Color3f each, evaluated)."""
+    def _fixed_cluster_terms(self):
+        """Band-weighted profile terms of :meth:`_pairs` with the clusters at their area-weighted centres.
+
+        Per (cluster, receiver sample) pair with a band weight > 0 (the others dropped), sorted by
+        receiver: ``(k, l, cluster, receiver lane, t_phi, t_E)``. Light-independent: cached until the
+        medium changes (:meth:`set_medium` gives new medium arrays).
+        """
+        key = [(o.sigma_t, o.albedo) for o in self.objects]
+        cached = self._fixed_terms
+        if cached is not None and all(a is c and b is d for (a, b), (c, d) in zip(cached[0], key)):
+            return cached[1]
+        area = mi.Color3f(self.samples.area, self.samples.area, self.samples.area)
+        out = []
+        for k, l, c_idx, r_idx, n_pairs in self._pairs():
+            if n_pairs == 0:
+                continue
+            obj = self.objects[k]
+            c_p, _, c_foot, c_spread2 = self._clusters(obj, obj.levels[l], area)   # area-weighted
+            d = dr.norm(dr.gather(mi.Point3f, self.samples.p, r_idx + obj.first) - dr.gather(mi.Point3f, c_p, c_idx))
+            wband = _band_weight(d, l, len(obj.levels), obj.d0, obj.reach)
+            dr.eval(wband)
+            keep = _by_receiver(dr.compress(wband > 0.0), r_idx)
+            c_k, r_k = dr.gather(mi.UInt32, c_idx, keep), dr.gather(mi.UInt32, r_idx, keep)
+            d_k, w_k = dr.gather(mi.Float, d, keep), dr.gather(mi.Float, wband, keep)
+            r_eff = dr.sqrt(dr.square(d_k) + dr.gather(mi.Float, c_spread2, c_k))
+            t_phi, t_E = dipole.profile_terms(r_eff, obj.sigma_t, obj.albedo, self.settings.model,
+                                              footprint=dr.gather(mi.Float, c_foot, c_k))
+            t_phi, t_E = t_phi * w_k, t_E * w_k
+            r_lane = r_k + obj.first
+            dr.eval(c_k, r_lane, t_phi, t_E)
+            out.append((k, l, c_k, r_lane, t_phi, t_E))
+        self._fixed_terms = (key, out)
+        return out
+
+    def sample_radiance(self, power=None, *, fixed_clusters: bool = False):
+        """Diffusion terms ``(S_phi, S_E)`` at every irradiance sample (mi.Color3f each, evaluated).
+
+        Parameters
+        ----------
+        power : mi.Color3f, optional
+            Power entering each sample (default: :meth:`sample_irradiance` times the areas).
+        fixed_clusters : bool
+            Evaluate each coarse level's clusters at their area-weighted centre and spread instead of the
+            power-weighted ones (default False). The sums are then linear in the power, with profile terms
+            cached per medium (:meth:`_fixed_cluster_terms`): per call, cluster power sums, one gather,
+            multiply and scatter-add per pair -- no profile evaluation. For the light of the objects seen
+            by the radiance caches' texels (:meth:`approx.prc.PRCRenderer.add_translucent_light`); measured
+            on translucent.xml (4,636 samples, 2.1 M pairs, 2 loaded cores) about 0.12 s CPU less per call.
+        """
         if power is None:
             power = self.sample_irradiance() * self.samples.area
+        if fixed_clusters:
+            s_phi = dr.zeros(mi.Color3f, self.samples.count)
+            s_E = dr.zeros(mi.Color3f, self.samples.count)
+            sums = {}
+            for k, l, c_k, r_lane, t_phi, t_E in self._fixed_cluster_terms():
+                obj = self.objects[k]
+                level = obj.levels[l]
+                if (k, l) not in sums:
+                    lanes = dr.arange(mi.UInt32, obj.count) + obj.first
+                    phi = dr.gather(mi.Color3f, power, lanes)
+                    if level.cluster_of is not None:
+                        total = dr.zeros(mi.Color3f, level.count)
+                        dr.scatter_reduce(dr.ReduceOp.Add, total, phi, level.cluster_of)
+                        phi = total
+                    dr.eval(phi)
+                    sums[(k, l)] = phi
+                flux = dr.gather(mi.Color3f, sums[(k, l)], c_k)
+                dr.scatter_reduce(dr.ReduceOp.Add, s_phi, flux * t_phi, r_lane, mode=_SPLAT_MODE)
+                dr.scatter_reduce(dr.ReduceOp.Add, s_E, flux * t_E, r_lane, mode=_SPLAT_MODE)
+            dr.eval(s_phi, s_E)
+            return s_phi, s_E
         s_phi = dr.zeros(mi.Color3f, self.samples.count)
         s_E = dr.zeros(mi.Color3f, self.samples.count)
         for k, l, c_idx, r_idx, n_pairs in self._pairs():

@@ -11,9 +11,15 @@ Writes JSON with
   ``translucent`` are one render for a scene with media): object, near-object (pixels within ``res/12``
   of it) and rest-of-frame relMSE for the samples' indirect irradiance ``gather`` (final gather through the
   caches, the default), ``lookup`` and ``traced``, and ``gather`` without the object's light in the
-  lumitexels; with the timings of the translucent parts;
+  lumitexels, and ``gather`` with the samples lit by two bounces in the lumitexels every frame
+  (``translucent_feedback="two_bounce"``, instead of the previous frame's caches); with the timings of the
+  translucent parts (after one warm edit of the floor);
 - ``timing``: the translucent pass with ``--samples`` irradiance samples (default 20,000), after warm-up,
   and the first run (compile and view set-up) separately;
+- ``edit``: the PRC warm edit (``set_material("floor", kd=...)`` then ``render("full")``) at ``--edit-res``
+  (default 128 and 512) with ``--caches``, with the object and without it (the same scene, every translucent
+  part switched off: the opaque warm edit), median of ``--edit-repeats`` edits after one warm-up edit, in wall
+  and process (CPU, all threads) seconds, with the stage breakdown of the last edit;
 - ``sweeps``: object relMSE against optical thickness (creature height in mean free paths, 0.5 to 50, by
   scaling sigma_t) and albedo (0.3 to 0.99), at ``--sweep-res``, for the translucent stage with the
   path-traced gather (the dipole alone) and the PRC ``full`` (``--sweep-caches``).
@@ -53,16 +59,18 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
     tr.indirect_irradiance()
     indirect_s = time.perf_counter() - t0
     first = tr.render(gb).timings
-    runs = []
+    runs, cpu = [], []
     for _ in range(repeats):        # keep the timings only: results held alive would make every run allocate
+        c0 = time.process_time()
         r = tr.render(gb)
+        cpu.append(time.process_time() - c0)
         runs.append(r.timings)
     img = gb.resolve(r.radiance)
     mask = gb.resolve(r.mask) > 0.999
     out = {"settings": settings_kw, "samples": tr.samples.count, "setup_s": setup, "indirect_precompute_s": indirect_s,
            "first_s": first["total_s"], "warm_s": float(np.median([x["total_s"] for x in runs])),
            "warm_splat_s": float(np.median([x["splat_s"] for x in runs])),
-           "warm_runs_s": [x["total_s"] for x in runs],
+           "warm_runs_s": [x["total_s"] for x in runs], "warm_process_s": float(np.median(cpu)),
            "stats": r.stats, "object_pixels": int(mask.sum()), "finite": bool(np.all(np.isfinite(img)))}
     if ref is not None:
         from matedit.metrics import relmse
@@ -77,7 +85,7 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
 
 
 def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, indirect="gather",
-              object_light=True):
+              object_light=True, feedback="previous"):
     """PRC ``full`` against ``ref``: object / near-object / rest relMSE, translucent timings."""
     import reference
     from scipy.ndimage import binary_dilation
@@ -86,7 +94,7 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
     from matedit.metrics import relmse
     scene = reference.load_scene(scene_path, res=(res, res))
     settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
-    r = PRCRenderer(scene, prc=settings, translucent_indirect=indirect)
+    r = PRCRenderer(scene, prc=settings, translucent_indirect=indirect, translucent_feedback=feedback)
     if not object_light:
         r.add_translucent_light = lambda maps: maps
     t0 = time.perf_counter()
@@ -101,7 +109,7 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
     near = binary_dilation(mask, iterations=max(2, res // 12)) & (tmask == 0)
     timings = r.timings()
     keys = [k for k in timings if k.startswith("translucent")] + ["reshade_lumitexels", "iterate_bounces"]
-    return {"indirect": indirect, "object_light": object_light, "caches": caches,
+    return {"indirect": indirect, "object_light": object_light, "feedback": feedback, "caches": caches,
             "lumitexel_size": lumitexel_size, "relmse": relmse(out.image, ref.image, mask=mask),
             "relmse_near": relmse(out.image, ref.image, mask=near), "relmse_rest": relmse(out.image, ref.image, mask=~mask),
             "relmse_image": relmse(out.image, ref.image), "mean_test": out.image[mask].mean(axis=0).tolist(),
@@ -109,6 +117,38 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
             "cold_s": cold, "warm_s": warm,
             "timings": {k: {"first_s": timings[k]["first_s"], "last_s": timings[k]["last_s"]}
                         for k in keys if k in timings}}, out.image
+
+
+def _warm_edits(res, *, caches=12000, repeats=3, translucent=True, scene_path=SCENE):
+    """Warm BRDF edits of the PRC ``full`` frame: the floor's kd, alternating, after a cold frame and one warm-up.
+
+    ``translucent=False`` switches every translucent part off (:meth:`PRCRenderer.translucent_renderer`
+    gives None): the opaque warm edit of the same scene, the baseline the object's extra cost is measured
+    against. Returns wall and process seconds per edit (median and runs) and the last edit's stages.
+    """
+    import reference
+
+    from approx.prc import PRCRenderer, PRCSettings
+    scene = reference.load_scene(scene_path, res=(res, res))
+    r = PRCRenderer(scene, prc=PRCSettings(caches=caches))
+    if not translucent:
+        r.translucent_renderer = lambda: None
+    t0 = time.perf_counter()
+    r.render("full")
+    cold = time.perf_counter() - t0
+    wall, cpu = [], []
+    for i in range(repeats + 1):                       # edit 0: the warm-up
+        w0, c0 = time.perf_counter(), time.process_time()
+        r.set_material("floor", kd=[0.3, 0.3, 0.3] if i % 2 == 0 else [0.5, 0.45, 0.4])
+        r.render("full")
+        w1, c1 = time.perf_counter(), time.process_time()
+        if i > 0:
+            wall.append(w1 - w0)
+            cpu.append(c1 - c0)
+    stages = {k: round(v["last_s"], 4) for k, v in r.timings().items() if v.get("runs", 0) > 1}
+    return {"res": res, "caches": caches, "translucent": translucent, "cold_s": cold,
+            "wall_s": float(np.median(wall)), "process_s": float(np.median(cpu)), "wall_runs_s": wall,
+            "process_runs_s": cpu, "last_stages_s": stages, "iterations": r.stats().get("iterations")}
 
 
 def _variant_scene(folder: Path, *, scale=None, albedo=None) -> Path:
@@ -135,8 +175,11 @@ def main(argv=None) -> int:
     p.add_argument("--sweep-spp", type=int, default=256, help="reference spp of the sweeps")
     p.add_argument("--sweep-caches", type=int, default=1500, help="radiance caches of the sweeps' PRC runs")
     p.add_argument("--path-rays", type=int, default=64, help="rays per sample of the path-traced gather")
+    p.add_argument("--edit-res", default="128,512", help="resolutions of the warm-edit part (comma-separated)")
+    p.add_argument("--edit-repeats", type=int, default=3, help="timed warm edits (after one warm-up)")
+    p.add_argument("--edit-variants", default="object,opaque", help="object (translucent on) and/or opaque")
     p.add_argument("--parts", default="accuracy,prc,timing,sweeps",
-                   help="comma-separated parts to run (default: accuracy,prc,timing,sweeps)")
+                   help="comma-separated parts to run (default: accuracy,prc,timing,sweeps; also: edit)")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
 
@@ -170,11 +213,12 @@ def main(argv=None) -> int:
         report["accuracy"] = acc
     if "prc" in parts:
         runs = []
-        for kw in ({"indirect": "gather"}, {"indirect": "gather", "object_light": False},
-                   {"indirect": "lookup"}, {"indirect": "traced"}):
+        for kw in ({"indirect": "gather"}, {"indirect": "gather", "feedback": "two_bounce"},
+                   {"indirect": "gather", "object_light": False}, {"indirect": "lookup"}, {"indirect": "traced"}):
             res, img = _prc_full(args.res, ref, caches=args.caches, **kw)
             runs.append(res)
-            tag = kw["indirect"] + ("" if kw.get("object_light", True) else "_no_object_light")
+            tag = (kw["indirect"] + ("" if kw.get("object_light", True) else "_no_object_light")
+                   + ("_two_bounce" if kw.get("feedback") == "two_bounce" else ""))
             write_exr(out_path.with_name(f"prc_full_{tag}.exr"), img)
             print("prc", tag, {k: res[k] for k in ("relmse", "relmse_near", "relmse_rest", "cold_s", "warm_s")},
                   flush=True)
@@ -184,7 +228,21 @@ def main(argv=None) -> int:
         timing, _, _ = _object_pixels(args.res, {"sample_count": args.samples, "indirect": "traced"}, None,
                                       repeats=7)
         report["timing"] = timing
-        print("timing", {k: timing[k] for k in ("samples", "first_s", "warm_s", "warm_splat_s")}, flush=True)
+        print("timing", {k: timing[k] for k in ("samples", "first_s", "warm_s", "warm_splat_s", "warm_process_s")},
+              flush=True)
+
+    if "edit" in parts:
+        import gc
+        edits = []
+        for res_e in (int(x) for x in args.edit_res.split(",")):
+            for variant_e in args.edit_variants.split(","):
+                row = _warm_edits(res_e, caches=args.caches, repeats=args.edit_repeats,
+                                  translucent=variant_e == "object")
+                edits.append(row)
+                print("edit", {k: row[k] for k in ("res", "translucent", "wall_s", "process_s", "wall_runs_s")},
+                      row["last_stages_s"], flush=True)
+                gc.collect()
+        report["edit"] = edits
 
     if "sweeps" in parts:
         sweeps = {"thickness": [], "albedo": []}

@@ -410,3 +410,128 @@ def test15_where_the_dipole_fails_stays_finite_and_plausible(write_scene, scale,
     E_max = float(np.max(np.array(tr.sample_irradiance())))
     assert L.max() <= E_max / math.pi
     assert ref_mean / 5 < out.image[mask].mean() < 5 * ref_mean
+
+
+@pytest.mark.parametrize("size", [8, 32])
+def test16_record_texels_scatter_equals_to_maps(size):
+    """The compact scatter of a few records' light (`record_texels`) is `to_maps` of those records alone."""
+    import mitsuba as mi
+    from approx.lumitexel import to_maps
+    from approx.paraboloid import paraboloid_grid
+    from approx.prc import record_texels
+    T, caches = paraboloid_grid(size).traced_count, 5
+    rng = np.random.default_rng(7)
+    lanes = np.sort(rng.choice(caches * T, size=caches * T // 7, replace=False))
+    values = np.zeros((3, caches * T), dtype=np.float32)
+    values[:, lanes] = rng.random((3, lanes.size), dtype=np.float32) + 0.1
+    expected = np.asarray(to_maps(mi.Color3f(values), size, caches))
+    slot, target = record_texels(lanes, size)
+    assert np.unique(target).size == target.size                  # no two records write one float
+    maps = dr.zeros(mi.Float, 3 * caches * size * size)
+    compact = values[:, lanes]
+    for k in range(3):
+        dr.scatter_reduce(dr.ReduceOp.Add, maps, mi.Float(compact[k][slot]), mi.UInt32(target + k * size * size),
+                          mode=dr.ReduceMode.NoConflicts)
+    np.testing.assert_array_equal(np.asarray(maps), expected)
+
+
+def _albedo_scene(folder, albedo):
+    """translucent.xml with the creature's albedo replaced (for a freshly built reference renderer)."""
+    import re
+
+    from .conftest import SCENES
+    text = (SCENES / "translucent.xml").read_text()
+    text = text.replace('value="meshes/', f'value="{(SCENES / "meshes").as_posix()}/')
+    text = re.sub(r'(<rgb name="albedo" value=")[^"]*(")', rf'\g<1>{albedo}, {albedo}, {albedo}\g<2>', text)
+    path = folder / f"translucent_albedo_{albedo}.xml"
+    path.write_text(text)
+    return path
+
+
+def test17_prc_set_medium_albedo_refreshes_full(prc_translucent, tmp_path):
+    """`PRCRenderer.set_medium(albedo=...)` refreshes `full` (translucent pass and the caches that see the
+    object), compiles nothing on a further albedo edit, and matches a renderer built with that albedo.
+
+    Measured (64x64, 1,500 caches): object mean 0.38x after albedo (0.96, 0.99, 0.975) -> 0.8; against the
+    freshly built renderer, object relMSE 2.2e-6 and whole frame 1.8e-5 (the fresh one's first frame lights
+    the samples by two bounces, the edited one through the previous frame's caches; bounce iteration
+    warm-started).
+    """
+    import reference
+    from approx.prc import PRCRenderer
+    from matedit.metrics import relmse
+    from matedit.timing import KernelCounter
+    scene, settings, _, out, _ = prc_translucent
+    renderer = PRCRenderer(scene, prc=settings)
+    renderer.render("full")
+    mask = out.channels["translucent_mask"] > 0.99
+    renderer.set_medium("creature", albedo=0.9)
+    renderer.render("full")
+    with KernelCounter() as kernels:
+        renderer.set_medium("creature", albedo=0.8)
+        edited = renderer.render("full").image
+    assert kernels.compiled == 0
+    ratio = edited[mask].mean() / out.image[mask].mean()
+    print("object mean after albedo 0.8 / before", ratio)
+    assert 0.25 < ratio < 0.6               # measured 0.38: a high-albedo medium is very sensitive to it
+    fresh = PRCRenderer(reference.load_scene(_albedo_scene(tmp_path, 0.8), res=(_PRC_RES, _PRC_RES)),
+                        prc=settings).render("full").image
+    e_obj, e_all = relmse(edited, fresh, mask=mask), relmse(edited, fresh)
+    print("set_medium vs fresh renderer: object", e_obj, "frame", e_all)
+    assert e_obj < 2e-4 and e_all < 2e-4                          # measured 2.2e-6, 1.8e-5
+    with pytest.raises(UserError, match="albedo"):
+        renderer.set_medium("creature", albedo=1.5)
+    with pytest.raises(UserError, match="not a translucent"):
+        renderer.set_medium("floor", albedo=0.5)
+
+
+def test18_prc_set_medium_sigma_t_rebuilds_the_samples(write_scene):
+    """A sigma_t edit re-places the samples and rebuilds what hangs on them; `full` equals a renderer
+    built with that medium (same seed, same samples). Measured: relMSE 0 on the frame (24x24, 64 caches)."""
+    import reference
+    from approx.prc import PRCRenderer, PRCSettings
+    from matedit.metrics import relmse
+    settings = PRCSettings(caches=64, lumitexel_size=8, bounce_size=8)
+    load = lambda scale: reference.load_scene(write_scene(scene_xml(_medium_sphere(sigma_t=scale), width=24, height=24)))  # noqa: E731
+    renderer = PRCRenderer(load(20.0), prc=settings, translucent_feedback="two_bounce")
+    before = renderer.render("full").image
+    samples = renderer.translucent_renderer().samples.count
+    renderer.set_medium("blob", sigma_t=40.0)
+    after = renderer.render("full")
+    fresh = PRCRenderer(load(40.0), prc=settings, translucent_feedback="two_bounce").render("full").image
+    assert renderer.translucent_renderer().samples.count != samples
+    mask = after.channels["translucent_mask"] > 0.99
+    assert not np.allclose(after.image[mask], before[mask])
+    err = relmse(after.image, fresh)
+    print("sigma_t edit vs fresh renderer", err)
+    assert err < 1e-3
+    with pytest.raises(UserError, match="sigma_t"):
+        renderer.set_medium("blob", sigma_t=-1.0)
+
+
+def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent):
+    """The lumitexels' object light through the previous frame's caches (default) against two bounces
+    every frame: after an edit and its undo, both against volpath (64x64, 128 spp).
+
+    Measured relMSE object / near the object (5 px): previous 0.0416 / 0.0193, two_bounce 0.0418 / 0.0206
+    (the 128x128 bench with 12,000 caches: object 0.0379 vs 0.0385, near 0.0110 vs 0.0130).
+    """
+    from approx.prc import PRCRenderer
+    from matedit.metrics import relmse
+    scene, settings, _, out, ref = prc_translucent
+    tmask = out.channels["translucent_mask"]
+    mask, near = tmask > 0.99, _near_object(tmask > 0.99, tmask, 5)
+    errs = {}
+    for feedback in ("previous", "two_bounce"):
+        r = PRCRenderer(scene, prc=settings, translucent_feedback=feedback)
+        r.render("full")
+        r.set_material("floor", kd=[0.3, 0.3, 0.3])
+        r.render("full")
+        r.reset_material("floor")
+        image = r.render("full").image
+        errs[feedback] = (relmse(image, ref.image, mask=mask), relmse(image, ref.image, mask=near))
+    print("object / near-object relMSE by feedback", errs)
+    assert errs["previous"][0] < 1.05 * errs["two_bounce"][0]
+    assert errs["previous"][1] < 1.05 * errs["two_bounce"][1]
+    with pytest.raises(UserError, match="lumitexels"):
+        PRCRenderer(scene, prc=settings, translucent_feedback="three")
