@@ -383,6 +383,12 @@ class PRCRenderer:
             self._previous_indirect = self._state.indirect
         return self._state
 
+    def indirect_pyramid(self, *, bounces: bool = True):
+        """The pre-convolved lumitexels (:class:`approx.preconvolve.Pyramid`) the current ``indirect``
+        (or, without bounces, ``indirect1``) splats; computed if needed, kept until the next edit."""
+        self.indirect_radiance(bounces=bounces)
+        return self._images["indirect_pyramid" if bounces else "indirect1_pyramid"]
+
     def indirect_radiance(self, *, bounces: bool = True):
         """Per G-buffer sample: indirect radiance by splatting (``indirect`` or, without bounces, ``indirect1``)."""
         key = "indirect" if bounces else "indirect1"

@@ -206,13 +206,7 @@ class EditSession:
         """(pyramid, splat pairs) of the current indirect light, or (None, None) without PRC."""
         if not self.has_indirect:
             return None, None
-        self.renderer.indirect_radiance()
-        # PRCRenderer keeps the pyramid of its last indirect render (not public yet; see the report).
-        pyramid = getattr(self.renderer, "_images", {}).get("indirect_pyramid")
-        if pyramid is None:
-            lum = self.renderer.lumitexels()
-            pyramid = lum.pyramid(self.renderer.lumitexel_state())
-        return pyramid, self.renderer.splat_pairs().pairs
+        return self.renderer.indirect_pyramid(), self.renderer.splat_pairs().pairs
 
     def radiance(self):
         """Per G-buffer sample: the current radiance (direct + PRC indirect)."""
