@@ -329,6 +329,8 @@ class Lumitexels:
         Splat weight of those neighbours (:func:`approx.splat.splat_weight`).
     levels : tuple of approx.preconvolve.Level, optional
         Pyramid plan (default :func:`approx.preconvolve.level_plan`).
+    rank : int, optional
+        Rank of the final pyramid's convolution (:class:`approx.preconvolve.PyramidBuilder`; default exact).
     iteration_input : int
         Convolution input size of the bounce iteration's pyramid (default 8; at most the final pyramid's).
         The iteration only feeds the bounce records' lookups, i.e. light after two or more bounces: on the
@@ -339,12 +341,12 @@ class Lumitexels:
 
     def __init__(self, scene_data, caches, visibility, *, size: int = 32, bounce_size: int = 16,
                  neighbours: int = 2, weight: str = "gaussian", max_normal_deg: float = 30.0, levels=None,
-                 iteration_input: int = 8):
+                 iteration_input: int = 8, rank: int | None = None):
         self.scene_data = scene_data
         self.caches = caches
         self.size = int(size)
         self.bounce_size = int(min(bounce_size, size))
-        self.builder = PyramidBuilder(self.size, levels)
+        self.builder = PyramidBuilder(self.size, levels, rank=rank)
         # The iteration's pyramid: its own, coarser plan (see :meth:`solve`).
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
         self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))

@@ -88,6 +88,11 @@ class PRCSettings:
     iteration_input : int
         Convolution input size of the bounce iteration's pyramid (default 8; see
         :class:`approx.lumitexel.Lumitexels`).
+    conv_rank : int
+        Rank of the pre-convolution's matrix product (default 96; 0: exact; see
+        :class:`approx.preconvolve.PyramidBuilder`). Cornell box, 128x128, 12,000 caches, ``full``:
+        relMSE against the exact product 8.7e-11 at rank 128, 4.8e-9 at 96, 6.0e-9 at 80, 1.0e-7 at 64
+        (relMSE against the reference 0.00311 at every rank); pyramid 114 ms exact, 70 ms at 96.
     texels_per_sigma : float
         MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
     weight : str
@@ -124,6 +129,7 @@ class PRCSettings:
     lumitexel_size: int = 32
     bounce_size: int = 16
     iteration_input: int = 8
+    conv_rank: int = 96
     texels_per_sigma: float = 1.0
     weight: str = "gaussian"
     max_normal_deg: float = 30.0
@@ -150,6 +156,8 @@ class PRCSettings:
               f"use e.g. {min(16, n)}")
         _need(isinstance(self.iteration_input, int) and self.iteration_input in (4, 8, 16, 32, 64),
               f"iteration_input={self.iteration_input}", "must be a power of two from 4 to 64", "use e.g. 8")
+        _need(isinstance(self.conv_rank, int) and 0 <= self.conv_rank <= 4096, f"conv_rank={self.conv_rank}",
+              "must be 0 (exact) or a whole number up to 4096", "use e.g. 96")
         _need(self.weight in WEIGHTS, f"weight={self.weight}", "unknown splat weight",
               f"use one of {', '.join(WEIGHTS)}")
         for name in ("overlap", "texels_per_sigma", "min_weight", "tolerance"):
@@ -344,7 +352,7 @@ class PRCRenderer:
                 self._lumitexels = Lumitexels(
                     self.scene_data, caches, atlas.visibility, size=s.lumitexel_size, bounce_size=s.bounce_size,
                     neighbours=s.record_neighbours, weight=s.weight, max_normal_deg=s.max_normal_deg,
-                    iteration_input=s.iteration_input,
+                    iteration_input=s.iteration_input, rank=s.conv_rank or None,
                     levels=level_plan(s.lumitexel_size, texels_per_sigma=s.texels_per_sigma))
         return self._lumitexels
 

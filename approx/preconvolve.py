@@ -543,10 +543,17 @@ class PyramidBuilder:
         Raw lumitexel size ``N``.
     levels : tuple of Level, optional
         Default :func:`level_plan` ``(size)``.
+    rank : int, optional
+        Truncate the stacked convolution matrix of each input size to this rank (SVD), where that saves
+        at least 20 % of the multiply-adds; default None (exact). The lobes are smooth, so the matrix's
+        singular values decay fast: at rank 96 for ``N = 32`` (the 659 x 256 matrix of the 17x17 cosine,
+        9x9 a=4 and 17x17 a=16 levels) the levels of the Cornell box's lumitexels differ from the exact
+        ones by 0.03-0.05 % on average and at most 1.2 % of a cache's mean, at 52 % of the cost.
     """
 
-    def __init__(self, size: int, levels: tuple | None = None):
+    def __init__(self, size: int, levels: tuple | None = None, *, rank: int | None = None):
         self.size = int(size)
+        self.rank = rank
         self.levels = tuple(levels) if levels is not None else level_plan(self.size)
         raws = [l for l in self.levels if l.raw]
         if not raws or raws[-1].size != self.size or not self.levels[-1].raw:
@@ -561,16 +568,27 @@ class PyramidBuilder:
                 raise ValueError(f"level input size {src} must divide {self.input_size}")
             self.groups.setdefault(src, []).append(l)
         self.matrices = {}
+        self.factors = {}
         self.group_rows = {}
         for src, group in self.groups.items():
             dense = np.concatenate([_level_matrix(src, l) for l in group], axis=0)
-            self.matrices[src] = mi.TensorXf(mi.Float(dense.astype(np.float32).reshape(-1)), shape=dense.shape)
             self.group_rows[src] = int(dense.shape[0])
+            rows, cols = dense.shape
+            if rank is not None and rank * (rows + cols) < 0.8 * rows * cols:
+                # Low-rank factorisation W ~ (U S) Vt: two thin products instead of one wide one.
+                u, sv, vt = np.linalg.svd(dense, full_matrices=False)
+                left, right = u[:, :rank] * sv[:rank], vt[:rank]
+                self.factors[src] = tuple(mi.TensorXf(mi.Float(m.astype(np.float32).reshape(-1)), shape=m.shape)
+                                          for m in (right, left))
+            else:
+                self.matrices[src] = mi.TensorXf(mi.Float(dense.astype(np.float32).reshape(-1)), shape=dense.shape)
 
     @property
     def flops_per_cache(self) -> int:
         """Multiply-adds per cache and channel of the convolutions (the cost model)."""
-        return sum(int(m.shape[0]) * int(m.shape[1]) for m in self.matrices.values())
+        return (sum(int(m.shape[0]) * int(m.shape[1]) for m in self.matrices.values())
+                + sum(int(a.shape[0]) * int(a.shape[1]) + int(b.shape[0]) * int(b.shape[1])
+                      for a, b in self.factors.values()))
 
     def convolution_input(self, raw, n_caches: int):
         """The raw maps box-filtered to the convolution input size ``S`` (cache-major Float)."""
@@ -616,12 +634,20 @@ class PyramidBuilder:
         parts, offsets, strides, total = [], {}, {}, 0
         for src, group in self.groups.items():
             # (3C, S^2) @ (S^2, R): every level of the group for every cache and channel.
-            y = dr.matmul(mi.TensorXf(inputs[src], shape=(rows, src * src)), self.matrices[src], Bt=True)
+            xin = mi.TensorXf(inputs[src], shape=(rows, src * src))
+            if src in self.factors:
+                right, left = self.factors[src]
+                z = dr.matmul(xin, right, Bt=True)                # (3C, rank)
+                y = dr.matmul(z, left, Bt=True)                   # (3C, R)
+            else:
+                y = dr.matmul(xin, self.matrices[src], Bt=True)
             base = 0
             for l in group:
                 offsets[l], strides[l] = total + base, self.group_rows[src]
                 base += l.size ** 2
-            parts.append(y.array)
+            # Radiance is >= 0; a truncated factorisation can dip below by a hair (the max is fused into
+            # the copy below).
+            parts.append(dr.maximum(y.array, 0.0) if src in self.factors else y.array)
             total += rows * self.group_rows[src]
         levels = list(self.conv_levels)
         raw_s = next(l for l in self.levels if l.raw)

@@ -248,3 +248,28 @@ def test08_lookups_over_monte_carlo_radiance():
         exact = _exact((dirs, w, l64[None]), 0, axes, alpha)
         rms = np.sqrt(np.mean((_lookup(pyr, 0, axes, alpha) - exact) ** 2)) / mean
         assert rms < tol, ("finer radiance", alpha, rms)
+
+
+def test_low_rank_convolution_matches_exact():
+    """PyramidBuilder(rank=96): the factorised product gives the exact levels to a small fraction."""
+    rng = np.random.default_rng(7)
+    n, c = 32, 40
+    # Smooth positive radiance with a few bright spots: sums of lobes over random directions.
+    grid = paraboloid_grid(n)
+    d = grid.direction.reshape(-1, 3)
+    maps = np.zeros((c, 3, n * n))
+    for i in range(c):
+        for _ in range(4):
+            axis = rng.normal(size=3); axis[2] = abs(axis[2]); axis /= np.linalg.norm(axis)
+            maps[i] += rng.uniform(0.1, 2.0, size=(3, 1)) * np.maximum(d @ axis, 0.0)[None] ** rng.uniform(1, 60)
+    raw = mi.Float(maps.astype(np.float32).reshape(-1))
+    exact = PyramidBuilder(n).build(raw, c)
+    approx = PyramidBuilder(n, rank=96).build(raw, c)
+    assert approx.arrays[0] is not None and dr.width(approx.arrays[0]) == dr.width(exact.arrays[0])
+    for lv in range(len(exact.levels) - 1):
+        a, e = approx.level_numpy(lv), exact.level_numpy(lv)
+        scale = np.abs(e).mean()
+        # Measured: mean |diff| / mean 0.75e-4 .. 2.0e-4 and max 0.14 % .. 0.27 % over the three convolved
+        # levels (the raw levels are exact).
+        assert np.abs(a - e).mean() / scale < 1e-3 and np.abs(a - e).max() / scale < 0.01, lv
+        assert a.min() >= 0.0
