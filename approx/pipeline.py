@@ -143,8 +143,9 @@ class ApproxRenderer:
         """The dipole splatting renderer of the scene's translucent objects (approx/translucent.py), built once.
 
         Its irradiance comes from the lights through this renderer's shadow maps and, by default, a
-        one-bounce traced gather (:class:`approx.translucent.TranslucentSettings`); the radiance caches do not
-        feed it yet (issue #5).
+        one-bounce traced gather (:class:`approx.translucent.TranslucentSettings`): this is the stage
+        ``translucent`` on its own. In the ``full`` stage of :class:`approx.prc.PRCRenderer` the radiance
+        caches light the samples instead (:meth:`approx.prc.PRCRenderer.translucent_radiance`).
         """
         if self._translucent is None:
             from .translucent import TranslucentRenderer
