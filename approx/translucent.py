@@ -896,6 +896,8 @@ class TranslucentRenderer:
             wband = _band_weight(d, l, len(obj.levels), obj.d0, obj.reach)
             dr.eval(wband)
             keep = _by_receiver(dr.compress(wband > 0.0), r_idx)
+            if dr.width(keep) == 0:                         # no pair of this level within its band
+                continue
             c_k, r_k = dr.gather(mi.UInt32, c_idx, keep), dr.gather(mi.UInt32, r_idx, keep)
             d_k, w_k = dr.gather(mi.Float, d, keep), dr.gather(mi.Float, wband, keep)
             r_eff = dr.sqrt(dr.square(d_k) + dr.gather(mi.Float, c_spread2, c_k))

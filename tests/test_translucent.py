@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 
 from matedit.errors import UserError
 
-from .conftest import scene_xml
+from .conftest import SCENES, scene_xml
 
 
 def _medium_sphere(*, radius=0.4, sigma_t=50.0, albedo="0.95", center=(0.0, 0.0, 0.5), ident="blob"):
@@ -535,3 +535,27 @@ def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent)
     assert errs["previous"][1] < 1.05 * errs["two_bounce"][1]
     with pytest.raises(UserError, match="lumitexels"):
         PRCRenderer(scene, prc=settings, translucent_feedback="three")
+
+
+def test20_prc_full_on_an_optically_thin_object(tmp_path):
+    """Half a mean free path across: coarse levels of the sample hierarchy find no pair in their band.
+
+    ``PRCRenderer`` used to crash there (``add_translucent_light`` with an empty level of fixed-cluster
+    terms); the frame must render, finite and non-negative, with the object's pixels lit.
+    """
+    import re
+
+    import reference
+    from approx.prc import PRCRenderer, PRCSettings
+    text = (SCENES / "translucent.xml").read_text()
+    text = text.replace('value="meshes/blob.ply"', f'value="{(SCENES / "meshes" / "blob.ply").as_posix()}"')
+    text = re.sub(r'(<float name="scale" value=")[^"]*(")', r'\g<1>1.1628\g<2>', text)
+    path = tmp_path / "thin.xml"
+    path.write_text(text)
+    reference.use_variant()
+    r = PRCRenderer(reference.load_scene(path, res=(24, 24)),
+                    prc=PRCSettings(caches=300, lumitexel_size=16, bounce_size=8))
+    out = r.render("full")
+    img, mask = out.image, out.channels["translucent_mask"] > 0.5
+    assert np.isfinite(img).all() and img.min() >= 0.0
+    assert mask.any() and img[mask].mean() > 0.0
