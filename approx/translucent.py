@@ -717,13 +717,7 @@ class TranslucentRenderer:
         idx = dr.arange(mi.UInt32, level.count * k * k)
         c, o = idx // (k * k), idx % (k * k)
         cp = dr.gather(mi.Point3f, level.center, c)
-        dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
-        u, v, z = self.camera.project(cp)
-        scale = 1.0 / (1 << l)
-        qx = mi.Int32(dr.floor(u * scale)) + dx
-        qy = mi.Int32(dr.floor(v * scale)) + dy
-        inside = (qx >= 0) & (qy >= 0) & (qx < lv.Wl) & (qy < lv.Hl) & (z > 0.0)
-        q = mi.UInt32(dr.select(inside, qy * lv.Wl + qx, 0))
+        q, inside = self._footprint_receivers(cp, o, k, h, l, lv)
         active = inside & (dr.gather(mi.Float, lv.cnt, q, inside) > 0.0)
         rp = dr.gather(mi.Point3f, lv.pos, q, active)
         active &= dr.norm(rp - cp) < level.outer + dr.gather(mi.Float, level.extent, c)
@@ -733,15 +727,20 @@ class TranslucentRenderer:
         dr.eval(out)
         return out
 
-    def _footprint_lanes(self, cp, o, k: int, h: int, l: int, lv, obj: _Object, level: _Level):
-        """Receiver index, activity and distance of the ``k x k`` footprint lanes around cluster points ``cp``."""
+    def _footprint_receivers(self, cp, o, k: int, h: int, l: int, lv):
+        """Receiver cell ``q`` of level ``l``'s screen grid under lane ``o`` of the ``k x k`` footprint (half-width
+        ``h``) around the projection of ``cp``, and whether that cell is on screen (in front of the camera)."""
         dx, dy = mi.Int32(o % k) - h, mi.Int32(o // k) - h
         u, v, z = self.camera.project(cp)
         scale = 1.0 / (1 << l)
         qx = mi.Int32(dr.floor(u * scale)) + dx
         qy = mi.Int32(dr.floor(v * scale)) + dy
         inside = (qx >= 0) & (qy >= 0) & (qx < lv.Wl) & (qy < lv.Hl) & (z > 0.0)
-        q = mi.UInt32(dr.select(inside, qy * lv.Wl + qx, 0))
+        return mi.UInt32(dr.select(inside, qy * lv.Wl + qx, 0)), inside
+
+    def _footprint_lanes(self, cp, o, k: int, h: int, l: int, lv, obj: _Object, level: _Level):
+        """Receiver index, activity and distance of the ``k x k`` footprint lanes around cluster points ``cp``."""
+        q, inside = self._footprint_receivers(cp, o, k, h, l, lv)
         rc = dr.gather(mi.Float, lv.cnt, q, inside)
         active = inside & (rc > 0.0)
         rp = dr.gather(mi.Point3f, lv.pos, q, active)
