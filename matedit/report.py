@@ -168,8 +168,9 @@ class ReportSettings:
     edits : bool
     edit_spp : int
         Samples per pixel of the Mitsuba re-render of each edit.
-    edit_mode : str
-        ``direct``, ``indirect`` or ``auto`` (as ``matedit edit --mode``).
+    edit_mode : str, optional
+        ``direct``, ``indirect`` or ``auto`` (as ``matedit edit --mode``) for every paint; default each
+        paint's own mode (:func:`paint_mode`).
     """
 
     res: tuple = (256, 256)
@@ -198,7 +199,7 @@ class ReportSettings:
     sweep_files: tuple = ()
     edits: bool = True
     edit_spp: int = 256
-    edit_mode: str = "direct"
+    edit_mode: str | None = None
 
     def approx_settings(self, shadow_res: int | None = None):
         from approx.settings import ApproxSettings, ShadowSettings
@@ -241,7 +242,7 @@ class ReportSettings:
                     ShadowSettings(resolution=int(v)).validate()
                 elif not v > 0:
                     raise UserError(f"--stability-sweeps {name}:{v}", "values must be > 0", "give positive values")
-        if self.edit_mode not in ("direct", "indirect", "auto"):
+        if self.edit_mode not in (None, "direct", "indirect", "auto"):
             raise UserError(f"--edit-mode {self.edit_mode}", "unknown mode", "use direct, indirect or auto")
         if min(self.res) < 8 or self.stability_res < 8:
             raise UserError(f"--res {self.res[0]}x{self.res[1]}", "images must be at least 8x8 (SSIM's window)",
@@ -767,7 +768,26 @@ def bundled_paints(scene_path) -> list[Path]:
     """Paint files of ``scenes/paint/`` for a scene: ``<scene stem>_*.json`` or ``.png``."""
     folder = _ROOT / "scenes" / "paint"
     stem = Path(scene_path).stem
-    return sorted(p for p in folder.glob(f"{stem}_*") if p.suffix.lower() in (".json", ".png"))
+    return sorted(p for p in folder.glob(f"{stem}_*") if p.suffix.lower() in (".json", ".png")
+                  and p.name != PAINT_MODES)
+
+
+#: Beside the paint files: the edit mode each bundled paint is meant for (``{"file.json": "indirect"}``).
+PAINT_MODES = "modes.json"
+
+
+def paint_mode(paint_path, override: str | None = None) -> str:
+    """The mode to edit with: ``override`` if given, else the paint's own (``scenes/paint/modes.json``),
+    else ``direct``."""
+    if override:
+        return override
+    table = Path(paint_path).parent / PAINT_MODES
+    if table.is_file():
+        modes = json.loads(table.read_text())
+        mode = modes.get(Path(paint_path).name)
+        if mode in ("direct", "indirect", "auto"):
+            return mode
+    return "direct"
 
 
 def _scaled_paint(paint_path: Path, res, native, exposure: float):
@@ -814,7 +834,8 @@ class _EditContext:
         _release()
 
 
-def _edit_section(ctx: _EditContext, paint_path: Path, work: Path, sink: ImageSink, progress: bool) -> dict:
+def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, sink: ImageSink,
+                  progress: bool) -> dict:
     import warnings
 
     import reference
@@ -829,7 +850,7 @@ def _edit_section(ctx: _EditContext, paint_path: Path, work: Path, sink: ImageSi
     session = ctx.session()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, mode=s.edit_mode, refine=2)
+        result = session.apply_paint(paint, mode=mode, refine=2)
     folder = work / f"edit_{sink.key}"
     folder.mkdir(parents=True, exist_ok=True)
     maps = {session.names[o]: m for o, m in session.maps.items()}
@@ -846,7 +867,7 @@ def _edit_section(ctx: _EditContext, paint_path: Path, work: Path, sink: ImageSi
               "after": sink.radiance("after", result.after), "mitsuba": sink.radiance("mitsuba", image),
               "delta_e_approx": sink.error("delta_e_approx", dmaps["delta_e_approx"], 10.0),
               "delta_e_paint": sink.error("delta_e_paint", dmaps["delta_e_paint"], 10.0)}
-    return {"scene": str(scene_path), "paint": str(paint_path), "mode": s.edit_mode, "images": images,
+    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "images": images,
             "metrics": metrics, "edits": [{k: v for k, v in e.__dict__.items() if k != "info"} for e in result.edits],
             "warnings": result.warnings, "approx_painted_delta_e_median": result.painted_delta_e,
             "timings": result.timings}
@@ -1374,13 +1395,14 @@ def build_report(scenes, out_dir, settings: ReportSettings | None = None, *, rec
             shash = scene_hash(p)
             ectx = _EditContext(p, s)
             for paint in bundled_paints(p):
+                mode = paint_mode(paint, s.edit_mode)
                 inputs = {"section": "edit", "scene_hash": shash, "paint": hashlib.sha256(paint.read_bytes()).hexdigest(),
-                          "res": list(s.res), "spp": s.edit_spp, "mode": s.edit_mode, "caches": s.caches,
+                          "res": list(s.res), "spp": s.edit_spp, "mode": mode, "caches": s.caches,
                           "lumitexel": s.lumitexel_size, "shadow": s.shadow_res, "seed": s.seed,
                           "exposure": s.exposure}
                 data["edits"].append(cache.get_or_compute(
                     f"edit {p.name} with {paint.name}", inputs,
-                    lambda sink, paint=paint: _edit_section(ectx, paint, work, sink, progress)))
+                    lambda sink, paint=paint, mode=mode: _edit_section(ectx, paint, mode, work, sink, progress)))
             ectx.close()
 
     data["total_s"] = time.perf_counter() - t_start
@@ -1475,7 +1497,8 @@ def add_parser(subparsers):
     p.add_argument("--no-edits", action="store_true", help="leave out the bundled edits")
     p.add_argument("--edit-spp", type=int_at_least("--edit-spp", 2), default=d.edit_spp,
                    help="samples per pixel of each edit's Mitsuba re-render")
-    p.add_argument("--edit-mode", choices=("direct", "indirect", "auto"), default=d.edit_mode, help="edit mode")
+    p.add_argument("--edit-mode", choices=("direct", "indirect", "auto"), default=d.edit_mode,
+                   help="edit mode of every bundled paint (default: each paint's own, scenes/paint/modes.json)")
     p.add_argument("--recompute", action="store_true", help="ignore the cached sections (references stay cached)")
     p.add_argument("--overwrite", action="store_true",
                    help="write into a non-empty folder that holds no earlier report")

@@ -287,3 +287,15 @@ def test05_bench_writes_json_and_compares(tmp_path, capsys):
     assert main([*args, "--overwrite", "--compare", str(out)]) == 0
     text = capsys.readouterr().out
     assert "compare with" in text and "/full/warm_s" in text and " x" in text
+
+
+def test_paint_modes_of_the_bundled_paints(tmp_path):
+    """The report edits each bundled paint in the mode it is meant for (scenes/paint/modes.json)."""
+    from matedit.report import bundled_paints, paint_mode
+    paints = {p.name: p for p in bundled_paints(ROOT / "scenes" / "cornell.xml")}
+    assert "modes.json" not in paints and "cornell_left_wall_red.json" in paints
+    assert paint_mode(paints["cornell_left_wall_red.json"]) == "direct"
+    assert paint_mode(paints["cornell_back_wall_reflection_red.json"]) == "indirect"
+    assert paint_mode(paints["cornell_back_wall_reflection_red.json"], "auto") == "auto"
+    (tmp_path / "x.json").write_text("[]")
+    assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
