@@ -40,8 +40,10 @@ normalised Phong lobe keeps its energy). Toksvig-style prefiltering (Toksvig 200
 Resolution split: the direct term lives at the lumitexel resolution ``N`` (default 32); the iterated term
 ``L_ind(y)`` is smooth and is computed at ``bounce_size`` (default 16) from its own, coarser hit records
 (traced the same way), and resampled where it is added (:mod:`approx.preconvolve` adds it to the
-convolution input and, bilinearly upsampled, to the raw level). With ``bounce_size = N`` both use the
-same records.
+convolution input, and to lookups of the raw ``N x N`` level at lookup time). With ``bounce_size = N``
+both use the same records. The iteration itself convolves from a coarser input (``iteration_input``, 8x8)
+and shades the bounce records in query-slot order (:meth:`Lumitexels._slot_data`); whoever writes
+per-record BRDF parameters in place calls :meth:`Lumitexels.refresh_records`.
 
 Layout: a record lane is ``c T + t`` (cache ``c``, compact texel ``t`` of :attr:`ParaboloidGrid.traced`:
 the rays of one cache are traced together, coherently); maps are cache-major (``(3 c + k) M^2 + o``, see

@@ -43,11 +43,14 @@ sphere, ``tests/test_lumitexel.py``; and bilinear interpolation of the unnormali
 Glossy levels stay unnormalised: a lobe cut by the cache's horizon is cut by the point's own as well. All convolved levels stack into one dense matrix that
 multiplies the maps of all caches at once (``dr.matmul`` on tensors, Dr.Jit's tiled GEMM on the CPU and
 the GPU): ``levels (3C, sum M_l^2) = X (3C, S^2) @ W^T (S^2, sum M_l^2)``. On 2 CPU cores that runs at
-about 100 GFLOP/s, 20x faster than the same product as sparse taps through gathers (measured).
+about 100 GFLOP/s, 20x faster than the same product as sparse taps through gathers (measured). The lobes
+are smooth, so ``W`` is close to low rank: :class:`PyramidBuilder` (``rank``) can multiply by its truncated
+SVD factors instead, ``(X V_r^T)(U_r S_r)^T`` -- at rank 96 for ``N = 32``, 52 % of the work for levels
+within 0.3 % of the exact ones (the radiance caches' default, :class:`approx.prc.PRCSettings`).
 The box filter ``N -> S`` (solid-angle-weighted means) is a sparse :class:`TexelOperator` (a loop over
 ``(N/S)^2`` taps).
 
-:class:`Pyramid` holds the levels in one flat array; :meth:`Pyramid.lookup` interpolates bilinearly within a
+:class:`Pyramid` holds the levels in two flat arrays (the raw ``N x N`` level in place); :meth:`Pyramid.lookup` interpolates bilinearly within a
 level and linearly in ``log alpha`` between the two levels whose exponents bracket ``alpha`` (the exponents
 are data, so a new ``alpha`` runs the same kernel).
 
