@@ -23,10 +23,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import resource
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -175,20 +173,10 @@ def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4
 
 
 def scene_with_alpha(scene_path: Path, alpha: float) -> Path:
-    """A copy of the scene with every glossy (ks > 0) Phong exponent replaced by ``alpha``."""
-    text = scene_path.read_text()
-    out = []
-    for block in re.split(r"(<bsdf type=\"phong\".*?</bsdf>)", text, flags=re.S):
-        if block.startswith("<bsdf") and not re.search(r'name="ks" value="0, 0, 0"', block):
-            block = re.sub(r'(<float name="alpha" value=")[^"]*(")', rf"\g<1>{alpha:g}\2", block)
-        out.append(block)
-    folder = Path(tempfile.mkdtemp(prefix="bench_prc_"))
-    path = folder / scene_path.name
-    path.write_text("".join(out))
-    meshes = scene_path.parent / "meshes"
-    if meshes.exists():
-        (folder / "meshes").symlink_to(meshes)
-    return path
+    """A copy of the scene with every glossy (ks > 0) Phong exponent replaced by ``alpha``
+    (:func:`matedit.report.scene_variant`, the report's stability sweeps use the same)."""
+    from matedit.report import scene_variant
+    return scene_variant(scene_path, ROOT / ".cache" / "sweeps", alpha=alpha)
 
 
 def sweep_error(scene_path, res, ref_spp, **prc):
