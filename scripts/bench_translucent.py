@@ -178,10 +178,16 @@ def main(argv=None) -> int:
     p.add_argument("--edit-res", default="128,512", help="resolutions of the warm-edit part (comma-separated)")
     p.add_argument("--edit-repeats", type=int, default=3, help="timed warm edits (after one warm-up)")
     p.add_argument("--edit-variants", default="object,opaque", help="object (translucent on) and/or opaque")
+    p.add_argument("--prc-variants", default="gather,gather_two_bounce,gather_no_object_light,lookup,traced",
+                   help="comma-separated PRC full-frame variants of the prc part")
     p.add_argument("--parts", default="accuracy,prc,timing,sweeps",
                    help="comma-separated parts to run (default: accuracy,prc,timing,sweeps; also: edit)")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
+    known = ("gather", "gather_two_bounce", "gather_no_object_light", "lookup", "traced")
+    for tag in args.prc_variants.split(","):
+        if tag not in known:
+            p.error(f"--prc-variants: unknown variant '{tag}' (use {', '.join(known)})")
 
     import reference
     variant = reference.use_variant()
@@ -213,12 +219,16 @@ def main(argv=None) -> int:
         report["accuracy"] = acc
     if "prc" in parts:
         runs = []
-        for kw in ({"indirect": "gather"}, {"indirect": "gather", "feedback": "two_bounce"},
-                   {"indirect": "gather", "object_light": False}, {"indirect": "lookup"}, {"indirect": "traced"}):
+        variants = {"gather": {"indirect": "gather"},
+                    "gather_two_bounce": {"indirect": "gather", "feedback": "two_bounce"},
+                    "gather_no_object_light": {"indirect": "gather", "object_light": False},
+                    "lookup": {"indirect": "lookup"}, "traced": {"indirect": "traced"}}
+        for tag in args.prc_variants.split(","):
+            kw = variants[tag]
             res, img = _prc_full(args.res, ref, caches=args.caches, **kw)
+            res["variant"] = tag
+            res["reference_spp"] = ref.spp
             runs.append(res)
-            tag = (kw["indirect"] + ("" if kw.get("object_light", True) else "_no_object_light")
-                   + ("_two_bounce" if kw.get("feedback") == "two_bounce" else ""))
             write_exr(out_path.with_name(f"prc_full_{tag}.exr"), img)
             print("prc", tag, {k: res[k] for k in ("relmse", "relmse_near", "relmse_rest", "cold_s", "warm_s")},
                   flush=True)
