@@ -40,7 +40,7 @@ from .caches import CacheSet, place_caches
 from .lumitexel import LumitexelState, Lumitexels
 from .paraboloid import paraboloid_grid
 from .pipeline import ApproxRenderer, StageImage
-from .preconvolve import Pyramid, level_plan
+from .preconvolve import level_plan
 from .settings import ApproxSettings
 from .splat import WEIGHTS, SplatPairs, build_splat_pairs, shade_pairs
 
@@ -253,21 +253,6 @@ def record_texels(lanes: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]
     return slot[k], target[k]
 
 
-def coarse_pyramid(pyramid: Pyramid) -> Pyramid:
-    """``pyramid`` without its raw ``N x N`` level (what ``include_raw=False`` builds), sharing its storage.
-
-    Kept between edits for the translucent samples' indirect light (:meth:`PRCRenderer.add_translucent_light`):
-    only the small buffer (convolved levels and the raw ``S x S`` input) stays alive, not the previous
-    frame's full-size maps. A pyramid of another layout is returned as it is.
-    """
-    n = len(pyramid.levels)
-    if len(pyramid.arrays) != 2 or pyramid.array_of[-1] != 1 or any(a != 0 for a in pyramid.array_of[:-1]):
-        return pyramid
-    return Pyramid(levels=tuple(pyramid.levels[:n - 1]), n_caches=pyramid.n_caches, arrays=pyramid.arrays[:1],
-                   array_of=list(pyramid.array_of[:n - 1]), offsets=list(pyramid.offsets[:n - 1]),
-                   strides=list(pyramid.strides[:n - 1]), addend=None, interpolation=pyramid.interpolation)
-
-
 class PRCRenderer:
     """The fast path with indirect light by pre-convolved radiance caching.
 
@@ -318,7 +303,7 @@ class PRCRenderer:
         self.translucent_settings = translucent
         self.translucent_indirect = translucent_indirect
         self.translucent_feedback = translucent_feedback
-        self._translucent_pyramid = None    # coarse_pyramid of the last frame's converged caches (feedback)
+        self._translucent_pyramid = None    # Pyramid.without_raw of the last frame's converged caches
         self._translucent = None            # TranslucentRenderer, False when the scene has none
         self._translucent_source = None     # approx.irradiance_samples.CacheIrradiance
         self._translucent_records = None    # TranslucentRecords: lumitexel hit records on translucent objects
@@ -506,7 +491,7 @@ class PRCRenderer:
         The objects' samples are lit by the lights (shadow maps) and an indirect term that cannot be this
         frame's converged caches (they need these lumitexels first). For ``gather``
         (``translucent_feedback``): ``previous`` -- a final gather through the previous frame's converged
-        caches (:func:`coarse_pyramid`), the gather hits re-shaded with the current BRDFs (their direct
+        caches (:meth:`approx.preconvolve.Pyramid.without_raw`), the gather hits re-shaded with the current BRDFs (their direct
         light exact, the light they receive one edit late); on the first frame, and for ``two_bounce``, the
         gather hits' direct light plus their light from these one-bounce maps pre-convolved once more (a
         second pyramid). 0 for ``lookup``; the translucent module's own source otherwise. Measured on
@@ -587,7 +572,7 @@ class PRCRenderer:
                     tr.set_indirect(source.irradiance(self.scene_data.materials, pyramid))
                     if self.translucent_feedback == "previous" and source.method == "gather":
                         # The next edit's lumitexels light the samples through these converged caches.
-                        self._translucent_pyramid = coarse_pyramid(pyramid)
+                        self._translucent_pyramid = pyramid.without_raw()
             with self.timer("translucent"):
                 self._images["translucent"] = tr.render(self.base.gbuffer())
         return self._images["translucent"]

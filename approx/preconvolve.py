@@ -438,6 +438,17 @@ class Pyramid:
         self._array = mi.UInt32(np.asarray(self.array_of, dtype=np.uint32))
         dr.make_opaque(self._key, self._size, self._offset, self._stride, self._array)
 
+    def without_raw(self) -> "Pyramid":
+        """This pyramid without its raw ``N x N`` level (what ``include_raw=False`` builds), sharing storage:
+        keeping it alive keeps only the small buffer (convolved levels and the raw ``S x S`` level), not the
+        full-size maps. A pyramid without that level is returned as it is."""
+        if len(self.arrays) < 2:
+            return self
+        n = len(self.levels) - 1
+        return Pyramid(levels=tuple(self.levels[:n]), n_caches=self.n_caches, arrays=self.arrays[:1],
+                       array_of=list(self.array_of[:n]), offsets=list(self.offsets[:n]),
+                       strides=list(self.strides[:n]), addend=None, interpolation=self.interpolation)
+
     @property
     def max_exponent(self) -> float:
         return self.levels[-1].exponent

@@ -273,3 +273,8 @@ def test_low_rank_convolution_matches_exact():
         # levels (the raw levels are exact).
         assert np.abs(a - e).mean() / scale < 1e-3 and np.abs(a - e).max() / scale < 0.01, lv
         assert a.min() >= 0.0
+    # Without the raw N x N level: the same small levels, the same storage.
+    small = exact.without_raw()
+    assert len(small.levels) == len(exact.levels) - 1 and small.arrays[0] is exact.arrays[0]
+    assert np.array_equal(small.level_numpy(0), exact.level_numpy(0))
+    assert small.without_raw() is small
