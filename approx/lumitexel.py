@@ -223,45 +223,42 @@ def widened_exponent(alpha, variance):
     return dr.rcp(dr.rcp(dr.maximum(alpha, 1e-6)) + variance)
 
 
-def to_maps(values, size: int, n_caches: int):
-    """Per-record Color3f values (lanes ``c T + t``) to square maps, cache-major Float (``(3c+k) N^2 + o``).
-
-    Texels outside the disk take the value of their nearest inside texel
-    (:attr:`ParaboloidGrid.fill_index`).
-    """
-    grid = paraboloid_grid(size)
-    fill = mi.UInt32(grid.fill_index.astype(np.uint32))
-    T, M2 = grid.traced_count, size * size
-    # One lane per output float, gathering its record's channel: no zero fill, no scatter. A map row (one
-    # cache and channel) spans M2 >= 16 lanes, so a SIMD packet reads one channel; the other two gathers
-    # are masked off entirely.
-    idx = dr.arange(mi.UInt32, 3 * M2 * n_caches)
-    row = idx // M2
-    o = idx - row * M2
-    c = row // 3
-    k = row - 3 * c
-    src = c * T + dr.gather(mi.UInt32, fill, o)
-    x = dr.gather(mi.Float, values.x, src, k == 0)
-    y = dr.gather(mi.Float, values.y, src, k == 1)
-    z = dr.gather(mi.Float, values.z, src, k == 2)
-    return x + y + z
-
-
-def slots_to_maps(values, map_slot, n_slots: int, size: int, n_caches: int):
-    """Per-slot Color3f values to square maps (as :func:`to_maps`), texel ``c M^2 + o`` reading slot
-    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0)."""
+def _map_lanes(size: int, n_caches: int):
+    """One lane per float of cache-major maps: ``(c, k, o)`` of lane ``(3c + k) size^2 + o``."""
     M2 = size * size
     idx = dr.arange(mi.UInt32, 3 * M2 * n_caches)
     row = idx // M2
     o = idx - row * M2
     c = row // 3
-    k = row - 3 * c
-    src = dr.gather(mi.UInt32, map_slot, c * M2 + o)
-    ok = src < n_slots
-    x = dr.gather(mi.Float, values.x, src, ok & (k == 0))
-    y = dr.gather(mi.Float, values.y, src, ok & (k == 1))
-    z = dr.gather(mi.Float, values.z, src, ok & (k == 2))
-    return x + y + z
+    return c, row - 3 * c, o
+
+
+def _gather_channel(values, src, k, active=True):
+    """Channel ``k`` (per lane) of Color3f ``values`` at ``src``. A map row (one cache and channel) spans
+    ``size^2 >= 16`` lanes, so a SIMD packet reads one channel; the other two gathers are masked off."""
+    return (dr.gather(mi.Float, values.x, src, active & (k == 0)) + dr.gather(mi.Float, values.y, src, active & (k == 1))
+            + dr.gather(mi.Float, values.z, src, active & (k == 2)))
+
+
+def to_maps(values, size: int, n_caches: int):
+    """Per-record Color3f values (lanes ``c T + t``) to square maps, cache-major Float (``(3c+k) N^2 + o``).
+
+    Texels outside the disk take the value of their nearest inside texel
+    (:attr:`ParaboloidGrid.fill_index`). One lane per output float gathers its record's channel: no zero
+    fill, no scatter.
+    """
+    grid = paraboloid_grid(size)
+    fill = mi.UInt32(grid.fill_index.astype(np.uint32))
+    c, k, o = _map_lanes(size, n_caches)
+    return _gather_channel(values, c * grid.traced_count + dr.gather(mi.UInt32, fill, o), k)
+
+
+def slots_to_maps(values, map_slot, n_slots: int, size: int, n_caches: int):
+    """Per-slot Color3f values to square maps (as :func:`to_maps`), texel ``c M^2 + o`` reading slot
+    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0)."""
+    c, k, o = _map_lanes(size, n_caches)
+    src = dr.gather(mi.UInt32, map_slot, c * (size * size) + o)
+    return _gather_channel(values, src, k, src < n_slots)
 
 
 @dataclass
