@@ -85,8 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what to render. reference: direct (paths of length 2), indirect1 (length 3), indirect "
                         "(length >= 3), translucent (volpath), full (all light); approx: gbuffer (albedo, "
                         "with position/normal/... channels), shadow (shadow-map visibility), direct, translucent (direct + "
-                        "dipole splatting), indirect1, indirect, full (radiance caches; translucent objects are not "
-                        "in the approx full yet)")
+                        "dipole splatting), indirect1, indirect, full (radiance caches, translucent objects "
+                        "included)")
     r.add_argument("--spp", type=_positive_int("--spp"), default=256, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")

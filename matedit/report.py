@@ -450,16 +450,13 @@ def _stage_section(ctx: _SceneContext, stage: str, sink: ImageSink, progress: bo
     extra = {"reference": {"method": ref.method, "spp": ref.spp, "timings": ref.timings},
              "approx_s": approx_s, "approx_settings": {"prc": r.prc.asdict(), **r.base.settings.asdict()}}
     mask = None
-    if stage == "translucent":
+    if "translucent_mask" in result.channels:               # translucent, and full on a scene with a medium
         mask = np.asarray(result.channels["translucent_mask"]) > 0.999
         if mask.any():
             m3 = np.repeat(mask[..., None], 3, axis=2)
             extra["masked_noise_relmse"] = noise_relmse(ref.half_a[m3], ref.half_b[m3], ref.image[m3],
                                                         spp_a=ref.half_spp[0], spp_b=ref.half_spp[1])
-    if stage == "full" and _has_medium(ctx.path):
-        extra["note"] = ("the approx full stage has no translucent term yet (approx/prc.py): the translucent object "
-                         "shows black there, the reference (volpath) shows it lit")
-    elif stage in _PRC:
+    if stage in _PRC:
         extra["prc_stats"] = {k: v for k, v in r.stats().items() if k != "changes"}
     return _stage_record(sink, stage, result.image, ref.image, exposure=s.exposure, noise=ref.noise_relmse,
                          extra=extra, mask=mask)
