@@ -52,6 +52,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from scipy.spatial import cKDTree
 
 __all__ = ["CacheSet", "surface_candidates", "poisson_disk_subset", "orient_normals", "place_poisson",
            "place_view", "place_caches", "validity_radius"]
@@ -82,7 +83,6 @@ class CacheSet:
         ``poisson`` or ``view``.
     seed : int
     """
-
     p: object
     n: object
     s: object
@@ -195,7 +195,6 @@ def _greedy_mis(n: int, pairs: np.ndarray, priority: np.ndarray) -> np.ndarray:
 
 
 def _conflict_pairs(points: np.ndarray, radius: float, compatible) -> np.ndarray:
-    from scipy.spatial import cKDTree
     pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
     if pairs.size == 0:
         return pairs.reshape(0, 2)
@@ -257,7 +256,6 @@ def poisson_disk_subset(points: np.ndarray, target: int, rng: np.random.Generato
         # Drop the lowest-priority survivors (the last the greedy pass added).
         idx = idx[np.argsort(-priority[idx], kind="stable")[:target]]
     elif count < target:
-        from scipy.spatial import cKDTree
         rest = np.flatnonzero(~kept)
         d, _ = cKDTree(points[idx]).query(points[rest])
         extra = rest[np.argsort(-d, kind="stable")[:target - count]]
@@ -267,7 +265,6 @@ def poisson_disk_subset(points: np.ndarray, target: int, rng: np.random.Generato
 
 def validity_radius(positions: np.ndarray, normals: np.ndarray, *, overlap: float, neighbours: int) -> np.ndarray:
     """``overlap`` times the distance to the ``neighbours``-th nearest cache with a compatible normal."""
-    from scipy.spatial import cKDTree
     c = positions.shape[0]
     k = min(c, 4 * neighbours + 1)
     d, idx = cKDTree(positions).query(positions, k=k)

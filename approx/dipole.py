@@ -4,14 +4,11 @@ A translucent object of matedit (DESIGN.md section 3) is a closed shape with a `
 homogeneous medium with extinction ``sigma_t``, single-scattering albedo ``alpha`` (RGB) and an isotropic
 phase function (so ``sigma_s' = sigma_s``, ``sigma_t' = sigma_t``). Light entering at ``xi`` with power
 ``Phi`` leaves at ``xo``, a distance ``r`` away, as (Jensen et al. 2001, eq. 5, with ``Ft = 1``)::
-
     Lo(xo, wo) = Phi * [ w_phi * phi(r) + (w_E + w_mu * mu_o) * E(r) ]
 
 with two profile terms, each *per unit incident power* and already multiplied by the reduced albedo:
-
 - ``E(r)``: the radiant exitance (the flux ``-D dphi/dz`` through the boundary) of a dipole, Jensen 2001
   eq. 4 -- Jensen's ``Rd(r)``::
-
       E(r) = alpha' / (4 pi) [ z_r (1 + s_tr d_r) e^{-s_tr d_r} / d_r^3 + z_v (1 + s_tr d_v) e^{-s_tr d_v} / d_v^3 ]
 
 - ``phi(r)``: the fluence of the same dipole at the boundary, ``alpha' / (4 pi D) (e^{-s_tr d_r}/d_r -
@@ -20,7 +17,6 @@ with two profile terms, each *per unit incident power* and already multiplied by
 where ``d_r = sqrt(r^2 + z_r^2)``, ``d_v = sqrt(r^2 + z_v^2)``, ``z_r = 1 / sigma_t'`` (the real source one
 mean free path deep), ``s_tr = sqrt(sigma_a / D)`` and ``z_v`` the depth of the mirrored (negative) source.
 The models differ in ``D``, ``z_v`` and the combination weights:
-
 ==========  ===============================  ======================  ==========================================
 model       D                                z_v (eta = 1: A = 1)    radiance
 ==========  ===============================  ======================  ==========================================
@@ -36,7 +32,6 @@ boundary lies ``2 A D`` above the surface, and the exitance of the diffusion rad
 grazing angles (``mu_o -> 0``) it is darker than at normal view, as the volumetric path tracer shows.
 
 Totals over the plane, per unit power (closed forms, from ``r dr = d dd``)::
-
     int E 2 pi r dr   = alpha' / 2 (e^{-s_tr z_r} + e^{-s_tr z_v})
     int phi 2 pi r dr = alpha' / (2 D s_tr) (e^{-s_tr z_r} - e^{-s_tr z_v})
 
@@ -69,6 +64,8 @@ from dataclasses import dataclass
 import drjit as dr
 import numpy as np
 
+from .settings import DIFFUSION_MODELS as MODELS
+
 __all__ = [
     "MODELS",
     "FOOTPRINT_SOFTENING",
@@ -82,9 +79,6 @@ __all__ = [
     "effective_reach",
     "single_scattering",
 ]
-
-#: The diffusion models :func:`profile_terms` knows.
-MODELS = ("jensen", "better")
 
 #: ``c`` of the footprint softening ``z^2 -> z^2 + c a^2`` (module docstring).
 FOOTPRINT_SOFTENING = 0.4

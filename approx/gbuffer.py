@@ -9,7 +9,7 @@ exactly the pixel they were drawn in. Later stages shade every sample and resolv
 are antialiased as in the box-filtered reference (DESIGN.md section 4, row ``gbuffer``).
 
 Ground truth: Mitsuba's ``aov`` integrator on the same sensor (``position``, ``sh_normal``, ``albedo``,
-``shape_index``), see :func:`matedit.compare.compare_stage`.
+``shape_index``), see :func:`matedit.app.compare.compare_stage`.
 """
 from __future__ import annotations
 
@@ -61,7 +61,6 @@ class GBuffer:
     spp : int
         Samples per pixel (``subpixel^2``).
     """
-
     points: SurfacePoints
     wo: mi.Vector3f
     width: int

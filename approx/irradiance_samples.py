@@ -25,7 +25,6 @@ light is added by the caller: from the radiance caches of :mod:`approx.prc` wher
 **Indirect irradiance from the radiance caches** (:class:`CacheIrradiance`, set up once per view, shaded per
 frame with no ray traced). The caches lie on the Phong surfaces only (a ``null`` boundary reflects nothing,
 :mod:`approx.caches`), so at the samples themselves no cache is near with a matching normal. Two ways:
-
 - ``gather`` (default): a final gather through the caches. ``rays`` cosine-distributed rays per sample are
   traced once (the directions of :func:`traced_indirect_irradiance`); at each hit ``y`` on a Phong surface
   the outgoing radiance towards the sample is the one the fast path gives every pixel,
@@ -59,7 +58,8 @@ import mitsuba as mi
 import numpy as np
 from scipy.spatial import cKDTree
 
-from reference.lights import incident_light
+from reference.lights import incident_light, scene_lights
+from reference.visibility import exact_visibility
 
 from .caches import greedy_poisson
 from .direct import light_samples, shade_direct
@@ -206,8 +206,6 @@ class IrradianceSamples:
 
 def exact_visibility_fn(scene):
     """A ``visibility(light_index, p, ng, active)`` callable from exact shadow rays (no shadow maps)."""
-    from reference.lights import scene_lights
-    from reference.visibility import exact_visibility
     lights = scene_lights(scene)
 
     def visibility(index, p, ng, active=True):
@@ -403,7 +401,6 @@ class CacheIrradiance:
     Construction traces (``gather``) and finds the pairs, once per view and geometry; :meth:`irradiance`
     shades them for the current materials and caches without tracing or compiling.
     """
-
     METHODS = ("gather", "lookup")
 
     def __init__(self, scene_data, samples: IrradianceSamples, caches, visibility, *, method: str = "gather",

@@ -2,7 +2,6 @@
 
 The fast path shades with the BRDF of DESIGN.md section 3 (``reference.phong``). Its parameters reach the
 shading kernels in two ways:
-
 - :class:`~approx.surface.SurfacePoints` carry the scene's own ``kd``, ``ks``, ``alpha`` at every point
   (textures evaluated where the scene has them, the object's constant otherwise);
 - this table holds, per object (index in ``scene.shapes()``), a *current* ``kd``, ``ks``, ``alpha`` and an
@@ -18,8 +17,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
-from reference.phong import is_phong
+from matedit.core.errors import UserError
+from reference.phong import is_phong, parameter_ranges
 
 __all__ = ["PARAMETERS", "MaterialTable", "constant_value", "is_textured"]
 
@@ -212,7 +211,6 @@ class MaterialTable:
         return bool(self.textured[i, PARAMETERS.index(name)]) and not self._override[i] & _BIT[name]
 
     def _texture_max(self, i: int, name: str) -> np.ndarray:
-        from reference.phong import parameter_ranges
         ranges = parameter_ranges(self._shapes[i].bsdf(), self._shapes[i])
         return np.asarray(ranges.kd_max if name == "kd" else ranges.ks_max, dtype=np.float64)
 

@@ -43,6 +43,7 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from scipy.spatial import cKDTree
 
 __all__ = [
     "direction_to_map",
@@ -156,7 +157,6 @@ class ParaboloidGrid:
         For each square texel, the compact index of itself (inside) or of the nearest inside texel
         (outside): how square maps are filled from compact ones.
     """
-
     size: int
     solid_angle: np.ndarray
     cos_solid_angle: np.ndarray
@@ -235,7 +235,6 @@ def paraboloid_grid(size: int, supersample: int = 16) -> ParaboloidGrid:
     compact_of = np.full(n * n, -1, dtype=np.int64)
     compact_of[traced] = np.arange(traced.size)
     # Nearest inside texel (by centre distance in the map) for every texel.
-    from scipy.spatial import cKDTree
     nearest = traced[cKDTree(centre_uv[traced]).query(centre_uv)[1]]
     fill_index = np.where(inside, compact_of, compact_of[nearest])
     return ParaboloidGrid(size=n, solid_angle=solid, cos_solid_angle=cos_solid, direction=direction,

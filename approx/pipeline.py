@@ -2,7 +2,6 @@
 
 :class:`ApproxRenderer` owns one scene and keeps what each stage produced -- the G-buffer, the shadow maps,
 the light samples -- so that work is redone only where its inputs changed:
-
 ==============================  ==========================================================
 change                          redone
 ==============================  ==========================================================
@@ -11,7 +10,7 @@ a material (``set_material``)   shading only (:func:`approx.direct.shade_direct`
 lights / geometry               :meth:`ApproxRenderer.invalidate`
 ==============================  ==========================================================
 
-Every stage is timed (:class:`matedit.timing.StageTimer`): its first run, which includes compiling its
+Every stage is timed (:class:`matedit.core.timing.StageTimer`): its first run, which includes compiling its
 kernels, separately from the latest run.
 """
 from __future__ import annotations
@@ -22,14 +21,15 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
+from matedit.core.timing import StageTimer
 
 from .direct import LightSamples, light_samples, shade_direct, weighted_visibility
 from .gbuffer import GBuffer, render_gbuffer
 from .scene_data import SceneData
 from .settings import ApproxSettings
 from .shadowmap import ShadowAtlas, build_shadow_maps
-from matedit.timing import StageTimer
+from .translucent import TranslucentRenderer
 
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
@@ -50,7 +50,6 @@ class StageImage:
     channels : dict of str to numpy.ndarray
         Further HxW or HxWx3 images (G-buffer fields, per-light visibility, coverage) for the EXR.
     """
-
     stage: str
     image: np.ndarray
     channels: dict = field(default_factory=dict)
@@ -148,7 +147,6 @@ class ApproxRenderer:
         caches light the samples instead (:meth:`approx.prc.PRCRenderer.translucent_radiance`).
         """
         if self._translucent is None:
-            from .translucent import TranslucentRenderer
             atlas = self.shadow_maps()
             with self.timer("translucent_setup"):
                 self._translucent = TranslucentRenderer(self.scene_data, visibility=atlas.visibility)
@@ -229,5 +227,5 @@ class ApproxRenderer:
         return StageImage(stage, image, {"coverage": coverage})
 
     def timings(self) -> dict:
-        """Per-stage timings (see :class:`matedit.timing.StageTimer`)."""
+        """Per-stage timings (see :class:`matedit.core.timing.StageTimer`)."""
         return self.timer.summary()

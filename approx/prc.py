@@ -2,7 +2,6 @@
 
 :class:`PRCRenderer` wraps :class:`approx.pipeline.ApproxRenderer` (G-buffer, shadow maps, direct light)
 and adds the PRC stages, each cached so that work is redone only where its inputs changed:
-
 =====================  ==========================================================================
 cold (once per view)   cache placement (:mod:`approx.caches`), hit records of every lumitexel texel
                        and their light samples (:mod:`approx.lumitexel`), the hit records' neighbour
@@ -34,150 +33,23 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
+from matedit.core.settings import need as _need
 
 from .caches import CacheSet, place_caches
-from .lumitexel import LumitexelState, Lumitexels
+from .irradiance_samples import CacheIrradiance
+from .lumitexel import Lumitexels, LumitexelState
 from .paraboloid import paraboloid_grid
 from .pipeline import ApproxRenderer, StageImage
 from .preconvolve import level_plan
-from .settings import ApproxSettings
-from .splat import WEIGHTS, SplatPairs, build_splat_pairs, shade_pairs
+from .settings import ApproxSettings, PRCSettings, TranslucentSettings
+from .splat import SplatPairs, build_splat_pairs, shade_pairs
+from .translucent import TranslucentRenderer, translucent_objects
 
 __all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES", "TranslucentRecords"]
 
 #: Stages this module adds to the fast path.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
-
-
-def _need(ok: bool, where: str, problem: str, fix: str) -> None:
-    if not ok:
-        raise UserError(where, problem, fix)
-
-
-@dataclass(frozen=True)
-class PRCSettings:
-    """Pre-convolved radiance caching: placement, lumitexels, pre-convolution, splatting, iteration.
-
-    Attributes
-    ----------
-    caches : int
-        Number of radiance caches (default 12,000, the report's figure).
-    placement : str
-        ``poisson`` (default: Poisson-disk over all surfaces, the report's choice) or ``view`` (adapted to the
-        fixed view, Clustered-PRC style). At equal count on ``cornell.xml`` at 512x512 with 12,000 caches,
-        ``poisson`` measured better (full relMSE 0.0024 vs 0.0029, FLIP 0.046 vs 0.049, Gaussian weight,
-        overlap 2): the Cornell view sees almost every surface, and screen-uniform caches thin out where the
-        lumitexels' hit points need them; see ``scripts/bench_prc.py`` (placement comparison).
-    view_fraction : float
-        Share of ``view`` caches placed on visible samples; the rest are Poisson over all surfaces for what
-        lumitexels see off screen (default 0.75).
-    candidates_per_cache : int
-        Candidates drawn per cache for Poisson-disk elimination (default 8).
-    overlap : float
-        Validity radius over the local cache spacing (distance to the ``spacing_neighbours``-th nearest
-        cache; default 2.0 and 3): each point lies in the zones of several caches. Measured on the Cornell
-        box (512x512, 12,000 caches, Gaussian weight): FLIP 0.048 at 1.5, 0.046 at 2.0, 0.045 at 2.5, with
-        1.8x and 2.7x the splat pairs of 1.5.
-    spacing_neighbours : int
-    lumitexel_size : int
-        Texels per side of each paraboloid map (default 32), a power of two from 8 to 64.
-    bounce_size : int
-        Resolution of the iterated indirect term of the lumitexels (default 16, at most
-        ``lumitexel_size``).
-    iteration_input : int
-        Convolution input size of the bounce iteration's pyramid (default 8; see
-        :class:`approx.lumitexel.Lumitexels`).
-    conv_rank : int
-        Rank of the pre-convolution's matrix product (default 96; 0: exact; see
-        :class:`approx.preconvolve.PyramidBuilder`). Cornell box, 128x128, 12,000 caches, ``full``:
-        relMSE against the exact product 8.7e-11 at rank 128, 4.8e-9 at 96, 6.0e-9 at 80, 1.0e-7 at 64
-        (relMSE against the reference 0.00311 at every rank); pyramid 114 ms exact, 70 ms at 96.
-    texels_per_sigma : float
-        MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
-    weight : str
-        Splat weight: ``gaussian`` (default; the seed report's RBF) or ``gautron`` (Ward's weight as in
-        Gautron et al. 2005). Measured on the Cornell box (512x512, 12,000 Poisson caches, overlap 1.5):
-        relMSE 0.0027 vs 0.0031, FLIP 0.048 vs 0.050 -- Ward's weight is infinite at each cache, so every
-        cache shows as a disc; the benchmark repeats the comparison.
-    max_normal_deg : float
-        Normal tolerance of the weight (default 30 degrees).
-    min_weight : float
-        Weight sum under which a sample is filled from its nearest cache (default 0.02).
-    splat_prune : float
-        Screen splat pairs carrying less than this fraction of their sample's weight are dropped, their
-        weight given to the sample's other pairs (:func:`approx.splat.build_splat_pairs`; default 0.04).
-        Measured on the Cornell box at 128x128 with 12,000 caches (full vs 2048 spp): pairs / relMSE / FLIP
-        835,628 / 0.00305 / 0.0520 at 0, 644,471 / 0.00307 / 0.0521 at 0.02, 513,697 / 0.00311 / 0.0522 at
-        0.04, 333,656 / 0.00323 / 0.0526 at 0.08: 39 % fewer pairs to shade per edit for 2 % more error.
-    record_neighbours : int
-        Caches that shade each hit record's indirect light (default 2: the same error as 4 on the Cornell
-        box at 512x512, full relMSE 0.0025 and FLIP 0.045, at half the cost of an iteration).
-    tolerance : float
-        Bounce iteration stops when the lumitexels change by less than this (default 0.01 = 1 %).
-    max_iterations : int
-        Bound on the bounce iterations (default 32).
-    seed : int
-        Seed of the placement (default 0).
-    """
-    caches: int = 12000
-    placement: str = "poisson"
-    view_fraction: float = 0.75
-    candidates_per_cache: int = 8
-    overlap: float = 2.0
-    spacing_neighbours: int = 3
-    lumitexel_size: int = 32
-    bounce_size: int = 16
-    iteration_input: int = 8
-    conv_rank: int = 96
-    texels_per_sigma: float = 1.0
-    weight: str = "gaussian"
-    max_normal_deg: float = 30.0
-    min_weight: float = 0.02
-    splat_prune: float = 0.04
-    record_neighbours: int = 2
-    tolerance: float = 0.01
-    max_iterations: int = 32
-    seed: int = 0
-
-    def validate(self) -> "PRCSettings":
-        _need(isinstance(self.caches, int) and 8 <= self.caches <= 1_000_000, f"caches={self.caches}",
-              "the cache count must be a whole number from 8 to 1,000,000", "use e.g. --caches 12000")
-        _need(self.placement in ("view", "poisson"), f"placement={self.placement}",
-              "unknown cache placement", "use view or poisson")
-        _need(0.0 <= self.view_fraction <= 1.0, f"view_fraction={self.view_fraction}",
-              "the view fraction must lie in [0, 1]", "use e.g. 0.75")
-        n = self.lumitexel_size
-        _need(isinstance(n, int) and n in (8, 16, 32, 64), f"lumitexel_size={n}",
-              "lumitexels are 8, 16, 32 or 64 texels per side", "use e.g. 32")
-        m = self.bounce_size
-        _need(isinstance(m, int) and m in (4, 8, 16, 32, 64) and m <= n, f"bounce_size={m}",
-              "the bounce resolution must be a power of two from 4 up to the lumitexel size",
-              f"use e.g. {min(16, n)}")
-        _need(isinstance(self.iteration_input, int) and self.iteration_input in (4, 8, 16, 32, 64),
-              f"iteration_input={self.iteration_input}", "must be a power of two from 4 to 64", "use e.g. 8")
-        _need(isinstance(self.conv_rank, int) and 0 <= self.conv_rank <= 4096, f"conv_rank={self.conv_rank}",
-              "must be 0 (exact) or a whole number up to 4096", "use e.g. 96")
-        _need(self.weight in WEIGHTS, f"weight={self.weight}", "unknown splat weight",
-              f"use one of {', '.join(WEIGHTS)}")
-        for name in ("overlap", "texels_per_sigma", "min_weight", "tolerance"):
-            v = getattr(self, name)
-            _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, f"{name}={v}",
-                  "must be a finite number > 0", f"use e.g. {getattr(PRCSettings, name)}")
-        _need(isinstance(self.splat_prune, (int, float)) and 0.0 <= self.splat_prune < 0.5,
-              f"splat_prune={self.splat_prune}", "must lie in [0, 0.5)", "use e.g. 0.02")
-        _need(0.0 < self.max_normal_deg < 90.0, f"max_normal_deg={self.max_normal_deg}",
-              "the normal tolerance must lie in (0, 90) degrees", "use e.g. 30")
-        for name in ("record_neighbours", "spacing_neighbours", "candidates_per_cache"):
-            v = getattr(self, name)
-            _need(isinstance(v, int) and 1 <= v <= 64, f"{name}={v}", "must be a whole number from 1 to 64",
-                  f"use e.g. {getattr(PRCSettings, name)}")
-        _need(isinstance(self.max_iterations, int) and 0 <= self.max_iterations <= 1000,
-              f"max_iterations={self.max_iterations}", "must be a whole number from 0 to 1000", "use e.g. 32")
-        return self
-
-    def asdict(self) -> dict:
-        return asdict(self)
 
 
 def mosaic(tiles: np.ndarray, columns: int | None = None) -> np.ndarray:
@@ -410,7 +282,6 @@ class PRCRenderer:
         ``gather``/``lookup``, indirect irradiance ``external`` (set from the caches each frame).
         """
         if self._translucent is None:
-            from .translucent import TranslucentRenderer, TranslucentSettings, translucent_objects
             if not translucent_objects(self.scene_data):
                 self._translucent = False
                 return None
@@ -429,7 +300,6 @@ class PRCRenderer:
         if tr is None or self.translucent_indirect not in ("gather", "lookup"):
             return None
         if self._translucent_source is None:
-            from .irradiance_samples import CacheIrradiance
             s = self.prc
             self._translucent_source = CacheIrradiance(
                 self.scene_data, tr.samples, self.caches(), self.base.shadow_maps().visibility,

@@ -1,7 +1,6 @@
 """Stage ``preconvolved``: lumitexels blurred by normalised Phong lobes into MIP levels (Scherzer et al. 2012).
 
 Shading a point with a radiance cache needs two lobe integrals of the cache's incident radiance ``L``:
-
     diffuse:  kd/pi  int L(w) cos(theta) dw                      = kd P_1(n)
     glossy:   ks (alpha+2)/(2 pi) int L(w) max(0, w.r)^alpha cos(theta) dw
               ~= ks (alpha+2)/(alpha+1) cos(theta_r) P_alpha(r)
@@ -30,7 +29,6 @@ exponent ``a_raw(M) = 2 pi / dw_0 - 1`` (``dw_0`` the solid angle of a central t
 
 Every map is in its own cache's local frame, so the convolution is the *same* linear map for every cache.
 Its weights are integrated exactly over each input texel, for radiance constant per texel:
-
     W[o, i] = int_{texel i, inside the disk} (a+1)/(2 pi) max(0, d_o . w)^a dw
 
 (``d_o`` the mean direction of output texel ``o``; outside the disk, its nearest rim direction, so that

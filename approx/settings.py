@@ -5,7 +5,7 @@ sidecar, and the CLI builds its approx-only options from the fields here (later 
 lumitexel and splatting settings beside these).
 
 Every setting is validated at the door (:meth:`ApproxSettings.validate`): a bad value is a
-:class:`~matedit.errors.UserError` naming the setting and the fix, since settings come from the user
+:class:`~matedit.core.errors.UserError` naming the setting and the fix, since settings come from the user
 (command line, bench scripts).
 """
 from __future__ import annotations
@@ -13,14 +13,15 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
-from matedit.errors import UserError
+from matedit.core.settings import need as _need
 
-__all__ = ["GBufferSettings", "ShadowSettings", "ApproxSettings"]
+__all__ = ["GBufferSettings", "ShadowSettings", "PRCSettings", "TranslucentSettings", "ApproxSettings",
+           "SPLAT_WEIGHTS", "DIFFUSION_MODELS"]
 
-
-def _need(ok: bool, where: str, problem: str, fix: str) -> None:
-    if not ok:
-        raise UserError(where, problem, fix)
+#: Splat weights of the radiance caches (:func:`approx.splat.splat_weight`).
+SPLAT_WEIGHTS = ("gautron", "gaussian")
+#: Diffusion profiles of translucent objects (:mod:`approx.dipole`).
+DIFFUSION_MODELS = ("jensen", "better")
 
 
 @dataclass(frozen=True)
@@ -35,7 +36,6 @@ class GBufferSettings:
         edges then match the box-filtered reference up to the coverage error of ``N^2`` point samples.
         1 = one sample at the pixel centre (aliased edges).
     """
-
     subpixel: int = 2
 
     @property
@@ -87,7 +87,6 @@ class ShadowSettings:
         A spot light whose cutoff angle is at most this (degrees) gets one perspective face covering its
         cone; a wider one gets a cube map like a point light (default 60).
     """
-
     resolution: int = 256
     constant_bias: float = 0.5
     slope_bias: float = 1.5
@@ -120,6 +119,282 @@ class ShadowSettings:
 
 
 @dataclass(frozen=True)
+class PRCSettings:
+    """Pre-convolved radiance caching: placement, lumitexels, pre-convolution, splatting, iteration.
+
+    Attributes
+    ----------
+    caches : int
+        Number of radiance caches (default 12,000, the report's figure).
+    placement : str
+        ``poisson`` (default: Poisson-disk over all surfaces, the report's choice) or ``view`` (adapted to the
+        fixed view, Clustered-PRC style). At equal count on ``cornell.xml`` at 512x512 with 12,000 caches,
+        ``poisson`` measured better (full relMSE 0.0024 vs 0.0029, FLIP 0.046 vs 0.049, Gaussian weight,
+        overlap 2): the Cornell view sees almost every surface, and screen-uniform caches thin out where the
+        lumitexels' hit points need them; see ``scripts/bench_prc.py`` (placement comparison).
+    view_fraction : float
+        Share of ``view`` caches placed on visible samples; the rest are Poisson over all surfaces for what
+        lumitexels see off screen (default 0.75).
+    candidates_per_cache : int
+        Candidates drawn per cache for Poisson-disk elimination (default 8).
+    overlap : float
+        Validity radius over the local cache spacing (distance to the ``spacing_neighbours``-th nearest
+        cache; default 2.0 and 3): each point lies in the zones of several caches. Measured on the Cornell
+        box (512x512, 12,000 caches, Gaussian weight): FLIP 0.048 at 1.5, 0.046 at 2.0, 0.045 at 2.5, with
+        1.8x and 2.7x the splat pairs of 1.5.
+    spacing_neighbours : int
+    lumitexel_size : int
+        Texels per side of each paraboloid map (default 32), a power of two from 8 to 64.
+    bounce_size : int
+        Resolution of the iterated indirect term of the lumitexels (default 16, at most
+        ``lumitexel_size``).
+    iteration_input : int
+        Convolution input size of the bounce iteration's pyramid (default 8; see
+        :class:`approx.lumitexel.Lumitexels`).
+    conv_rank : int
+        Rank of the pre-convolution's matrix product (default 96; 0: exact; see
+        :class:`approx.preconvolve.PyramidBuilder`). Cornell box, 128x128, 12,000 caches, ``full``:
+        relMSE against the exact product 8.7e-11 at rank 128, 4.8e-9 at 96, 6.0e-9 at 80, 1.0e-7 at 64
+        (relMSE against the reference 0.00311 at every rank); pyramid 114 ms exact, 70 ms at 96.
+    texels_per_sigma : float
+        MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
+    weight : str
+        Splat weight: ``gaussian`` (default; the seed report's RBF) or ``gautron`` (Ward's weight as in
+        Gautron et al. 2005). Measured on the Cornell box (512x512, 12,000 Poisson caches, overlap 1.5):
+        relMSE 0.0027 vs 0.0031, FLIP 0.048 vs 0.050 -- Ward's weight is infinite at each cache, so every
+        cache shows as a disc; the benchmark repeats the comparison.
+    max_normal_deg : float
+        Normal tolerance of the weight (default 30 degrees).
+    min_weight : float
+        Weight sum under which a sample is filled from its nearest cache (default 0.02).
+    splat_prune : float
+        Screen splat pairs carrying less than this fraction of their sample's weight are dropped, their
+        weight given to the sample's other pairs (:func:`approx.splat.build_splat_pairs`; default 0.04).
+        Measured on the Cornell box at 128x128 with 12,000 caches (full vs 2048 spp): pairs / relMSE / FLIP
+        835,628 / 0.00305 / 0.0520 at 0, 644,471 / 0.00307 / 0.0521 at 0.02, 513,697 / 0.00311 / 0.0522 at
+        0.04, 333,656 / 0.00323 / 0.0526 at 0.08: 39 % fewer pairs to shade per edit for 2 % more error.
+    record_neighbours : int
+        Caches that shade each hit record's indirect light (default 2: the same error as 4 on the Cornell
+        box at 512x512, full relMSE 0.0025 and FLIP 0.045, at half the cost of an iteration).
+    tolerance : float
+        Bounce iteration stops when the lumitexels change by less than this (default 0.01 = 1 %).
+    max_iterations : int
+        Bound on the bounce iterations (default 32).
+    seed : int
+        Seed of the placement (default 0).
+    """
+    caches: int = 12000
+    placement: str = "poisson"
+    view_fraction: float = 0.75
+    candidates_per_cache: int = 8
+    overlap: float = 2.0
+    spacing_neighbours: int = 3
+    lumitexel_size: int = 32
+    bounce_size: int = 16
+    iteration_input: int = 8
+    conv_rank: int = 96
+    texels_per_sigma: float = 1.0
+    weight: str = "gaussian"
+    max_normal_deg: float = 30.0
+    min_weight: float = 0.02
+    splat_prune: float = 0.04
+    record_neighbours: int = 2
+    tolerance: float = 0.01
+    max_iterations: int = 32
+    seed: int = 0
+
+    def validate(self) -> "PRCSettings":
+        _need(isinstance(self.caches, int) and 8 <= self.caches <= 1_000_000, f"caches={self.caches}",
+              "the cache count must be a whole number from 8 to 1,000,000", "use e.g. --caches 12000")
+        _need(self.placement in ("view", "poisson"), f"placement={self.placement}",
+              "unknown cache placement", "use view or poisson")
+        _need(0.0 <= self.view_fraction <= 1.0, f"view_fraction={self.view_fraction}",
+              "the view fraction must lie in [0, 1]", "use e.g. 0.75")
+        n = self.lumitexel_size
+        _need(isinstance(n, int) and n in (8, 16, 32, 64), f"lumitexel_size={n}",
+              "lumitexels are 8, 16, 32 or 64 texels per side", "use e.g. 32")
+        m = self.bounce_size
+        _need(isinstance(m, int) and m in (4, 8, 16, 32, 64) and m <= n, f"bounce_size={m}",
+              "the bounce resolution must be a power of two from 4 up to the lumitexel size",
+              f"use e.g. {min(16, n)}")
+        _need(isinstance(self.iteration_input, int) and self.iteration_input in (4, 8, 16, 32, 64),
+              f"iteration_input={self.iteration_input}", "must be a power of two from 4 to 64", "use e.g. 8")
+        _need(isinstance(self.conv_rank, int) and 0 <= self.conv_rank <= 4096, f"conv_rank={self.conv_rank}",
+              "must be 0 (exact) or a whole number up to 4096", "use e.g. 96")
+        _need(self.weight in SPLAT_WEIGHTS, f"weight={self.weight}", "unknown splat weight",
+              f"use one of {', '.join(SPLAT_WEIGHTS)}")
+        for name in ("overlap", "texels_per_sigma", "min_weight", "tolerance"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, f"{name}={v}",
+                  "must be a finite number > 0", f"use e.g. {getattr(PRCSettings, name)}")
+        _need(isinstance(self.splat_prune, (int, float)) and 0.0 <= self.splat_prune < 0.5,
+              f"splat_prune={self.splat_prune}", "must lie in [0, 0.5)", "use e.g. 0.02")
+        _need(0.0 < self.max_normal_deg < 90.0, f"max_normal_deg={self.max_normal_deg}",
+              "the normal tolerance must lie in (0, 90) degrees", "use e.g. 30")
+        for name in ("record_neighbours", "spacing_neighbours", "candidates_per_cache"):
+            v = getattr(self, name)
+            _need(isinstance(v, int) and 1 <= v <= 64, f"{name}={v}", "must be a whole number from 1 to 64",
+                  f"use e.g. {getattr(PRCSettings, name)}")
+        _need(isinstance(self.max_iterations, int) and 0 <= self.max_iterations <= 1000,
+              f"max_iterations={self.max_iterations}", "must be a whole number from 0 to 1000", "use e.g. 32")
+        return self
+
+    def asdict(self) -> dict:
+        return asdict(self)
+
+
+def mosaic(tiles: np.ndarray, columns: int | None = None) -> np.ndarray:
+    """Tiles ``(K, h, w, 3)`` in a grid image (rows of ``columns`` tiles), for stage images."""
+    k, h, w, ch = tiles.shape
+    cols = columns or int(math.ceil(math.sqrt(k)))
+    rows = int(math.ceil(k / cols))
+    out = np.zeros((rows * h, cols * w, ch), dtype=np.float32)
+    for i in range(k):  # a picture of the first tiles (small k), not a render loop
+        r, c = divmod(i, cols)
+        out[r * h:(r + 1) * h, c * w:(c + 1) * w] = tiles[i]
+    return out
+
+
+@dataclass
+class TranslucentRecords:
+    """The lumitexel hit records on translucent objects and the map floats their light goes to (cold).
+
+    Attributes
+    ----------
+    lanes : mi.UInt32
+        Their record lanes ``c T + t`` (cache ``c``, compact texel ``t`` of ``paraboloid_grid(N).traced``).
+    points : approx.translucent.SurfaceLookup or None
+        Their interpolation from the objects' samples; None when no record hits an object.
+    width : int
+        Hit records in all.
+    n, wo : mi.Vector3f
+        Their normals and directions towards the cache.
+    slot, target : mi.UInt32
+        Per (record, texel) pair: the record (index into ``lanes``) and the float of channel 0 it feeds
+        in the cache-major maps, ``3 c N^2 + o`` (channel ``k``: ``+ k N^2``). A record feeds its own
+        texel ``traced[t]`` and the outside-disk texels filled from it (``fill_index``), the layout of
+        :func:`approx.lumitexel.to_maps`; every map float has one record at most, so the adds do not
+        conflict. Sorted by target.
+    """
+    lanes: mi.UInt32
+    points: object
+    width: int
+    n: mi.Vector3f = None
+    wo: mi.Vector3f = None
+    slot: mi.UInt32 = None
+    target: mi.UInt32 = None
+
+    @property
+    def count(self) -> int:
+        return dr.width(self.lanes) if self.points is not None else 0
+
+    @property
+    def pairs(self) -> int:
+        return dr.width(self.target) if self.target is not None else 0
+
+
+def record_texels(lanes: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(record, channel-0 float) pairs of hit-record lanes in ``size x size`` cache-major maps (host).
+
+    Record lane ``c T + t`` goes to texel ``o`` of cache ``c`` for every ``o`` with ``fill_index[o] == t``
+    (:func:`approx.lumitexel.to_maps`: the traced texel ``traced[t]`` and the outside-disk texels that copy
+    it). Returns ``slot`` (index into ``lanes``) and ``target = 3 c N^2 + o``, sorted by target.
+    """
+    grid = paraboloid_grid(size)
+    fill = np.asarray(grid.fill_index, dtype=np.int64)
+    T, m2 = grid.traced_count, size * size
+    lanes = np.asarray(lanes, dtype=np.int64)
+    order = np.argsort(fill, kind="stable")                   # texels grouped by the record they copy
+    start = np.searchsorted(fill[order], np.arange(T + 1))
+    c, t = lanes // T, lanes % T
+    count = start[t + 1] - start[t]                           # >= 1: a traced texel copies itself
+    slot = np.repeat(np.arange(lanes.size), count)
+    within = np.arange(slot.size) - np.repeat(np.cumsum(count) - count, count)
+    o = order[np.repeat(start[t], count) + within]
+    target = 3 * c[slot] * m2 + o
+    k = np.argsort(target, kind="stable")
+    return slot[k], target[k]
+
+
+@dataclass(frozen=True)
+class TranslucentSettings:
+    """Settings of the translucent stage.
+
+    Attributes
+    ----------
+    model : str
+        Diffusion profile: ``jensen`` (classical dipole, Lambertian; default: it measures best against volpath,
+        ``tests/test_dipole.py::test09``) or ``better`` (d'Eon's D, directional diffusion radiance).
+    spacing_mfp : float
+        Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
+    sample_count : int or None
+        If given, the spacing is chosen to give about this many samples per object instead.
+    min_samples : int
+        At least about this many samples per object (default 1024): the spacing is at most
+        ``sqrt(area / (1.86 min_samples))``. An optically thin or small object (a slab 0.5 mfp thick,
+        1 x 1 wide: 22 samples at one mfp) would otherwise alias the irradiance of a light near it.
+    near_spacings : float
+        ``d0`` in sample spacings: level 0 (individual samples) handles distances below ``2 d0``
+        (default 2.0). Larger is more accurate and slower (level-0 footprint grows as its square).
+    reach_tolerance : float
+        The profile is cut where its tail holds this fraction of its exitance (default 1e-3).
+    single_scattering : bool
+        Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) (default False: the
+        dipole's real source, one mean free path deep, already holds the first scattering; adding it
+        measures 25 % too bright on a slab).
+    indirect : str
+        Indirect irradiance at the samples: ``traced`` (one-bounce gather, :func:`traced_indirect_irradiance`),
+        ``path`` (path-traced gather with Mitsuba's ``volpath``: all bounces; a measurement tool, slow),
+        ``none``, or ``external`` (set by :meth:`TranslucentRenderer.set_indirect`, e.g. from the radiance
+        caches). Default ``traced``.
+    indirect_rays : int
+        Rays per sample of the traced gather (default 32).
+    upsample_sigma : float
+        Proximity width of the upsampling, in cluster spacings of the level (default 1.0).
+    max_footprint : int
+        Largest splat half-size in pixels of a level (default 48): a camera inside the reach of the object
+        would otherwise ask for unbounded footprints; beyond it the profile is cut (reported in the result).
+    seed : int
+        Seed of the sample placement and the traced gather (default 0).
+    """
+    model: str = "jensen"
+    spacing_mfp: float = 1.0
+    sample_count: int | None = None
+    min_samples: int = 1024
+    near_spacings: float = 2.0
+    reach_tolerance: float = 1e-3
+    single_scattering: bool = False
+    indirect: str = "traced"
+    indirect_rays: int = 32
+    upsample_sigma: float = 1.0
+    max_footprint: int = 48
+    seed: int = 0
+
+    def validate(self) -> "TranslucentSettings":
+        _need(self.model in DIFFUSION_MODELS, f"model={self.model}", "unknown diffusion model",
+             f"use one of {', '.join(DIFFUSION_MODELS)}")
+        _need(math.isfinite(self.spacing_mfp) and 0.05 <= self.spacing_mfp <= 100, f"spacing_mfp={self.spacing_mfp}",
+             "the sample spacing must be 0.05 to 100 mean free paths", "use e.g. 1.0")
+        _need(self.sample_count is None or (isinstance(self.sample_count, int) and 16 <= self.sample_count <= 2_000_000),
+             f"sample_count={self.sample_count}", "the sample count must be 16 to 2,000,000", "use e.g. 20000")
+        _need(isinstance(self.min_samples, int) and 1 <= self.min_samples <= 200_000, f"min_samples={self.min_samples}",
+             "the minimum sample count must be 1 to 200,000", "use e.g. 1024")
+        _need(1.0 <= self.near_spacings <= 8.0, f"near_spacings={self.near_spacings}",
+             "the near-field radius must be 1 to 8 sample spacings", "use e.g. 2.0")
+        _need(1e-6 <= self.reach_tolerance <= 0.1, f"reach_tolerance={self.reach_tolerance}",
+             "the reach tolerance must be in [1e-6, 0.1]", "use e.g. 1e-3")
+        _need(self.indirect in ("traced", "path", "none", "external"), f"indirect={self.indirect}",
+             "unknown indirect source", "use traced, path, none or external")
+        _need(isinstance(self.indirect_rays, int) and 1 <= self.indirect_rays <= 1024,
+             f"indirect_rays={self.indirect_rays}", "rays per sample must be 1 to 1024", "use e.g. 32")
+        _need(0.1 <= self.upsample_sigma <= 10, f"upsample_sigma={self.upsample_sigma}",
+             "the upsampling width must be 0.1 to 10 spacings", "use e.g. 1.0")
+        _need(isinstance(self.max_footprint, int) and 2 <= self.max_footprint <= 256,
+             f"max_footprint={self.max_footprint}", "the footprint cap must be 2 to 256 pixels", "use e.g. 48")
+        return self
+
+
+@dataclass(frozen=True)
 class ApproxSettings:
     """All settings of the fast path.
 
@@ -128,7 +403,6 @@ class ApproxSettings:
     gbuffer : GBufferSettings
     shadow : ShadowSettings
     """
-
     gbuffer: GBufferSettings = field(default_factory=GBufferSettings)
     shadow: ShadowSettings = field(default_factory=ShadowSettings)
 

@@ -5,7 +5,6 @@ irradiance caching: each cache ``c`` covers a screen-space box around the projec
 (centre ``x_c``, radius ``r_c``), and for each (cache, subpixel sample) pair of that box a weight ``w_c(x)``
 is computed from the sample's position ``x`` and facing normal ``n``. The indirect radiance of the sample is
 the normalised sum over its pairs (:func:`shade_pairs`):
-
     L_ind(x, wo) = sum_c w_c [kd P_1^c(n) + ks (alpha+2)/(alpha+1) (n.wo) P_alpha^c(R(wo))] / sum_c w_c
 
 (``P_1`` is the cosine level normalised to the cache's hemisphere, see :mod:`approx.preconvolve`)
@@ -14,7 +13,6 @@ same function shades arbitrary points from precomputed neighbour lists -- the lu
 (:mod:`approx.lumitexel`).
 
 Weights (``d = |x - x_c|``, ``cn = n . n_c``, both zero beyond ``r_c`` and beyond ``max_normal_deg``):
-
 ``gautron`` -- Ward's irradiance-cache weight as Gautron et al. 2005 splat it, ``1/eps - 1/a`` with
     ``eps = d/R + sqrt(1 - cn)``; here normalised so that the zone of influence ``w > 0`` is
     ``d/r_c + kappa sqrt(1 - cn) < 1``, ``kappa = 1/sqrt(1 - cos(max_normal_deg))``:
@@ -54,16 +52,16 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from scipy.spatial import cKDTree
 
 from reference.phong import reflect
 
 from .paraboloid import direction_to_map
+from .settings import SPLAT_WEIGHTS as WEIGHTS
 
 __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
            "SplatPairs", "build_splat_pairs", "neighbour_pairs", "camera_projection"]
 
-#: Weight functions :func:`splat_weight` knows.
-WEIGHTS = ("gautron", "gaussian")
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
 
@@ -287,7 +285,6 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
         Normalised per query. A query no cache's zone reaches gets its nearest cache with a compatible
         normal (``n . n_c > 0``; failing that, its nearest) with weight 1.
     """
-    from scipy.spatial import cKDTree
     c = caches.count
     search = min(search, c)
     k = min(k, search)
@@ -463,7 +460,6 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         p_np = np.asarray(dr.gather(mi.Point3f, pts.p, mi.UInt32(weak.astype(np.uint32)))).T
         n_np = np.asarray(dr.gather(mi.Vector3f, n_face, mi.UInt32(weak.astype(np.uint32)))).T
         # The nearest cache facing the same way (else the nearest at all).
-        from scipy.spatial import cKDTree
         kk = min(8, caches.count)
         d, cand = cKDTree(caches.positions).query(p_np, k=kk, workers=-1)
         cand = cand.reshape(-1, kk)

@@ -4,7 +4,6 @@ A translucent object (DESIGN.md section 3: closed shape, ``null`` boundary, homo
 interior) shows only light scattered inside it. Its radiance at a visible point ``xo`` towards the camera
 is the diffusion integral over where light entered (:mod:`approx.dipole`, Jensen et al. 2001 eq. 5 with
 ``Ft = 1``)::
-
     Lo(xo, wo) = sum_i Phi_i [w_phi phi(|xo - xi|) + (w_E + w_mu mu_o) E(|xo - xi|)]  (+ single scattering)
 
 with ``Phi_i = E_i A_i`` the power entering irradiance sample ``i`` (:mod:`approx.irradiance_samples`).
@@ -57,96 +56,16 @@ import mitsuba as mi
 import numpy as np
 from scipy.spatial import cKDTree
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 from reference.lights import incident_light
 
 from . import dipole
+from .settings import TranslucentSettings
 from .irradiance_samples import (IrradianceSamples, direct_irradiance, exact_visibility_fn, poisson_disk_samples,
                                  traced_indirect_irradiance)
 
 __all__ = ["TranslucentSettings", "TranslucentMedium", "TranslucentResult", "SurfaceLookup", "LaneLookup",
            "TranslucentRenderer", "translucent_objects", "medium_of"]
-
-
-@dataclass(frozen=True)
-class TranslucentSettings:
-    """Settings of the translucent stage.
-
-    Attributes
-    ----------
-    model : str
-        Diffusion profile: ``jensen`` (classical dipole, Lambertian; default: it measures best against volpath,
-        ``tests/test_dipole.py::test09``) or ``better`` (d'Eon's D, directional diffusion radiance).
-    spacing_mfp : float
-        Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
-    sample_count : int or None
-        If given, the spacing is chosen to give about this many samples per object instead.
-    min_samples : int
-        At least about this many samples per object (default 1024): the spacing is at most
-        ``sqrt(area / (1.86 min_samples))``. An optically thin or small object (a slab 0.5 mfp thick,
-        1 x 1 wide: 22 samples at one mfp) would otherwise alias the irradiance of a light near it.
-    near_spacings : float
-        ``d0`` in sample spacings: level 0 (individual samples) handles distances below ``2 d0``
-        (default 2.0). Larger is more accurate and slower (level-0 footprint grows as its square).
-    reach_tolerance : float
-        The profile is cut where its tail holds this fraction of its exitance (default 1e-3).
-    single_scattering : bool
-        Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) (default False: the
-        dipole's real source, one mean free path deep, already holds the first scattering; adding it
-        measures 25 % too bright on a slab).
-    indirect : str
-        Indirect irradiance at the samples: ``traced`` (one-bounce gather, :func:`traced_indirect_irradiance`),
-        ``path`` (path-traced gather with Mitsuba's ``volpath``: all bounces; a measurement tool, slow),
-        ``none``, or ``external`` (set by :meth:`TranslucentRenderer.set_indirect`, e.g. from the radiance
-        caches). Default ``traced``.
-    indirect_rays : int
-        Rays per sample of the traced gather (default 32).
-    upsample_sigma : float
-        Proximity width of the upsampling, in cluster spacings of the level (default 1.0).
-    max_footprint : int
-        Largest splat half-size in pixels of a level (default 48): a camera inside the reach of the object
-        would otherwise ask for unbounded footprints; beyond it the profile is cut (reported in the result).
-    seed : int
-        Seed of the sample placement and the traced gather (default 0).
-    """
-    model: str = "jensen"
-    spacing_mfp: float = 1.0
-    sample_count: int | None = None
-    min_samples: int = 1024
-    near_spacings: float = 2.0
-    reach_tolerance: float = 1e-3
-    single_scattering: bool = False
-    indirect: str = "traced"
-    indirect_rays: int = 32
-    upsample_sigma: float = 1.0
-    max_footprint: int = 48
-    seed: int = 0
-
-    def validate(self) -> "TranslucentSettings":
-        def need(ok, where, problem, fix):
-            if not ok:
-                raise UserError(where, problem, fix)
-        need(self.model in dipole.MODELS, f"model={self.model}", "unknown diffusion model",
-             f"use one of {', '.join(dipole.MODELS)}")
-        need(math.isfinite(self.spacing_mfp) and 0.05 <= self.spacing_mfp <= 100, f"spacing_mfp={self.spacing_mfp}",
-             "the sample spacing must be 0.05 to 100 mean free paths", "use e.g. 1.0")
-        need(self.sample_count is None or (isinstance(self.sample_count, int) and 16 <= self.sample_count <= 2_000_000),
-             f"sample_count={self.sample_count}", "the sample count must be 16 to 2,000,000", "use e.g. 20000")
-        need(isinstance(self.min_samples, int) and 1 <= self.min_samples <= 200_000, f"min_samples={self.min_samples}",
-             "the minimum sample count must be 1 to 200,000", "use e.g. 1024")
-        need(1.0 <= self.near_spacings <= 8.0, f"near_spacings={self.near_spacings}",
-             "the near-field radius must be 1 to 8 sample spacings", "use e.g. 2.0")
-        need(1e-6 <= self.reach_tolerance <= 0.1, f"reach_tolerance={self.reach_tolerance}",
-             "the reach tolerance must be in [1e-6, 0.1]", "use e.g. 1e-3")
-        need(self.indirect in ("traced", "path", "none", "external"), f"indirect={self.indirect}",
-             "unknown indirect source", "use traced, path, none or external")
-        need(isinstance(self.indirect_rays, int) and 1 <= self.indirect_rays <= 1024,
-             f"indirect_rays={self.indirect_rays}", "rays per sample must be 1 to 1024", "use e.g. 32")
-        need(0.1 <= self.upsample_sigma <= 10, f"upsample_sigma={self.upsample_sigma}",
-             "the upsampling width must be 0.1 to 10 spacings", "use e.g. 1.0")
-        need(isinstance(self.max_footprint, int) and 2 <= self.max_footprint <= 256,
-             f"max_footprint={self.max_footprint}", "the footprint cap must be 2 to 256 pixels", "use e.g. 48")
-        return self
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,6 @@ The painted *receiver* keeps its BRDF; a *source* object seen by the receiver's 
 gives the receiver's indirect light at a painted sample ``s`` as a sum over its splat caches ``c`` (weights
 ``w_sc``) and their lumitexel texels ``t``, each of which sees one hit record ``y_ct`` (the precomputed
 visibility of :mod:`approx.lumitexel`) with radiance ``L_ct``:
-
     L_ind(s) = sum_c w_sc sum_t a_t(s, c) L_ct,
     a_t = kd_s W_t^1(n_s) + ks_s (alpha+2)/(alpha+1) (n.wo) W_t^alpha(R(wo_s))
 
@@ -15,7 +14,6 @@ y_ct on o``. A diffuse source's radiance scales with its ``kd``, so to change th
 ``Delta_s = T_s - L_s`` its source records must be brightened by ``m_s = 1 + Delta_s / G_so`` (per channel).
 Each source record gets the factor that best serves the samples that see it, the ratio of sums weighted by
 what the record gives each sample (``c_s = w_sc a_t(s, c) L_ct``):
-
     m_ct = sum_s c_s (G_so + Delta_s) / sum_s c_s G_so,
 
 its new ``kd = clip(m_ct kd_ct, 0, 1 - ks)`` -- the direct solve of :mod:`edit.solve` for a diffuse surface
@@ -39,10 +37,11 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from approx.paraboloid import paraboloid_grid
+from matedit.core.errors import UserError
 
 from .propagate import EditSamples
-from .session import ObjectEdit
+from .results import ObjectEdit
 from .solve import sub_pairs
 
 __all__ = ["plan", "apply", "MAX_RECEIVER_SAMPLES"]
@@ -67,8 +66,6 @@ def _lum(c):
 
 def _transport(session, receiver: int, mask: np.ndarray):
     """Pairs (painted sample, cache, texel) with their lobe weights and the records they see (NumPy)."""
-    from approx.paraboloid import paraboloid_grid
-
     gb = session.gbuffer
     spp = gb.spp
     pixels = np.flatnonzero(mask.reshape(-1))

@@ -1,15 +1,14 @@
 """Paint input (DESIGN.md section 6): an RGBA image or a stroke list, to a mask and target radiance.
 
 Two formats, both at the render resolution ``W x H``:
-
 - an **RGBA image** (PNG): ``alpha > 0`` marks painted pixels, RGB is the target colour in display sRGB;
 - a **stroke list** (JSON): ``[{"points": [[x, y], ...], "radius": px, "color": "#rrggbb"}, ...]`` in pixel
   coordinates (origin at the top-left corner of the image, pixel ``(i, j)`` has its centre at
   ``(i + 0.5, j + 0.5)``). A pixel is painted by a stroke when its centre lies within ``radius`` of the
   stroke's polyline (a single point paints a disk); later strokes paint over earlier ones.
 
-The target radiance is :func:`matedit.color.display_inverse` of the painted colour (the inverse of the display
-transform the renders are viewed with). Every problem with the file is a :class:`~matedit.errors.UserError`
+The target radiance is :func:`matedit.core.color.display_inverse` of the painted colour (the inverse of the display
+transform the renders are viewed with). Every problem with the file is a :class:`~matedit.core.errors.UserError`
 naming the file and the fix.
 """
 from __future__ import annotations
@@ -20,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from matedit.color import display_inverse, parse_hex_color
-from matedit.errors import UserError
+from matedit.core.color import display_inverse, parse_hex_color
+from matedit.core.errors import UserError
+from matedit.core.imageio import read_png
 
 __all__ = ["Paint", "load_paint", "rasterize_strokes", "paint_from_arrays", "painted_objects"]
 
@@ -45,7 +45,6 @@ class Paint:
     strokes : int
         Number of strokes (0 for an image).
     """
-
     mask: np.ndarray
     srgb: np.ndarray
     target: np.ndarray
@@ -167,8 +166,6 @@ def load_paint(path, *, width: int, height: int, exposure: float = 1.0) -> Paint
         Missing or unreadable file, bad JSON or stroke schema, an image of the wrong size or without an
         alpha channel, an empty mask.
     """
-    from matedit.imageio import read_png
-
     p = Path(path)
     if not p.is_file():
         raise UserError(p, "paint file not found", "check the path (demo paint files are in scenes/paint/)")

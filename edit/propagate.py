@@ -3,7 +3,6 @@
 A solve gives the wanted BRDF change ``delta_i`` (``kd``, ``ks``) at a few surface points, the *edit
 samples* ``i`` (painted pixels, or the hit records that light a painted region). The change at any other
 point ``p`` of the object is a similarity-weighted blend of theirs:
-
     log w_i(p) = - |p - p_i|^2 / sigma_p^2  -  (1 - n . n_i) / sigma_n  -  |b(p) - b_i|^2 / sigma_b^2
 
     delta(p) = g(p) * sum_i softmax_i(log w(p)) delta_i,
@@ -27,8 +26,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 
 __all__ = ["Similarity", "EditSamples", "interpolate", "median_spacing"]
 
@@ -51,7 +51,6 @@ class Similarity:
     neighbours : int
         Edit samples per blend (default 16).
     """
-
     sigma_position: float | None = None
     position_scale: float = 2.0
     sigma_normal: float = 0.5
@@ -88,7 +87,6 @@ class EditSamples:
     delta_kd, delta_ks : numpy.ndarray (N, 3)
         Wanted change of ``kd`` and ``ks``.
     """
-
     position: np.ndarray
     normal: np.ndarray
     brdf: np.ndarray
@@ -106,7 +104,6 @@ class EditSamples:
 
 def median_spacing(points: np.ndarray) -> float:
     """Median distance of each point to its nearest other point (0 for fewer than two points)."""
-    from scipy.spatial import cKDTree
     if points.shape[0] < 2:
         return 0.0
     d, _ = cKDTree(points).query(points, k=2)
@@ -137,8 +134,6 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
     info : dict
         The parameters used (``sigma_position`` resolved).
     """
-    from scipy.spatial import cKDTree
-
     s = (similarity or Similarity()).validate()
     q = position.shape[0]
     if samples.count == 0 or q == 0:

@@ -1,7 +1,6 @@
 """The edited scene on disk: ``OUTDIR/scene.xml`` with its maps beside it (DESIGN.md section 6).
 
 The XML is the input's own tree (:func:`reference.scene.describe_scene`) with, for every edited object:
-
 - ``bitmap`` maps: the shape's BSDF replaced by a ``phong`` BSDF (same id) whose ``kd`` and ``ks`` are
   ``bitmap`` textures -- float32 EXR files ``<object>_kd.exr``, ``<object>_ks.exr``, ``raw`` (linear),
   ``wrap_mode = clamp``, bilinear, row ``j`` at ``v = (j + 1/2) / S`` -- and ``alpha`` a constant;
@@ -20,7 +19,7 @@ from pathlib import Path
 import mitsuba as mi
 import numpy as np
 
-from matedit.imageio import atomic_write, write_exr
+from matedit.core.imageio import atomic_write, write_exr
 from reference.scene import Node
 
 __all__ = ["write_edited_scene", "bsdf_node"]

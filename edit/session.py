@@ -3,7 +3,6 @@
 :class:`EditSession` loads a scene once, renders it with the fast path (PRC indirect light when
 ``caches > 0``, direct light only otherwise) and keeps every BRDF-independent result. An edit
 (:meth:`EditSession.apply_paint`):
-
 1. finds the painted objects (each pixel's majority object; background pixels are ignored),
 2. solves their BRDF change -- directly (:mod:`edit.solve`) or through the surfaces that light them
    (:mod:`edit.indirect`),
@@ -38,11 +37,23 @@ from pathlib import Path
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from scipy.spatial import cKDTree
 
-from matedit.errors import UserError
+import reference
+from approx.paraboloid import paraboloid_grid
+from approx.pipeline import ApproxRenderer
+from approx.prc import PRCRenderer
+from approx.settings import PRCSettings
+from approx.splat import shade_pairs
+from matedit.core.color import display
+from matedit.core.errors import UserError
+from matedit.core.metrics import delta_e2000
+from reference.scene import describe_scene
 
+from . import indirect as indirect_mod
 from .paint import Paint, painted_objects
 from .propagate import EditSamples, Similarity, interpolate
+from .results import EditResult, ObjectEdit, ObjectMap
 from .solve import DEFAULT_ALPHAS, pixel_factors, solve_pixels
 
 __all__ = ["ObjectMap", "ObjectEdit", "EditResult", "EditSession", "MODES", "BITMAP_SHAPES"]
@@ -50,56 +61,6 @@ __all__ = ["ObjectMap", "ObjectEdit", "EditResult", "EditSession", "MODES", "BIT
 MODES = ("direct", "indirect", "auto")
 #: Shape types whose maps are bitmaps over their (unique) UVs; all others get per-vertex maps.
 BITMAP_SHAPES = ("rectangle", "sphere", "disk")
-
-
-@dataclass
-class ObjectMap:
-    """A spatially varying Phong BRDF of one object.
-
-    Attributes
-    ----------
-    kind : str
-        ``bitmap`` (``kd``, ``ks`` are (S, S, 3), row ``j`` at ``v = (j + 0.5) / S``) or ``vertex`` ((V, 3)).
-    kd, ks : numpy.ndarray
-    alpha : float
-    """
-
-    kind: str
-    kd: np.ndarray
-    ks: np.ndarray
-    alpha: float
-
-    def copy(self) -> "ObjectMap":
-        return ObjectMap(self.kind, self.kd.copy(), self.ks.copy(), float(self.alpha))
-
-
-@dataclass
-class ObjectEdit:
-    """What an edit did to one object (for sidecars, warnings and the scene writer)."""
-
-    object_id: int
-    name: str
-    mode: str
-    option: str
-    alpha: float
-    painted_pixels: int
-    edit_samples: int
-    predicted_delta_e_median: float | None   # direct: the linear model's; indirect: None (no prediction)
-    clamped_fraction: float
-    receivers: list = field(default_factory=list)
-    info: dict = field(default_factory=dict)
-
-
-@dataclass
-class EditResult:
-    """The outcome of :meth:`EditSession.apply_paint`."""
-
-    edits: list
-    warnings: list
-    before: np.ndarray
-    after: np.ndarray
-    timings: dict
-    painted_delta_e: dict
 
 
 def _np3(v) -> np.ndarray:
@@ -131,10 +92,6 @@ class EditSession:
     def __init__(self, scene_path, *, res=None, caches: int = 12000, settings=None, prc=None, map_size: int = 128,
                  similarity: Similarity | None = None, max_edit_samples: int = 4096, seed: int = 0,
                  exposure: float = 1.0):
-        import reference
-        from approx.pipeline import ApproxRenderer
-        from reference.scene import describe_scene
-
         if mi.variant() is None:
             reference.use_variant()
         self.scene_path = Path(scene_path)
@@ -144,10 +101,8 @@ class EditSession:
         self.shape_types = {n.get("id"): n.get("type") for n in self.description.root.iter()
                             if n.tag == "shape" and n.get("id")}
         if prc is None and caches > 0:
-            from approx.prc import PRCSettings
             prc = PRCSettings(caches=int(caches), seed=int(seed))
         if prc is not None:
-            from approx.prc import PRCRenderer
             self.renderer = PRCRenderer(self.scene, settings, prc)
             self.base = self.renderer.base
         else:
@@ -275,7 +230,6 @@ class EditSession:
 
     def _record_radiance(self, lum, state, records: np.ndarray) -> np.ndarray:
         """Radiance (lumitexel value: direct + iterated indirect) of some hit records, (U, 3)."""
-        from approx.paraboloid import paraboloid_grid
         grid = paraboloid_grid(lum.size)
         T, M2 = grid.traced_count, lum.size * lum.size
         c, t = records // T, records % T
@@ -401,7 +355,6 @@ class EditSession:
         idx = faces[np.where(hit, prim, 0)]
         w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1)
         if not hit.all():
-            from scipy.spatial import cKDTree
             pos = np.asarray(p, dtype=np.float64).reshape(3, -1).T[~hit]
             _, near = cKDTree(self.surface(obj)["p"]).query(pos, k=1)
             idx[~hit] = np.asarray(near)[:, None]
@@ -525,7 +478,6 @@ class EditSession:
         with self.timed("renderer"):
             rad = self.base.direct_radiance()
             if self.has_indirect and self._quick_pyramid is not None:
-                from approx.splat import shade_pairs
                 kd, ks, alpha = self.scene_data.materials.resolve(gb.points)
                 rad = rad + shade_pairs(self.renderer.splat_pairs().pairs, self._quick_pyramid, kd, ks, alpha,
                                         dr.abs(dr.dot(gb.points.n, gb.wo)), valid=gb.points.valid)
@@ -609,8 +561,6 @@ class EditSession:
             is not reachable with an admissible BRDF (the closest admissible one is kept; the message gives
             the residual ΔE2000 of the after-render in the paint).
         """
-        from . import indirect as indirect_mod
-
         if mode not in MODES:
             raise UserError(f"--mode {mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
         h, w = self.gbuffer.height, self.gbuffer.width
@@ -672,8 +622,6 @@ class EditSession:
             if rnd < refine:
                 self._last_render = after
         with self.timed("metrics"):
-            from matedit.color import display
-            from matedit.metrics import delta_e2000
             de = np.full((h, w), np.nan)
             de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=self.exposure), paint.srgb[paint.mask])
             painted = {self.names[obj]: float(np.median(de[mask])) for obj, mask in per_object.items()}

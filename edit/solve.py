@@ -2,7 +2,6 @@
 
 With the exponent fixed, the rendered radiance of a pixel of object ``o`` is linear in its ``kd`` and
 ``ks`` (DESIGN.md section 3; :func:`reference.phong.phong_lobes`), per colour channel:
-
     L_p = kd D_p + ks S_p(alpha) + O_p
 
 - ``D_p`` -- radiance per unit ``kd``: direct ``sum_l E_l V_l / pi`` plus the PRC indirect diffuse lobe
@@ -14,7 +13,6 @@ With the exponent fixed, the rendered radiance of a pixel of object ``o`` is lin
 each the mean over the pixel's G-buffer samples (the box filter of the film). So, for a target ``T_p``
 (paint through the inverse display transform), two one-parameter solves per channel
 (:func:`solve_pixels`):
-
     A, diffuse only:  kd = clip((T - O - ks S(alpha_0)) / D, 0, 1 - ks)          (ks, alpha kept)
     B, specular only: ks = clip((T - O - kd D) / S(alpha), 0, 1 - kd)              (kd kept),
                       for every alpha of a candidate set
@@ -33,8 +31,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.color import display
-from matedit.metrics import delta_e2000
+from approx.splat import CachePairs, shade_pairs
+from matedit.core.color import display
+from matedit.core.metrics import delta_e2000
 from reference.phong import phong_lobes, reflect
 
 __all__ = ["PixelFactors", "PixelSolution", "pixel_factors", "solve_pixels", "sub_pairs", "DEFAULT_ALPHAS"]
@@ -70,7 +69,6 @@ class PixelFactors:
     position, normal : numpy.ndarray (P, 3)
         Mean position and unit normal of those samples.
     """
-
     pixels: np.ndarray
     diffuse: np.ndarray
     specular: dict
@@ -105,7 +103,6 @@ class PixelSolution:
     options : dict
         Mean ΔE of every option tried (``diffuse``, ``specular@alpha``).
     """
-
     option: str
     kd: np.ndarray
     ks: np.ndarray
@@ -127,7 +124,6 @@ def sub_pairs(pairs, targets: np.ndarray, start_np: np.ndarray | None = None):
 
     ``pairs`` must be grouped by target (``order`` None: slot = target, as :class:`approx.splat.SplatPairs`).
     """
-    from approx.splat import CachePairs
     start = np.asarray(pairs.start, dtype=np.int64) if start_np is None else start_np
     targets = np.asarray(targets, dtype=np.int64)
     first, counts = start[targets], start[targets + 1] - start[targets]
@@ -190,7 +186,6 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
         width = gb.size
         one, zero = dr.full(mi.Color3f, 1.0, width), dr.zeros(mi.Color3f, width)
         cos_o = dr.abs(dr.dot(pts.n, gb.wo))
-        from approx.splat import shade_pairs
         indirect_d = dr.gather(mi.Color3f, shade_pairs(sub, pyramid, one, zero, dr.full(mi.Float, 1.0, width), cos_o,
                                                        valid=pts.valid), lanes)
         for k, a in enumerate(alpha_vars):

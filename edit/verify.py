@@ -3,11 +3,10 @@
 :func:`verify_edit` path-traces the edited scene (``reference.render_reference``, stage ``full``, through
 our ``phong`` plugin) at the edit's resolution and returns the image and the metrics DESIGN.md section 6
 asks for:
-
 ``painted``            ΔE2000 of the Mitsuba re-render against the paint colour, in the painted pixels that
                        lie on a surface (median, mean, 90th percentile)
 ``approx_vs_mitsuba``  ΔE2000 of the approx after-render against the re-render: median over the covered
-                       image and over the paint; the standard metrics (:func:`matedit.metrics.compare`)
+                       image and over the paint; the standard metrics (:func:`matedit.core.metrics.compare`)
 ``outside_paint``      change before -> after outside the paint, ΔE2000 (approx renders, and Mitsuba's when a
                        before re-render is given): median, 99th percentile, fraction of pixels above 1 and 2
 ``noise_floor``        the re-render's own noise: relMSE of its halves and the median ΔE2000 between them in
@@ -22,8 +21,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from matedit.color import display
-from matedit.metrics import compare, delta_e2000
+import reference
+from matedit.core.color import display
+from matedit.core.metrics import compare, delta_e2000
+from reference.render import ReferenceSettings, render_reference
 
 __all__ = ["verify_edit", "delta_e_map", "change_stats"]
 
@@ -83,9 +84,6 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
         ``delta_e_paint`` (re-render vs paint, 0 outside), ``delta_e_approx`` (approx vs Mitsuba),
         ``change_approx`` (and ``change_mitsuba``): ΔE maps.
     """
-    import reference
-    from reference.render import ReferenceSettings, render_reference
-
     scene = reference.load_scene(edited_scene, res=tuple(res))
     result = render_reference(scene, "full", ReferenceSettings(spp=int(spp), seed=int(seed)), progress=progress)
     image = np.nan_to_num(result.image).astype(np.float32)

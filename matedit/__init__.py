@@ -1,7 +1,14 @@
-"""matedit: paint-driven Phong material editing.
+"""matedit: paint-driven Phong material editing (Nguyen et al., Eurographics 2013).
 
-This package is the bottom layer shared by every other one (errors, image I/O, the display transform,
-metrics) and the top layer the user meets (``matedit.cli``). ``reference`` <- ``approx`` <- ``edit``
-depend on its helper modules only; only ``cli`` imports them in turn.
+Two layers of matedit live in this package; the renderers and the editor lie between them:
+
+- :mod:`matedit.core` -- the foundation every other package uses (errors, image I/O, colour and the
+  display transform, metrics, timing, provenance, the stage table, settings validation). It imports no
+  other matedit package.
+- ``reference`` <- ``approx`` <- ``edit`` -- the Mitsuba ground truth, the fast Dr.Jit path, the editor.
+- :mod:`matedit.app` -- the applications a user meets (the ``matedit`` command line, ``compare``,
+  ``bench``, ``report``); nothing imports them.
+
+The layers are an import-linter contract (``pyproject.toml``, checked in CI by ``lint-imports``).
 """
 __version__ = "0.1.0"

@@ -16,7 +16,6 @@ On a miss for a surface scene, every depth-split stage comes out of the same pas
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
 
 Regenerate from the command line::
-
     python -m reference.cache scenes/cornell.xml --stage full --res 256x256 --spp 1024 --regenerate
 """
 from __future__ import annotations
@@ -29,11 +28,16 @@ import sys
 from dataclasses import asdict, fields
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
+from matedit.core.imageio import atomic_write
 
+from .integrators import INTEGRATOR_VERSION, has_media
 from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference_stages
+from .scene import load_scene, parse_resolution, scene_hash
+from .variant import use_variant
 
 __all__ = ["cache_dir", "cache_key", "cached_reference", "CACHE_FORMAT"]
 
@@ -53,8 +57,6 @@ def cache_dir() -> Path:
 
 def _key_inputs(scene_hash: str, stage: str, res: tuple[int, int], settings: ReferenceSettings,
                 variant: str) -> dict:
-    import mitsuba as mi
-    from .integrators import INTEGRATOR_VERSION
     return {
         "format": CACHE_FORMAT, "scene_hash": scene_hash, "stage": stage, "res": [int(res[0]), int(res[1])],
         "spp": settings.spp, "pass_spp": settings.pass_spp, "seed": settings.seed,
@@ -71,7 +73,6 @@ def cache_key(inputs: dict) -> str:
 
 def _atomic_write(path: Path, write) -> None:
     """Call ``write(tmp_path)`` on a temporary file beside ``path``, then ``os.replace`` it onto ``path``."""
-    from matedit.imageio import atomic_write
     with atomic_write(path) as tmp:
         write(tmp)
 
@@ -116,7 +117,6 @@ def _load(folder: Path, key: str) -> ReferenceResult | None:
 
 
 def _load_scene(scene_path: Path, res):
-    from . import load_scene
     return load_scene(scene_path, res=res)
 
 
@@ -158,19 +158,16 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
     UserError
         For a bad scene, stage or setting.
     """
-    import reference
-
     if stage not in STAGES:
         raise UserError(f"--stage {stage}", "there is no reference for this stage",
                         f"use one of {', '.join(STAGES)}")
-    variant = reference.use_variant(variant)
+    variant = use_variant(variant)
     base = settings or ReferenceSettings()
     if base.time_budget_s is not None or base.target_noise_relmse is not None:
         raise UserError("settings", "a cached reference cannot stop on a time budget or noise target",
                         "give a fixed spp (and no time_budget_s / target_noise_relmse)")
     settings = ReferenceSettings(**{**asdict(base), "spp": int(spp), "seed": int(seed)}).validate()
     scene_path = Path(scene_path)
-    from .scene import scene_hash
     shash = scene_hash(scene_path)
 
     folder = cache_dir()
@@ -187,7 +184,6 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
 
     if scene is None:
         scene = _load_scene(scene_path, res)
-    from .integrators import has_media
     stages = [stage] if has_media(scene) or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
     results = render_reference_stages(scene, stages, settings, progress=progress)
     for s, result in results.items():
@@ -198,8 +194,6 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
 
 def main(argv=None) -> int:
     """``python -m reference.cache``: render (or fetch) a cached reference and print where it is."""
-    from .scene import parse_resolution
-
     p = argparse.ArgumentParser(prog="python -m reference.cache", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("scene", help="scene XML file")

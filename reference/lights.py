@@ -1,12 +1,10 @@
 """The light model both renderers share: Mitsuba 3's ``point`` and ``spot`` emitters (DESIGN.md section 3).
 
 Both are delta lights (a position, no area), specified by their radiant *intensity* ``I`` in W/sr (RGB):
-
 - ``point``: ``I`` in every direction. Irradiance at distance ``d`` on a surface whose normal makes the
   angle ``theta`` with the direction to the light: ``E = I cos(theta) / d^2``.
 - ``spot`` (``src/emitters/spot.cpp``): at the origin of its local frame, pointing along local ``+z``;
   intensity ``I * falloff(theta)`` with ``theta`` the angle to the axis and a *linear-in-angle* ramp::
-
       falloff(theta) = 1                                        theta <= beam_width
                        (cutoff - theta) / (cutoff - beam_width) beam_width < theta < cutoff
                        0                                        theta >= cutoff
@@ -31,6 +29,7 @@ import math
 from dataclasses import dataclass
 
 import drjit as dr
+import mitsuba as mi
 import numpy as np
 
 __all__ = [
@@ -147,7 +146,6 @@ def spot_power(intensity, cutoff_angle_deg: float = DEFAULT_CUTOFF_DEG, beam_wid
     """Total power of a Mitsuba spot light (W): the integral of ``I * falloff`` over the sphere.
 
     With ``a`` = beam width and ``c`` = cutoff (radians)::
-
         P = 2 pi I [ int_0^a sin t dt + int_a^c (c - t)/(c - a) sin t dt ]
           = 2 pi I [ 1 - (sin c - sin a) / (c - a) ]
 
@@ -198,7 +196,6 @@ class SpotLight:
 
 
 def _emitter_params(emitter) -> dict:
-    import mitsuba as mi
     params = mi.traverse(emitter)
     return {k: params[k] for k in params.keys()}
 
@@ -266,7 +263,6 @@ def incident_light(light, p):
         surface with normal ``n`` is ``E_perp * max(0, n . wi)`` (:func:`point_irradiance`); reflected
         radiance is ``f(wi, wo) * E_perp * cos``.
     """
-    import mitsuba as mi
     d = mi.Point3f(*[float(v) for v in light.position]) - p
     dist = dr.norm(d)
     wi = d / dist

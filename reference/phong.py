@@ -1,12 +1,10 @@
 """The modified Phong BRDF (Lafortune & Willems 1994): shared maths and the Mitsuba ``phong`` plugin.
 
 DESIGN.md section 3 fixes the model that every part of matedit uses::
-
     f(x, wi, wo) = kd(x)/pi + ks(x) (alpha(x) + 2) / (2 pi) max(0, wo . R(wi))^alpha(x)
     R(wi)        = 2 (n . wi) n - wi
 
 This module is its one implementation:
-
 - Pure Dr.Jit functions, free of any frame convention (the caller supplies cosines), vectorised and
   numerically safe for ``alpha`` up to 1e4: :func:`reflect`, :func:`phong_lobes`, :func:`phong_brdf`,
   :func:`specular_sampling_weight`, :func:`sample_phong_lobe`, :func:`phong_lobe_pdf`, :func:`phong_pdf`.
@@ -29,7 +27,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 
 #: Plugin name in scene files: ``<bsdf type="phong">``.
 PLUGIN_NAME = "phong"
@@ -472,7 +470,6 @@ class ParameterRanges:
     alpha_min, alpha_max : float
         Range of the exponent.
     """
-
     kd_min: np.ndarray
     kd_max: np.ndarray
     ks_min: np.ndarray

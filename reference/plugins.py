@@ -5,8 +5,9 @@ created) and exposes ``register()``; this list is the one place that names them.
 """
 from __future__ import annotations
 
+from . import integrators, phong
+
 
 def register_all() -> None:
-    from . import phong, integrators
     phong.register()
     integrators.register()

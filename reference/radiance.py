@@ -4,7 +4,6 @@
 ``d`` -- what a lumitexel texel of a cache at ``o`` stores -- with the registered ``depthsplit`` integrator
 (:mod:`reference.integrators`): its ``sample()`` is called on our own ray batches, ``spp`` samples per ray,
 and the result is split as the integrator splits it:
-
 - ``direct``: next-event estimation at the first hit (paths of length 2 from ``o``): the hit point's direct
   light towards ``o`` -- the one-bounce lumitexel; noise-free up to the hit point (every light is visited).
 - ``total``: every path length: the converged lumitexel.
@@ -23,6 +22,8 @@ from dataclasses import dataclass
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+
+import reference
 
 __all__ = ["RayRadiance", "radiance_along_rays", "lobe_integral", "phong_glossy_integral"]
 
@@ -73,7 +74,6 @@ def radiance_along_rays(scene, origins, directions, *, spp: int = 256, seed: int
     -------
     RayRadiance
     """
-    import reference
     reference.use_variant(mi.variant())
     o = np.ascontiguousarray(origins, dtype=np.float32).reshape(-1, 3)
     d = np.ascontiguousarray(directions, dtype=np.float32).reshape(-1, 3)

@@ -14,7 +14,6 @@ translucent   volumetric path tracing (``volpath``) of a scene with translucent 
 
 in progressive passes of ``pass_spp`` samples with *distinct* seeds, until ``spp`` samples, the time budget
 or the noise target is reached. All stages of one call come from the same passes:
-
 - **Surface scenes** (no medium): one ``depthsplit`` render per pass (:mod:`reference.integrators`)
   yields every bin at once, so ``full == direct + indirect`` holds pass by pass.
 - **Media scenes** (a ``null`` boundary around a ``homogeneous`` interior): the depth-split integrator
@@ -25,7 +24,7 @@ or the noise target is reached. All stages of one call come from the same passes
   ``tests/test_reference.py`` checks that the differences are non-negative), so a difference holds only
   the deeper paths' noise. Depth counts every scattering vertex, in the medium too (``volpath``'s own
   convention; crossing the null boundary does not count).
-- ``translucent`` on a scene without a translucent object is refused (:class:`~matedit.errors.UserError`).
+- ``translucent`` on a scene without a translucent object is refused (:class:`~matedit.core.errors.UserError`).
 
 Each result carries two independent halves (even and odd passes) and the estimate of its own noise that
 they give (:func:`noise_relmse`), so every comparison can report its noise floor.
@@ -39,10 +38,11 @@ from dataclasses import asdict, dataclass, field
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+from tqdm import tqdm
 
-from matedit.errors import UserError
-from matedit.metrics import RELMSE_EPS
-from matedit.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
+from matedit.core.errors import UserError
+from matedit.core.metrics import RELMSE_EPS
+from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
 
 from .integrators import BINS, INTEGRATOR_VERSION, has_media, unsupported_content
 
@@ -303,8 +303,6 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
                             f"use one of {', '.join(STAGES)}")
     plan = _plan(scene, stages, settings)
     layout = _pass_layout(settings)
-
-    from tqdm import tqdm
 
     sums = {s: [None, None] for s in stages}          # per half: sum over passes of spp * image
     half_spp = [0, 0]

@@ -1,8 +1,7 @@
 """Scene loading and validation: what a matedit scene may contain (DESIGN.md section 3).
 
 A scene is one Mitsuba 3 XML file. :func:`load_scene` checks it in two passes and refuses anything outside
-the Phong scene with a :class:`~matedit.errors.UserError` naming ``file:line``, the element and the fix:
-
+the Phong scene with a :class:`~matedit.core.errors.UserError` naming ``file:line``, the element and the fix:
 1. on the XML, before Mitsuba sees it: well-formedness, the allowed plugin types, every shape has a BSDF,
    the sensor/film/filter the fast path assumes, constant Phong parameters (kd + ks <= 1, alpha > 0),
    medium parameters, referenced files exist;
@@ -22,9 +21,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import mitsuba as mi
 import numpy as np
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
+
+from . import phong
+from .variant import use_variant
 
 # --- what a scene may contain -------------------------------------------------------------------------
 #: Allowed ``type`` values per plugin tag. Elements not listed here (and not property tags) are refused.
@@ -146,7 +149,6 @@ class _Resolver:
 @dataclass
 class SceneDescription:
     """What validation learnt from the XML: kept to report errors with lines after loading."""
-
     path: Path
     root: Node
     assets: list[Path]
@@ -324,9 +326,6 @@ def closed_mesh_defects(positions: np.ndarray, faces: np.ndarray, *, rel_tol: fl
 
 
 def _check_loaded(scene, desc: SceneDescription) -> None:
-    import mitsuba as mi
-    from . import phong
-
     for shape in scene.shapes():
         sid = shape.id()
         where = f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)
@@ -408,9 +407,6 @@ def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = Tru
     UserError
         For anything outside the Phong scene, naming ``file:line``, the element and the fix.
     """
-    import mitsuba as mi
-    from . import use_variant
-
     if mi.variant() is None:
         use_variant()
     if res is not None and (int(res[0]) <= 0 or int(res[1]) <= 0):

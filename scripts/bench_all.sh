@@ -18,10 +18,10 @@ $PY scripts/bench_translucent.py --res 256 --spp 1024 --caches 12000 --parts acc
 # The 512x512 object error against a 1024-spp volpath (the reference alone is about 20 minutes).
 $PY scripts/bench_translucent.py --res 512 --spp 1024 --caches 12000 --parts prc --prc-variants gather \
     -o out/record/bench_translucent_512.json
-$PY -m matedit.cli bench scenes/cornell.xml -o out/record/matedit_bench.json
+$PY -m matedit.app.cli bench scenes/cornell.xml -o out/record/matedit_bench.json
 # The report: first run generates what is missing, the timed second run recomputes every section with the
 # references cached (the "<= 15 minutes with cached references").
-/usr/bin/time -v $PY -m matedit.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
+/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
     --no-progress 2> out/record/report_time_first.txt
-/usr/bin/time -v $PY -m matedit.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
+/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
     --recompute --no-progress 2> out/record/report_time.txt

@@ -16,7 +16,7 @@ Measures, on one scene (default ``scenes/cornell.xml``) at one resolution (defau
 5. **Accuracy** against a converged ``direct`` reference (``reference.cache.cached_reference``, paths of
    length 2, ``--ref-spp``): relMSE over the image and away from shadow edges (pixels whose exact
    visibility is constant, for every light, within a ``(2k+1)^2`` window; ``k`` = 2 at 512 pixels, scaled)
-   and also away from geometric edges (``matedit.compare.interior_mask``), the fractions masked out, the reference's own noise (its noise floor), and the shadow disagreement
+   and also away from geometric edges (``matedit.app.compare.interior_mask``), the fractions masked out, the reference's own noise (its noise floor), and the shadow disagreement
    fraction (pixels whose shadow-map visibility differs from exact shadow rays by more than 0.5).
 
 Targets (issue #3): relMSE <= 1e-3 away from shadow edges; shadow disagreement <= 1 %; G-buffer + shadow
@@ -109,11 +109,11 @@ def main(argv=None) -> int:
 
     import reference
     from approx.pipeline import ApproxRenderer
-    from matedit.timing import KernelCounter
-    from matedit.compare import (EDGE_RADIUS_AT_512, exact_light_samples, interior_mask, pixel_visibility,
+    from matedit.core.timing import KernelCounter
+    from matedit.app.compare import (EDGE_RADIUS_AT_512, exact_light_samples, interior_mask, pixel_visibility,
                                  shadow_disagreement, shadow_edge_mask)
-    from matedit.metrics import relmse
-    from matedit.provenance import provenance
+    from matedit.core.metrics import relmse
+    from matedit.core.provenance import provenance
     from reference.scene import parse_resolution, scene_hash
 
     variant = reference.use_variant(args.variant)
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
     print("targets met: " + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in met.items()), file=sys.stderr)
 
     if args.output:
-        from matedit.imageio import write_json
+        from matedit.core.imageio import write_json
         write_json(args.output, out)
     else:
         print(json.dumps(out, indent=2, default=float))

@@ -49,7 +49,7 @@ def _strokes(path: Path, res: int) -> list:
 
 def _run(session, paint, *, mode: str, refine: int, full: bool, reset: bool) -> dict:
     """One timed edit (after a reset and a re-render, not timed, when ``reset``)."""
-    from matedit.timing import KernelCounter
+    from matedit.core.timing import KernelCounter
 
     if reset:
         session.reset()
@@ -82,9 +82,9 @@ def main() -> int:
     import reference
     from edit.paint import paint_from_arrays, rasterize_strokes
     from edit.session import EditSession
-    from matedit.imageio import write_json
-    from matedit.provenance import provenance
-    from matedit.timing import KernelCounter
+    from matedit.core.imageio import write_json
+    from matedit.core.provenance import provenance
+    from matedit.core.timing import KernelCounter
 
     variant = reference.use_variant()
     mask, srgb = rasterize_strokes(_strokes(PAINTS[args.mode], args.res), args.res, args.res)

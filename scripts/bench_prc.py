@@ -60,7 +60,8 @@ def load(scene_path, res):
 
 
 def make_renderer(scene, **prc):
-    from approx.prc import PRCRenderer, PRCSettings
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
     return PRCRenderer(scene, prc=PRCSettings(**prc))
 
 
@@ -113,7 +114,7 @@ def cold_and_warm(scene_path, res, caches, *, warm_runs=3, **prc):
 
 
 def accuracy(scene_path, res, caches, ref_spp, **prc):
-    from matedit.metrics import flip, relmse
+    from matedit.core.metrics import flip, relmse
     from reference.cache import cached_reference
     scene = load(scene_path, res)
     r = make_renderer(scene, caches=caches, **prc)
@@ -134,7 +135,7 @@ def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4
     """Mitsuba path tracing until its relMSE against the converged reference is below the target."""
     import drjit as dr
     import mitsuba as mi
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     from reference.cache import cached_reference
     ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp).image
     scene = load(scene_path, res)
@@ -174,13 +175,13 @@ def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4
 
 def scene_with_alpha(scene_path: Path, alpha: float) -> Path:
     """A copy of the scene with every glossy (ks > 0) Phong exponent replaced by ``alpha``
-    (:func:`matedit.report.scene_variant`, the report's stability sweeps use the same)."""
-    from matedit.report import scene_variant
+    (:func:`matedit.app.report.scene_variant`, the report's stability sweeps use the same)."""
+    from matedit.app.report import scene_variant
     return scene_variant(scene_path, ROOT / ".cache" / "sweeps", alpha=alpha)
 
 
 def sweep_error(scene_path, res, ref_spp, **prc):
-    from matedit.metrics import flip, relmse
+    from matedit.core.metrics import flip, relmse
     from reference.cache import cached_reference
     ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp, progress=False)
     scene = load(scene_path, res)
@@ -214,7 +215,7 @@ def main(argv=None) -> int:
 
     import reference
     reference.use_variant(args.variant)
-    from matedit.provenance import provenance
+    from matedit.core.provenance import provenance
 
     sections = [s.strip() for s in args.sections.split(",") if s.strip()]
     result = {"provenance": provenance(), "args": vars(args)}

@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     import numpy as np
 
     import reference
-    from matedit.provenance import provenance
+    from matedit.core.provenance import provenance
     from reference.integrators import INTEGRATOR_VERSION
     from reference.render import ReferenceSettings, render_reference
     from reference.scene import parse_resolution, scene_hash
@@ -150,7 +150,7 @@ def main(argv=None) -> int:
 
     text = json.dumps(out, indent=2, default=float)
     if args.output:
-        from matedit.imageio import write_json
+        from matedit.core.imageio import write_json
         write_json(args.output, out)
     else:
         print(text)

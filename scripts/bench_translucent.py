@@ -47,7 +47,8 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
     from approx.gbuffer import render_gbuffer
     from approx.scene_data import SceneData
     from approx.shadowmap import build_shadow_maps
-    from approx.translucent import TranslucentRenderer, TranslucentSettings
+    from approx.translucent import TranslucentRenderer
+    from approx.settings import TranslucentSettings
     scene = reference.load_scene(scene_path, res=(res, res))
     sd = SceneData.from_scene(scene)
     gb = render_gbuffer(sd)
@@ -73,7 +74,7 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
            "warm_runs_s": [x["total_s"] for x in runs], "warm_process_s": float(np.median(cpu)),
            "stats": r.stats, "object_pixels": int(mask.sum()), "finite": bool(np.all(np.isfinite(img)))}
     if ref is not None:
-        from matedit.metrics import relmse
+        from matedit.core.metrics import relmse
         from reference.render import noise_relmse
         m3 = np.repeat(mask[..., None], 3, axis=2)
         out["relmse"] = relmse(img, ref.image, mask=mask)
@@ -90,8 +91,9 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
     import reference
     from scipy.ndimage import binary_dilation
 
-    from approx.prc import PRCRenderer, PRCSettings
-    from matedit.metrics import relmse
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
+    from matedit.core.metrics import relmse
     scene = reference.load_scene(scene_path, res=(res, res))
     settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
     r = PRCRenderer(scene, prc=settings, translucent_indirect=indirect, translucent_feedback=feedback)
@@ -128,7 +130,8 @@ def _warm_edits(res, *, caches=12000, repeats=3, translucent=True, scene_path=SC
     """
     import reference
 
-    from approx.prc import PRCRenderer, PRCSettings
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
     scene = reference.load_scene(scene_path, res=(res, res))
     r = PRCRenderer(scene, prc=PRCSettings(caches=caches))
     if not translucent:
@@ -191,8 +194,8 @@ def main(argv=None) -> int:
 
     import reference
     variant = reference.use_variant()
-    from matedit.imageio import write_exr, write_json
-    from matedit.provenance import provenance
+    from matedit.core.imageio import write_exr, write_json
+    from matedit.core.provenance import provenance
     from reference.cache import cached_reference
 
     out_path = Path(args.output)
@@ -264,7 +267,7 @@ def main(argv=None) -> int:
             rows = []
             res, _, _ = _object_pixels(res_s, {"indirect": "path", "indirect_rays": args.path_rays}, r,
                                        scene_path=path, repeats=1)
-            # "indirect" names the series in the report (matedit.report): the translucent stage with the
+            # "indirect" names the series in the report (matedit.app.report): the translucent stage with the
             # path-traced gather (the dipole alone), and the PRC full frame (final gather through the caches).
             rows.append({**extra, "indirect": "path", **{k: res[k] for k in (
                 "relmse", "noise_relmse", "mean_test", "mean_ref", "finite", "samples")}})

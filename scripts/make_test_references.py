@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     refs = [data.BY_NAME[n] for n in args.names] if args.names else list(data.REFERENCES)
 
     if args.check:
-        from matedit.imageio import read_json
+        from matedit.core.imageio import read_json
         from reference.scene import scene_hash
         stale = [r.name for r in refs
                  if not r.json.exists() or read_json(r.json)["scene_hash"] != scene_hash(r.scene_path)]

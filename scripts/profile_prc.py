@@ -2,7 +2,7 @@
 """Where a warm BRDF edit of the radiance caches spends its time: Dr.Jit's kernel history, per kernel size.
 
 One cold start, one warm-up edit, then ``--edits`` timed edits of the floor's kd; prints the stage times
-(:class:`matedit.timing.StageTimer`) and the kernels grouped by (type, lanes), mean milliseconds per edit,
+(:class:`matedit.core.timing.StageTimer`) and the kernels grouped by (type, lanes), mean milliseconds per edit,
 and writes them as JSON. The kernel sizes name the work: ``3 C S^2`` lanes the map-sized passes, the G-buffer
 sample count the splat, the number of bounce query slots the bounce shading, ``BatchedGemm`` the
 convolutions' matrix products.
@@ -34,10 +34,11 @@ def main(argv=None) -> int:
     import drjit as dr
 
     import reference
-    from approx.prc import PRCRenderer, PRCSettings
-    from matedit.imageio import write_json
-    from matedit.provenance import provenance
-    from matedit.timing import KernelCounter
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
+    from matedit.core.imageio import write_json
+    from matedit.core.provenance import provenance
+    from matedit.core.timing import KernelCounter
 
     variant = reference.use_variant()
     r = PRCRenderer(reference.load_scene(args.scene, res=(args.res, args.res)), prc=PRCSettings(caches=args.caches))

@@ -56,7 +56,7 @@ BY_NAME = {r.name: r for r in REFERENCES}
 
 def load(name: str) -> tuple[dict, dict]:
     """(images, metadata) of a committed reference: ``images["RGB"]`` and any extra channels."""
-    from matedit.imageio import read_exr_channels, read_json
+    from matedit.core.imageio import read_exr_channels, read_json
 
     ref = BY_NAME[name]
     return read_exr_channels(ref.exr), read_json(ref.json)
@@ -67,9 +67,9 @@ def make(ref: CommittedReference) -> dict:
     import mitsuba as mi
 
     import reference
-    from matedit.compare import gbuffer_reference
-    from matedit.imageio import write_exr, write_json
-    from matedit.provenance import provenance
+    from matedit.app.compare import gbuffer_reference
+    from matedit.core.imageio import write_exr, write_json
+    from matedit.core.provenance import provenance
     from reference.integrators import INTEGRATOR_VERSION
     from reference.render import ReferenceSettings, noise_relmse, render_reference
     from reference.scene import scene_hash

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from matedit.cli import main
+from matedit.app.cli import main
 
 from .conftest import ROOT, phong_xml, scene_xml
 
@@ -42,7 +42,7 @@ def test01_render_writes_exr_png_json(write_scene, outdir, capsys):
     code, stdout, err = run_cli(["render", path, "--stage", "direct", "--spp", "4", "--no-progress",
                                  "-o", out], capsys)
     assert code == 0, err
-    from matedit.imageio import read_exr
+    from matedit.core.imageio import read_exr
     img = read_exr(out)
     assert img.shape == (32, 32, 3) and np.isfinite(img).all() and img.max() > 0
     assert (outdir / "r.png").exists()
@@ -147,7 +147,7 @@ def test09_approx_full_stage_with_radiance_caches(write_scene, outdir, capsys):
     code, _, err = run_cli(["render", write_scene(scene_xml(sphere)), "--method", "approx", "--stage", "full",
                             "--caches", "300", "-o", out], capsys)
     assert code == 0, err
-    from matedit.imageio import read_exr
+    from matedit.core.imageio import read_exr
     img = read_exr(out)
     assert np.isfinite(img).all() and img.max() > 0
     meta = json.loads((outdir / "f.json").read_text())
@@ -156,7 +156,7 @@ def test09_approx_full_stage_with_radiance_caches(write_scene, outdir, capsys):
 
 def test10_approx_full_on_a_lone_plane_is_its_direct_light(write_scene, outdir, capsys):
     """No surface sees another: every lumitexel ray escapes, indirect light is 0 and full == direct."""
-    from matedit.imageio import read_exr
+    from matedit.core.imageio import read_exr
     path = write_scene(scene_xml())
     for stage in ("direct", "full"):
         code, _, err = run_cli(["render", path, "--method", "approx", "--stage", stage, "--caches", "200",

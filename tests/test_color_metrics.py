@@ -1,4 +1,4 @@
-"""Colour transforms (matedit.color) and image metrics (matedit.metrics), against external values.
+"""Colour transforms (matedit.core.color) and image metrics (matedit.core.metrics), against external values.
 
 Sources: IEC 61966-2-1 (sRGB curve), ITU-R BT.709 (luminance weights), Wang et al. 2004 (the SSIM formula,
 closed form for constant images), Sharma, Wu & Dalal 2005 Table 1 (CIEDE2000 test pairs), Lindbloom's
@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from matedit import color, metrics
-from matedit.errors import UserError
+from matedit.core import color, metrics
+from matedit.core.errors import UserError
 
 RNG = np.random.default_rng(0)
 

@@ -1,4 +1,4 @@
-"""Stage comparison (matedit/compare.py), the approx CLI, and the committed references.
+"""Stage comparison (matedit/app/compare.py), the approx CLI, and the committed references.
 
 What each test establishes:
 
@@ -16,9 +16,9 @@ import json
 import numpy as np
 import pytest
 
-from matedit.cli import main
-from matedit.compare import compare_stage, output_names, shadow_disagreement, shadow_edge_mask
-from matedit.imageio import read_exr, read_exr_channels, read_json
+from matedit.app.cli import main
+from matedit.app.compare import compare_stage, output_names, shadow_disagreement, shadow_edge_mask
+from matedit.core.imageio import read_exr, read_exr_channels, read_json
 from reference.scene import scene_hash
 
 from . import reference_data

@@ -182,7 +182,7 @@ def test09_slab_profile_against_volpath(variant):
     scattering), 'better' (directional diffusion radiance) 0.076 (+25 % at normal view). Threshold for the
     default model 0.01 (at 512 spp the reference's own noise is about 0.002).
     """
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     ref = _slab_reference(512)
     results = {}
     for model in dipole.MODELS:

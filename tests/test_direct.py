@@ -25,9 +25,9 @@ import pytest
 import reference
 from approx.pipeline import ApproxRenderer
 from approx.settings import ApproxSettings, GBufferSettings
-from matedit.compare import exact_light_samples, interior_mask, pixel_visibility, shadow_edge_mask
-from matedit.errors import UserError
-from matedit.metrics import relmse, relmse_map
+from matedit.app.compare import exact_light_samples, interior_mask, pixel_visibility, shadow_edge_mask
+from matedit.core.errors import UserError
+from matedit.core.metrics import relmse, relmse_map
 
 from . import reference_data
 
@@ -69,7 +69,7 @@ def test01_matches_committed_reference(name, tmp_path):
     err = relmse_map(image, target)
     print(name, "relMSE", err.mean(), "away from edges", err[away].mean(), "fraction", away.mean())
     if err.mean() >= whole or err[away].mean() >= interior:
-        from matedit.imageio import write_exr
+        from matedit.core.imageio import write_exr
         write_exr(tmp_path / f"{name}_approx.exr", image)       # for a look at the failure
     assert away.mean() > 0.45                            # measured 0.52 to 0.61
     assert err.mean() < whole

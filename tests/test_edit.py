@@ -24,7 +24,7 @@ import pytest
 
 from edit.paint import paint_from_arrays, rasterize_strokes
 from edit.solve import PixelFactors, solve_pixels
-from matedit.color import display
+from matedit.core.color import display
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell.xml"
@@ -100,7 +100,7 @@ def test02b_uv_from_geometry():
 
 
 def test03_cli_refuses(tmp_path, capsys):
-    from edit.cli import main
+    from matedit.app.edit_command import main
     out = tmp_path / "o"
     out.mkdir()
     (out / "x").write_text("keep")
@@ -131,7 +131,7 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
     """The glossy back wall's reflection of the left wall turns red by editing the left wall (through the
     lumitexel hit records); the back wall's BRDF stays; a Mitsuba re-render moves towards the paint."""
     import reference
-    from approx.prc import PRCSettings
+    from approx.settings import PRCSettings
     from edit.scene_writer import write_edited_scene
     from edit.session import EditSession
     from edit.verify import verify_edit
@@ -162,8 +162,8 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
     assert kd[0] > 0.7 and kd[1] < 0.25 and kd[2] < 0.08
     assert session.maps[lw].kd.reshape(-1, 3).std(axis=0).max() < 0.12
     # Approx: the reflection reached the paint (median ΔE2000 in the paint: measured 31.3 before, 1.23 after).
-    from matedit.color import display
-    from matedit.metrics import delta_e2000
+    from matedit.core.color import display
+    from matedit.core.metrics import delta_e2000
     de_before = np.median(delta_e2000(display(result.before[mask]), paint.srgb[mask]))
     assert de_before > 20
     assert result.painted_delta_e["back_wall"] < 3.0
@@ -228,7 +228,7 @@ def test06_cli_bad_inputs(tmp_path, capsys, write_scene):
     """Every bad input: exit status 2, one message naming the input and the fix, nothing written."""
     from PIL import Image
 
-    from edit.cli import main
+    from matedit.app.edit_command import main
     from tests.conftest import scene_xml
 
     def refused(argv, where):
@@ -271,8 +271,8 @@ def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
     """`matedit edit --verify` (small): every output of DESIGN.md section 6, loadable, finite; input untouched."""
     import reference
     monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))     # keep the repository's cache clean
-    from edit.cli import main
-    from matedit.imageio import read_exr
+    from matedit.app.edit_command import main
+    from matedit.core.imageio import read_exr
 
     paint = tmp_path / paint_file
     paint.write_text(json.dumps(_scaled_strokes(ROOT / "scenes" / "paint" / paint_file, 48)))

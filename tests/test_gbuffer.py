@@ -24,8 +24,8 @@ from approx.gbuffer import film_positions, render_gbuffer
 from approx.pipeline import ApproxRenderer
 from approx.scene_data import INVALID_OBJECT, SceneData
 from approx.settings import GBufferSettings
-from matedit.compare import gbuffer_metrics, gbuffer_reference, interior_mask
-from matedit.errors import UserError
+from matedit.app.compare import gbuffer_metrics, gbuffer_reference, interior_mask
+from matedit.core.errors import UserError
 
 from . import reference_data
 from .conftest import phong_xml, scene_xml

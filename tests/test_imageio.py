@@ -1,4 +1,4 @@
-"""Image and sidecar I/O (matedit.imageio) and provenance (matedit.provenance).
+"""Image and sidecar I/O (matedit.core.imageio) and provenance (matedit.core.provenance).
 
 What must hold: EXR round trips are bit-exact float32, PNG previews are the display transform to within
 8-bit rounding, every write is atomic (no temporary file left, nothing clobbered), and bad paths are user
@@ -13,9 +13,9 @@ import re
 import numpy as np
 import pytest
 
-from matedit import color, imageio
-from matedit.errors import UserError
-from matedit.provenance import git_state, provenance
+from matedit.core import color, imageio
+from matedit.core.errors import UserError
+from matedit.core.provenance import git_state, provenance
 
 RNG = np.random.default_rng(0)
 
@@ -278,7 +278,7 @@ def test16_provenance_fields():
 
 def test_all_or_none_removes_every_file_of_a_failed_group(tmp_path):
     """A command that fails half-way through its outputs leaves none of them."""
-    from matedit.imageio import all_or_none, write_exr, write_json
+    from matedit.core.imageio import all_or_none, write_exr, write_json
     img = np.ones((4, 4, 3), dtype=np.float32)
     with pytest.raises(ValueError):
         with all_or_none() as keep:

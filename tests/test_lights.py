@@ -160,7 +160,7 @@ def test07_point_irradiance_in_a_render():
     down (it is not an occluder). The box filter averages uniform positions over each pixel's footprint on
     the plane: the expectation is that average of k/pi I cos/d^2, taken here on 8x8 sub-pixel points.
     """
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     from reference.render import ReferenceSettings, render_reference
 
     k, I, h, D, fov, res, sub = 0.5, 3.0, 1.0, 2.0, 30.0, 32, 8

@@ -13,8 +13,8 @@ import pytest
 from PIL import Image
 
 from edit.paint import load_paint, painted_objects, rasterize_strokes
-from matedit.color import display_inverse
-from matedit.errors import UserError
+from matedit.core.color import display_inverse
+from matedit.core.errors import UserError
 
 
 def test01_stroke_raster():

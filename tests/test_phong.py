@@ -23,7 +23,7 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 from reference import phong
 
 

@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 import reference
-from approx.prc import PRC_STAGES, PRCRenderer, PRCSettings
-from matedit.errors import UserError
-from matedit.metrics import relmse
+from approx.prc import PRC_STAGES, PRCRenderer
+from approx.settings import PRCSettings
+from matedit.core.errors import UserError
+from matedit.core.metrics import relmse
 from reference.cache import cached_reference
 
 from .conftest import SCENES

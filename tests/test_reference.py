@@ -23,8 +23,8 @@ import mitsuba as mi
 import numpy as np
 import pytest
 
-from matedit.errors import UserError
-from matedit.metrics import relmse
+from matedit.core.errors import UserError
+from matedit.core.metrics import relmse
 from reference.render import (ReferenceSettings, noise_relmse, pass_seed, render_reference,
                               render_reference_stages)
 
@@ -166,7 +166,7 @@ def test03_bins_add_up():
 
 def _dump(folder, **images):
     """Write images as EXR into folder (for a failing render test); return the folder."""
-    from matedit.imageio import write_exr
+    from matedit.core.imageio import write_exr
     folder.mkdir(parents=True, exist_ok=True)
     for name, img in images.items():
         write_exr(folder / f"{name}.exr", np.asarray(img, np.float32))

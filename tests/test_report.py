@@ -1,4 +1,4 @@
-"""The HTML report (matedit/report.py), the benchmark command (matedit/bench.py) and stability regimes.
+"""The HTML report (matedit/app/report.py), the benchmark command (matedit/app/bench.py) and stability regimes.
 
 What each test establishes:
 
@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matedit.bench import compare_entries, equal_error_speedup, flatten_entries
-from matedit.cli import main
-from matedit.report import parse_sweeps, scene_variant, stability_point, svg_chart
+from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries
+from matedit.app.cli import main
+from matedit.app.report import parse_sweeps, scene_variant, stability_point, svg_chart
 
 from .conftest import ROOT
 
@@ -291,7 +291,7 @@ def test05_bench_writes_json_and_compares(tmp_path, capsys):
 
 def test_paint_modes_of_the_bundled_paints(tmp_path):
     """The report edits each bundled paint in the mode it is meant for (scenes/paint/modes.json)."""
-    from matedit.report import bundled_paints, paint_mode
+    from matedit.app.report import bundled_paints, paint_mode
     paints = {p.name: p for p in bundled_paints(ROOT / "scenes" / "cornell.xml")}
     assert "modes.json" not in paints and "cornell_left_wall_red.json" in paints
     assert paint_mode(paints["cornell_left_wall_red.json"]) == "direct"

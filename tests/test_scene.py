@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import reference
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 from reference.scene import closed_mesh_defects, describe_scene, load_scene, parse_resolution, scene_hash
 
 from .conftest import SCENES, phong_xml, scene_xml

@@ -29,8 +29,8 @@ from approx.pipeline import ApproxRenderer
 from approx.scene_data import SceneData
 from approx.settings import ApproxSettings, ShadowSettings
 from approx.shadowmap import FAR, build_shadow_maps
-from matedit.compare import exact_light_samples, pixel_visibility, shadow_disagreement
-from matedit.errors import UserError
+from matedit.app.compare import exact_light_samples, pixel_visibility, shadow_disagreement
+from matedit.core.errors import UserError
 from reference.visibility import exact_visibility
 
 from . import reference_data

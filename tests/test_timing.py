@@ -1,8 +1,8 @@
-"""matedit.timing: kernel counters nest, and each leaves the stack by identity."""
+"""matedit.core.timing: kernel counters nest, and each leaves the stack by identity."""
 import drjit as dr
 import mitsuba as mi
 
-from matedit.timing import _ACTIVE, KernelCounter, StageTimer
+from matedit.core.timing import _ACTIVE, KernelCounter, StageTimer
 
 
 def test01_nested_counters_with_equal_lists():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from matedit.errors import UserError
+from matedit.core.errors import UserError
 
 from .conftest import SCENES, scene_xml
 
@@ -26,7 +26,8 @@ def _setup(write_scene, shapes, *, res=48, emitters=None, **settings):
     import reference
     from approx.gbuffer import render_gbuffer
     from approx.scene_data import SceneData
-    from approx.translucent import TranslucentRenderer, TranslucentSettings
+    from approx.translucent import TranslucentRenderer
+    from approx.settings import TranslucentSettings
     path = write_scene(scene_xml(shapes, width=res, height=res, emitters=emitters))
     sd = SceneData.from_scene(reference.load_scene(path))
     gb = render_gbuffer(sd)
@@ -92,7 +93,7 @@ def test03_hierarchy_matches_brute_force(write_scene):
     relMSE 7e-4; near_spacings = 2 (the default, twice as fast): mean -1.3 %, relMSE 0.013 (errors on
     the unlit side, where only coarse levels contribute); 8: relMSE 7e-6.
     """
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     sd, gb, tr = _setup(write_scene, _medium_sphere(), indirect="none", spacing_mfp=0.75, near_spacings=4.0)
     result = tr.render(gb)
     assert len(tr.objects[0].levels) >= 3                           # the hierarchy is used
@@ -216,7 +217,7 @@ def test_pipeline_translucent_stage_on_the_bundled_scene():
     """
     import reference
     from approx.pipeline import ApproxRenderer
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     from reference.render import ReferenceSettings, render_reference
 
     from .conftest import SCENES
@@ -243,7 +244,8 @@ _PRC_RES = 64
 def prc_translucent():
     """PRC `full` of translucent.xml at 64x64 (1,500 caches, 16x16 lumitexels) and volpath `full` (128 spp)."""
     import reference
-    from approx.prc import PRCRenderer, PRCSettings
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
     from reference.render import ReferenceSettings, render_reference
 
     from .conftest import SCENES
@@ -268,7 +270,7 @@ def test10_prc_full_includes_translucent_objects(prc_translucent):
     the rest of the frame 0.0145 (0.0097 against 256 spp). The object's mean is 16 % darker than volpath:
     the dipole's own bias here (the path-traced gather measures the same, scripts/bench_translucent.py).
     """
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     mask = tmask > 0.99
@@ -292,7 +294,7 @@ def test11_cache_gather_beats_the_traced_one_bounce_gather(prc_translucent):
     (cosine level at the samples, the caches being on other surfaces) 0.174.
     """
     from approx.prc import PRCRenderer
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     mask = out.channels["translucent_mask"] > 0.99
     errs = {"gather": relmse(out.image, ref.image, mask=mask)}
@@ -313,7 +315,7 @@ def test12_lumitexels_see_the_translucent_light(prc_translucent, monkeypatch):
     object's light in the lumitexels (two-bounce irradiance on its samples), 0.039 without it.
     """
     from approx.prc import PRCRenderer
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     near = _near_object(tmask > 0.99, tmask, 5)
@@ -339,7 +341,8 @@ def test13_cache_gather_one_bounce_matches_the_traced_gather(write_scene):
     from approx.irradiance_samples import CacheIrradiance, traced_indirect_irradiance
     from approx.scene_data import SceneData
     from approx.shadowmap import build_shadow_maps
-    from approx.translucent import TranslucentRenderer, TranslucentSettings
+    from approx.translucent import TranslucentRenderer
+    from approx.settings import TranslucentSettings
 
     from .conftest import SCENES
     sd = SceneData.from_scene(reference.load_scene(SCENES / "translucent.xml", res=(16, 16)))
@@ -360,7 +363,8 @@ def test13_cache_gather_one_bounce_matches_the_traced_gather(write_scene):
 def test14_prc_full_with_an_unlit_translucent_object(write_scene):
     """A translucent object the light cannot see: finite, and its light is what the room sends it (here 0)."""
     import reference
-    from approx.prc import PRCRenderer, PRCSettings
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
     below = ('<emitter type="point"><point name="position" x="0" y="0" z="-2"/>'
              '<rgb name="intensity" value="5"/></emitter>')
     scene = reference.load_scene(write_scene(scene_xml(_medium_sphere(), width=24, height=24, emitters=below)))
@@ -459,8 +463,8 @@ def test17_prc_set_medium_albedo_refreshes_full(prc_translucent, tmp_path):
     """
     import reference
     from approx.prc import PRCRenderer
-    from matedit.metrics import relmse
-    from matedit.timing import KernelCounter
+    from matedit.core.metrics import relmse
+    from matedit.core.timing import KernelCounter
     scene, settings, _, out, _ = prc_translucent
     renderer = PRCRenderer(scene, prc=settings)
     renderer.render("full")
@@ -489,8 +493,9 @@ def test18_prc_set_medium_sigma_t_rebuilds_the_samples(write_scene):
     """A sigma_t edit re-places the samples and rebuilds what hangs on them; `full` equals a renderer
     built with that medium (same seed, same samples). Measured: relMSE 0 on the frame (24x24, 64 caches)."""
     import reference
-    from approx.prc import PRCRenderer, PRCSettings
-    from matedit.metrics import relmse
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
+    from matedit.core.metrics import relmse
     settings = PRCSettings(caches=64, lumitexel_size=8, bounce_size=8)
     load = lambda scale: reference.load_scene(write_scene(scene_xml(_medium_sphere(sigma_t=scale), width=24, height=24)))  # noqa: E731
     renderer = PRCRenderer(load(20.0), prc=settings, translucent_feedback="two_bounce")
@@ -517,7 +522,7 @@ def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent)
     (the 128x128 bench with 12,000 caches: object 0.0379 vs 0.0385, near 0.0110 vs 0.0130).
     """
     from approx.prc import PRCRenderer
-    from matedit.metrics import relmse
+    from matedit.core.metrics import relmse
     scene, settings, _, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     mask, near = tmask > 0.99, _near_object(tmask > 0.99, tmask, 5)
@@ -546,7 +551,8 @@ def test20_prc_full_on_an_optically_thin_object(tmp_path):
     import re
 
     import reference
-    from approx.prc import PRCRenderer, PRCSettings
+    from approx.prc import PRCRenderer
+    from approx.settings import PRCSettings
     text = (SCENES / "translucent.xml").read_text()
     text = text.replace('value="meshes/blob.ply"', f'value="{(SCENES / "meshes" / "blob.ply").as_posix()}"')
     text = re.sub(r'(<float name="scale" value=")[^"]*(")', r'\g<1>1.1628\g<2>', text)

@@ -17,9 +17,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from matedit import __version__
+
 __all__ = ["provenance", "git_state", "device_name"]
 
-_REPO_ROOT = Path(__file__).resolve().parents[1]  # the folder that holds the matedit package
+_REPO_ROOT = Path(__file__).resolve().parents[2]  # the folder that holds the matedit package
 
 
 def _git(*args: str) -> str | None:
@@ -142,8 +144,6 @@ def provenance(variant: str | None = None) -> dict[str, Any]:
     >>> provenance("llvm_ad_rgb")["variant"]
     'llvm_ad_rgb'
     """
-    from . import __version__
-
     if variant is None:
         variant = _current_variant()
     commit, dirty = git_state()

@@ -2,16 +2,15 @@
 
 ``DIR/index.html`` opens offline (no network, no JavaScript library; the PNGs lie in ``DIR/img/`` and are
 referenced relatively, the charts are inline SVG drawn by :func:`svg_chart`). It holds:
-
 1. **Stages** (DESIGN.md section 4), per scene, every stage it supports: approx | reference | error maps
    (relMSE and FLIP) side by side, an interactive slider / flip comparison, relMSE, FLIP, SSIM and the
-   reference's noise floor. ``gbuffer``, ``shadow``, ``direct`` come from :func:`matedit.compare.compare_stage`;
+   reference's noise floor. ``gbuffer``, ``shadow``, ``direct`` come from :func:`matedit.app.compare.compare_stage`;
    ``indirect1``, ``indirect``, ``full`` from :class:`approx.prc.PRCRenderer`; ``translucent`` from the dipole
    stage; references from :func:`reference.cache.cached_reference`. ``lumitexel`` and ``preconvolved`` are
    compared per texel in their tests, not as images; the report says so.
 2. **Speed against accuracy**: FLIP and relMSE against time, log-log, for the fast path at several settings
-   (warm re-render after a BRDF change, :func:`matedit.bench.measure_approx`) and Mitsuba path tracing at
-   rising spp (:func:`matedit.bench.measure_path_tracing`), measured in the same run; the equal-error
+   (warm re-render after a BRDF change, :func:`matedit.app.bench.measure_approx`) and Mitsuba path tracing at
+   rising spp (:func:`matedit.app.bench.measure_path_tracing`), measured in the same run; the equal-error
    speedup is written on the chart.
 3. **Stability**: error against alpha, cache count, lumitexel size, shadow-map size and a light close to a
    surface, computed at a small size (:func:`stability_point`) and/or read from benchmark JSON
@@ -31,6 +30,8 @@ report says when).
 """
 from __future__ import annotations
 
+import copy
+import gc
 import hashlib
 import html
 import json
@@ -38,12 +39,33 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-from .errors import UserError
+import reference
+from approx.prc import PRCRenderer
+from approx.settings import ApproxSettings, PRCSettings, ShadowSettings
+from edit.paint import load_paint, paint_from_arrays, rasterize_strokes
+from edit.scene_writer import write_edited_scene
+from edit.session import EditSession
+from edit.verify import verify_edit
+from matedit.core.color import display, to_uint8
+from matedit.core.errors import UserError
+from matedit.core.imageio import atomic_write, json_safe, read_json, read_png, write_json, write_png, write_png_uint8
+from matedit.core.metrics import compare, error_map_image, flip, relmse, relmse_map, robust_max
+from matedit.core.provenance import provenance
+from reference.cache import cached_reference
+from reference.render import noise_relmse
+from reference.scene import describe_scene, parse_resolution, scene_hash
+
+from .bench import equal_error_speedup, measure_approx, measure_path_tracing
+from .options import HelpFormatter, int_at_least, positive_float
+from .compare import compare_stage
 
 __all__ = ["ReportSettings", "STAGE_ORDER", "SWEEPS", "svg_chart", "scene_variant", "stability_point",
            "build_report", "add_parser", "run", "REPORT_FORMAT"]
@@ -52,7 +74,7 @@ __all__ = ["ReportSettings", "STAGE_ORDER", "SWEEPS", "svg_chart", "scene_varian
 REPORT_FORMAT = 1
 #: Marker file of a report folder (a re-run may reuse a folder that has it).
 MARKER = ".matedit-report"
-_ROOT = Path(__file__).resolve().parents[1]
+_ROOT = Path(__file__).resolve().parents[2]
 
 #: Stages of DESIGN.md section 4, in order; the report renders those with an image ground truth.
 STAGE_ORDER = ("gbuffer", "shadow", "direct", "lumitexel", "preconvolved", "indirect1", "indirect", "translucent",
@@ -172,7 +194,6 @@ class ReportSettings:
         ``direct``, ``indirect`` or ``auto`` (as ``matedit edit --mode``) for every paint; default each
         paint's own mode (:func:`paint_mode`).
     """
-
     res: tuple = (256, 256)
     ref_spp: int = 1024
     stages: tuple | None = None
@@ -202,18 +223,15 @@ class ReportSettings:
     edit_mode: str | None = None
 
     def approx_settings(self, shadow_res: int | None = None):
-        from approx.settings import ApproxSettings, ShadowSettings
         return ApproxSettings(shadow=ShadowSettings(resolution=int(shadow_res or self.shadow_res))).validate()
 
     def prc_settings(self, caches: int | None = None, lumitexel: int | None = None):
-        from approx.prc import PRCSettings
         n = int(lumitexel or self.lumitexel_size)
         return PRCSettings(caches=int(caches or self.caches), lumitexel_size=n, bounce_size=min(16, n),
                            seed=self.seed).validate()
 
     def validate(self) -> "ReportSettings":
         """Raise :class:`UserError` for a bad setting (before any work)."""
-        from approx.settings import ShadowSettings
         if self.ref_spp < 2 or self.stability_spp < 2 or self.edit_spp < 2:
             raise UserError("--ref-spp/--stability-spp/--edit-spp", "a reference needs at least 2 samples per "
                             "pixel (its noise estimate compares two halves)", "use 2 or more")
@@ -263,8 +281,8 @@ def code_hash() -> str:
     global _CODE_HASH
     if _CODE_HASH is None:
         h = hashlib.sha256(f"report-format-{REPORT_FORMAT}".encode())
-        files = [p for d in ("approx", "reference", "edit") for p in sorted((_ROOT / d).glob("*.py"))]
-        files += [_ROOT / "matedit" / f"{m}.py" for m in ("metrics", "compare", "color", "timing", "bench", "imageio")]
+        files = [p for d in ("approx", "reference", "edit", "matedit/core") for p in sorted((_ROOT / d).glob("*.py"))]
+        files += [_ROOT / "matedit" / "app" / f"{m}.py" for m in ("compare", "bench")]
         for p in files:
             if p.is_file():
                 h.update(p.relative_to(_ROOT).as_posix().encode())
@@ -287,18 +305,15 @@ class ImageSink:
 
     def radiance(self, name: str, image) -> str:
         """Write linear radiance through the display transform."""
-        from .imageio import write_png
         write_png(self._path(name), np.nan_to_num(np.asarray(image, dtype=np.float32)), exposure=self.exposure)
         return self._rel(name)
 
     def uint8(self, name: str, image) -> str:
-        from .imageio import write_png_uint8
         write_png_uint8(self._path(name), image)
         return self._rel(name)
 
     def error(self, name: str, err, vmax: float) -> str:
-        """An error map through :func:`matedit.metrics.error_map_image`."""
-        from .metrics import error_map_image
+        """An error map through :func:`matedit.core.metrics.error_map_image`."""
         return self.uint8(name, error_map_image(np.nan_to_num(err), vmax=vmax))
 
     def _rel(self, name: str) -> str:
@@ -318,14 +333,11 @@ class SectionCache:
 
     @staticmethod
     def key(inputs: dict) -> str:
-        import mitsuba as mi
         full = {**inputs, "code": code_hash(), "mitsuba": mi.__version__, "variant": mi.variant()}
         return hashlib.sha256(json.dumps(full, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
     def get_or_compute(self, label: str, inputs: dict, compute) -> dict:
         """The cached result of ``inputs`` or ``compute(sink)`` (stored); ``label`` is for progress lines."""
-        from .imageio import json_safe, write_json
-
         key = self.key(inputs)
         self.used.add(key)
         path = self.folder / f"{key}.json"
@@ -356,7 +368,6 @@ class SectionCache:
 # --------------------------------------------------------------------------------------------------------
 
 def _has_medium(scene_path) -> bool:
-    from reference.scene import describe_scene
     return any(n.tag == "medium" for n in describe_scene(scene_path).root.iter())
 
 
@@ -369,8 +380,6 @@ def supported_stages(scene_path) -> list[str]:
 def _stage_record(sink: ImageSink, stage: str, approx, ref, *, exposure: float, noise: float, extra=None,
                   mask=None) -> dict:
     """Images (approx, reference, relMSE map, FLIP map) and metrics of one stage."""
-    from .metrics import compare, flip, relmse, relmse_map, robust_max
-
     approx = np.nan_to_num(np.asarray(approx, dtype=np.float32))
     ref = np.nan_to_num(np.asarray(ref, dtype=np.float32))
     metrics = compare(approx, ref, exposure=exposure)
@@ -402,8 +411,6 @@ class _SceneContext:
 
     def renderer(self):
         if self._renderer is None:
-            import reference
-            from approx.prc import PRCRenderer
             s = self.settings
             scene = reference.load_scene(self.path, res=tuple(s.res))
             self._renderer = PRCRenderer(scene, s.approx_settings(), s.prc_settings())
@@ -415,9 +422,6 @@ class _SceneContext:
 
 
 def _release() -> None:
-    import gc
-
-    import drjit as dr
     gc.collect()
     dr.flush_malloc_cache()
 
@@ -425,7 +429,6 @@ def _release() -> None:
 def _stage_section(ctx: _SceneContext, stage: str, sink: ImageSink, progress: bool) -> dict:
     s = ctx.settings
     if stage in _COMPARE:
-        from .compare import compare_stage
         # The G-buffer reference is an AOV render (not cached): its noise lies on edges only, 64 spp suffice.
         spp = min(s.ref_spp, 64) if stage == "gbuffer" else s.ref_spp
         t0 = time.perf_counter()
@@ -439,8 +442,6 @@ def _stage_section(ctx: _SceneContext, stage: str, sink: ImageSink, progress: bo
         return _stage_record(sink, stage, c.approx, c.reference, exposure=s.exposure,
                              noise=m["noise_floor_relmse"], extra=extra)
 
-    from reference.cache import cached_reference
-    from reference.render import noise_relmse
     ref = cached_reference(ctx.path, stage, res=tuple(s.res), spp=s.ref_spp, seed=s.seed, variant=s.variant,
                            progress=progress)
     r = ctx.renderer()
@@ -478,8 +479,6 @@ def speed_configs(s: ReportSettings) -> list[tuple[int, int, int]]:
 
 
 def _speed_point(scene_path, s: ReportSettings, cfg, ref_image, warm_runs: int) -> dict:
-    from .bench import measure_approx
-    from .metrics import flip, relmse
     caches, lumi, shadow = cfg
     m = measure_approx(scene_path, res=tuple(s.res), approx=s.approx_settings(shadow),
                        prc=s.prc_settings(caches=caches, lumitexel=lumi), warm_runs=warm_runs)
@@ -490,9 +489,6 @@ def _speed_point(scene_path, s: ReportSettings, cfg, ref_image, warm_runs: int) 
 
 
 def _speed_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, progress: bool) -> dict:
-    from reference.cache import cached_reference
-
-    from .bench import equal_error_speedup, measure_path_tracing
     ref = cached_reference(scene_path, "full", res=tuple(s.res), spp=s.ref_spp, seed=s.seed, variant=s.variant,
                            progress=progress)
     common = {"scene_hash": shash, "res": list(s.res), "ref_spp": s.ref_spp, "seed": s.seed, "exposure": s.exposure}
@@ -553,10 +549,6 @@ def scene_variant(scene_path, folder, *, alpha: float | None = None, light_dista
     Path
         The new scene file (deterministic content, so its reference cache entry is reused across runs).
     """
-    import copy
-
-    from reference.scene import describe_scene
-
     desc = describe_scene(scene_path)
     root = copy.deepcopy(desc.root)
     src = Path(desc.path).parent
@@ -591,7 +583,6 @@ def scene_variant(scene_path, folder, *, alpha: float | None = None, light_dista
     out = folder / f"{Path(scene_path).stem}_{'_'.join(tag) or 'copy'}.xml"
     text = root.to_xml() + "\n"
     if not out.is_file() or out.read_text() != text:
-        from .imageio import atomic_write
         with atomic_write(out) as tmp:
             Path(tmp).write_text(text)
     return out
@@ -599,9 +590,6 @@ def scene_variant(scene_path, folder, *, alpha: float | None = None, light_dista
 
 def _distance_up(scene_path, p) -> float | None:
     """Distance from ``p`` to the nearest surface along +y, by a Mitsuba ray."""
-    import mitsuba as mi
-
-    import reference
     scene = reference.load_scene(scene_path, res=(8, 8))
     si = scene.ray_intersect(mi.Ray3f(mi.Point3f(*(float(v) for v in p)), mi.Vector3f(0, 1, 0)))
     t = float(np.asarray(si.t)[0])
@@ -620,17 +608,9 @@ def stability_point(scene_path, *, res: int, ref_spp: int, caches: int = 2000, l
         pixel value), ``max``, ``black_surface_fraction``, ``ref_noise_relmse``, ``render_s``, and ``image`` /
         ``reference`` (numpy arrays, dropped before caching).
     """
-    from approx.prc import PRCSettings
-    from approx.settings import ApproxSettings, ShadowSettings
-    import reference
-    from reference.cache import cached_reference
-
-    from .metrics import flip, relmse
-
     ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp, seed=seed, variant=variant,
                            progress=progress)
     scene = reference.load_scene(scene_path, res=(res, res))
-    from approx.prc import PRCRenderer
     r = PRCRenderer(scene, ApproxSettings(shadow=ShadowSettings(resolution=int(shadow))),
                     PRCSettings(caches=int(caches), lumitexel_size=int(lumitexel), bounce_size=min(16, int(lumitexel)),
                                 seed=seed))
@@ -671,8 +651,6 @@ def _classify(points: list[dict], base: dict | None) -> None:
 
 
 def _stability_sections(cache: SectionCache, scene_path: Path, s: ReportSettings, work: Path, progress: bool) -> list:
-    from reference.scene import scene_hash
-
     sweeps = []
     base_kw = {"caches": s.stability_caches, "lumitexel": s.lumitexel_size, "shadow": s.shadow_res}
     for name, values in s.stability_sweeps:
@@ -718,7 +696,6 @@ def _sweep_baseline(name: str, points: list[dict], scene_path: Path, s: ReportSe
 
 def _glossy_alphas(scene_path) -> list[float]:
     """Constant ``alpha`` of every ``phong`` BSDF with non-zero ``ks`` in a scene's XML."""
-    from reference.scene import describe_scene
     out = []
     for node in describe_scene(scene_path).root.iter():
         if node.tag == "bsdf" and node.get("type") == "phong":
@@ -746,7 +723,6 @@ def read_sweep_file(path) -> dict:
     UserError
         A missing file, bad JSON or a JSON without recognised sweeps.
     """
-    from .imageio import read_json
     data = read_json(path)
     sw = data.get("sweeps") if isinstance(data, dict) else None
     if isinstance(sw, dict) and any(isinstance(sw.get(k), list) and sw[k] for k in ("alpha", "caches", "lumitexel_size")):
@@ -789,7 +765,6 @@ def paint_mode(paint_path, override: str | None = None) -> str:
 
 def _scaled_paint(paint_path: Path, res, native, exposure: float):
     """A paint made for the scene's own film size, brought to ``res`` (strokes scaled; images resampled)."""
-    from edit.paint import load_paint, paint_from_arrays, rasterize_strokes
     w, h = res
     if tuple(native) == tuple(res):
         return load_paint(paint_path, width=w, height=h, exposure=exposure)
@@ -802,7 +777,6 @@ def _scaled_paint(paint_path: Path, res, native, exposure: float):
                   for st in strokes]
         mask, srgb = rasterize_strokes(scaled, w, h, where=str(paint_path))
         return paint_from_arrays(mask, srgb, source=str(paint_path), exposure=exposure, strokes=len(scaled))
-    from .imageio import read_png
     img = read_png(paint_path)
     rows = np.minimum((np.arange(h) + 0.5) / sy, img.shape[0] - 1).astype(int)
     cols = np.minimum((np.arange(w) + 0.5) / sx, img.shape[1] - 1).astype(int)
@@ -817,7 +791,6 @@ class _EditContext:
         self.scene_path, self.settings, self._session = scene_path, s, None
 
     def session(self):
-        from edit.session import EditSession
         s = self.settings
         if self._session is None:
             self._session = EditSession(self.scene_path, res=tuple(s.res), caches=s.caches, seed=s.seed,
@@ -833,14 +806,6 @@ class _EditContext:
 
 def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, sink: ImageSink,
                   progress: bool) -> dict:
-    import warnings
-
-    import reference
-    from edit.scene_writer import write_edited_scene
-    from edit.verify import verify_edit
-
-    from .color import display, to_uint8
-
     scene_path, s = ctx.scene_path, ctx.settings
     film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
     paint = _scaled_paint(paint_path, tuple(s.res), (int(film[0]), int(film[1])), s.exposure)
@@ -1326,12 +1291,6 @@ def build_report(scenes, out_dir, settings: ReportSettings | None = None, *, rec
         Missing or invalid scene, unknown stage, bad setting, unreadable sweep file, unusable output folder;
         all checked before anything is written.
     """
-    import reference
-    from reference.scene import describe_scene, scene_hash
-
-    from .imageio import atomic_write, write_json
-    from .provenance import provenance
-
     s = (settings or ReportSettings()).validate()
     out = Path(out_dir)
     paths = [Path(p) for p in scenes]
@@ -1445,7 +1404,6 @@ def parse_sweeps(text: str) -> tuple:
 
 def add_parser(subparsers):
     """Add ``matedit report`` to an argparse sub-parser collection; returns its parser."""
-    from .cli import HelpFormatter, int_at_least, positive_float
     d = ReportSettings()
     p = subparsers.add_parser(
         "report", formatter_class=HelpFormatter, help="HTML accuracy report: stages, speed vs accuracy, stability, edits",
@@ -1506,7 +1464,6 @@ def add_parser(subparsers):
 
 def run(args) -> int:
     """Run ``matedit report`` with parsed arguments (UserError propagates to the CLI)."""
-    from reference.scene import parse_resolution
     stages = tuple(x.strip() for x in args.stages.split(",") if x.strip()) if args.stages else None
     settings = ReportSettings(
         res=parse_resolution(args.res), ref_spp=args.ref_spp, stages=stages, caches=args.caches,

@@ -1,7 +1,6 @@
 """``matedit edit SCENE --paint P -o DIR``: paint in, edited scene and renders out (DESIGN.md sections 6, 8).
 
-Wire into ``matedit/cli.py`` with ``edit.cli.add_parser(sub)`` (it sets ``run``). Writes, into ``OUTDIR``:
-
+``matedit.app.cli`` adds it with :func:`add_parser` (which sets ``run``). Writes, into ``OUTDIR``:
 ==================  ==================================================================================
 ``scene.xml``       the edited scene (loads with ``reference.load_scene`` and in Mitsuba via our plugin),
                     maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``)
@@ -31,19 +30,34 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
-from matedit.cli import int_at_least as _int_at_least, positive_float as _float_positive  # shared parsers
-from matedit.errors import UserError
+import numpy as np
+
+import reference
+from approx.settings import PRCSettings
+from edit.paint import load_paint
+from edit.propagate import Similarity
+from edit.scene_writer import write_edited_scene
+from edit.session import EditSession
+from edit.verify import verify_edit
+from matedit.core.errors import UserError
+from matedit.core.imageio import write_exr, write_json, write_png, write_png_uint8
+from matedit.core.metrics import error_map_image
+from matedit.core.provenance import provenance
+from reference.cache import cached_reference
+from reference.scene import parse_resolution
+
+from .options import HelpFormatter, int_at_least, positive_float
 
 __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``edit`` sub-command to an argparse sub-parser collection; returns its parser."""
-    from matedit.cli import HelpFormatter as fmt  # one help style for every sub-command
     p = subparsers.add_parser(
-        "edit", formatter_class=fmt, help="paint-driven BRDF edit (direct or indirect), checked against Mitsuba",
+        "edit", formatter_class=HelpFormatter, help="paint-driven BRDF edit (direct or indirect), checked against Mitsuba",
         description="Change the BRDFs of a scene so that its approx rendering shows the painted colours; "
                     "write the edited scene, before/after renders and (with --verify) a Mitsuba re-render "
                     "with metrics into OUTDIR.")
@@ -59,28 +73,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--source", default=None, metavar="OBJECT",
                    help="indirect mode: the object to edit (default: the one lighting the paint most)")
     p.add_argument("--res", default=None, metavar="WxH", help="render resolution (default: the scene's)")
-    p.add_argument("--caches", type=_int_at_least("--caches", 0), default=12000,
+    p.add_argument("--caches", type=int_at_least("--caches", 0), default=PRCSettings.caches,
                    help="PRC radiance caches for the indirect light; 0 = direct light only")
-    p.add_argument("--refine", type=_int_at_least("--refine", 0), default=2,
+    p.add_argument("--refine", type=int_at_least("--refine", 0), default=2,
                    help="Newton refinements of the solve on the rendered residual")
-    p.add_argument("--map-size", type=_int_at_least("--map-size", 4), default=128,
+    p.add_argument("--map-size", type=int_at_least("--map-size", 4), default=128,
                    help="texels per side of the bitmap maps written for edited rectangles/spheres/disks")
-    p.add_argument("--sigma-normal", type=_float_positive("--sigma-normal"), default=0.5,
+    p.add_argument("--sigma-normal", type=positive_float("--sigma-normal"), default=0.5,
                    help="similarity: normal term sigma_n (edit/propagate.py)")
-    p.add_argument("--sigma-brdf", type=_float_positive("--sigma-brdf"), default=0.1,
+    p.add_argument("--sigma-brdf", type=positive_float("--sigma-brdf"), default=0.1,
                    help="similarity: BRDF term sigma_b")
-    p.add_argument("--sigma-position", type=_float_positive("--sigma-position"), default=None,
+    p.add_argument("--sigma-position", type=positive_float("--sigma-position"), default=None,
                    help="similarity: position term sigma_p in scene units (default: twice the edit samples' "
                         "median spacing)")
     p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
-    p.add_argument("--verify-spp", type=_int_at_least("--verify-spp", 2), default=256,
+    p.add_argument("--verify-spp", type=int_at_least("--verify-spp", 2), default=256,
                    help="samples per pixel of the Mitsuba re-render")
     p.add_argument("--verify-before", action=argparse.BooleanOptionalAction, default=True,
                    help="with --verify, also path-trace the input scene (same spp and seed; from the reference "
                         "cache when already rendered) to measure in Mitsuba how far the paint's pixels moved and "
                         "what changed outside the paint")
-    p.add_argument("--seed", type=_int_at_least("--seed", 0), default=0, help="seed of every random choice")
-    p.add_argument("--exposure", type=_float_positive("--exposure"), default=1.0,
+    p.add_argument("--seed", type=int_at_least("--seed", 0), default=0, help="seed of every random choice")
+    p.add_argument("--exposure", type=positive_float("--exposure"), default=1.0,
                    help="display exposure the paint was made under")
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
@@ -103,11 +117,6 @@ def _check_outdir(outdir: Path, overwrite: bool) -> None:
 
 def run(args) -> int:
     """Run ``matedit edit`` with parsed arguments; returns the exit status (UserError propagates)."""
-    import warnings
-
-    import reference
-    from reference.scene import parse_resolution
-
     scene_path = Path(args.scene)
     paint_path = Path(args.paint)
     if not scene_path.is_file():
@@ -121,17 +130,6 @@ def run(args) -> int:
         raise UserError(outdir, "is the input scene's folder (scene.xml could overwrite the input)",
                         "choose another -o OUTDIR")
     variant = reference.use_variant(args.variant)
-
-    import numpy as np
-
-    from matedit.imageio import write_exr, write_json, write_png, write_png_uint8
-    from matedit.metrics import error_map_image
-    from matedit.provenance import provenance
-
-    from .paint import load_paint
-    from .propagate import Similarity
-    from .scene_writer import write_edited_scene
-    from .session import EditSession
 
     t0 = time.perf_counter()
     similarity = Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
@@ -184,11 +182,9 @@ def run(args) -> int:
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
             write_png(staging / f"{name}.png", img, exposure=args.exposure)
         if args.verify:
-            from .verify import verify_edit
             print(f"  verifying with Mitsuba ({args.verify_spp} spp) ...", flush=True)
             ref_before = None
             if args.verify_before:
-                from reference.cache import cached_reference
                 ref_before = cached_reference(scene_path, "full", res=w_h, spp=args.verify_spp, seed=args.seed,
                                               variant=variant, progress=False).image
                 write_exr(staging / "verify_before.exr", ref_before)
@@ -244,7 +240,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (until ``matedit edit`` is wired): same error handling as ``matedit.cli.main``."""
+    """Stand-alone entry (until ``matedit edit`` is wired): same error handling as ``matedit.app.cli.main``."""
     parser = argparse.ArgumentParser(prog="matedit")
     sub = parser.add_subparsers(dest="command", required=True)
     add_parser(sub)

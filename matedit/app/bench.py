@@ -1,7 +1,7 @@
 """``matedit bench``: performance numbers of both render paths as JSON, comparable between runs.
 
 The measurements here are the one home of "how long does a render take" for the CLI and the report
-(:mod:`matedit.report` draws its speed-against-accuracy chart from :func:`measure_approx` and
+(:mod:`matedit.app.report` draws its speed-against-accuracy chart from :func:`measure_approx` and
 :func:`measure_path_tracing`). They follow DESIGN.md section 2: wall time around a forced evaluation, after
 warm-up, with the first run (kernel compilation, or its load from Dr.Jit's disk cache ``~/.drjit``)
 reported separately.
@@ -12,7 +12,7 @@ quantity          meaning
 ``cold_s``        new renderer to first ``full`` image: placement, tracing, shadow maps, splat pairs, every
                   kernel compiled (or loaded from disk) -- what opening a scene in the editor costs
 ``compile_s``     Dr.Jit's code generation + back-end time of the kernels compiled during the cold run
-                  (:class:`matedit.timing.StageTimer`; a kernel loaded from the disk cache counts its load)
+                  (:class:`matedit.core.timing.StageTimer`; a kernel loaded from the disk cache counts its load)
 ``warm_s``        a re-render of ``full`` after a BRDF change (``set_material``): re-shade, iterate the
                   bounces, pre-convolve, splat, add the direct light; median of ``warm_runs``. What an edit
                   costs; ``warm_compiled`` must be 0 (no kernel compiled)
@@ -26,15 +26,32 @@ can be judged against an earlier run on the same machine (the machine of each is
 """
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 
-from .errors import UserError
+import reference
+from approx.pipeline import ApproxRenderer
+from approx.prc import PRCRenderer
+from approx.settings import ApproxSettings, PRCSettings, ShadowSettings
+from matedit.core.errors import UserError
+from matedit.core.imageio import read_json, write_json
+from matedit.core.metrics import flip, relmse
+from matedit.core.provenance import provenance
+from matedit.core.timing import count_compiled
+from reference.integrators import has_media
+from reference.render import ReferenceSettings, render_reference
+from reference.scene import describe_scene, parse_resolution, scene_hash
+
+from .options import HelpFormatter, int_at_least
+from .outputs import check_outputs
 
 __all__ = ["ApproxMeasurement", "measure_approx", "measure_path_tracing", "equal_error_speedup",
            "flatten_entries", "compare_entries", "add_parser", "run"]
@@ -67,7 +84,6 @@ class ApproxMeasurement:
         :meth:`approx.prc.PRCRenderer.stats` (cache, pair and iteration counts).
     settings : dict
     """
-
     image: np.ndarray
     cold_s: float
     compile_s: float
@@ -85,10 +101,10 @@ class ApproxMeasurement:
 
 
 class _CompileCount:
-    """Kernels compiled while a renderer re-renders: those its :class:`~matedit.timing.StageTimer` saw in the
+    """Kernels compiled while a renderer re-renders: those its :class:`~matedit.core.timing.StageTimer` saw in the
     stages that ran, plus those launched outside any timed stage.
 
-    (A :class:`matedit.timing.KernelCounter` around ``render`` would be the direct way, but nesting it around
+    (A :class:`matedit.core.timing.KernelCounter` around ``render`` would be the direct way, but nesting it around
     the StageTimer's own counters fails in ``KernelCounter.__exit__``: ``_ACTIVE.remove`` removes the first
     *equal* list, not the counter's own; reported in the issue note.) Kernels launched between two timed
     stages are drained by the next stage's counter and not seen, so this is a lower bound; for ``full`` only
@@ -100,7 +116,6 @@ class _CompileCount:
         self.compiled = 0
 
     def __enter__(self):
-        import drjit as dr
         self._runs = {k: v["runs"] for k, v in self.timer.records.items()}
         self._flag = dr.flag(dr.JitFlag.KernelHistory)
         dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -108,9 +123,6 @@ class _CompileCount:
         return self
 
     def __exit__(self, *exc):
-        import drjit as dr
-
-        from .timing import count_compiled
         outside = count_compiled(dr.kernel_history())[0]
         dr.set_flag(dr.JitFlag.KernelHistory, self._flag)
         inside = sum(v["last_compiled"] for k, v in self.timer.records.items() if v["runs"] > self._runs.get(k, 0))
@@ -119,8 +131,6 @@ class _CompileCount:
 
 def _edit_target(renderer) -> str | int:
     """The object whose BRDF the warm runs change: ``floor`` if there is one, else the first non-null BSDF."""
-    import mitsuba as mi
-
     names = list(renderer.scene_data.names)
     if "floor" in names:
         return "floor"
@@ -154,11 +164,6 @@ def measure_approx(scene_path, *, res, approx=None, prc=None, warm_runs: int = 2
     -------
     ApproxMeasurement
     """
-    import drjit as dr
-
-    import reference
-    from approx.prc import PRCRenderer
-
     if scene is None:
         scene = reference.load_scene(scene_path, res=tuple(res))
     dr.sync_thread()
@@ -219,14 +224,6 @@ def measure_path_tracing(scene_path, *, res, reference_image, spp_list=(1, 2, 4,
     list of dict
         ``{"spp", "s", "relmse", "flip"}`` per render; ``s`` is wall time after a compile warm-up.
     """
-    import drjit as dr
-    import mitsuba as mi
-
-    import reference
-    from reference.integrators import has_media
-
-    from .metrics import flip, relmse
-
     scene = reference.load_scene(scene_path, res=tuple(res))
     kind = "volpath" if has_media(scene) else "path"
     integrator = mi.load_dict({"type": kind, "max_depth": -1})
@@ -301,14 +298,6 @@ def _config_name(caches: int, lumitexel: int, shadow: int) -> str:
 def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int, seed: int,
                 progress: bool = True) -> dict:
     """Every measurement of one scene (see the module docstring), as nested JSON-able dicts."""
-    import drjit as dr
-
-    import reference
-    from approx.pipeline import ApproxRenderer
-    from approx.prc import PRCSettings
-    from approx.settings import ApproxSettings, ShadowSettings
-    from reference.render import ReferenceSettings, render_reference
-
     out: dict = {"scene": str(scene_path), "res": list(res), "approx": {}, "direct": {}, "reference": {}}
     for caches, lumitexel, shadow in configs:
         name = _config_name(caches, lumitexel, shadow)
@@ -361,14 +350,10 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
 
 
 def _has_media(scene) -> bool:
-    from reference.integrators import has_media
     return has_media(scene)
 
 
 def _gc() -> None:
-    import gc
-
-    import drjit as dr
     gc.collect()
     dr.flush_malloc_cache()
 
@@ -423,7 +408,6 @@ def _print_comparison(new: dict, old: dict, old_path) -> None:
 
 def add_parser(subparsers):
     """Add ``matedit bench`` to an argparse sub-parser collection; returns its parser."""
-    from .cli import HelpFormatter, int_at_least
     p = subparsers.add_parser(
         "bench", formatter_class=HelpFormatter, help="performance numbers (JSON) of the fast path and Mitsuba",
         description="Measure cold start, compile time and warm re-render after a BRDF change of the fast path "
@@ -462,15 +446,6 @@ def _int_list(text: str, option: str) -> list[int]:
 
 def run(args) -> int:
     """Run ``matedit bench`` with parsed arguments (UserError propagates to the CLI)."""
-    import reference
-    from approx.prc import PRCSettings
-    from approx.settings import ShadowSettings
-    from reference.scene import describe_scene, parse_resolution, scene_hash
-
-    from .cli import check_outputs
-    from .imageio import read_json, write_json
-    from .provenance import provenance
-
     out = Path(args.output)
     if out.suffix.lower() != ".json":
         raise UserError(f"-o {out}", "the output must be a .json file", f"write e.g. -o {out.with_suffix('.json')}")

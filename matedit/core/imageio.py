@@ -3,10 +3,10 @@
 Every writer here goes through :func:`atomic_write`: the file is written to a temporary name in the target
 folder and renamed onto the target only once complete, so a failed or interrupted run never leaves a
 partial output (DESIGN.md sections 5-7). Problems with paths the user gave (missing folder, unwritable
-folder, existing file without ``overwrite``, unreadable input) raise :class:`~matedit.errors.UserError`;
+folder, existing file without ``overwrite``, unreadable input) raise :class:`~matedit.core.errors.UserError`;
 bad data from our own code (NaN in an image, wrong shapes) raises ``ValueError``.
 
-Conventions: radiance is HxWx3 float32 linear Rec.709; PNGs hold display sRGB (:func:`matedit.color.display`).
+Conventions: radiance is HxWx3 float32 linear Rec.709; PNGs hold display sRGB (:func:`matedit.core.color.display`).
 """
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 import numpy as np
+import OpenEXR
+from PIL import Image, UnidentifiedImageError
 
 from .color import display, to_uint8
 from .errors import UserError
@@ -221,8 +223,6 @@ def write_exr(path: PathLike, rgb, *, channels: Mapping[str, Any] | None = None,
     UserError
         If the file cannot be written (see :func:`atomic_write`).
     """
-    import OpenEXR
-
     a = _as_rgb(rgb, "write_exr: rgb")
     _finite_or_raise(a, "write_exr: rgb")
     h, w = a.shape[:2]
@@ -271,8 +271,6 @@ def read_exr_channels(path: PathLike) -> dict[str, np.ndarray]:
     UserError
         If the file is missing or is not a readable EXR.
     """
-    import OpenEXR
-
     p = Path(path)
     if not p.is_file():
         raise UserError(p, "no such file" if not p.exists() else "not a file",
@@ -330,7 +328,7 @@ def write_png_uint8(path: PathLike, img, *, overwrite: bool = True) -> Path:
     path : str or os.PathLike
         Output file (``.png``).
     img : ndarray of uint8
-        Grey, RGB or RGBA display values (e.g. :func:`matedit.metrics.error_map_image`).
+        Grey, RGB or RGBA display values (e.g. :func:`matedit.core.metrics.error_map_image`).
     overwrite : bool, optional
         Replace an existing file. Default True.
 
@@ -339,8 +337,6 @@ def write_png_uint8(path: PathLike, img, *, overwrite: bool = True) -> Path:
     Path
         ``path``.
     """
-    from PIL import Image
-
     a = np.asarray(img)
     if a.dtype != np.uint8 or not (a.ndim == 2 or (a.ndim == 3 and a.shape[2] in (3, 4))):
         raise ValueError(f"write_png_uint8: img must be uint8 HxW, HxWx3 or HxWx4, "
@@ -361,7 +357,7 @@ def write_png(path: PathLike, radiance, *, exposure: float = 1.0, overwrite: boo
     radiance : array_like
         HxWx3 linear radiance.
     exposure : float, optional
-        Display exposure (see :func:`matedit.color.display`). Default 1.
+        Display exposure (see :func:`matedit.core.color.display`). Default 1.
     overwrite : bool, optional
         Replace an existing file. Default True.
 
@@ -392,8 +388,6 @@ def read_png(path: PathLike) -> np.ndarray:
     UserError
         If the file is missing or not a readable image.
     """
-    from PIL import Image, UnidentifiedImageError
-
     p = Path(path)
     if not p.is_file():
         raise UserError(p, "no such file" if not p.exists() else "not a file",

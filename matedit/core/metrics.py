@@ -2,10 +2,10 @@
 
 All functions take ``(test, ref)`` in that order: the image being judged first, the ground truth second.
 Radiance inputs are linear Rec.709 (HxWx3); SSIM, FLIP and ΔE2000 work on *display* images, obtained with
-the shared display transform :func:`matedit.color.display` at the given exposure.
+the shared display transform :func:`matedit.core.color.display` at the given exposure.
 
 Bad inputs here are programming errors (shapes that differ, NaN in a render), so they raise ``ValueError``
-with the fix in the message, never :class:`~matedit.errors.UserError`.
+with the fix in the message, never :class:`~matedit.core.errors.UserError`.
 
 References
 ----------
@@ -19,7 +19,11 @@ References
 """
 from __future__ import annotations
 
+import flip_evaluator
+import matplotlib
 import numpy as np
+from skimage.color import deltaE_ciede2000, rgb2lab
+from skimage.metrics import structural_similarity
 
 from .color import display
 
@@ -177,7 +181,7 @@ def ssim(test, ref, *, exposure: float = 1.0, mask=None) -> float:
     test, ref : array_like
         HxWx3 linear radiance, at least 7x7.
     exposure : float, optional
-        Display exposure, default 1 (see :func:`matedit.color.display`).
+        Display exposure, default 1 (see :func:`matedit.core.color.display`).
     mask : ndarray of bool, optional
         HxW; if given, the SSIM map (computed on the whole image) is averaged over these pixels.
 
@@ -195,8 +199,6 @@ def ssim(test, ref, *, exposure: float = 1.0, mask=None) -> float:
     ----------
     .. [1] Wang, Bovik, Sheikh & Simoncelli (2004), IEEE TIP 13(4).
     """
-    from skimage.metrics import structural_similarity
-
     t, r = _check_pair(test, ref, rgb=True)
     m = _check_mask(mask, t.shape)
     if min(t.shape[:2]) < _SSIM_WIN:
@@ -222,7 +224,7 @@ def flip(test, ref, *, exposure: float = 1.0, mask=None) -> tuple[float, np.ndar
     test, ref : array_like
         HxWx3 linear radiance.
     exposure : float, optional
-        Display exposure, default 1 (see :func:`matedit.color.display`).
+        Display exposure, default 1 (see :func:`matedit.core.color.display`).
     mask : ndarray of bool, optional
         HxW; if given, the mean is taken over these pixels (the map is always the full image).
 
@@ -244,8 +246,6 @@ def flip(test, ref, *, exposure: float = 1.0, mask=None) -> tuple[float, np.ndar
     ----------
     .. [1] Andersson et al. (2020), Proc. ACM CGIT 3(2).
     """
-    import flip_evaluator
-
     t, r = _check_pair(test, ref, rgb=True)
     m = _check_mask(mask, t.shape)
     dt = np.ascontiguousarray(display(t.astype(np.float32), exposure=exposure))
@@ -276,8 +276,6 @@ def delta_e2000_lab(lab1, lab2) -> np.ndarray:
     ----------
     .. [1] Sharma, Wu & Dalal (2005), Color Res. Appl. 30(1); the tests check their Table 1.
     """
-    from skimage.color import deltaE_ciede2000
-
     a, b = np.asarray(lab1, dtype=np.float64), np.asarray(lab2, dtype=np.float64)
     if a.shape != b.shape or a.ndim < 1 or a.shape[-1] != 3:
         raise ValueError(f"lab1 and lab2 must have the same shape (..., 3), got {a.shape} and {b.shape}.")
@@ -293,7 +291,7 @@ def delta_e2000(srgb_a, srgb_b) -> np.ndarray:
     ----------
     srgb_a, srgb_b : array_like
         Display sRGB in [0, 1], same shape ``(..., 3)`` (an HxWx3 image or an Nx3 list of pixels). Use
-        :func:`matedit.color.display` to get them from radiance.
+        :func:`matedit.core.color.display` to get them from radiance.
 
     Returns
     -------
@@ -305,8 +303,6 @@ def delta_e2000(srgb_a, srgb_b) -> np.ndarray:
     ``skimage.color.rgb2lab`` decodes sRGB with the IEC 61966-2-1 curve, then converts to XYZ and L*a*b*
     under D65, so the input is display sRGB, not linear radiance.
     """
-    from skimage.color import rgb2lab
-
     a, b = np.asarray(srgb_a, dtype=np.float64), np.asarray(srgb_b, dtype=np.float64)
     if a.shape != b.shape or a.ndim < 1 or a.shape[-1] != 3:
         raise ValueError(f"srgb_a and srgb_b must have the same shape (..., 3), got {a.shape} and {b.shape}.")
@@ -345,15 +341,13 @@ def error_map_image(err, *, vmax: float | None = None, cmap: str = "magma") -> n
     Returns
     -------
     ndarray
-        HxWx3 uint8, ready for :func:`matedit.imageio.write_png_uint8`.
+        HxWx3 uint8, ready for :func:`matedit.core.imageio.write_png_uint8`.
 
     Raises
     ------
     ValueError
         If ``err`` is not HxW or has NaN/Inf (no NaN may reach an output image, DESIGN.md §7).
     """
-    import matplotlib
-
     e = _check_image(err, "err", rgb=False)
     if e.ndim != 2:
         raise ValueError(f"err must be an HxW map, got shape {e.shape}; average channels first.")

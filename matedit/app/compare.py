@@ -1,7 +1,7 @@
 """Stage comparison: the fast path against its ground truth, one stage at a time (DESIGN.md sections 4-5).
 
 :func:`compare_stage` renders a stage with ``approx`` and its ground truth with ``reference`` on the same
-scene and film, computes the metrics of :func:`matedit.metrics.compare`, and writes
+scene and film, computes the metrics of :func:`matedit.core.metrics.compare`, and writes
 ``approx.exr/png``, ``reference.exr/png``, ``error.png`` (the relMSE map) and ``metrics.json``.
 
 ==========  ===============================================  ====================================
@@ -35,9 +35,24 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
-from .errors import UserError
+import reference
+from approx.direct import light_samples, weighted_visibility
+from approx.pipeline import ApproxRenderer
+from approx.prc import PRCRenderer
+from approx.settings import ApproxSettings, PRCSettings
+from matedit.core.errors import UserError
+from matedit.core.imageio import all_or_none, write_exr, write_json, write_png, write_png_uint8
+from matedit.core.metrics import compare, error_map_image, relmse, relmse_map
+from matedit.core.provenance import provenance
+from reference.cache import cached_reference
+from reference.render import ReferenceSettings, noise_relmse
+from reference.scene import scene_hash
+from reference.visibility import exact_visibility
 
 __all__ = [
     "COMPARE_STAGES",
@@ -76,11 +91,6 @@ def exact_light_samples(renderer):
     Irradiance and directions are those of the approx path (the same code); only visibility differs, so
     that the two differ by the shadow-map approximation alone. Evaluated.
     """
-    import drjit as dr
-
-    from approx.direct import light_samples
-    from reference.visibility import exact_visibility
-
     sd = renderer.scene_data
     gb = renderer.gbuffer()
 
@@ -107,8 +117,6 @@ def pixel_visibility(gbuffer, samples) -> tuple[np.ndarray, np.ndarray]:
     lit : numpy.ndarray
         ``lights x H x W``, the fraction of the pixel's samples that receive the light (irradiance > 0).
     """
-    import drjit as dr
-
     vis, lit = [], []
     for e, v in zip(samples.irradiance, samples.visibility):
         reaches = dr.max(e) > 0.0
@@ -180,8 +188,6 @@ def shadow_edge_mask(exact_vis: np.ndarray, radius: int) -> np.ndarray:
         HxW bool: True where, for every light, every lit pixel of the window has the same visibility
         (all 0 or all 1 and no partly shadowed pixel).
     """
-    from numpy.lib.stride_tricks import sliding_window_view
-
     v = np.asarray(exact_vis, dtype=np.float64)
     keep = np.ones(v.shape[1:], dtype=bool)
     k = int(radius)
@@ -213,8 +219,6 @@ def gbuffer_reference(scene, *, spp: int, seed: int = 0) -> dict:
         HxW(x3) float32 images of the full render, ``"halves"``: the two half renders (same keys), and
         ``"spp"``.
     """
-    import mitsuba as mi
-
     if spp < 2:
         raise UserError(f"--ref-spp {spp}", "the G-buffer reference needs at least 2 samples per pixel",
                         "use --ref-spp 2 or more")
@@ -244,9 +248,6 @@ def interior_mask(gbuffer, *, normal_tolerance: float = 0.02) -> np.ndarray:
     numpy.ndarray
         HxW bool. Pixels that see nothing are excluded.
     """
-    import drjit as dr
-    import mitsuba as mi
-
     pts = gbuffer.points
     ident = dr.select(pts.valid, mi.Float(pts.object_id), -1.0)
     mean = gbuffer.resolve(ident)
@@ -310,7 +311,6 @@ def gbuffer_metrics(approx_images: dict, ref: dict, interior: np.ndarray) -> dic
 @dataclass
 class StageComparison:
     """Result of :func:`compare_stage`: both images, the error map and the metrics (as in ``metrics.json``)."""
-
     stage: str
     approx: np.ndarray
     reference: np.ndarray
@@ -365,18 +365,6 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
     UserError
         For an unknown stage, a bad scene, setting or output folder.
     """
-    import drjit as dr
-
-    import reference
-    from approx.direct import weighted_visibility
-    from approx.pipeline import ApproxRenderer
-    from approx.settings import ApproxSettings
-    from reference.render import noise_relmse
-    from reference.scene import scene_hash
-
-    from .metrics import compare, relmse, relmse_map
-    from .provenance import provenance
-
     if stage not in COMPARE_STAGES:
         raise UserError(f"--stage {stage}", "there is no stage comparison for this stage yet",
                         f"use one of {', '.join(COMPARE_STAGES)}")
@@ -390,7 +378,6 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
     settings = (approx_settings or ApproxSettings()).validate()
     scene = reference.load_scene(scene_path, res=res)
     if stage in _PRC_STAGES:
-        from approx.prc import PRCRenderer, PRCSettings
         prc = PRCRenderer(scene, settings, prc=(prc_settings or PRCSettings()))
         renderer = prc.base
     else:
@@ -415,8 +402,6 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
         ref_image = np.repeat(gb.resolve(weighted_visibility(exact))[..., None], 3, axis=2)
         ref_info = {"method": "exact shadow rays (reference.visibility)", "noise_relmse": 0.0}
     elif stage == "direct":
-        from reference.cache import cached_reference
-        from reference.render import ReferenceSettings
         # Paths of length 2 only: the direct bin is the same with deeper paths, which would only cost time.
         ref = cached_reference(scene_path, "direct", res=(width, height), spp=ref_spp, seed=seed,
                                variant=variant, progress=progress, settings=ReferenceSettings(max_depth=2))
@@ -433,7 +418,6 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
             "relmse": relmse(result.image, ref_image, mask=smooth) if smooth.any() else 0.0,
             "masked_out_fraction": float(1.0 - smooth.mean())}
     elif stage != "gbuffer":
-        from reference.cache import cached_reference
         ref = cached_reference(scene_path, stage, res=(width, height), spp=ref_spp, seed=seed,
                                variant=variant, progress=progress)
         ref_image = ref.image
@@ -479,9 +463,6 @@ def output_names(stage: str) -> list[str]:
 
 
 def _write(out: Path, result, ref_image, err, vmax, metrics_json, exposure, overwrite, disagreement):
-    from .imageio import all_or_none, write_exr, write_json, write_png, write_png_uint8
-    from .metrics import error_map_image
-
     paths = {n: out / n for n in output_names(result.stage)}
     if not overwrite:
         for p in paths.values():

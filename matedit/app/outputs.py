@@ -1,0 +1,42 @@
+"""Output paths of the rendering commands: where an image, its preview and its sidecar go, refused before
+any work when they exist or cannot be written, and written all-or-none (DESIGN.md sections 5 and 7)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from matedit.core.errors import UserError
+from matedit.core.imageio import all_or_none, write_exr, write_json, write_png
+
+__all__ = ["output_paths", "check_outputs", "write_image_outputs"]
+
+
+def output_paths(output: str | None, scene: Path, method: str, stage: str) -> dict[str, Path]:
+    """EXR, PNG and JSON paths of one render (the PNG and JSON beside the EXR)."""
+    exr = Path(output) if output else Path("out") / f"{scene.stem}_{method}_{stage}.exr"
+    if exr.suffix.lower() != ".exr":
+        raise UserError(f"-o {exr}", "the output must be an .exr file", f"write e.g. -o {exr.with_suffix('.exr')}")
+    return {"exr": exr, "png": exr.with_suffix(".png"), "json": exr.with_suffix(".json")}
+
+
+def check_outputs(paths: dict[str, Path], *, overwrite: bool) -> None:
+    """Refuse before any work when an output exists (without --overwrite) or its folder is unwritable."""
+    for p in paths.values():
+        if p.exists() and not overwrite:
+            raise UserError(p, "already exists", "pass --overwrite to replace it, or choose another -o")
+        folder = p.parent if str(p.parent) else Path(".")
+        probe = folder
+        while not probe.exists():
+            probe = probe.parent
+        if not probe.is_dir() or not os.access(probe, os.W_OK):
+            raise UserError(p, f"cannot be written ({probe} is not a writable folder)",
+                            "choose an output in a folder you can write to")
+
+
+def write_image_outputs(paths, image, sidecar, *, exposure=1.0, channels=None) -> None:
+    """Write EXR + PNG + JSON; each atomically, and none left behind if any fails."""
+    paths["exr"].parent.mkdir(parents=True, exist_ok=True)
+    with all_or_none() as keep:
+        keep(write_exr(paths["exr"], image, channels=channels))
+        keep(write_png(paths["png"], image, exposure=exposure))
+        keep(write_json(paths["json"], sidecar))
