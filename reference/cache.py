@@ -34,7 +34,8 @@ import numpy as np
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write
 
-from .integrators import INTEGRATOR_VERSION, has_media
+from .integrators import INTEGRATOR_VERSION
+from .media import has_media
 from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference_stages
 from .scene import load_scene, parse_resolution, scene_hash
 from .variant import use_variant

@@ -38,7 +38,9 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-__all__ = ["INTEGRATOR_VERSION", "BINS", "aov_channel_names", "unsupported_content", "has_media", "register"]
+from .media import has_media
+
+__all__ = ["INTEGRATOR_VERSION", "BINS", "aov_channel_names", "unsupported_content", "register"]
 
 #: Bumped whenever a change to the estimator could change its images (part of the cache key).
 INTEGRATOR_VERSION = "depthsplit-1"
@@ -50,17 +52,6 @@ BINS = ("direct", "indirect1", "indirect")
 def aov_channel_names() -> list[str]:
     """AOV channel names of ``depthsplit``, in the order they follow R, G, B in ``film.develop()``."""
     return [f"{b}.{c}" for b in BINS for c in "RGB"]
-
-
-def has_media(scene: "mi.Scene") -> bool:
-    """True if any shape bounds a medium, has a null BSDF, or the sensor sits in a medium."""
-    for shape in scene.shapes():
-        if shape.interior_medium() is not None or shape.exterior_medium() is not None:
-            return True
-        bsdf = shape.bsdf()
-        if bsdf is not None and mi.has_flag(bsdf.flags(), mi.BSDFFlags.Null):
-            return True
-    return any(sensor.get_medium() is not None for sensor in scene.sensors())
 
 
 def unsupported_content(scene: "mi.Scene") -> str | None:

@@ -44,7 +44,8 @@ from matedit.core.errors import UserError
 from matedit.core.metrics import RELMSE_EPS
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
 
-from .integrators import BINS, INTEGRATOR_VERSION, has_media, unsupported_content
+from .integrators import BINS, INTEGRATOR_VERSION, unsupported_content
+from .media import has_media
 
 __all__ = [
     "STAGES",

@@ -154,6 +154,11 @@ class SceneDescription:
     assets: list[Path]
     lines_by_id: dict[str, int]
 
+    @property
+    def has_media(self) -> bool:
+        """True if the scene holds a medium (a translucent object); see :mod:`reference.media`."""
+        return any(n.tag == "medium" for n in self.root.iter())
+
 
 def describe_scene(path) -> SceneDescription:
     """Parse and validate the XML of a scene (pass 1); see the module docstring."""

@@ -46,7 +46,7 @@ from matedit.core.imageio import read_json, write_json
 from matedit.core.metrics import flip, relmse
 from matedit.core.provenance import provenance
 from matedit.core.timing import count_compiled
-from reference.integrators import has_media
+from reference.media import has_media
 from reference.render import ReferenceSettings, render_reference
 from reference.scene import describe_scene, parse_resolution, scene_hash
 
@@ -330,7 +330,7 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
             compiled.append(kernels.compiled)
     out["direct"] = {"cold_s": first, "warm_s": float(np.median(runs)), "warm_runs_s": runs,
                      "warm_compiled": compiled, "stages": r.timings()}
-    if _has_media(scene):
+    if has_media(scene):
         _log(f"  bench {scene_path.name}: approx translucent", progress)
         t0 = time.perf_counter()
         r.render("translucent")
@@ -347,10 +347,6 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
     ref = render_reference(scene, "full", ReferenceSettings(spp=ref_spp, seed=seed), progress=False)
     out["reference"] = {"spp": ref.spp, "method": ref.method, **ref.timings}
     return out
-
-
-def _has_media(scene) -> bool:
-    return has_media(scene)
 
 
 def _gc() -> None:
