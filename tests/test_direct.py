@@ -52,7 +52,7 @@ THRESHOLDS = {
 
 
 @pytest.mark.parametrize("name", sorted(THRESHOLDS))
-def test01_matches_committed_reference(name, tmp_path):
+def test01_matches_committed_reference(name, save_images):
     ref = reference_data.BY_NAME[name]
     channels, meta = reference_data.load(name)
     target = channels["RGB"]
@@ -68,9 +68,7 @@ def test01_matches_committed_reference(name, tmp_path):
     away = shadow_edge_mask(exact_vis, 1) & interior_mask(gb)
     err = relmse_map(image, target)
     print(name, "relMSE", err.mean(), "away from edges", err[away].mean(), "fraction", away.mean())
-    if err.mean() >= whole or err[away].mean() >= interior:
-        from matedit.core.imageio import write_exr
-        write_exr(tmp_path / f"{name}_approx.exr", image)       # for a look at the failure
+    save_images(approx=image, reference=target, relmse=err)
     assert away.mean() > 0.45                            # measured 0.52 to 0.61
     assert err.mean() < whole
     assert err[away].mean() < interior

@@ -82,7 +82,7 @@ def test02_object_ids_are_shape_indices(write_scene):
         sd.object_index("nope")
 
 
-def test03_cornell_matches_committed_aov_reference():
+def test03_cornell_matches_committed_aov_reference(save_images):
     ref = reference_data.BY_NAME["cornell_gbuffer_64"]
     channels, meta = reference_data.load(ref.name)
     scene = reference.load_scene(ref.scene_path, res=ref.res)
@@ -95,6 +95,8 @@ def test03_cornell_matches_committed_aov_reference():
     aov = {"kd": channels["RGB"], "position": channels["position"], "normal": channels["normal"],
            "shape_index": live["shape_index"], "halves": live["halves"]}
     interior = interior_mask(gb)
+    save_images(approx_kd=result.image, reference_kd=channels["RGB"], approx_normal=result.channels["normal"],
+                reference_normal=channels["normal"])
     m = gbuffer_metrics(approx_images, aov, interior)
     print("gbuffer metrics:", m, "reference noise:", meta["position_noise"], meta["normal_noise"])
     assert m["interior_fraction"] > 0.6                     # measured 0.64

@@ -57,9 +57,10 @@ def test01_settings():
 #   indirect1 relMSE 0.0102 (mean 2.9 % low), indirect 0.0093 (0.9 % low), full 0.0058 (0.3 % low).
 # The reference's own noise is a fifth to a quarter of these at this size; the thresholds leave 1.5x.
 @pytest.mark.parametrize("stage, tol", [("indirect1", 0.016), ("indirect", 0.015), ("full", 0.009)])
-def test02_against_reference(renderer, refs, stage, tol):
+def test02_against_reference(renderer, refs, stage, tol, save_images):
     out = renderer.render(stage)
     ref = refs[stage]
+    save_images(approx=out.image, reference=ref.image)
     assert out.image.shape == ref.image.shape and np.all(np.isfinite(out.image))
     err = relmse(out.image, ref.image)
     assert err < tol, (stage, err, ref.noise_relmse)

@@ -164,16 +164,7 @@ def test03_bins_add_up():
     assert r["full"].method == "depthsplit" and r["full"].spp == 32 and r["full"].half_spp == (16, 16)
 
 
-def _dump(folder, **images):
-    """Write images as EXR into folder (for a failing render test); return the folder."""
-    from matedit.core.imageio import write_exr
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, img in images.items():
-        write_exr(folder / f"{name}.exr", np.asarray(img, np.float32))
-    return folder
-
-
-def _check_against_path(scene, spp, dump_dir):
+def _check_against_path(scene, spp, save_images):
     r = render_reference_stages(scene, ["direct", "indirect1", "full"], ReferenceSettings(spp=spp, pass_spp=64),
                                 progress=False)
     for res in r.values():
@@ -190,26 +181,26 @@ def _check_against_path(scene, spp, dump_dir):
     z["full vs path(-1)"] = max_block_z(full.image, variance_of(full), pinf, vinf)
     # 48 block-channel z-scores each, with variances from 128 pixel pairs: |z| > 5 means a real bias.
     if max(z.values()) >= 5.0:
-        where = _dump(dump_dir, direct=d.image, path2=p2, direct_indirect1=d.image + d1.image, path3=p3,
-                      full=full.image, path_inf=pinf)
-        pytest.fail(f"depthsplit differs from Mitsuba's path: {z}; images in {where}")
+        save_images(direct=d.image, path2=p2, direct_indirect1=d.image + d1.image, path3=p3, full=full.image,
+                    path_inf=pinf)
+        pytest.fail(f"depthsplit differs from Mitsuba's path: {z}")
     # And the whole image (mean over pixels) within 1% (a much coarser bias check, also catches scale).
     assert full.image.mean() == pytest.approx(pinf.mean(), rel=0.01)
     return z
 
 
-def test04_matches_mitsuba_path_cornell_dict(tmp_path):
+def test04_matches_mitsuba_path_cornell_dict(save_images):
     """direct = path(2), direct + indirect1 = path(3), full = path(-1) on a 32x32 Cornell box."""
     # Measured (512 spp): max |z| 2.0 (direct), 2.4 (direct + indirect1), 2.3 (full).
-    _check_against_path(cornell_scene(32), 512, tmp_path)
+    _check_against_path(cornell_scene(32), 512, save_images)
 
 
 @pytest.mark.skipif(not CORNELL_XML.exists(), reason="scenes/cornell.xml not written yet")
-def test05_matches_mitsuba_path_cornell_xml(tmp_path):
+def test05_matches_mitsuba_path_cornell_xml(save_images):
     """The same on the project's Cornell box (scenes/cornell.xml) at 32x32."""
     import reference
     scene = reference.load_scene(CORNELL_XML, res=(32, 32))
-    _check_against_path(scene, 512, tmp_path)
+    _check_against_path(scene, 512, save_images)
 
 
 def test06_sphere_known_answers():
