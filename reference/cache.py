@@ -6,8 +6,9 @@ spp, seed, pass layout and path-depth settings, the Mitsuba variant, and the int
 (:data:`reference.integrators.INTEGRATOR_VERSION` and Mitsuba's version). Editing the scene or a mesh,
 or changing any of these, misses the cache; nothing has to be invalidated by hand.
 
-Each entry is two files in the cache folder (``$MATEDIT_CACHE``, else ``<repo>/.cache/references``,
-gitignored): ``<key>.npz`` (``image``, ``half_a``, ``half_b``, float32 HxWx3) and ``<key>.json`` (the
+Each entry is two files in the cache folder (:func:`cache_dir`: ``$MATEDIT_CACHE`` if set; in a source
+checkout ``<checkout>/.cache/references``, gitignored; for an installed package the user's cache folder,
+``platformdirs.user_cache_dir("matedit")/references``, e.g. ``~/.cache/matedit/references`` on Linux): ``<key>.npz`` (``image``, ``half_a``, ``half_b``, float32 HxWx3) and ``<key>.json`` (the
 result's metadata and the key's inputs). Both are written atomically (a temporary file in the same folder,
 then ``os.replace``), the JSON last: an entry exists once its JSON does, so a reader never sees a partial
 one and concurrent writers of the same key just replace each other's identical result.
@@ -15,8 +16,11 @@ one and concurrent writers of the same key just replace each other's identical r
 On a miss for a surface scene, every depth-split stage comes out of the same passes at no extra cost, so
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
 
-Regenerate from the command line::
+Regenerate from the command line, see where the cache is, or clear it::
+
     python -m reference.cache scenes/cornell.xml --stage full --res 256x256 --spp 1024 --regenerate
+    python -m reference.cache --where
+    python -m reference.cache --clear
 """
 from __future__ import annotations
 
@@ -30,7 +34,9 @@ from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
+import platformdirs
 
+from matedit.core import stages
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write
 
@@ -40,20 +46,42 @@ from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference
 from .scene import load_scene, parse_resolution, scene_hash
 from .variant import use_variant
 
-__all__ = ["cache_dir", "cache_key", "cached_reference", "CACHE_FORMAT"]
+__all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "CACHE_FORMAT"]
 
 #: Bumped when the layout of the stored files changes.
 CACHE_FORMAT = 1
 
 _REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Stages one depth-split render produces together.
-_DEPTHSPLIT_STAGES = ("direct", "indirect1", "indirect", "full")
+_DEPTHSPLIT_STAGES = stages.names(where=lambda s: s.reference == "depthsplit")
 
 
 def cache_dir() -> Path:
-    """The cache folder: ``$MATEDIT_CACHE`` if set, else ``<repo root>/.cache/references``."""
+    """The cache folder: ``$MATEDIT_CACHE`` if set; ``<checkout>/.cache/references`` when matedit runs from a
+    source checkout (a ``pyproject.toml`` beside the packages); else the user's cache folder
+    (``platformdirs.user_cache_dir("matedit")/references``), never inside an installed package."""
     env = os.environ.get("MATEDIT_CACHE")
-    return Path(env) if env else _REPO_ROOT / ".cache" / "references"
+    if env:
+        return Path(env)
+    if (_REPO_ROOT / "pyproject.toml").is_file() and (_REPO_ROOT / "reference").is_dir():
+        return _REPO_ROOT / ".cache" / "references"
+    return Path(platformdirs.user_cache_dir("matedit")) / "references"
+
+
+def clear_cache() -> tuple[Path, int]:
+    """Delete every cached reference (the entries only: ``*.npz`` and ``*.json`` of this cache's layout).
+
+    Returns the folder and the number of entries removed."""
+    folder = cache_dir()
+    removed = 0
+    if folder.is_dir():
+        for meta in folder.glob("*.json"):
+            meta.unlink(missing_ok=True)         # JSON first: an entry exists once its JSON does
+            folder.joinpath(meta.stem + ".npz").unlink(missing_ok=True)
+            removed += 1
+        for orphan in folder.glob("*.npz"):
+            orphan.unlink(missing_ok=True)
+    return folder, removed
 
 
 def _key_inputs(scene_hash: str, stage: str, res: tuple[int, int], settings: ReferenceSettings,
@@ -197,7 +225,7 @@ def main(argv=None) -> int:
     """``python -m reference.cache``: render (or fetch) a cached reference and print where it is."""
     p = argparse.ArgumentParser(prog="python -m reference.cache", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("scene", help="scene XML file")
+    p.add_argument("scene", nargs="?", help="scene XML file")
     p.add_argument("--stage", choices=STAGES, default="full", help="reference stage")
     p.add_argument("--res", default=None, metavar="WxH", help="film size (default: the scene's)")
     p.add_argument("--spp", type=int, default=ReferenceSettings.spp, help="samples per pixel")
@@ -205,7 +233,18 @@ def main(argv=None) -> int:
     p.add_argument("--variant", default=None, help="Mitsuba variant (default: $MATEDIT_VARIANT or llvm_ad_rgb)")
     p.add_argument("--regenerate", action="store_true", help="render even if cached, replacing the entry")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.add_argument("--where", action="store_true", help="print the cache folder and exit")
+    p.add_argument("--clear", action="store_true", help="delete every cached reference and exit")
     args = p.parse_args(argv)
+    if args.where:
+        print(cache_dir())
+        return 0
+    if args.clear:
+        folder, n = clear_cache()
+        print(f"removed {n} cached references from {folder}")
+        return 0
+    if args.scene is None:
+        p.error("give a SCENE (or --where / --clear)")
     try:
         res = parse_resolution(args.res) if args.res else None
         r = cached_reference(args.scene, args.stage, res=res, spp=args.spp, seed=args.seed,

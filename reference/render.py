@@ -40,6 +40,7 @@ import mitsuba as mi
 import numpy as np
 from tqdm import tqdm
 
+from matedit.core import stages
 from matedit.core.errors import UserError
 from matedit.core.metrics import RELMSE_EPS
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
@@ -57,8 +58,8 @@ __all__ = [
     "pass_seed",
 ]
 
-#: Stages with a reference image, in pipeline order.
-STAGES = ("direct", "indirect1", "indirect", "full", "translucent")
+#: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
+STAGES = stages.reference_image_stages()
 
 
 

@@ -9,7 +9,7 @@ What each test establishes:
   estimate from the halves against the actual error.
 - test08-11: determinism, the time budget, the noise target, kernel reuse across passes, settings checks.
 - test12: media scenes go to ``volpath`` (depth differences that replay the same paths).
-- test13: the on-disk cache.
+- test13: the on-disk cache; test14: where it lives (checkout, user cache folder, $MATEDIT_CACHE) and --clear.
 
 Monte Carlo comparisons use block means (8x8 pixels) and a z-score against the *measured* variance of
 both estimates (from independent halves), so tolerances follow from the noise instead of being guessed.
@@ -369,3 +369,25 @@ def test13_cache(tmp_path, monkeypatch):
     with pytest.raises(UserError):
         cache.cached_reference(scene_path, "direct", res=(16, 16), spp=8, progress=False,
                                settings=ReferenceSettings(time_budget_s=1.0))
+
+
+def test14_cache_folder_and_clear(tmp_path, monkeypatch, capsys):
+    """The cache lives in the checkout for a source tree, in the user's cache folder for an installed
+    package (never inside site-packages), or in $MATEDIT_CACHE; ``--clear`` removes every entry."""
+    from reference import cache
+
+    monkeypatch.delenv("MATEDIT_CACHE", raising=False)
+    assert cache.cache_dir() == cache._REPO_ROOT / ".cache" / "references"          # this checkout
+    monkeypatch.setattr(cache, "_REPO_ROOT", tmp_path / "site-packages")            # as installed
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache.cache_dir() == tmp_path / "xdg" / "matedit" / "references"
+
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))
+    scene_path = tmp_path / "scene.xml"
+    scene_path.write_text(CACHE_SCENE.replace("INTENSITY", "5"))
+    cache.cached_reference(scene_path, "direct", res=(8, 8), spp=4, progress=False)
+    assert len(list((tmp_path / "cache").glob("*.json"))) == 4
+    assert cache.main(["--clear"]) == 0
+    assert "removed 4 cached references" in capsys.readouterr().out
+    assert not list((tmp_path / "cache").iterdir())
+    assert cache.main(["--where"]) == 0 and str(tmp_path / "cache") in capsys.readouterr().out
