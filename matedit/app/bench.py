@@ -413,9 +413,9 @@ def add_parser(subparsers):
                    help="scene XML files (default: scenes/cornell.xml)")
     p.add_argument("-o", "--output", default="out/bench.json", metavar="OUT.json", help="JSON output")
     p.add_argument("--res", default=None, metavar="WxH", help="film size (default: each scene's own)")
-    p.add_argument("--caches", default="4000,12000", help="comma-separated cache counts (one setting each)")
-    p.add_argument("--lumitexel", default="32", help="comma-separated lumitexel sizes (8, 16, 32, 64)")
-    p.add_argument("--shadow-res", default="256", help="comma-separated shadow-map sizes")
+    p.add_argument("--caches", default=f"4000,{PRCSettings.caches}", help="comma-separated cache counts (one setting each)")
+    p.add_argument("--lumitexel", default=str(PRCSettings.lumitexel_size), help="comma-separated lumitexel sizes (8, 16, 32, 64)")
+    p.add_argument("--shadow-res", default=str(ShadowSettings.resolution), help="comma-separated shadow-map sizes")
     p.add_argument("--warm-runs", type=int_at_least("--warm-runs", 1), default=3,
                    help="timed re-renders after BRDF changes (median reported)")
     p.add_argument("--ref-spp", type=int_at_least("--ref-spp", 2), default=64,

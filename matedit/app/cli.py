@@ -41,13 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
     r.add_argument("--method", choices=("reference", "approx"), default="reference",
                    help="reference: Mitsuba 3 path tracing (the ground truth); approx: the fast Dr.Jit path")
-    r.add_argument("--stage", choices=stages.names(where=lambda s: s.approx_image or s.reference_image), default="full",
+    r.add_argument("--stage", choices=stages.names(where=lambda s: s.approx_image or s.reference_image),
+                   default="full",
                    help="what to render. reference: direct (paths of length 2), indirect1 (length 3), indirect "
                         "(length >= 3), translucent (volpath), full (all light); approx: gbuffer (albedo, "
                         "with position/normal/... channels), shadow (shadow-map visibility), direct, translucent (direct + "
                         "dipole splatting), indirect1, indirect, full (radiance caches, translucent objects "
                         "included)")
-    r.add_argument("--spp", type=positive_int("--spp"), default=256, help="samples per pixel (reference)")
+    r.add_argument("--spp", type=positive_int("--spp"), default=ReferenceSettings.spp, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")
     add_common_options(r, seed_help="random seed (same seed -> same image)",
@@ -66,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--stage", choices=stages.compare_stages(), default="direct",
                    help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct, translucent, "
                         "indirect1, indirect, full (vs the cached path-traced reference of that stage)")
-    c.add_argument("--ref-spp", type=positive_int("--ref-spp"), default=256,
+    c.add_argument("--ref-spp", type=positive_int("--ref-spp"), default=ReferenceSettings.spp,
                    help="samples per pixel of the reference (direct, gbuffer)")
     add_common_options(c, seed_help="reference seed", exposure_help="exposure of the PNGs and of SSIM/FLIP")
     c.add_argument("-o", "--output", default=None, metavar="DIR",
