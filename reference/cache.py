@@ -36,7 +36,7 @@ import mitsuba as mi
 import numpy as np
 import platformdirs
 
-from matedit.core import stages
+from matedit.core import stages as stage_table
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write
 
@@ -53,7 +53,7 @@ CACHE_FORMAT = 1
 
 _REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Stages one depth-split render produces together.
-_DEPTHSPLIT_STAGES = stages.names(where=lambda s: s.reference == "depthsplit")
+_DEPTHSPLIT_STAGES = stage_table.names(where=lambda s: s.reference == "depthsplit")
 
 
 def cache_dir() -> Path:

@@ -40,7 +40,7 @@ import mitsuba as mi
 import numpy as np
 from tqdm import tqdm
 
-from matedit.core import stages
+from matedit.core import stages as stage_table
 from matedit.core.errors import UserError
 from matedit.core.metrics import RELMSE_EPS
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
@@ -59,7 +59,7 @@ __all__ = [
 ]
 
 #: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
-STAGES = stages.reference_image_stages()
+STAGES = stage_table.reference_image_stages()
 
 
 

@@ -45,6 +45,7 @@ from approx.direct import light_samples, weighted_visibility
 from approx.pipeline import ApproxRenderer
 from approx.prc import PRCRenderer
 from approx.settings import ApproxSettings, PRCSettings
+from matedit.core import stages
 from matedit.core.errors import UserError
 from matedit.core.imageio import all_or_none, write_exr, write_json, write_png, write_png_uint8
 from matedit.core.metrics import compare, error_map_image, relmse, relmse_map
@@ -69,10 +70,8 @@ __all__ = [
     "output_names",
 ]
 
-#: Stages :func:`compare_stage` knows.
-COMPARE_STAGES = ("gbuffer", "shadow", "direct", "translucent", "indirect1", "indirect", "full")
-#: Of those, the stages rendered by the radiance caches.
-_PRC_STAGES = ("indirect1", "indirect", "full")
+#: Stages :func:`compare_stage` knows: those with an image ground truth (:mod:`matedit.core.stages`).
+COMPARE_STAGES = stages.compare_stages()
 #: A pixel's shadow-map visibility *disagrees* with the exact one when they differ by more than this
 #: (visibility of a pixel: the mean over its lit samples, in [0, 1]).
 DISAGREEMENT_THRESHOLD = 0.5
@@ -377,7 +376,7 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
     scene_path = Path(scene_path)
     settings = (approx_settings or ApproxSettings()).validate()
     scene = reference.load_scene(scene_path, res=res)
-    if stage in _PRC_STAGES:
+    if stages.stage(stage).needs_caches:
         prc = PRCRenderer(scene, settings, prc=(prc_settings or PRCSettings()))
         renderer = prc.base
     else:
