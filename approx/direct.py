@@ -52,10 +52,6 @@ class LightSamples:
     irradiance: list
     visibility: list
 
-    @property
-    def light_count(self) -> int:
-        return len(self.wi)
-
 
 def light_samples(points, wo, lights, visibility) -> LightSamples:
     """Directions, irradiance and visibility of every light at ``points`` (not evaluated).

@@ -609,10 +609,6 @@ class Lumitexels:
         """
         return state.direct + self._resample(state.indirect, self.bounce_size, self.size)
 
-    def resample(self, maps, in_size: int, out_size: int):
-        """Resample cache-major maps between resolutions (bilinear up, solid-angle box filter down)."""
-        return self._resample(maps, in_size, out_size)
-
     def atlas(self, state: LumitexelState) -> np.ndarray:
         """The lumitexels ``D + I`` at ``N x N`` as NumPy ``(C, N, N, 3)``."""
         return maps_to_numpy(self.maps(state), self.size, self.n_caches)

@@ -447,10 +447,6 @@ class Pyramid:
                        array_of=list(self.array_of[:n]), offsets=list(self.offsets[:n]),
                        strides=list(self.strides[:n]), addend=None, interpolation=self.interpolation)
 
-    @property
-    def max_exponent(self) -> float:
-        return self.levels[-1].exponent
-
     def level_numpy(self, level: int) -> np.ndarray:
         """One level as NumPy ``(C, size^2, 3)``."""
         m, c = self.levels[level].size, self.n_caches
