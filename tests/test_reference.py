@@ -263,15 +263,29 @@ def test08_deterministic():
     assert len(seeds) == 300
 
 
-def test09_time_budget_stops_early():
+def test09_time_budget_stops_early(monkeypatch):
+    """The budget stops the render before a pass that would overrun it. The renderer's clock is replaced
+    by one that advances 0.1 s per reading, so the test checks the rule, not this machine's speed."""
+    import types
+
+    from reference import render as render_module
+
+    clock = {"t": 0.0}
+
+    def perf_counter():
+        clock["t"] += 0.1
+        return clock["t"]
+
+    monkeypatch.setattr(render_module, "time", types.SimpleNamespace(perf_counter=perf_counter))
     scene = cornell_scene(32)
-    render_reference(scene, "full", ReferenceSettings(spp=8, pass_spp=4), progress=False)  # warm the kernel
-    budget = 0.5
+    budget = 2.0
     res = render_reference(scene, "full", ReferenceSettings(spp=1_000_000, pass_spp=4, time_budget_s=budget),
                            progress=False)
     check_clean(res)
-    assert 8 <= res.spp < 1_000_000 and res.passes >= 2
-    assert res.timings["total_s"] < budget + 0.5, res.timings
+    assert 8 <= res.spp < 1_000_000 and res.passes >= 3
+    # Each pass reads the clock as 0.1 s long; the loop stops once one more pass would pass the budget.
+    assert res.timings["warm_pass_s"] == pytest.approx(0.1)
+    assert budget - 0.3 < res.timings["total_s"] <= budget + 0.1 + 1e-9, res.timings
     assert res.half_spp[0] + res.half_spp[1] == res.spp
 
 
