@@ -175,8 +175,8 @@ def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4
 
 def scene_with_alpha(scene_path: Path, alpha: float) -> Path:
     """A copy of the scene with every glossy (ks > 0) Phong exponent replaced by ``alpha``
-    (:func:`matedit.app.report.scene_variant`, the report's stability sweeps use the same)."""
-    from matedit.app.report import scene_variant
+    (:func:`reference.variants.scene_variant`, the report's stability sweeps use the same)."""
+    from reference.variants import scene_variant
     return scene_variant(scene_path, ROOT / ".cache" / "sweeps", alpha=alpha)
 
 

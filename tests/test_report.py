@@ -1,10 +1,10 @@
-"""The HTML report (matedit/app/report.py), the benchmark command (matedit/app/bench.py) and stability regimes.
+"""The HTML report (matedit/app/report/), the benchmark command (matedit/app/bench.py) and stability regimes.
 
 What each test establishes:
 
 - test01: in the regimes where the fast path is weakest -- a point light 1e-3 from a surface, alpha 10,000,
   8x8 lumitexels, 500 caches -- the ``full`` image is finite, non-negative and its mean and relMSE stay
-  within stated bounds of the reference (measured values next to each bound).
+  within stated bounds of the reference; scene variants (reference/variants.py) move the light and keep assets.
 - test02: ``matedit report`` at 32x32 writes index.html + report.json with no NaN; in headless Chromium every
   <img> loads, every chart renders (non-empty SVG boxes with data marks) and the slider script works; nothing
   is fetched from the network; a re-run re-uses every section.
@@ -15,6 +15,7 @@ What each test establishes:
 """
 from __future__ import annotations
 
+import html
 import json
 import os
 import re
@@ -27,7 +28,9 @@ import pytest
 
 from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries
 from matedit.app.cli import main
-from matedit.app.report import parse_sweeps, scene_variant, stability_point, svg_chart
+from matedit.app.report import bundled_paints, paint_mode, parse_sweeps, stability_point, svg_chart
+from reference.scene import describe_scene
+from reference.variants import scene_variant
 
 from .conftest import ROOT
 
@@ -52,18 +55,18 @@ def ref_cache(tmp_path_factory):
 # test01: finite and bounded where the approximation is weakest
 # --------------------------------------------------------------------------------------------------------
 
-# Bounds at 32x32, 500 caches unless the case says otherwise, references of ``ref_spp`` (seed 0). Measured
-# values (llvm_ad_rgb) are in the comments: the bounds leave room for noise, not for a regression.
+# Bounds at 32x32, 500 caches unless the case says otherwise, references of ``ref_spp`` (seed 0). The bounds
+# leave room for noise, not for a regression; a failing assertion prints the measured value.
 CASES = {
-    # light 1e-3 under the ceiling: mean ratio 0.663, relMSE 0.034 (reference noise 0.020). The fast path
-    # misses part of the hot spot's indirect light; the reference is heavy-tailed (fireflies) and needs the
-    # 1024 spp: at 64 spp its mean is 35 % low and the ratio reads 0.92.
+    # light 1e-3 under the ceiling: the fast path misses part of the hot spot's indirect light (its mean is
+    # low); the reference is heavy-tailed (fireflies) and needs the 1024 spp: at 64 spp its own mean reads low
+    # and hides the fast path's deficit.
     "light_1e-3": dict(variant=dict(light_distance=1e-3), kw={}, ref_spp=1024, mean_factor=2.0, max_relmse=0.2),
-    # every glossy exponent 10,000: mean ratio 0.813, relMSE 0.036 (reference noise 0.016)
+    # every glossy exponent 10,000: lobes narrower than a lumitexel texel (blurred, darker inter-reflections)
     "alpha_1e4": dict(variant=dict(alpha=10000.0), kw={}, ref_spp=256, mean_factor=1.5, max_relmse=0.2),
-    # 8x8 lumitexels: mean ratio 1.011, relMSE 0.019 (reference noise 0.005)
+    # 8x8 lumitexels: aliased incident radiance
     "lumitexel_8": dict(variant=None, kw=dict(lumitexel=8), ref_spp=256, mean_factor=1.5, max_relmse=0.1),
-    # 500 caches: mean ratio 0.977, relMSE 0.012 (reference noise 0.005)
+    # 500 caches: wide splats, samples outside every validity zone filled from the nearest cache
     "caches_500": dict(variant=None, kw={}, ref_spp=256, mean_factor=1.5, max_relmse=0.1),
 }
 
@@ -82,7 +85,6 @@ def test01_weak_regimes_stay_finite_and_bounded(case, ref_cache, tmp_path):
 
 
 def test01b_scene_variant_moves_the_light_and_keeps_assets(tmp_path):
-    from reference.scene import describe_scene
     path = scene_variant(CORNELL, tmp_path, light_distance=1e-3, alpha=500.0)
     root = describe_scene(path).root
     pos = next(n for n in root.iter() if n.tag == "point" and n.get("name") == "position")
@@ -141,7 +143,6 @@ def _browser_check(index, tmp_path) -> dict:
         page.unlink()
     m = re.search(r'<pre id="selfcheck">(.*?)</pre>', res.stdout, flags=re.S)
     assert m, f"chromium gave no check result (rc {res.returncode}): {res.stderr[-2000:]}"
-    import html
     return json.loads(html.unescape(m.group(1)))
 
 
@@ -291,7 +292,6 @@ def test05_bench_writes_json_and_compares(tmp_path, capsys):
 
 def test_paint_modes_of_the_bundled_paints(tmp_path):
     """The report edits each bundled paint in the mode it is meant for (scenes/paint/modes.json)."""
-    from matedit.app.report import bundled_paints, paint_mode
     paints = {p.name: p for p in bundled_paints(ROOT / "scenes" / "cornell.xml")}
     assert "modes.json" not in paints and "cornell_left_wall_red.json" in paints
     assert paint_mode(paints["cornell_left_wall_red.json"]) == "direct"

@@ -54,13 +54,14 @@ from .options import HelpFormatter, int_at_least
 from .outputs import check_outputs
 
 __all__ = ["ApproxMeasurement", "measure_approx", "measure_path_tracing", "equal_error_speedup",
-           "flatten_entries", "compare_entries", "add_parser", "run"]
+           "flatten_entries", "compare_entries", "log_progress", "release_memory", "add_parser", "run"]
 
 #: Edits cycled through by the warm re-renders (a BRDF change each time, so that nothing is cached).
 _WARM_EDITS = (dict(kd=[0.2, 0.3, 0.4]), dict(kd=[0.3, 0.25, 0.2], alpha=60.0), dict(ks=[0.3, 0.3, 0.3]))
 
 
-def _log(msg: str, progress: bool = True) -> None:
+def log_progress(msg: str, progress: bool = True) -> None:
+    """One progress line on stderr (when ``progress``), as every measuring command writes them."""
     if progress:
         print(msg, file=sys.stderr, flush=True)
 
@@ -242,8 +243,8 @@ def measure_path_tracing(scene_path, *, res, reference_image, spp_list=(1, 2, 4,
         point = {"spp": int(spp), "s": dt, "relmse": relmse(img, reference_image),
                  "flip": flip(img, reference_image, exposure=exposure)[0]}
         curve.append(point)
-        _log(f"    {kind} {spp:5d} spp: {dt:6.2f} s, relMSE {point['relmse']:.2e}, FLIP {point['flip']:.3f}",
-             progress)
+        log_progress(f"    {kind} {spp:5d} spp: {dt:6.2f} s, relMSE {point['relmse']:.2e}, FLIP {point['flip']:.3f}",
+                     progress)
         if total > max_total_s:
             break
         if stop_below and all(point[m] <= v for m, v in stop_below.items()):
@@ -301,15 +302,15 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
     out: dict = {"scene": str(scene_path), "res": list(res), "approx": {}, "direct": {}, "reference": {}}
     for caches, lumitexel, shadow in configs:
         name = _config_name(caches, lumitexel, shadow)
-        _log(f"  bench {scene_path.name}: approx full, {name}", progress)
+        log_progress(f"  bench {scene_path.name}: approx full, {name}", progress)
         m = measure_approx(scene_path, res=res, warm_runs=warm_runs,
                            approx=ApproxSettings(shadow=ShadowSettings(resolution=shadow)),
                            prc=PRCSettings(caches=caches, lumitexel_size=lumitexel,
                                            bounce_size=min(16, lumitexel), seed=seed))
         out["approx"][name] = m.asdict()
-        _gc()
+        release_memory()
 
-    _log(f"  bench {scene_path.name}: approx direct (re-shade after a BRDF change)", progress)
+    log_progress(f"  bench {scene_path.name}: approx direct (re-shade after a BRDF change)", progress)
     scene = reference.load_scene(scene_path, res=tuple(res))
     r = ApproxRenderer(scene)
     t0 = time.perf_counter()
@@ -331,7 +332,7 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
     out["direct"] = {"cold_s": first, "warm_s": float(np.median(runs)), "warm_runs_s": runs,
                      "warm_compiled": compiled, "stages": r.timings()}
     if has_media(scene):
-        _log(f"  bench {scene_path.name}: approx translucent", progress)
+        log_progress(f"  bench {scene_path.name}: approx translucent", progress)
         t0 = time.perf_counter()
         r.render("translucent")
         first = time.perf_counter() - t0
@@ -341,15 +342,16 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
         out["translucent"] = {"cold_s": first, "warm_s": time.perf_counter() - t0,
                               "stages": {k: v for k, v in r.timings().items() if k.startswith("translucent")}}
     del r
-    _gc()
+    release_memory()
 
-    _log(f"  bench {scene_path.name}: reference full, {ref_spp} spp", progress)
+    log_progress(f"  bench {scene_path.name}: reference full, {ref_spp} spp", progress)
     ref = render_reference(scene, "full", ReferenceSettings(spp=ref_spp, seed=seed), progress=False)
     out["reference"] = {"spp": ref.spp, "method": ref.method, **ref.timings}
     return out
 
 
-def _gc() -> None:
+def release_memory() -> None:
+    """Free what the last renderer held: Dr.Jit keeps freed blocks in its allocator cache until flushed."""
     gc.collect()
     dr.flush_malloc_cache()
 

@@ -1,0 +1,167 @@
+"""The report's edit sections: each bundled paint of a scene, applied and checked against Mitsuba.
+
+For every paint of ``scenes/paint/`` made for a scene (``<scene>_*.json|png``, strokes or an image), in the
+mode it is meant for (``scenes/paint/modes.json``): before, paint, after, the Mitsuba re-render of the
+edited scene and the ΔE2000 maps (:class:`edit.session.EditSession`, :func:`edit.verify.verify_edit`).
+"""
+from __future__ import annotations
+
+import hashlib
+import html
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import reference
+from edit.paint import load_paint, paint_from_arrays, rasterize_strokes
+from edit.scene_writer import write_edited_scene
+from edit.session import MODES, EditSession
+from edit.verify import verify_edit
+from matedit.core.color import display, to_uint8
+from matedit.core.imageio import read_png
+
+from ..bench import release_memory
+from .cache import ROOT, ImageSink, SectionCache
+from .html import img, num, slider, table
+from .settings import ReportSettings
+
+__all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "edit_sections", "edits_html"]
+
+#: Beside the paint files: the edit mode each bundled paint is meant for (``{"file.json": "indirect"}``).
+PAINT_MODES = "modes.json"
+
+
+def bundled_paints(scene_path) -> list[Path]:
+    """Paint files of ``scenes/paint/`` for a scene: ``<scene stem>_*.json`` or ``.png``."""
+    folder = ROOT / "scenes" / "paint"
+    stem = Path(scene_path).stem
+    return sorted(p for p in folder.glob(f"{stem}_*") if p.suffix.lower() in (".json", ".png")
+                  and p.name != PAINT_MODES)
+
+
+def paint_mode(paint_path, override: str | None = None) -> str:
+    """The mode to edit with: ``override`` if given, else the paint's own (``scenes/paint/modes.json``),
+    else ``direct``."""
+    if override:
+        return override
+    table_path = Path(paint_path).parent / PAINT_MODES
+    if table_path.is_file():
+        mode = json.loads(table_path.read_text()).get(Path(paint_path).name)
+        if mode in MODES:
+            return mode
+    return "direct"
+
+
+def _scaled_paint(paint_path: Path, res, native, exposure: float):
+    """A paint made for the scene's own film size, brought to ``res`` (strokes scaled; images resampled)."""
+    w, h = res
+    if tuple(native) == tuple(res):
+        return load_paint(paint_path, width=w, height=h, exposure=exposure)
+    sx, sy = w / native[0], h / native[1]
+    if paint_path.suffix.lower() == ".json":
+        strokes = json.loads(paint_path.read_text())
+        if isinstance(strokes, dict):
+            strokes = strokes.get("strokes", strokes)
+        scaled = [{**st, "points": [[x * sx, y * sy] for x, y in st["points"]], "radius": st["radius"] * min(sx, sy)}
+                  for st in strokes]
+        mask, srgb = rasterize_strokes(scaled, w, h, where=str(paint_path))
+        return paint_from_arrays(mask, srgb, source=str(paint_path), exposure=exposure, strokes=len(scaled))
+    image = read_png(paint_path)
+    rows = np.minimum((np.arange(h) + 0.5) / sy, image.shape[0] - 1).astype(int)
+    cols = np.minimum((np.arange(w) + 0.5) / sx, image.shape[1] - 1).astype(int)
+    image = image[rows][:, cols]
+    return paint_from_arrays(image[..., 3] > 0, image[..., :3], source=str(paint_path), exposure=exposure)
+
+
+class _EditContext:
+    """One scene's :class:`edit.session.EditSession`, opened on first use and reset between paints."""
+
+    def __init__(self, scene_path: Path, s: ReportSettings):
+        self.scene_path, self.settings, self._session = scene_path, s, None
+
+    def session(self) -> EditSession:
+        s = self.settings
+        if self._session is None:
+            self._session = EditSession(self.scene_path, res=tuple(s.res), caches=s.caches, seed=s.seed,
+                                        exposure=s.exposure, settings=s.approx_settings(), prc=s.prc_settings())
+        else:
+            self._session.reset()
+        return self._session
+
+    def close(self) -> None:
+        self._session = None
+        release_memory()
+
+
+def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, sink: ImageSink,
+                  progress: bool) -> dict:
+    scene_path, s = ctx.scene_path, ctx.settings
+    film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
+    paint = _scaled_paint(paint_path, tuple(s.res), (int(film[0]), int(film[1])), s.exposure)
+    session = ctx.session()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = session.apply_paint(paint, mode=mode, refine=2)
+    folder = work / f"edit_{sink.key}"
+    folder.mkdir(parents=True, exist_ok=True)
+    maps = {session.names[o]: m for o, m in session.maps.items()}
+    shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
+    edited = write_edited_scene(session.description, maps, shapes, folder)
+    gb = session.gbuffer
+    coverage = gb.resolve(gb.points.valid)
+    image, metrics, dmaps = verify_edit(edited, paint, result.before, result.after, res=tuple(s.res),
+                                        spp=s.edit_spp, seed=s.seed, exposure=s.exposure, coverage=coverage,
+                                        progress=progress)
+    before_disp = display(np.nan_to_num(result.before), exposure=s.exposure)
+    overlay = np.where(paint.mask[..., None], paint.srgb, 0.35 * before_disp)
+    images = {"before": sink.radiance("before", result.before), "paint": sink.uint8("paint", to_uint8(overlay)),
+              "after": sink.radiance("after", result.after), "mitsuba": sink.radiance("mitsuba", image),
+              "delta_e_approx": sink.error("delta_e_approx", dmaps["delta_e_approx"], 10.0),
+              "delta_e_paint": sink.error("delta_e_paint", dmaps["delta_e_paint"], 10.0)}
+    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "images": images,
+            "metrics": metrics, "edits": [{k: v for k, v in e.__dict__.items() if k != "info"} for e in result.edits],
+            "warnings": result.warnings, "approx_painted_delta_e_median": result.painted_delta_e,
+            "timings": result.timings}
+
+
+def edit_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, work: Path,
+                  progress: bool) -> list[dict]:
+    """The edit records of one scene's bundled paints (cached or computed)."""
+    ctx = _EditContext(scene_path, s)
+    recs = []
+    for paint in bundled_paints(scene_path):
+        mode = paint_mode(paint, s.edit_mode)
+        inputs = {"section": "edit", "scene_hash": shash, "paint": hashlib.sha256(paint.read_bytes()).hexdigest(),
+                  "res": list(s.res), "spp": s.edit_spp, "mode": mode, "caches": s.caches,
+                  "lumitexel": s.lumitexel_size, "shadow": s.shadow_res, "seed": s.seed, "exposure": s.exposure}
+        recs.append(cache.get_or_compute(
+            f"edit {scene_path.name} with {paint.name}", inputs,
+            lambda sink, paint=paint, mode=mode: _edit_section(ctx, paint, mode, work, sink, progress)))
+    ctx.close()
+    return recs
+
+
+def _edit_html(e: dict) -> str:
+    im, m = e["images"], e["metrics"]
+    rows = [["Mitsuba re-render vs paint, median ΔE2000", num(m["painted"].get("median"))],
+            ["approx vs Mitsuba, median ΔE2000 (image)", num(m["approx_vs_mitsuba"]["delta_e_median_image"])],
+            ["approx vs Mitsuba, median ΔE2000 (paint)", num(m["approx_vs_mitsuba"]["delta_e_median_paint"])],
+            ["approx vs Mitsuba relMSE / FLIP", f'{num(m["approx_vs_mitsuba"]["relmse"])} / '
+                                                 f'{num(m["approx_vs_mitsuba"]["flip"])}'],
+            ["change outside the paint (> 2 ΔE, approx)", num(m["outside_paint"]["approx"]["fraction_above_2"])],
+            ["re-render noise: median ΔE between halves (paint)", num(m["noise_floor"]["delta_e_halves_median_paint"])],
+            ["edited objects", html.escape(", ".join(f'{x["name"]} ({x["mode"]}, {x["option"]})' for x in e["edits"]))]]
+    warn = "".join(f'<p class="note warn">{html.escape(w)}</p>' for w in e["warnings"])
+    return (f'<h3>{html.escape(Path(e["paint"]).name)} on {html.escape(Path(e["scene"]).name)} '
+            f'(mode {e["mode"]})</h3><div class="row">{img(im["before"], "before (approx)")}'
+            f'{img(im["paint"], "paint")}{img(im["after"], "after (approx)")}{img(im["mitsuba"], "Mitsuba re-render")}'
+            f'{img(im["delta_e_approx"], "ΔE2000 approx vs Mitsuba (0..10)")}'
+            f'{img(im["delta_e_paint"], "ΔE2000 Mitsuba vs paint (0..10)")}{slider(im["after"], im["mitsuba"])}</div>'
+            f'{warn}{table(rows, ["metric", "value"])}')
+
+
+def edits_html(edits: list[dict]) -> str:
+    """Every edit section, or a note that the scenes have no bundled paint."""
+    return "".join(_edit_html(e) for e in edits) or '<p class="note">No bundled paint for these scenes.</p>'
