@@ -75,7 +75,7 @@ def _stage_record(sink: ImageSink, stage: str, approx, ref, *, exposure: float, 
     metrics = compare(approx, ref, exposure=exposure)
     err = relmse_map(approx, ref)
     vmax = robust_max(err)
-    fmean, fmap = flip(approx, ref, exposure=exposure)
+    _, fmap = flip(approx, ref, exposure=exposure)
     rec = {
         "stage": stage, "metrics": metrics, "noise_floor_relmse": float(noise),
         "converged": bool(noise < 0.1 * metrics["relmse"]) if metrics["relmse"] > 0 else True,
