@@ -11,7 +11,7 @@ Every setting is validated at the door (:meth:`ApproxSettings.validate`): a bad 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 from matedit.core.settings import need as _need
 
@@ -238,6 +238,11 @@ class PRCSettings:
         _need(isinstance(self.max_iterations, int) and 0 <= self.max_iterations <= 1000,
               f"max_iterations={self.max_iterations}", "must be a whole number from 0 to 1000", "use e.g. 32")
         return self
+
+    def with_lumitexel_size(self, n: int) -> "PRCSettings":
+        """These settings with ``n`` texels per lumitexel side; the bounce term's resolution is capped at
+        ``n`` (it cannot be finer than the maps it iterates)."""
+        return replace(self, lumitexel_size=n, bounce_size=min(self.bounce_size, n))
 
     def asdict(self) -> dict:
         return asdict(self)

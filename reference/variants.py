@@ -103,13 +103,14 @@ def scene_variant(scene_path, folder, *, alpha: float | None = None, light_dista
     if light_distance is not None:
         pos = _point_light(root)
         if pos is None:
-            raise UserError(scene_path, "the light sweep needs a point light with <point name=\"position\">",
-                            "leave 'light' out of --stability-sweeps for this scene")
+            raise UserError(scene_path, "a light-distance variant needs a point light with <point name=\"position\">",
+                            "give the scene a point light, or do not ask for a light-distance variant (the light "
+                            "sweep) of this scene")
         p = np.array([float(pos.get(k, 0.0)) for k in ("x", "y", "z")])
         up = _distance_up(scene_path, p)
         if up is None:
             raise UserError(scene_path, "nothing lies above the point light, so it cannot be moved close to a surface",
-                            "leave 'light' out of --stability-sweeps for this scene")
+                            "do not ask for a light-distance variant (the light sweep) of this scene")
         pos.attrib["y"] = repr(float(p[1] + up - light_distance))
         tag.append(f"light{light_distance:g}")
     folder = Path(folder)

@@ -214,6 +214,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     import reference
+    from approx.settings import PRCSettings
     reference.use_variant(args.variant)
     from matedit.core.provenance import provenance
 
@@ -278,8 +279,9 @@ def main(argv=None) -> int:
             save()
         for n in ((8, 16, 32, 64) if "lumitexel_size" in which else ()):
             print(f"sweep lumitexel {n}", file=sys.stderr)
+            bounce = PRCSettings().with_lumitexel_size(n).bounce_size
             sw["lumitexel_size"].append(sweep_error(cornell, res, spp, caches=4000, lumitexel_size=n,
-                                                    bounce_size=min(16, n)))
+                                                    bounce_size=bounce))
             save()
     save()
     print(f"wrote {out_path}", file=sys.stderr)

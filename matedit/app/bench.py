@@ -305,8 +305,7 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
         log_progress(f"  bench {scene_path.name}: approx full, {name}", progress)
         m = measure_approx(scene_path, res=res, warm_runs=warm_runs,
                            approx=ApproxSettings(shadow=ShadowSettings(resolution=shadow)),
-                           prc=PRCSettings(caches=caches, lumitexel_size=lumitexel,
-                                           bounce_size=min(16, lumitexel), seed=seed))
+                           prc=PRCSettings(caches=caches, seed=seed).with_lumitexel_size(lumitexel))
         out["approx"][name] = m.asdict()
         release_memory()
 
@@ -457,7 +456,7 @@ def run(args) -> int:
     shadows = _int_list(args.shadow_res, "--shadow-res")
     configs = sorted({(c, n, s) for c in caches for n in lumis for s in shadows})
     for c, n, s in configs:                                   # validate before any work
-        PRCSettings(caches=c, lumitexel_size=n, bounce_size=min(16, n)).validate()
+        PRCSettings(caches=c).with_lumitexel_size(n).validate()
         ShadowSettings(resolution=s).validate()
     scenes = [Path(s) for s in args.scenes]
     for s in scenes:

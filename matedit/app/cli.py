@@ -24,7 +24,7 @@ from reference.scene import parse_resolution, scene_hash
 
 from . import bench, edit_command, report
 from .compare import compare_stage, output_names
-from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from, nonneg_int,
+from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from,
                       positive_float, positive_int)
 from .outputs import check_outputs, output_paths, write_image_outputs
 

@@ -33,9 +33,7 @@ def approx_settings(shadow_res: int) -> ApproxSettings:
 def prc_settings(caches: int, lumitexel: int, seed: int) -> PRCSettings:
     """Radiance-cache settings with ``caches`` caches of ``lumitexel``-sized maps (the bounce term at most
     the default bounce size)."""
-    n = int(lumitexel)
-    return PRCSettings(caches=int(caches), lumitexel_size=n, bounce_size=min(PRCSettings.bounce_size, n),
-                       seed=seed).validate()
+    return PRCSettings(caches=int(caches), seed=seed).with_lumitexel_size(int(lumitexel)).validate()
 
 
 @dataclass(frozen=True)
