@@ -14,11 +14,12 @@ naming the file and the fix.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from approx.scene_data import INVALID_OBJECT
 from matedit.core.color import display_inverse, parse_hex_color
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_png
@@ -51,7 +52,6 @@ class Paint:
     source: str = "<array>"
     exposure: float = 1.0
     strokes: int = 0
-    meta: dict = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -196,7 +196,7 @@ def load_paint(path, *, width: int, height: int, exposure: float = 1.0) -> Paint
     return paint_from_arrays(mask, img[..., :3], source=str(p), exposure=exposure)
 
 
-def painted_objects(paint: Paint, object_ids: np.ndarray, *, invalid: int = 0xFFFFFFFF) -> dict[int, np.ndarray]:
+def painted_objects(paint: Paint, object_ids: np.ndarray, *, invalid: int = INVALID_OBJECT) -> dict[int, np.ndarray]:
     """The painted pixels of each object: ``{object id: HxW mask}`` (pixels' majority object).
 
     Raises

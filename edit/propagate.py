@@ -1,8 +1,10 @@
-"""Edit samples and their interpolation over a surface by similarity (seed report section 2.2).
+"""Edit samples and their interpolation over a surface by similarity.
 
-A solve gives the wanted BRDF change ``delta_i`` (``kd``, ``ks``) at a few surface points, the *edit
-samples* ``i`` (painted pixels, or the hit records that light a painted region). The change at any other
-point ``p`` of the object is a similarity-weighted blend of theirs:
+The paint covers a few pixels; the edit must reach the surface it means (Nguyen et al. 2013 spread a
+painted reflectance change over similar surface points; the similarity used here is the seed report's,
+section 2.2). A solve gives the wanted BRDF change ``delta_i`` (``kd``, ``ks``) at a few surface points,
+the *edit samples* ``i`` (painted pixels, or the hit records that light a painted region). The change at
+any other point ``p`` of the object is a similarity-weighted blend of theirs:
     log w_i(p) = - |p - p_i|^2 / sigma_p^2  -  (1 - n . n_i) / sigma_n  -  |b(p) - b_i|^2 / sigma_b^2
 
     delta(p) = g(p) * sum_i softmax_i(log w(p)) delta_i,
@@ -16,63 +18,19 @@ stroke turns a whole wall red). The gate ``g`` decides *whether* the point takes
 whose normal or original BRDF differs from every edit sample's keeps its BRDF (a different face of a box,
 the blue stripe of a textured wall).
 
-Parameters (:class:`Similarity`): ``sigma_p`` defaults to twice the median spacing of the edit samples
-(so that neighbouring samples blend and a single noisy one does not show), ``sigma_n = 0.5`` (normals 60
-degrees apart: ``e^-1``), ``sigma_b = 0.1`` (BRDFs 0.1 apart in kd/ks: ``e^-1``). Only the ``neighbours``
-(default 16) nearest samples by position enter each blend (a k-d tree, ``scipy.spatial.cKDTree``).
+The parameters and their defaults are :class:`edit.settings.Similarity`. Only the ``neighbours``
+nearest samples by position enter each blend (a k-d tree, ``scipy.spatial.cKDTree``).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from matedit.core.errors import UserError
+from .settings import Similarity
 
-__all__ = ["Similarity", "EditSamples", "interpolate", "median_spacing"]
-
-
-@dataclass(frozen=True)
-class Similarity:
-    """Parameters of the similarity (module docstring).
-
-    Attributes
-    ----------
-    sigma_position : float or None
-        ``sigma_p`` in world units; None (default) = ``position_scale`` times the median spacing of the
-        edit samples.
-    position_scale : float
-        See ``sigma_position`` (default 2).
-    sigma_normal : float
-        ``sigma_n`` (default 0.5).
-    sigma_brdf : float
-        ``sigma_b`` (default 0.1).
-    neighbours : int
-        Edit samples per blend (default 16).
-    """
-    sigma_position: float | None = None
-    position_scale: float = 2.0
-    sigma_normal: float = 0.5
-    sigma_brdf: float = 0.1
-    neighbours: int = 16
-
-    def validate(self) -> "Similarity":
-        for name in ("position_scale", "sigma_normal", "sigma_brdf"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise UserError(f"similarity {name}={v}", "must be a finite number > 0",
-                                f"use e.g. {getattr(Similarity, name)}")
-        if self.sigma_position is not None and not (np.isfinite(self.sigma_position) and self.sigma_position > 0):
-            raise UserError(f"similarity sigma_position={self.sigma_position}", "must be a number > 0 or None",
-                            "leave it out (automatic) or give a length in scene units")
-        if not (isinstance(self.neighbours, int) and 1 <= self.neighbours <= 256):
-            raise UserError(f"similarity neighbours={self.neighbours}", "must be a whole number from 1 to 256",
-                            "use e.g. 16")
-        return self
-
-    def asdict(self) -> dict:
-        return asdict(self)
+__all__ = ["EditSamples", "interpolate", "median_spacing"]
 
 
 @dataclass
@@ -100,6 +58,14 @@ class EditSamples:
     def subset(self, index) -> "EditSamples":
         return EditSamples(self.position[index], self.normal[index], self.brdf[index], self.delta_kd[index],
                            self.delta_ks[index])
+
+    def at_most(self, count: int, seed: int) -> "EditSamples":
+        """These samples, or a seeded random subset of ``count`` of them (in their order) when there are more:
+        this bounds the cost of the neighbour search and the blend."""
+        if self.count <= count:
+            return self
+        rng = np.random.default_rng(seed)
+        return self.subset(np.sort(rng.choice(self.count, count, replace=False)))
 
 
 def median_spacing(points: np.ndarray) -> float:

@@ -1,5 +1,9 @@
 """What an edit produces: an object's spatially varying BRDF map, what an edit did to each object, and the
-outcome of one paint (returned by :meth:`edit.session.EditSession.apply_paint`)."""
+outcome of one paint (returned by :meth:`edit.session.EditSession.apply_paint`).
+
+Kept apart from the session so that the plans (:mod:`edit.direct`, :mod:`edit.indirect`), the maps and the
+scene writer share these types without importing the session.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -1,5 +1,6 @@
-"""Direct edit: the BRDF of a painted surface that makes its pixels show the paint.
+"""The per-pixel solve of the direct edit: the BRDF of a painted surface that makes its pixels show the paint.
 
+Nguyen et al. 2013 optimise the reflectance of a painted surface so that its rendering matches the paint.
 With the exponent fixed, the rendered radiance of a pixel of object ``o`` is linear in its ``kd`` and
 ``ks`` (DESIGN.md section 3; :func:`reference.phong.phong_lobes`), per colour channel:
     L_p = kd D_p + ks S_p(alpha) + O_p
@@ -36,6 +37,8 @@ from matedit.core.color import display
 from matedit.core.metrics import delta_e2000
 from reference.phong import phong_lobes, reflect
 
+from .maps import as_rows
+
 __all__ = ["PixelFactors", "PixelSolution", "pixel_factors", "solve_pixels", "sub_pairs", "DEFAULT_ALPHAS"]
 
 #: Exponents option B tries besides the object's own (broad to sharp).
@@ -58,14 +61,10 @@ class PixelFactors:
         ``S_p(alpha)`` per exponent.
     other : numpy.ndarray (P, 3)
         ``O_p``.
-    current : numpy.ndarray (P, 3)
-        The pixel as rendered now.
     kd, ks : numpy.ndarray (P, 3)
         Current parameters (mean over the object's samples in the pixel).
     alpha : float
         The object's exponent now.
-    coverage : numpy.ndarray (P,)
-        Fraction of the pixel's samples on the object.
     position, normal : numpy.ndarray (P, 3)
         Mean position and unit normal of those samples.
     """
@@ -73,11 +72,9 @@ class PixelFactors:
     diffuse: np.ndarray
     specular: dict
     other: np.ndarray
-    current: np.ndarray
     kd: np.ndarray
     ks: np.ndarray
     alpha: float
-    coverage: np.ndarray
     position: np.ndarray
     normal: np.ndarray
 
@@ -93,10 +90,8 @@ class PixelSolution:
     kd, ks : numpy.ndarray (P, 3)
         Solved parameters per pixel (admissible).
     alpha : float
-    predicted : numpy.ndarray (P, 3)
-        ``kd D + ks S(alpha) + O``.
     delta_e : numpy.ndarray (P,)
-        CIEDE2000 of the prediction against the paint.
+        CIEDE2000 of the prediction ``kd D + ks S(alpha) + O`` against the paint.
     clamped : numpy.ndarray of bool (P,)
         Pixels where a channel hit the admissible bounds and the prediction is more than 1 ΔE2000 off the
         paint (the paint is not reachable there).
@@ -107,16 +102,9 @@ class PixelSolution:
     kd: np.ndarray
     ks: np.ndarray
     alpha: float
-    predicted: np.ndarray
     delta_e: np.ndarray
     clamped: np.ndarray
     options: dict = field(default_factory=dict)
-
-    def summary(self) -> dict:
-        return {"option": self.option, "alpha": float(self.alpha),
-                "predicted_delta_e_median": float(np.median(self.delta_e)),
-                "predicted_delta_e_mean": float(np.mean(self.delta_e)),
-                "clamped_fraction": float(np.mean(self.clamped)), "options": self.options}
 
 
 def sub_pairs(pairs, targets: np.ndarray, start_np: np.ndarray | None = None):
@@ -139,10 +127,6 @@ def sub_pairs(pairs, targets: np.ndarray, start_np: np.ndarray | None = None):
                      order=mi.UInt32(targets.astype(np.uint32)))
     dr.eval(out.query, out.cache, out.weight, out.u_n, out.v_n, out.u_r, out.v_r, out.start)
     return out
-
-
-def _np3(v) -> np.ndarray:
-    return np.asarray(v, dtype=np.float64).reshape(3, -1).T
 
 
 def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFactors:
@@ -204,7 +188,7 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
     cnt = np.maximum(on_np.sum(axis=1), 1)[:, None]
 
     def per_pixel(v, mean_over_obj=False):
-        a = _np3(v).reshape(P, spp, 3)
+        a = as_rows(v).reshape(P, spp, 3)
         if mean_over_obj:
             return (a * w).sum(axis=1) / cnt
         return (a * w).sum(axis=1) / spp
@@ -213,13 +197,13 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
     spec = {}
     for k, a in enumerate(alphas):
         spec[a] = per_pixel(direct_spec[k]) + (per_pixel(indirect_s[k]) if indirect_s[k] is not None else 0.0)
-    cur = _np3(current).reshape(P, spp, 3)
+    cur = as_rows(current).reshape(P, spp, 3)
     other = (cur * (1.0 - w)).sum(axis=1) / spp
     normal = per_pixel(n, True)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
-    return PixelFactors(pixels=pixels, diffuse=d, specular=spec, other=other, current=cur.mean(axis=1),
-                        kd=per_pixel(kd, True), ks=per_pixel(ks, True), alpha=float(session.alpha_of(obj)),
-                        coverage=on_np.mean(axis=1), position=per_pixel(p, True), normal=normal)
+    return PixelFactors(pixels=pixels, diffuse=d, specular=spec, other=other, kd=per_pixel(kd, True),
+                        ks=per_pixel(ks, True), alpha=float(session.alpha_of(obj)), position=per_pixel(p, True),
+                        normal=normal)
 
 
 def _delta_e(radiance, paint_srgb, exposure) -> np.ndarray:
@@ -248,7 +232,15 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
     -------
     PixelSolution
     """
-    candidates = []
+    candidates: list[PixelSolution] = []
+    options: dict[str, float] = {}          # mean ΔE per option tried: "diffuse", "specular@alpha"
+
+    def candidate(name: str, kd, ks, alpha: float, predicted, clamped) -> None:
+        c = PixelSolution(option=name.split("@")[0], kd=kd, ks=ks, alpha=float(alpha), clamped=clamped,
+                          delta_e=_delta_e(predicted, paint_srgb, exposure))
+        options[name] = float(c.delta_e.mean())
+        candidates.append(c)
+
     if "diffuse" in modes:
         s0 = f.specular[f.alpha]
         num = target - f.other - f.ks * s0
@@ -257,8 +249,7 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
         hi = np.maximum(1.0 - f.ks, 0.0)
         kd = np.clip(raw, 0.0, hi)
         clamped = (ok & (np.abs(kd - raw) > 1e-6)).any(axis=1)
-        pred = kd * f.diffuse + f.ks * s0 + f.other
-        candidates.append(("diffuse", kd, f.ks.copy(), f.alpha, pred, clamped))
+        candidate("diffuse", kd, f.ks.copy(), f.alpha, kd * f.diffuse + f.ks * s0 + f.other, clamped)
     if "specular" in modes:
         for a in sorted({float(f.alpha), *[float(x) for x in alphas]}):
             s = f.specular[a]
@@ -267,15 +258,11 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
             raw = np.where(ok, num / np.where(ok, s, 1.0), f.ks)
             ks = np.clip(raw, 0.0, np.maximum(1.0 - f.kd, 0.0))
             clamped = (ok & (np.abs(ks - raw) > 1e-6)).any(axis=1) | ~ok.all(axis=1)
-            pred = f.kd * f.diffuse + ks * s + f.other
-            candidates.append((f"specular@{a:g}", f.kd.copy(), ks, a, pred, clamped))
-    best, options = None, {}
-    for name, kd, ks, a, pred, clamped in candidates:
-        de = _delta_e(pred, paint_srgb, exposure)
-        options[name] = float(de.mean())
-        if best is None or de.mean() < best[-1].mean() - 1e-9:
-            best = (name, kd, ks, a, pred, clamped, de)
-    name, kd, ks, a, pred, clamped, de = best
-    clamped = clamped & (de > 1.0)           # unreachable: clamped *and* visibly off the paint
-    return PixelSolution(option=name.split("@")[0], kd=kd, ks=ks, alpha=float(a), predicted=pred, delta_e=de,
-                         clamped=clamped, options=options)
+            candidate(f"specular@{a:g}", f.kd.copy(), ks, a, f.kd * f.diffuse + ks * s + f.other, clamped)
+    best = None
+    for c in candidates:
+        if best is None or c.delta_e.mean() < best.delta_e.mean() - 1e-9:
+            best = c
+    best.clamped = best.clamped & (best.delta_e > 1.0)     # unreachable: clamped *and* visibly off the paint
+    best.options = options
+    return best

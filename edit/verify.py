@@ -26,6 +26,8 @@ from matedit.core.color import display
 from matedit.core.metrics import compare, delta_e2000
 from reference.render import ReferenceSettings, render_reference
 
+from .settings import EditSettings
+
 __all__ = ["verify_edit", "delta_e_map", "change_stats"]
 
 
@@ -52,9 +54,9 @@ def change_stats(before, after, outside: np.ndarray, *, exposure: float = 1.0) -
     return out, de
 
 
-def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: int = 256, seed: int = 0,
-                exposure: float = 1.0, coverage=None, reference_before=None, object_ids=None, edited=(),
-                progress: bool = False):
+def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: int = EditSettings.verify_spp,
+                seed: int = 0, exposure: float = 1.0, coverage=None, reference_before=None, object_ids=None,
+                edited=(), progress: bool = False):
     """Re-render the edited scene with Mitsuba and measure it (module docstring).
 
     Parameters
@@ -66,7 +68,7 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
     res : (int, int)
         Resolution of the edit.
     spp : int
-        Samples per pixel of the re-render (default 256).
+        Samples per pixel of the re-render (default ``EditSettings.verify_spp``).
     coverage : numpy.ndarray (H, W), optional
         Fraction of each pixel on a surface (the painted pixels scored are those with coverage > 0).
     reference_before : numpy.ndarray (H, W, 3), optional

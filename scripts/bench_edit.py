@@ -20,8 +20,8 @@ renderer's own stages (``approx.prc.PRCRenderer.timings``, last run) and the ker
 
 Usage::
 
-    .venv/bin/python scripts/bench_edit.py -o out/bench_edit.json                 # direct, 256 px, 12,000 caches
-    .venv/bin/python scripts/bench_edit.py --mode indirect --res 128 --caches 3000
+    PYTHONPATH=. .venv/bin/python scripts/bench_edit.py -o out/bench_edit.json    # direct, 256 px, default caches
+    PYTHONPATH=. .venv/bin/python scripts/bench_edit.py --mode indirect --res 128 --caches 3000
 """
 from __future__ import annotations
 
@@ -33,6 +33,14 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+
+import reference
+from edit.paint import paint_from_arrays, rasterize_strokes
+from edit.session import EditSession
+from edit.settings import EditSettings
+from matedit.core.imageio import write_json
+from matedit.core.provenance import provenance
+from matedit.core.timing import KernelCounter
 
 ROOT = Path(__file__).resolve().parents[1]
 PAINTS = {"direct": ROOT / "scenes/paint/cornell_left_wall_red.json",
@@ -49,8 +57,6 @@ def _strokes(path: Path, res: int) -> list:
 
 def _run(session, paint, *, mode: str, refine: int, full: bool, reset: bool) -> dict:
     """One timed edit (after a reset and a re-render, not timed, when ``reset``)."""
-    from matedit.core.timing import KernelCounter
-
     if reset:
         session.reset()
     session.render()
@@ -67,31 +73,25 @@ def _run(session, paint, *, mode: str, refine: int, full: bool, reset: bool) -> 
 
 
 def main() -> int:
+    d = EditSettings()
     ap = argparse.ArgumentParser(formatter_class=argparse.ArgumentDefaultsHelpFormatter,
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--res", type=int, default=256, help="render width = height")
-    ap.add_argument("--caches", type=int, default=12000, help="PRC caches (0 = direct light only)")
-    ap.add_argument("--mode", choices=("direct", "indirect"), default="direct",
+    ap.add_argument("--caches", type=int, default=d.caches, help="PRC caches (0 = direct light only)")
+    ap.add_argument("--mode", choices=tuple(PAINTS), default=d.mode,
                     help="edit: the left wall painted red (direct) or its reflection in the back wall (indirect)")
     ap.add_argument("--refine", type=int, default=0, help="refinement rounds per edit (0: the interactive path)")
     ap.add_argument("--repeats", type=int, default=3, help="timed edits per preview kind")
     ap.add_argument("--from-reset", action="store_true", help="time every edit from the unedited scene")
-    ap.add_argument("--seed", type=int, default=0, help="seed of the session (cache placement, subsets)")
+    ap.add_argument("--seed", type=int, default=d.seed, help="seed of the session (cache placement, subsets)")
     ap.add_argument("-o", "--output", default="out/bench_edit.json", help="JSON output")
     args = ap.parse_args()
-    import reference
-    from edit.paint import paint_from_arrays, rasterize_strokes
-    from edit.session import EditSession
-    from matedit.core.imageio import write_json
-    from matedit.core.provenance import provenance
-    from matedit.core.timing import KernelCounter
-
     variant = reference.use_variant()
     mask, srgb = rasterize_strokes(_strokes(PAINTS[args.mode], args.res), args.res, args.res)
     t = time.perf_counter()
     with KernelCounter() as cold_kernels:
-        session = EditSession(ROOT / "scenes/cornell.xml", res=(args.res, args.res), caches=args.caches,
-                              seed=args.seed)
+        session = EditSession(ROOT / "scenes/cornell.xml", EditSettings(caches=args.caches, seed=args.seed),
+                              res=(args.res, args.res))
         session.render()
     out = {"scene": "scenes/cornell.xml", "paint": str(PAINTS[args.mode].relative_to(ROOT)), "mode": args.mode,
            "res": args.res, "caches": args.caches, "refine": args.refine, "repeats": args.repeats,

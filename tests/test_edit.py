@@ -12,19 +12,39 @@
 - test06: every bad input through the CLI (wrong size, no alpha, unreadable, bad schema, empty, missing, only
   on the background, indirect without caches, unknown source): exit 2, one message naming it and the fix,
   nothing written.
+- test07: ``matedit edit --verify`` end to end (direct and indirect), its sidecar recording the settings.
+- test08: a mesh gets a per-vertex map that renders back as the session rendered it.
+- test09: the editor's settings: defaults with one home (the CLI's defaults are theirs), validation.
 """
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 from pathlib import Path
 
+import drjit as dr
+import mitsuba as mi
 import numpy as np
 import pytest
+from PIL import Image
 
+import reference
+from approx.settings import PRCSettings
 from edit.paint import paint_from_arrays, rasterize_strokes
+from edit.scene_writer import write_edited_scene
+from edit.session import EditSession
+from edit.settings import EditSettings, Similarity
 from edit.solve import PixelFactors, solve_pixels
+from edit.verify import verify_edit
+from matedit.app.edit_command import add_parser, main
 from matedit.core.color import display
+from matedit.core.errors import UserError
+from matedit.core.imageio import read_exr
+from matedit.core.metrics import delta_e2000
+from reference.render import ReferenceSettings, render_reference
+from reference.scene import describe_scene
+from tests.conftest import scene_xml
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell.xml"
@@ -38,9 +58,9 @@ def test01_solve_linear_model():
     kd_true = rng.uniform(0.1, 0.8, (P, 3))
     other = np.zeros((P, 3))
     target = kd_true * d
-    f = PixelFactors(pixels=np.arange(P), diffuse=d, specular=s, other=other, current=0.5 * target,
-                     kd=np.full((P, 3), 0.5), ks=np.zeros((P, 3)), alpha=10.0, coverage=np.ones(P),
-                     position=rng.normal(size=(P, 3)), normal=np.tile([0, 0, 1.0], (P, 1)))
+    f = PixelFactors(pixels=np.arange(P), diffuse=d, specular=s, other=other, kd=np.full((P, 3), 0.5),
+                     ks=np.zeros((P, 3)), alpha=10.0, position=rng.normal(size=(P, 3)),
+                     normal=np.tile([0, 0, 1.0], (P, 1)))
     sol = solve_pixels(f, target, display(target), alphas=(40.0,))
     assert sol.option == "diffuse"
     assert np.allclose(sol.kd, kd_true, atol=1e-9) and np.max(sol.delta_e) < 1e-6
@@ -54,18 +74,13 @@ def _hash(path):
 
 
 def test02_direct_edit_left_wall(tmp_path):
-    import reference
-    from edit.scene_writer import write_edited_scene
-    from edit.session import EditSession
-
     before_hash = _hash(CORNELL)
-    session = EditSession(CORNELL, res=(48, 48), caches=0, map_size=32)
+    session = EditSession(CORNELL, EditSettings(caches=0, map_size=32), res=(48, 48))
     mask, srgb = rasterize_strokes([{"points": [[6, 20], [8, 28]], "radius": 2, "color": "#6a1810"}], 48, 48)
     paint = paint_from_arrays(mask, srgb)
     result = session.apply_paint(paint, mode="direct", refine=1)
     lw = session.names.index("left_wall")
     assert [e.name for e in result.edits] == ["left_wall"]
-    # measured 0.05 (48x48, direct only)
     assert result.painted_delta_e["left_wall"] < 1.0
     assert np.all(np.isfinite(result.after))
     m = session.maps[lw]
@@ -77,30 +92,26 @@ def test02_direct_edit_left_wall(tmp_path):
     scene = reference.load_scene(out / "scene.xml", res=(48, 48))
     assert len(scene.shapes()) == len(session.names)
     # The written scene renders the same edit in a fresh approx renderer (bitmap = the session's map).
-    again = EditSession(out / "scene.xml", res=(48, 48), caches=0)
+    again = EditSession(out / "scene.xml", res=(48, 48), caches=0)     # fields of EditSettings as keywords
     assert np.median(np.abs(again.render() - result.after)[mask]) < 2e-3
     assert _hash(CORNELL) == before_hash
 
 
 def test02b_uv_from_geometry():
     """Hit records keep no UVs; the editor finds them again from position and normal (bitmap maps are
-    evaluated there). Checked on G-buffer samples, which keep theirs: rectangles and the sphere."""
-    import drjit as dr
-    import mitsuba as mi
-    from edit.session import EditSession
-
-    session = EditSession(CORNELL, res=(32, 32), caches=0)
+    evaluated there). Checked on G-buffer samples (point set 0), which keep theirs: rectangles and the sphere."""
+    session = EditSession(CORNELL, EditSettings(caches=0), res=(32, 32))
     pts = session.gbuffer.points
     for name in ("left_wall", "back_wall", "floor", "sphere"):
         obj = session.names.index(name)
-        idx = session._object_lanes(obj, 0, pts)[1]
-        uv = session.uv_from_geometry(obj, dr.gather(mi.Point3f, pts.p, idx), dr.gather(mi.Vector3f, pts.n, idx))
+        idx = session.surfaces.lanes(obj, 0)[1]
+        uv = session.surfaces.uv_from_geometry(obj, dr.gather(mi.Point3f, pts.p, idx),
+                                               dr.gather(mi.Vector3f, pts.n, idx))
         want = np.asarray(dr.gather(mi.Point2f, pts.uv, idx))
-        assert np.abs(np.asarray(uv) - want).max() < 1e-4, name        # measured max 1.5e-7 (sphere)
+        assert np.abs(np.asarray(uv) - want).max() < 1e-4, name
 
 
 def test03_cli_refuses(tmp_path, capsys):
-    from matedit.app.edit_command import main
     out = tmp_path / "o"
     out.mkdir()
     (out / "x").write_text("keep")
@@ -130,18 +141,11 @@ def _scaled_strokes(path, res, base=256):
 def test04_indirect_edit_back_wall_reflection(tmp_path):
     """The glossy back wall's reflection of the left wall turns red by editing the left wall (through the
     lumitexel hit records); the back wall's BRDF stays; a Mitsuba re-render moves towards the paint."""
-    import reference
-    from approx.settings import PRCSettings
-    from edit.scene_writer import write_edited_scene
-    from edit.session import EditSession
-    from edit.verify import verify_edit
-    from reference.render import ReferenceSettings, render_reference
-    from reference.scene import describe_scene
-
     res = 64
     before_hash = _hash(CORNELL)
-    session = EditSession(CORNELL, res=(res, res), prc=PRCSettings(caches=1500, lumitexel_size=16, seed=0),
-                          map_size=16, seed=0)
+    session = EditSession(CORNELL, EditSettings(map_size=16, seed=0), res=(res, res),
+                          prc=PRCSettings(caches=1500, lumitexel_size=16, seed=0))
+    assert session.edit_settings.caches == 1500                 # the renderer's, when PRC settings are given
     mask, srgb = rasterize_strokes(_scaled_strokes(BACK_WALL_PAINT, res), res, res)
     paint = paint_from_arrays(mask, srgb, source=str(BACK_WALL_PAINT))
     ids = session.object_id_image()
@@ -155,15 +159,12 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
     assert set(session.maps) == {lw}
     on_bw = np.asarray(session.gbuffer.points.object_id) == bw
     assert np.array_equal(np.asarray(session.gbuffer.points.kd)[:, on_bw], gb_kd0[:, on_bw])
-    # The left wall turned red: input kd (0.75, 0.62, 0.08); measured mean (0.93, 0.085, 0.049), and smoothly:
-    # measured std over the wall's map (0.067, 0.058, 0.044) (a blotchy solve, records 50x brighter than
-    # their neighbours, had 0.17 in green at 256 px).
+    # The left wall turned red (input kd (0.75, 0.62, 0.08)), and smoothly over its map (a blotchy solve, records
+    # much brighter than their neighbours, spreads its green far more).
     kd = session.maps[lw].kd.reshape(-1, 3).mean(axis=0)
     assert kd[0] > 0.7 and kd[1] < 0.25 and kd[2] < 0.08
     assert session.maps[lw].kd.reshape(-1, 3).std(axis=0).max() < 0.12
-    # Approx: the reflection reached the paint (median ΔE2000 in the paint: measured 31.3 before, 1.23 after).
-    from matedit.core.color import display
-    from matedit.core.metrics import delta_e2000
+    # Approx: the reflection reached the paint (median ΔE2000 in the paint).
     de_before = np.median(delta_e2000(display(result.before[mask]), paint.srgb[mask]))
     assert de_before > 20
     assert result.painted_delta_e["back_wall"] < 3.0
@@ -175,8 +176,7 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
     back = lambda d: [n for n in d.root.iter() if n.get("id") == "back_wall_bsdf"][0].to_xml()
     assert back(written) == back(session.description)
     # Mitsuba re-render (64 px, 128 spp) of the edited and the input scene: the painted pixels moved towards
-    # the paint. Measured: median ΔE2000 30.7 -> 2.77, 100 % of the pixels closer; the halves (64 spp each)
-    # differ by 4.4 in the paint, so the re-render's own noise is about 2.2. Approx vs Mitsuba in the paint 2.48.
+    # the paint (the bounds leave room for the re-render's own noise at 128 spp).
     before_ref = render_reference(reference.load_scene(CORNELL, res=(res, res)), "full",
                                   ReferenceSettings(spp=128, seed=0), progress=False).image
     image, metrics, maps = verify_edit(out / "scene.xml", paint, result.before, result.after, res=(res, res),
@@ -190,9 +190,7 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
 def test05_several_objects_and_unreachable():
     """A stroke over three objects solves each for itself; an unreachable colour keeps an admissible BRDF and
     warns with the residual."""
-    from edit.session import EditSession
-
-    session = EditSession(CORNELL, res=(48, 48), caches=0, map_size=16)
+    session = EditSession(CORNELL, EditSettings(caches=0, map_size=16), res=(48, 48))
     ids = session.object_id_image()
     lw, bw, fl = (session.names.index(n) for n in ("left_wall", "back_wall", "floor"))
     # A stroke from the left wall onto the back wall and one on the floor, the same dark green.
@@ -205,8 +203,8 @@ def test05_several_objects_and_unreachable():
     for obj in (lw, bw, fl):
         m = session.maps[obj]
         assert (m.kd.astype(np.float32) + m.ks.astype(np.float32)).max() <= 1.0
-    # Each object reaches the paint on its own pixels (measured medians: floor 0.02, back wall 0.16, left wall
-    # 0.42 ΔE2000; direct light only), and the three solves differ (a glossy wall is not a diffuse one).
+    # Each object reaches the paint on its own pixels (direct light only), and the three solves differ (a
+    # glossy wall is not a diffuse one).
     assert max(result.painted_delta_e.values()) < 1.5
     assert not np.allclose(session.maps[lw].kd.mean(axis=(0, 1)), session.maps[bw].kd.mean(axis=(0, 1)), atol=0.02)
 
@@ -219,18 +217,13 @@ def test05_several_objects_and_unreachable():
     assert e.clamped_fraction > 0.5
     m = session.maps[lw]
     assert m.kd.min() >= 0 and (m.kd.astype(np.float32) + m.ks.astype(np.float32)).max() <= 1.0
-    # The residual is real (measured median 31.1 ΔE2000: at kd = 1 the wall is still far darker than white).
+    # The residual is real: at kd = 1 the wall is still far darker than white.
     assert e.info["residual_delta_e_median"] > 15.0
     assert any("not reachable" in w for w in result.warnings)
 
 
 def test06_cli_bad_inputs(tmp_path, capsys, write_scene):
     """Every bad input: exit status 2, one message naming the input and the fix, nothing written."""
-    from PIL import Image
-
-    from matedit.app.edit_command import main
-    from tests.conftest import scene_xml
-
     def refused(argv, where):
         out = tmp_path / "never"
         assert main(["edit", *argv, "-o", str(out)]) == 2
@@ -269,10 +262,7 @@ def test06_cli_bad_inputs(tmp_path, capsys, write_scene):
                                               ("indirect", "cornell_back_wall_reflection_red.json")])
 def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
     """`matedit edit --verify` (small): every output of DESIGN.md section 6, loadable, finite; input untouched."""
-    import reference
     monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))     # keep the repository's cache clean
-    from matedit.app.edit_command import main
-    from matedit.core.imageio import read_exr
 
     paint = tmp_path / paint_file
     paint.write_text(json.dumps(_scaled_strokes(ROOT / "scenes" / "paint" / paint_file, 48)))
@@ -286,10 +276,12 @@ def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
             "change_mitsuba.png", "change_approx.png"} <= names
     meta = json.loads((out / "edit.json").read_text())
     assert [e["name"] for e in meta["edits"]] == ["left_wall"]
-    assert meta["reload_check"]["max_abs"] < 1e-4          # measured 0: the written maps are the session's
+    # The sidecar records the settings the edit ran with (EditSettings.asdict()).
+    assert {k: meta[k] for k in EditSettings().asdict()} == EditSettings(
+        mode=mode, caches=800, refine=1, map_size=16, verify_spp=16).asdict()
+    assert meta["reload_check"]["max_abs"] < 1e-4          # the written maps are the session's
     metrics = json.loads((out / "metrics.json").read_text())
-    # Measured at 48 px, 16 spp (noisy: the halves differ by 4.7 and 10.1 in the paint): median ΔE2000 to the
-    # paint 44.2 -> 3.9 (direct), 31.4 -> 5.7 (indirect); 100 % of the painted pixels closer.
+    # 48 px, 16 spp: a noisy re-render, yet the painted pixels come far closer to the paint.
     assert metrics["painted_moved"]["median_reduction"] > 15.0 and metrics["painted_moved"]["fraction_closer"] > 0.9
     for f in ("before.exr", "after.exr", "verify.exr"):
         assert np.all(np.isfinite(read_exr(out / f)))
@@ -301,22 +293,38 @@ def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
 def test08_vertex_map_mesh(tmp_path):
     """A mesh (the cube) gets a per-vertex map: written as PLY with vertex attributes, it loads back and
     renders as the session rendered it."""
-    from edit.scene_writer import write_edited_scene
-    from edit.session import EditSession
-
-    session = EditSession(CORNELL, res=(48, 48), caches=0)
+    session = EditSession(CORNELL, EditSettings(caches=0), res=(48, 48))
     box = session.names.index("box")
     mask, srgb = rasterize_strokes([{"points": [[30, 30]], "radius": 2.5, "color": "#283848"}], 48, 48)
     mask &= session.object_id_image() == box
     result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", refine=1)
     m = session.maps[box]
     assert m.kind == "vertex" and m.kd.shape[1] == 3
-    assert result.painted_delta_e["box"] < 2.0        # measured 0.90 (4 vertices a face: a smooth change only)
+    assert result.painted_delta_e["box"] < 2.0        # 4 vertices a face: a smooth change only
     out = tmp_path / "edited"
     out.mkdir()
     write_edited_scene(session.description, {"box": m}, {"box": session.scene_data.shapes[box]}, out)
     assert (out / "box.ply").is_file()
-    again = EditSession(out / "scene.xml", res=(48, 48), caches=0)
+    again = EditSession(out / "scene.xml", EditSettings(caches=0), res=(48, 48))
     # Per-vertex values, interpolated barycentrically by Mitsuba's mesh_attribute and by the session alike.
     diff = np.abs(again.render() - result.after)[mask]
-    assert diff.max() < 1e-4                               # measured max 7e-9
+    assert diff.max() < 1e-4
+
+
+def test09_settings_one_home():
+    """The editor's defaults live in EditSettings (caches in PRCSettings, sigmas in Similarity) and the CLI
+    reads them; bad values are UserErrors naming the setting."""
+    d = EditSettings()
+    assert d.caches == PRCSettings.caches and d.similarity == Similarity()
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["edit", str(CORNELL), "--paint", "p.json"])
+    assert (args.mode, args.caches, args.refine, args.map_size, args.seed, args.exposure, args.verify_spp) == (
+        d.mode, d.caches, d.refine, d.map_size, d.seed, d.exposure, d.verify_spp)
+    assert (args.sigma_position, args.sigma_normal, args.sigma_brdf) == (
+        d.similarity.sigma_position, d.similarity.sigma_normal, d.similarity.sigma_brdf)
+    for bad, where in ((EditSettings(mode="sideways"), "--mode sideways"), (EditSettings(refine=-1), "refine=-1"),
+                       (EditSettings(similarity=Similarity(sigma_normal=0.0)), "sigma_normal=0.0"),
+                       (EditSettings(similarity=Similarity(neighbours=0)), "neighbours=0")):
+        with pytest.raises(UserError, match=where):
+            bad.validate()

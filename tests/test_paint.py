@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from edit.paint import load_paint, painted_objects, rasterize_strokes
+from edit.paint import load_paint, paint_from_arrays, painted_objects, rasterize_strokes
 from matedit.core.color import display_inverse
 from matedit.core.errors import UserError
 
@@ -58,6 +58,5 @@ def test03_bad_inputs(tmp_path):
     with pytest.raises(UserError, match="empty mask"):
         load_paint(tmp_path / "out.json", width=4, height=4)
     mask, srgb = rasterize_strokes([{"points": [[1, 1]], "radius": 1, "color": "#ff0000"}], 4, 4)
-    from edit.paint import paint_from_arrays
     with pytest.raises(UserError, match="background"):
         painted_objects(paint_from_arrays(mask, srgb), np.full((4, 4), 0xFFFFFFFF, np.uint32))

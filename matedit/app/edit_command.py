@@ -36,11 +36,10 @@ from pathlib import Path
 import numpy as np
 
 import reference
-from approx.settings import PRCSettings
 from edit.paint import load_paint
-from edit.propagate import Similarity
 from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
+from edit.settings import MODES, EditSettings, Similarity
 from edit.verify import verify_edit
 from matedit.core.errors import UserError
 from matedit.core.imageio import write_exr, write_json, write_png, write_png_uint8
@@ -55,7 +54,9 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
-    """Add the ``edit`` sub-command to an argparse sub-parser collection; returns its parser."""
+    """Add the ``edit`` sub-command to an argparse sub-parser collection; returns its parser (option defaults:
+    :class:`edit.settings.EditSettings`)."""
+    d = EditSettings()
     p = subparsers.add_parser(
         "edit", formatter_class=HelpFormatter, help="paint-driven BRDF edit (direct or indirect), checked against Mitsuba",
         description="Change the BRDFs of a scene so that its approx rendering shows the painted colours; "
@@ -67,34 +68,35 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "(see scenes/paint/README.md)")
     p.add_argument("-o", "--output", default=None, metavar="OUTDIR",
                    help="output folder (default: out/<scene>_<paint>)")
-    p.add_argument("--mode", choices=("direct", "indirect", "auto"), default="direct",
+    p.add_argument("--mode", choices=MODES, default=d.mode,
                    help="direct: edit the painted surfaces; indirect: edit the surfaces that light them "
                         "(their BRDF stays); auto: direct where it reaches the paint, else indirect")
     p.add_argument("--source", default=None, metavar="OBJECT",
                    help="indirect mode: the object to edit (default: the one lighting the paint most)")
     p.add_argument("--res", default=None, metavar="WxH", help="render resolution (default: the scene's)")
-    p.add_argument("--caches", type=int_at_least("--caches", 0), default=PRCSettings.caches,
+    p.add_argument("--caches", type=int_at_least("--caches", 0), default=d.caches,
                    help="PRC radiance caches for the indirect light; 0 = direct light only")
-    p.add_argument("--refine", type=int_at_least("--refine", 0), default=2,
+    p.add_argument("--refine", type=int_at_least("--refine", 0), default=d.refine,
                    help="Newton refinements of the solve on the rendered residual")
-    p.add_argument("--map-size", type=int_at_least("--map-size", 4), default=128,
+    p.add_argument("--map-size", type=int_at_least("--map-size", 4), default=d.map_size,
                    help="texels per side of the bitmap maps written for edited rectangles/spheres/disks")
-    p.add_argument("--sigma-normal", type=positive_float("--sigma-normal"), default=0.5,
+    p.add_argument("--sigma-normal", type=positive_float("--sigma-normal"), default=d.similarity.sigma_normal,
                    help="similarity: normal term sigma_n (edit/propagate.py)")
-    p.add_argument("--sigma-brdf", type=positive_float("--sigma-brdf"), default=0.1,
+    p.add_argument("--sigma-brdf", type=positive_float("--sigma-brdf"), default=d.similarity.sigma_brdf,
                    help="similarity: BRDF term sigma_b")
-    p.add_argument("--sigma-position", type=positive_float("--sigma-position"), default=None,
-                   help="similarity: position term sigma_p in scene units (default: twice the edit samples' "
-                        "median spacing)")
+    p.add_argument("--sigma-position", type=positive_float("--sigma-position"),
+                   default=d.similarity.sigma_position,
+                   help="similarity: position term sigma_p in scene units (default: "
+                        f"{d.similarity.position_scale:g} times the edit samples' median spacing)")
     p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
-    p.add_argument("--verify-spp", type=int_at_least("--verify-spp", 2), default=256,
+    p.add_argument("--verify-spp", type=int_at_least("--verify-spp", 2), default=d.verify_spp,
                    help="samples per pixel of the Mitsuba re-render")
     p.add_argument("--verify-before", action=argparse.BooleanOptionalAction, default=True,
                    help="with --verify, also path-trace the input scene (same spp and seed; from the reference "
                         "cache when already rendered) to measure in Mitsuba how far the paint's pixels moved and "
                         "what changed outside the paint")
-    p.add_argument("--seed", type=int_at_least("--seed", 0), default=0, help="seed of every random choice")
-    p.add_argument("--exposure", type=positive_float("--exposure"), default=1.0,
+    p.add_argument("--seed", type=int_at_least("--seed", 0), default=d.seed, help="seed of every random choice")
+    p.add_argument("--exposure", type=positive_float("--exposure"), default=d.exposure,
                    help="display exposure the paint was made under")
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
@@ -132,22 +134,23 @@ def run(args) -> int:
     variant = reference.use_variant(args.variant)
 
     t0 = time.perf_counter()
-    similarity = Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
-                            sigma_brdf=args.sigma_brdf).validate()
+    settings = EditSettings(mode=args.mode, caches=args.caches, refine=args.refine, map_size=args.map_size,
+                            similarity=Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
+                                                  sigma_brdf=args.sigma_brdf),
+                            seed=args.seed, exposure=args.exposure, verify_spp=args.verify_spp).validate()
     # The paint's size is checked against the scene's film before the renderer starts.
     w_h = res
     if w_h is None:
         film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
         w_h = (int(film[0]), int(film[1]))
-    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=args.exposure)
-    print(f"matedit edit: {scene_path} at {w_h[0]}x{w_h[1]}, {args.caches} caches, paint {paint_path} "
-          f"({paint.pixel_count} px), mode {args.mode}", flush=True)
-    session = EditSession(scene_path, res=w_h, caches=args.caches, map_size=args.map_size, similarity=similarity,
-                          seed=args.seed, exposure=args.exposure)
+    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=settings.exposure)
+    print(f"matedit edit: {scene_path} at {w_h[0]}x{w_h[1]}, {settings.caches} caches, paint {paint_path} "
+          f"({paint.pixel_count} px), mode {settings.mode}", flush=True)
+    session = EditSession(scene_path, settings, res=w_h)
     print(f"  renderer ready in {session.timings['cold_s']:.1f} s", flush=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, mode=args.mode, refine=args.refine, source=args.source)
+        result = session.apply_paint(paint, source=args.source)
     for note in result.warnings:
         print(f"  warning: {note}", file=sys.stderr)
     for e in result.edits:
@@ -156,9 +159,7 @@ def run(args) -> int:
     gb = session.gbuffer
     coverage = gb.resolve(gb.points.valid)
     edit_meta = {
-        "scene": str(scene_path), "paint": paint.source, "mode": args.mode, "resolution": list(w_h),
-        "caches": args.caches, "refine": args.refine, "map_size": args.map_size, "seed": args.seed,
-        "exposure": args.exposure, "similarity": similarity.asdict(),
+        "scene": str(scene_path), "paint": paint.source, "resolution": list(w_h), **settings.asdict(),
         "edits": [e.__dict__ for e in result.edits], "warnings": result.warnings,
         "approx_painted_delta_e_median": result.painted_delta_e, "timings": result.timings,
         "renderer_timings": session.renderer.timings(), "provenance": provenance(variant),
@@ -172,7 +173,7 @@ def run(args) -> int:
         reference.load_scene(staging / "scene.xml", res=w_h)              # it must load back (validated)
         # ... and render in matedit as the session rendered it: the fast path's direct light of the written
         # scene (maps read back from disk) against the session's own.
-        reloaded = EditSession(staging / "scene.xml", res=w_h, caches=0, seed=args.seed)
+        reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
         diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance()))
         edit_meta["reload_check"] = {
             "what": "approx direct light of the written scene vs the session's, median/max |difference|",
@@ -180,21 +181,21 @@ def run(args) -> int:
         del reloaded
         for name, img in (("before", result.before), ("after", result.after)):
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
-            write_png(staging / f"{name}.png", img, exposure=args.exposure)
+            write_png(staging / f"{name}.png", img, exposure=settings.exposure)
         if args.verify:
-            print(f"  verifying with Mitsuba ({args.verify_spp} spp) ...", flush=True)
+            print(f"  verifying with Mitsuba ({settings.verify_spp} spp) ...", flush=True)
             ref_before = None
             if args.verify_before:
-                ref_before = cached_reference(scene_path, "full", res=w_h, spp=args.verify_spp, seed=args.seed,
+                ref_before = cached_reference(scene_path, "full", res=w_h, spp=settings.verify_spp, seed=settings.seed,
                                               variant=variant, progress=False).image
                 write_exr(staging / "verify_before.exr", ref_before)
-                write_png(staging / "verify_before.png", ref_before, exposure=args.exposure)
+                write_png(staging / "verify_before.png", ref_before, exposure=settings.exposure)
             image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, result.before, result.after, res=w_h,
-                                                spp=args.verify_spp, seed=args.seed, exposure=args.exposure,
+                                                spp=settings.verify_spp, seed=settings.seed, exposure=settings.exposure,
                                                 coverage=coverage, reference_before=ref_before,
                                                 object_ids=session.object_id_image(), edited=list(session.maps))
             write_exr(staging / "verify.exr", image)
-            write_png(staging / "verify.png", image, exposure=args.exposure)
+            write_png(staging / "verify.png", image, exposure=settings.exposure)
             vmax = {}
             for key, m in dmaps.items():
                 vmax[key] = 10.0

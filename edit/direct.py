@@ -1,0 +1,109 @@
+"""Direct edit of one painted object: its per-pixel solve, refined on the rendered residual, spread as a map.
+
+Nguyen et al. 2013 optimise the reflectance of the painted surface so that its pixels show the paint.
+Here (:mod:`edit.solve`) that is a per-pixel solve on the linear model ``L_p = kd D_p + ks S_p(alpha) + O_p``
+(the option A or B closest to the paint). A :class:`DirectPlan` keeps that solve, and each round of
+:meth:`DirectPlan.apply`:
+
+1. round 0 takes the solved ``kd`` (or ``ks``) per painted pixel; a later round adds a Newton step on the
+   residual of the previous round's render, ``kd += (T - L) / D`` (``ks += (T - L) / S(alpha)``), clipped
+   to the admissible set -- the model is linear in the edited parameter, so this absorbs what the factors
+   left out (the surface's light reaching itself);
+2. makes the pixels the edit samples (:class:`edit.propagate.EditSamples`: the pixel's mean position,
+   normal and BRDF, the wanted change) and spreads them over the object by similarity into a map
+   (:meth:`edit.session.EditSession.build_map`), written into the renderer
+   (:meth:`edit.session.EditSession.set_map`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .paint import Paint
+from .propagate import EditSamples
+from .results import ObjectEdit, ObjectMap
+from .solve import PixelFactors, PixelSolution, pixel_factors, solve_pixels
+
+__all__ = ["DirectPlan"]
+
+
+@dataclass
+class DirectPlan:
+    """The direct edit of one object (module docstring).
+
+    Attributes
+    ----------
+    obj : int
+        The painted object, the one edited.
+    mask : numpy.ndarray of bool (H, W)
+        Its painted pixels.
+    factors : edit.solve.PixelFactors
+        Shading factors of those pixels before the edit.
+    solution : edit.solve.PixelSolution
+        The per-pixel solve on them.
+    base : ObjectMap or None
+        The object's map before the edit (set by round 0).
+    kd, ks : numpy.ndarray (P, 3) or None
+        The per-pixel parameters being refined (set by round 0).
+    neighbours : dict
+        The propagation's neighbour search, kept over the rounds (the samples do not move).
+    """
+    obj: int
+    mask: np.ndarray
+    factors: PixelFactors
+    solution: PixelSolution
+    base: ObjectMap | None = None
+    kd: np.ndarray | None = None
+    ks: np.ndarray | None = None
+    neighbours: dict = field(default_factory=dict)
+
+    @classmethod
+    def solve(cls, session, obj: int, mask: np.ndarray, paint: Paint, alphas) -> "DirectPlan":
+        """Factors and per-pixel solve of object ``obj``'s painted pixels (options A and B, ``alphas`` the
+        candidate exponents of B besides the object's own)."""
+        with session.timed("factors"):
+            f = pixel_factors(session, obj, mask, sorted({session.alpha_of(obj), *alphas}))
+        with session.timed("solve"):
+            sol = solve_pixels(f, paint.target.reshape(-1, 3)[f.pixels], paint.srgb.reshape(-1, 3)[f.pixels],
+                               alphas=alphas, exposure=session.edit_settings.exposure)
+        return cls(obj=obj, mask=mask, factors=f, solution=sol)
+
+    @property
+    def predicted_delta_e_median(self) -> float:
+        """Median ΔE2000 of the solve's prediction against the paint."""
+        return float(np.median(self.solution.delta_e))
+
+    def unreachable_pixels(self) -> np.ndarray:
+        """Flat indices of the painted pixels the paint is not reachable on (:attr:`PixelSolution.clamped`)."""
+        return self.factors.pixels[self.solution.clamped]
+
+    def apply(self, session, paint: Paint, previous: np.ndarray | None) -> ObjectEdit:
+        """One round (module docstring): ``previous`` is the render of the round before (None in round 0)."""
+        f, sol = self.factors, self.solution
+        if previous is None:
+            self.base = session.current_map(self.obj)
+            self.kd, self.ks = sol.kd.copy(), sol.ks.copy()
+        else:
+            # Newton step on the rendered residual: L = kd D + ks S + O is linear in the edited parameter.
+            cur = previous.reshape(-1, 3)[f.pixels]
+            resid = paint.target.reshape(-1, 3)[f.pixels] - cur
+            if sol.option == "specular":
+                s = f.specular[sol.alpha]
+                ok = s > 1e-6
+                self.ks = np.clip(self.ks + np.where(ok, resid / np.where(ok, s, 1.0), 0.0), 0.0,
+                                  np.maximum(1.0 - self.kd, 0.0))
+            else:
+                ok = f.diffuse > 1e-6
+                self.kd = np.clip(self.kd + np.where(ok, resid / np.where(ok, f.diffuse, 1.0), 0.0), 0.0,
+                                  np.maximum(1.0 - self.ks, 0.0))
+        samples = EditSamples(position=f.position, normal=f.normal, brdf=np.concatenate([f.kd, f.ks], axis=1),
+                              delta_kd=self.kd - f.kd, delta_ks=self.ks - f.ks)
+        m, info = session.build_map(self.obj, samples, self.base, sol.option, sol.alpha, cache=self.neighbours)
+        session.set_map(self.obj, m)
+        return ObjectEdit(object_id=self.obj, name=session.names[self.obj], mode="direct", option=sol.option,
+                          alpha=sol.alpha, painted_pixels=int(self.mask.sum()),
+                          edit_samples=min(samples.count, session.edit_settings.max_edit_samples),
+                          predicted_delta_e_median=self.predicted_delta_e_median,
+                          clamped_fraction=float(np.mean(sol.clamped)),
+                          info={"similarity": info, "options": sol.options})
