@@ -3,8 +3,9 @@
 The paint asks for light a surface shows (Nguyen et al. 2013 edit the surface light field), and on a glossy
 surface much of it is reflected: the painted *receiver* keeps its BRDF; a *source* object seen by the
 receiver's lobes changes. The PRC gives the receiver's indirect light at a painted sample ``s`` as a sum
-over its splat caches ``c`` (weights ``w_sc``) and their lumitexel texels ``t``, each of which sees one hit record ``y_ct`` (the precomputed
-visibility of :mod:`approx.lumitexel`) with radiance ``L_ct``:
+over its splat caches ``c`` (weights ``w_sc``) and their lumitexel texels ``t``, each of which sees one
+hit record ``y_ct`` (the precomputed visibility of :mod:`approx.lumitexel`; :mod:`edit.records`) with
+radiance ``L_ct``:
     L_ind(s) = sum_c w_sc sum_t a_t(s, c) L_ct,
     a_t = kd_s W_t^1(n_s) + ks_s (alpha+2)/(alpha+1) (n.wo) W_t^alpha(R(wo_s))
 

@@ -83,7 +83,7 @@ def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relativ
     ----------
     description : reference.scene.SceneDescription
         The input scene (its XML tree is copied, never modified).
-    maps : dict of str to edit.session.ObjectMap
+    maps : dict of str to edit.results.ObjectMap
         Edited objects by shape id.
     shapes : dict of str to mi.Shape
         The loaded shapes by id (for per-vertex maps).

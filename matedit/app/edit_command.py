@@ -9,7 +9,7 @@
 ``edit.json``       what was solved per object, warnings (with residuals), timings (editor / renderer
                     split), settings, provenance, and ``reload_check``: the written scene rendered again
                     by the fast path (direct light) against the session's own render
-``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene (``--verify-spp``, default 256)
+``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene (``--verify-spp`` samples per pixel)
 ``verify_before.*`` with ``--verify`` (unless ``--no-verify-before``): Mitsuba render of the input scene at
                     the same settings, from the reference cache when it was rendered before
 ``metrics.json``    with ``--verify``: :func:`edit.verify.verify_edit`'s metrics
@@ -241,7 +241,7 @@ def run(args) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (until ``matedit edit`` is wired): same error handling as ``matedit.app.cli.main``."""
+    """``matedit edit`` on its own (the tests call it): the same error handling as ``matedit.app.cli.main``."""
     parser = argparse.ArgumentParser(prog="matedit")
     sub = parser.add_subparsers(dest="command", required=True)
     add_parser(sub)
