@@ -103,7 +103,7 @@ def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, si
     session = ctx.session()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, mode=mode, refine=2)
+        result = session.apply_paint(paint, mode=mode)         # refine: EditSettings.refine, as matedit edit
     folder = work / f"edit_{sink.key}"
     folder.mkdir(parents=True, exist_ok=True)
     maps = {session.names[o]: m for o, m in session.maps.items()}
