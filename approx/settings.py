@@ -1,8 +1,17 @@
 """Settings of the fast path, one typed dataclass per concern, with documented defaults.
 
-:class:`ApproxSettings` groups them; ``ApproxSettings().asdict()`` is what goes into every output's JSON
-sidecar, and the CLI builds its approx-only options from the fields here (later issues add cache,
-lumitexel and splatting settings beside these).
+- :class:`GBufferSettings` -- subpixel sampling of the G-buffer (:mod:`approx.gbuffer`);
+- :class:`ShadowSettings` -- shadow-map resolution, depth bias and PCF (:mod:`approx.shadowmap`);
+- :class:`ApproxSettings` -- the two above, what :class:`approx.pipeline.ApproxRenderer` takes;
+- :class:`PRCSettings` -- pre-convolved radiance caching (Scherzer et al. 2012): cache placement and validity
+  (:mod:`approx.caches`), lumitexels and their bounce iteration (:mod:`approx.lumitexel`), pre-convolution
+  (:mod:`approx.preconvolve`) and splatting (:mod:`approx.splat`), what :class:`approx.prc.PRCRenderer`
+  takes beside an :class:`ApproxSettings`;
+- :class:`TranslucentSettings` -- dipole splatting of translucent objects (:mod:`approx.translucent`).
+
+``asdict()`` of them is what goes into every output's JSON sidecar, and the CLI builds its approx-only
+options (:func:`matedit.app.options.add_approx_options`) with the defaults of the fields here, so a default
+has one home.
 
 Every setting is validated at the door (:meth:`ApproxSettings.validate`): a bad value is a
 :class:`~matedit.core.errors.UserError` naming the setting and the fix, since settings come from the user
@@ -68,9 +77,9 @@ class ShadowSettings:
     ----------
     resolution : int
         Texels per side of every face (cube faces of point lights, the face of a spot), guard band
-        included; default 256 (``scenes/cornell.xml`` at 512x512 pixels: no pixel's visibility off by more
-        than 0.5 from exact shadow rays; see ``scripts/bench_direct.py``). Memory: ``6 resolution^2 4``
-        bytes per point light (1.5 MiB at 256).
+        included; default 256. ``scripts/bench_direct.py`` measures the shadow disagreement it gives (the
+        fraction of lit pixels whose visibility differs from exact shadow rays by more than 0.5). Memory:
+        ``6 resolution^2 4`` bytes per point light (1.5 MiB at 256).
     constant_bias : float
         Depth bias independent of the slope, in texel footprints (default 0.5): covers rounding in the
         depth and in the hit points.
@@ -127,11 +136,11 @@ class PRCSettings:
     caches : int
         Number of radiance caches (default 12,000, the report's figure).
     placement : str
-        ``poisson`` (default: Poisson-disk over all surfaces, the report's choice) or ``view`` (adapted to the
-        fixed view, Clustered-PRC style). At equal count on ``cornell.xml`` at 512x512 with 12,000 caches,
-        ``poisson`` measured better (full relMSE 0.0024 vs 0.0029, FLIP 0.046 vs 0.049, Gaussian weight,
-        overlap 2): the Cornell view sees almost every surface, and screen-uniform caches thin out where the
-        lumitexels' hit points need them; see ``scripts/bench_prc.py`` (placement comparison).
+        ``poisson`` (default: Poisson-disk over all surfaces, Scherzer et al. 2012 section 5, the report's
+        choice) or ``view`` (adapted to the fixed view, Clustered-PRC style, Rehfeld et al. 2014). The
+        bundled views see almost every surface, and screen-uniform caches thin out where the lumitexels' hit
+        points need them, so ``poisson`` is the default; ``scripts/bench_prc.py --sections compare``
+        measures placement and weight at equal cache count.
     view_fraction : float
         Share of ``view`` caches placed on visible samples; the rest are Poisson over all surfaces for what
         lumitexels see off screen (default 0.75).
@@ -139,10 +148,12 @@ class PRCSettings:
         Candidates drawn per cache for Poisson-disk elimination (default 8).
     overlap : float
         Validity radius over the local cache spacing (distance to the ``spacing_neighbours``-th nearest
-        cache; default 2.0 and 3): each point lies in the zones of several caches. Measured on the Cornell
-        box (512x512, 12,000 caches, Gaussian weight): FLIP 0.048 at 1.5, 0.046 at 2.0, 0.045 at 2.5, with
-        1.8x and 2.7x the splat pairs of 1.5.
+        cache; default 2.0 and 3): each point lies in the zones of several caches. A larger overlap
+        smooths the interpolation but multiplies the splat pairs (about as ``overlap^2``), hence the
+        time of every re-splat; ``scripts/bench_prc.py --sections speed`` reports the pair count
+        (``stats``) and the warm re-render time.
     spacing_neighbours : int
+        Which nearest cache sets the local spacing of ``overlap`` (default 3).
     lumitexel_size : int
         Texels per side of each paraboloid map (default 32), a power of two from 8 to 64.
     bounce_size : int
@@ -153,16 +164,17 @@ class PRCSettings:
         :class:`approx.lumitexel.Lumitexels`).
     conv_rank : int
         Rank of the pre-convolution's matrix product (default 96; 0: exact; see
-        :class:`approx.preconvolve.PyramidBuilder`). Cornell box, 128x128, 12,000 caches, ``full``:
-        relMSE against the exact product 8.7e-11 at rank 128, 4.8e-9 at 96, 6.0e-9 at 80, 1.0e-7 at 64
-        (relMSE against the reference 0.00311 at every rank); pyramid 114 ms exact, 70 ms at 96.
+        :class:`approx.preconvolve.PyramidBuilder`). The lobe matrix is close to low rank, so its
+        truncated SVD costs part of the multiply-adds for an error far below the image's error against the
+        reference; ``scripts/profile_prc.py`` times the convolution's matrix products (``BatchedGemm``)
+        per warm edit, ``scripts/bench_prc.py --sections accuracy`` the image's error.
     texels_per_sigma : float
         MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
     weight : str
-        Splat weight: ``gaussian`` (default; the seed report's RBF) or ``gautron`` (Ward's weight as in
-        Gautron et al. 2005). Measured on the Cornell box (512x512, 12,000 Poisson caches, overlap 1.5):
-        relMSE 0.0027 vs 0.0031, FLIP 0.048 vs 0.050 -- Ward's weight is infinite at each cache, so every
-        cache shows as a disc; the benchmark repeats the comparison.
+        Splat weight (:func:`approx.splat.splat_weight`): ``gaussian`` (default; the seed report's RBF) or
+        ``gautron`` (Ward's weight as in Gautron et al. 2005). Ward's weight is infinite at each cache, so
+        every cache shows as a disc; the Gaussian is smooth. ``scripts/bench_prc.py --sections compare``
+        measures both at equal cache count.
     max_normal_deg : float
         Normal tolerance of the weight (default 30 degrees).
     min_weight : float
@@ -170,12 +182,13 @@ class PRCSettings:
     splat_prune : float
         Screen splat pairs carrying less than this fraction of their sample's weight are dropped, their
         weight given to the sample's other pairs (:func:`approx.splat.build_splat_pairs`; default 0.04).
-        Measured on the Cornell box at 128x128 with 12,000 caches (full vs 2048 spp): pairs / relMSE / FLIP
-        835,628 / 0.00305 / 0.0520 at 0, 644,471 / 0.00307 / 0.0521 at 0.02, 513,697 / 0.00311 / 0.0522 at
-        0.04, 333,656 / 0.00323 / 0.0526 at 0.08: 39 % fewer pairs to shade per edit for 2 % more error.
+        The pairs at the rim of a cache's zone carry little weight but cost as much to shade per edit as any
+        other; dropping them trades a small error for fewer pairs. ``scripts/bench_prc.py`` reports the
+        pair count (``stats`` of the speed section) and the error (accuracy section) of the default.
     record_neighbours : int
-        Caches that shade each hit record's indirect light (default 2: the same error as 4 on the Cornell
-        box at 512x512, full relMSE 0.0025 and FLIP 0.045, at half the cost of an iteration).
+        Caches that shade each hit record's indirect light (default 2). The cost of a bounce iteration
+        grows linearly with it, while the light after two or more bounces is smooth;
+        ``scripts/profile_prc.py`` times the bounce shading per warm edit.
     tolerance : float
         Bounce iteration stops when the lumitexels change by less than this (default 0.01 = 1 %).
     max_iterations : int
