@@ -12,8 +12,9 @@ second is ``y``'s own indirect light, shaded from the *previous iteration's* cac
 pixels are (:func:`approx.splat.shade_pairs`: diffuse from the cosine level at ``y``'s normal, glossy at
 ``R(wo)`` and ``y``'s alpha). Starting from ``L_ind = 0`` (one-bounce lumitexels: the ``indirect1`` stage),
 the iteration ``L^(t+1) = D + T L^(t)`` is the Neumann series of the rendering equation restricted to the
-caches; it stops when the mean absolute change of the lumitexels is below ``tolerance`` (1 %) of their
-mean radiance, so the ``indirect`` stage gathers every bounce, not one.
+caches (Scherzer et al. 2012, section 4.5); it stops when the mean absolute change of the lumitexels is
+below ``tolerance`` (default 1 %) of their mean radiance, so the ``indirect`` stage gathers every bounce,
+not one.
 
 Hit records
 -----------
@@ -30,12 +31,13 @@ Texel footprints (specular anti-aliasing)
 -----------------------------------------
 A texel stores one ray's radiance for a solid angle of ``(4/N)^2`` sr: a glossy highlight narrower than
 that (the sphere's, alpha = 150, seen from the back wall) is either hit by the texel's ray -- and then
-stands for the whole texel, many times its energy -- or missed. Caches that "hit" showed as bright blobs
-(relMSE 0.05 instead of 0.007 at 64x64). So each record's hit is shaded with its lobe widened by the texel's
-footprint (:func:`footprint_variance`): the reflected direction varies across the footprint by the texel's
-angle (parallax) and by twice the change of the surface normal between neighbouring texels (curvature), and
-a lobe of variance ``1/alpha`` convolved with a box of that spread has ``1/alpha' = 1/alpha + var`` (the
-normalised Phong lobe keeps its energy). Toksvig-style prefiltering (Toksvig 2005; Han et al. 2007).
+stands for the whole texel, many times its energy -- or missed, and caches that "hit" show as bright blobs
+(``scripts/bench_prc.py --sections sweeps`` measures the error against the Phong exponent). So each
+record's hit is shaded with its lobe widened by the texel's footprint (:func:`footprint_variance`): the
+reflected direction varies across the footprint by the texel's angle (parallax) and by twice the change of
+the surface normal between neighbouring texels (curvature), and a lobe of variance ``1/alpha`` convolved
+with a box of that spread has ``1/alpha' = 1/alpha + var`` (the normalised Phong lobe keeps its energy).
+Toksvig-style prefiltering (Toksvig 2005; Han et al. 2007).
 
 Resolution split: the direct term lives at the lumitexel resolution ``N`` (default 32); the iterated term
 ``L_ind(y)`` is smooth and is computed at ``bounce_size`` (default 16) from its own, coarser hit records
@@ -332,10 +334,11 @@ class Lumitexels:
         Rank of the final pyramid's convolution (:class:`approx.preconvolve.PyramidBuilder`; default exact).
     iteration_input : int
         Convolution input size of the bounce iteration's pyramid (default 8; at most the final pyramid's).
-        The iteration only feeds the bounce records' lookups, i.e. light after two or more bounces: on the
-        Cornell box at 128x128 with 12,000 caches, full relMSE 0.00305 with an 8x8 input against 0.00307
-        with 16x16 (FLIP 0.0520 vs 0.0517), at a sixteenth of the matrix product (levels 9x9 instead of
-        17x17). Coarser *records* are another matter: ``bounce_size`` 8 instead of 16 gave 0.0050.
+        The iteration only feeds the bounce records' lookups, i.e. light after two or more bounces, which
+        is smooth: a coarse input (levels 9x9 instead of 17x17 from an 8x8 input) costs a sixteenth of the
+        matrix product for little error. Coarser *records* (``bounce_size``) are another matter: they
+        sample the hit points themselves more coarsely. ``scripts/bench_prc.py --sections accuracy``
+        measures the error of the defaults, ``scripts/profile_prc.py`` the time of each pass per edit.
     """
 
     def __init__(self, scene_data, caches, visibility, *, size: int = 32, bounce_size: int = 16,
@@ -371,8 +374,8 @@ class Lumitexels:
         if self.bounce_records is not self.records:
             # The fine records are only re-shaded from here on: drop what shading does not read (geometric
             # and facing normals, UVs, distance), and without textures the scene's own BRDF parameters,
-            # which are then the material table's per-object values (gathered when shading). About 45 % of
-            # their memory: 2.6 GB at 60,000 caches.
+            # which are then the material table's per-object values (gathered when shading): nearly half of
+            # their memory (``peak_rss_gib`` of ``scripts/bench_prc.py --sections speed`` at 60,000 caches).
             pts = self.records.points
             pts.ng, pts.uv = mi.Vector3f(0.0), mi.Point2f(0.0)
             self.records.distance = mi.Float(0.0)
@@ -551,7 +554,8 @@ class Lumitexels:
             ``delta_t = rho delta_{t-1}``, the iterations not run would add ``rho / (1 - rho)`` times the last
             change, ``I += rho/(1 - rho) (I_t - I_{t-1})`` (``rho`` measured from the last two changes, used
             when in (0, 0.95)). This is the Aitken extrapolation of a linear fixed-point iteration; in a
-            closed diffuse sphere it removes the 0.13 % left by a tolerance of 1e-3.
+            closed diffuse sphere (``tests/test_lumitexel.py``) it removes most of the error the tolerance
+            leaves.
         max_iterations : int
             Upper bound (default 32).
         initial : mi.Float, optional
