@@ -12,8 +12,8 @@ with ``r = R(wo)`` and the *pre-convolved radiance*
 (the normalised Phong lobe: it integrates to 1 over the sphere). ``P_1(n)`` is exactly the cosine lobe (the
 irradiance over pi). The glossy line pulls ``cos(theta)`` out of the integral at the lobe axis ``r``
 (Scherzer et al. 2012, section 4.2; the split-sum idea of prefiltered environment maps, Heidrich & Seidel
-1999); it is exact as ``alpha -> inf`` and errs where wide lobes meet the horizon (measured in
-``tests/test_preconvolve.py`` against the exact numerical integral).
+1999); it is exact as ``alpha -> inf`` and errs where wide lobes meet the horizon
+(``tests/test_preconvolve.py`` checks it against the exact numerical integral).
 
 Levels
 ------
@@ -36,21 +36,25 @@ bilinear lookups near the rim never blend in zeros). The cosine level's rows are
 it stores the mean radiance under the part of each cosine lobe that lies over the cache's hemisphere, and
 diffuse shading ``kd P_1(n)`` then assumes the rest of the lobe as bright. On a flat surface (``n = n_c``)
 nothing changes; a point whose normal is tilted by ``t`` from its cache's would otherwise lose the
-``(1 - cos t)/2`` of its lobe that no texel covers (1.1 % of the iterated radiance in a closed diffuse
-sphere, ``tests/test_lumitexel.py``; and bilinear interpolation of the unnormalised level lost 0.4 % more).
-Glossy levels stay unnormalised: a lobe cut by the cache's horizon is cut by the point's own as well. All convolved levels stack into one dense matrix that
-multiplies the maps of all caches at once (``dr.matmul`` on tensors, Dr.Jit's tiled GEMM on the CPU and
-the GPU): ``levels (3C, sum M_l^2) = X (3C, S^2) @ W^T (S^2, sum M_l^2)``. On 2 CPU cores that runs at
-about 100 GFLOP/s, 20x faster than the same product as sparse taps through gathers (measured). The lobes
-are smooth, so ``W`` is close to low rank: :class:`PyramidBuilder` (``rank``) can multiply by its truncated
-SVD factors instead, ``(X V_r^T)(U_r S_r)^T`` -- at rank 96 for ``N = 32``, 52 % of the work for levels
-within 0.3 % of the exact ones (the radiance caches' default, :class:`approx.prc.PRCSettings`).
+``(1 - cos t)/2`` of its lobe that no texel covers, and the iterated radiance of a closed surface would
+fall short of its closed form (``tests/test_lumitexel.py``, a closed diffuse sphere). Glossy levels stay
+unnormalised: a lobe cut by the cache's horizon is cut by the point's own as well.
+
+All convolved levels stack into one dense matrix that multiplies the maps of all caches at once
+(``dr.matmul`` on tensors, Dr.Jit's tiled GEMM on the CPU and the GPU):
+``levels (3C, sum M_l^2) = X (3C, S^2) @ W^T (S^2, sum M_l^2)`` -- one dense product, which runs at the
+GEMM's arithmetic rate instead of the memory-bound rate of the same product as sparse taps through gathers
+(``scripts/profile_prc.py`` times the ``BatchedGemm`` kernels of a warm edit). The lobes are smooth, so
+``W`` is close to low rank: :class:`PyramidBuilder` (``rank``) can multiply by its truncated SVD factors
+instead, ``(X V_r^T)(U_r S_r)^T`` -- at rank 96 for ``N = 32`` (``W`` is 659 x 256) that is 52 % of the
+multiply-adds, the radiance caches' default (:class:`approx.settings.PRCSettings` ``conv_rank``;
+``tests/test_preconvolve.py`` checks the factorised levels against the exact ones).
 The box filter ``N -> S`` (solid-angle-weighted means) is a sparse :class:`TexelOperator` (a loop over
 ``(N/S)^2`` taps).
 
-:class:`Pyramid` holds the levels in two flat arrays (the raw ``N x N`` level in place); :meth:`Pyramid.lookup` interpolates bilinearly within a
-level and linearly in ``log alpha`` between the two levels whose exponents bracket ``alpha`` (the exponents
-are data, so a new ``alpha`` runs the same kernel).
+:class:`Pyramid` holds the levels in two flat arrays (the raw ``N x N`` level in place);
+:meth:`Pyramid.lookup` interpolates bilinearly within a level and linearly in ``log alpha`` between the two
+levels whose exponents bracket ``alpha`` (the exponents are data, so a new ``alpha`` runs the same kernel).
 
 Layout: *cache-major* maps: texel ``o`` of channel ``k`` of cache ``c`` at ``(3 c + k) M^2 + o`` -- the rows
 of a ``(3C, M^2)`` matrix, so that one bilinear lookup touches a few cache lines and tracing, re-shading and
@@ -144,14 +148,13 @@ def level_plan(size: int, *, texels_per_sigma: float = 1.0, min_size: int = 8, c
 
     Convolved levels have an *odd* number of texels per side (``2^k + 1``), so that one texel is centred on
     the map's axis. ``P_1`` peaks near the axis, and bilinear lookups underestimate a peak: with 8x8 texels
-    (the four nearest the axis 20 degrees off it) cosine lookups at the normal read 2-5 % low on the Cornell
-    box, 2 % low at 9x9 ten degrees off the axis, and within 0.8 % everywhere at 17x17 (measured;
-    ``tests/test_preconvolve.py``). Hence the cosine level, which all diffuse shading reads, has
-    ``cosine_size + 1 = 17`` texels per side; the glossy levels at least ``min_size + 1 = 9``.
+    the four nearest the axis lie 20 degrees off it, and the error shrinks as texels get finer. Hence the
+    cosine level, which all diffuse shading reads, has ``cosine_size + 1 = 17`` texels per side; the glossy
+    levels at least ``min_size + 1 = 9`` (``tests/test_preconvolve.py`` test04 checks the cosine level at
+    and near the normal against the exact integral).
 
-    Every level is convolved from the raw map box-filtered to ``S`` (16 at ``N = 32``): from an 8x8 input,
-    the cosine level errs by up to 4 % (radiance varies within its half-radian texels, and so does the
-    cosine; measured).
+    Every level is convolved from the raw map box-filtered to ``S`` (16 at ``N = 32``): a coarser input
+    (8x8, half-radian texels) errs where radiance varies within a texel, and so does the cosine.
 
     Parameters
     ----------
@@ -503,8 +506,9 @@ class Pyramid:
 
         Between the two levels whose (effective, :func:`effective_exponent`) exponents bracket ``alpha``,
         linear in ``log alpha`` (default) or in the lobe variance ``1/alpha`` (``interpolation="variance"``:
-        the mixture then has the target's second moment, but it measured worse on the Cornell box's
-        lumitexels). Below the cosine level's exponent: the cosine level; above the sharpest level's: that
+        the mixture then has the target's second moment, but the default ``log`` is the more accurate on
+        the bundled scenes' lumitexels; ``tests/test_preconvolve.py`` test03 checks its lookups from alpha 1 to
+        10,000 against lobe integrals). Below the cosine level's exponent: the cosine level; above the sharpest level's: that
         level.
         """
         n = len(self.levels)
@@ -559,8 +563,8 @@ class PyramidBuilder:
         Truncate the stacked convolution matrix of each input size to this rank (SVD), where that saves
         at least 20 % of the multiply-adds; default None (exact). The lobes are smooth, so the matrix's
         singular values decay fast: at rank 96 for ``N = 32`` (the 659 x 256 matrix of the 17x17 cosine,
-        9x9 a=4 and 17x17 a=16 levels) the levels of the Cornell box's lumitexels differ from the exact
-        ones by 0.03-0.05 % on average and at most 1.2 % of a cache's mean, at 52 % of the cost.
+        9x9 a=4 and 17x17 a=16 levels) the product costs ``96 (659 + 256)``, 52 % of ``659 x 256``
+        multiply-adds per map (``tests/test_preconvolve.py`` checks the levels against the exact ones).
     """
 
     def __init__(self, size: int, levels: tuple | None = None, *, rank: int | None = None):
