@@ -507,9 +507,9 @@ class Pyramid:
         Between the two levels whose (effective, :func:`effective_exponent`) exponents bracket ``alpha``,
         linear in ``log alpha`` (default) or in the lobe variance ``1/alpha`` (``interpolation="variance"``:
         the mixture then has the target's second moment, but the default ``log`` is the more accurate on
-        the bundled scenes' lumitexels; ``tests/test_preconvolve.py`` test03 checks its lookups from alpha 1 to
-        10,000 against lobe integrals). Below the cosine level's exponent: the cosine level; above the sharpest level's: that
-        level.
+        the bundled scenes' lumitexels; ``tests/test_preconvolve.py`` test03 checks its lookups from alpha 1
+        to 10,000 against lobe integrals). Below the cosine level's exponent: the cosine level; above the
+        sharpest level's: that level.
         """
         n = len(self.levels)
         width = dr.width(alpha)
