@@ -21,9 +21,10 @@ Placement (both deterministic from a seed)
   *visible surface samples* in screen space (distance in pixels; samples on different surfaces -- normals
   more than 30 degrees apart or depths more than 5 % apart -- do not exclude each other, so silhouettes and
   creases get caches on both sides), and the rest are ``poisson`` caches over all surfaces, for what the
-  lumitexels see off screen. On the Cornell box, which the camera sees almost entirely, it measured
-  *worse* than ``poisson`` at equal count (``scripts/bench_prc.py``, placement comparison), so ``poisson``
-  is the default (:class:`approx.prc.PRCSettings`).
+  lumitexels see off screen. The bundled scenes' cameras see almost every surface, and there
+  screen-uniform caches thin out where the lumitexels' hit points need them, so ``poisson`` is the default
+  (:class:`approx.settings.PRCSettings`); ``scripts/bench_prc.py --sections compare`` measures both
+  placements at equal cache count.
 
 Orientation
 -----------

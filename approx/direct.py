@@ -4,15 +4,16 @@ Outgoing radiance towards ``wo`` from delta lights is a sum over the lights ``l`
 
     L(x, wo) = sum_l  f(x, wi_l, wo) |n . wi_l| E_l(x) V_l(x),     E_l = I_l(-wi_l) / d_l^2,
 
-with ``f`` the modified Phong BRDF of DESIGN.md section 3 -- evaluated by :func:`reference.phong.phong_brdf`,
-the code of the Mitsuba plugin itself -- ``E_l`` what Mitsuba's ``sample_direction`` returns
-(:func:`reference.lights.incident_light`) and ``V_l`` the shadow-map visibility
-(:meth:`approx.shadowmap.ShadowMap.visibility`). Cosines are taken with the shading normal, and the BRDF
+with ``f`` the modified Phong BRDF of DESIGN.md section 3 (Lafortune & Willems 1994) -- evaluated by
+:func:`reference.phong.phong_brdf`, the code of the Mitsuba plugin itself -- ``E_l`` what Mitsuba's
+``sample_direction`` returns (:func:`reference.lights.incident_light`) and ``V_l`` the shadow-map
+visibility (:meth:`approx.shadowmap.ShadowMap.visibility`; Williams 1978, Reeves et al. 1987). Cosines are taken with the shading normal, and the BRDF
 is two-sided: zero unless light and viewer are on the same side (``phong_brdf``'s test), exactly as the
 plugin evaluates it in its local frame.
 
 Objects without a ``phong`` BSDF (the ``null`` boundary of a translucent object) reflect nothing here and
-block light like opaque surfaces; the translucency stage of a later issue treats them.
+block light like opaque surfaces; the ``translucent`` stage (:mod:`approx.translucent`, dipole splatting
+of the light that enters them) gives them their radiance, and ``full`` adds it.
 
 The computation is split where the editor needs it: :func:`light_samples` does everything that does not
 depend on the BRDF (directions, irradiance, visibility) and is cached; :func:`shade_direct` is BRDF

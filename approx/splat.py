@@ -20,7 +20,7 @@ Weights (``d = |x - x_c|``, ``cn = n . n_c``, both zero beyond ``r_c`` and beyon
 ``gaussian`` -- the seed report's radial basis function: ``w = (exp(-d^2 / 2 sigma^2) - exp(-r_c^2 / 2
     sigma^2)) * max(0, (cn - cos_max) / (1 - cos_max))``, ``sigma = r_c/2``. Smooth, not interpolating.
 
-The benchmark measures which is better (``scripts/bench_prc.py``, weight comparison).
+``scripts/bench_prc.py --sections compare`` measures both at equal cache count.
 
 Coverage and fill: a sample whose weight sum ``W`` is below ``min_weight`` gets one more pair, its nearest
 cache with a compatible normal (3D, found once), weighted ``min_weight - W``; its coverage
@@ -32,8 +32,9 @@ binary search per lane, then the weights and each pair's lookup coordinates), an
 BRDF change (:func:`shade_pairs`). The splat itself -- one lane per (cache, pixel) pair, accumulated with
 ``dr.scatter_reduce`` -- is ``mode="scatter"``; the default ``mode="gather"`` is its transpose: pairs grouped
 by sample once (CSR), one lane per sample summing its pairs. Same result (``tests/test_splat.py``), but no
-atomics, the alpha-level choice made once per sample, and glossy lookups only where ``ks > 0``: 3-4x
-faster on the CPU, and deterministic (atomic float adds are not). The weight sums that normalise the
+atomics, the alpha-level choice made once per sample, and glossy lookups only where ``ks > 0``: less work
+and no contention on the CPU, and deterministic (atomic float adds are not); ``scripts/profile_prc.py``
+times the splat kernels of a warm edit. The weight sums that normalise the
 pairs are taken in float64 once, at set-up.
 
 References
@@ -173,8 +174,9 @@ def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None,
     mode : str
         ``gather`` (default): one lane per query slot loops over its pairs and sums (no atomics; the level
         weights of ``alpha`` are computed once per query). ``scatter``: one lane per pair, accumulated with
-        ``dr.scatter_reduce`` -- splatting as Gautron et al. write it; same result up to float rounding,
-        3x slower on the CPU (atomics; measured in ``scripts/bench_prc.py``).
+        ``dr.scatter_reduce`` -- splatting as Gautron et al. write it; same result up to float rounding
+        (``tests/test_splat.py``), slower on the CPU (atomics contend where pairs share a target) and not
+        deterministic.
 
     Returns
     -------

@@ -2,8 +2,8 @@
 
 :class:`SurfacePoints` is a dataclass of Dr.Jit arrays -- one lane per point -- built from a
 ``mi.SurfaceInteraction3f`` by :meth:`SurfacePoints.from_interaction`. The G-buffer holds one per subpixel
-sample of the camera; the radiance caches of later issues hold one per lumitexel texel. Both are then
-lit by the same code (:mod:`approx.direct`).
+sample of the camera; the radiance caches' hit records (:class:`approx.lumitexel.HitRecords`) hold one per
+lumitexel texel. Both are then lit by the same code (:mod:`approx.direct`).
 
 The record is sanitised once, here, so that no stage downstream meets NaN: a lane whose hit is missing or
 non-finite (e.g. a degenerate triangle) is invalid (``valid = False``, every field zero, object id
