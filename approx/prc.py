@@ -140,9 +140,10 @@ class PRCRenderer:
     translucent_indirect : str
         Indirect irradiance of the translucent objects' samples: ``gather`` (default; a final gather through
         the caches, :class:`approx.irradiance_samples.CacheIrradiance`), ``lookup`` (the caches' cosine
-        level at the samples), or the translucent module's ``traced``, ``path``, ``none``. On
-        translucent.xml at 64x64 the object's relMSE against volpath measured 0.042, 0.174, 0.104 (traced),
-        ``tests/test_translucent.py::test11``.
+        level at the samples), or the translucent module's ``traced``, ``path``, ``none``. The gather is the
+        default because it is more accurate than ``traced`` and ``lookup`` (``tests/test_translucent.py``
+        test11 checks ``gather < traced < lookup`` in the object's relMSE against volpath);
+        ``scripts/bench_translucent.py --parts prc`` measures each.
     translucent_feedback : str
         Indirect light of the objects' samples while the lumitexels are re-shaded, for ``gather``
         (:meth:`add_translucent_light`): ``previous`` (default) -- the previous frame's converged caches,
