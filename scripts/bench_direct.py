@@ -16,11 +16,13 @@ Measures, on one scene (default ``scenes/cornell.xml``) at one resolution (defau
 5. **Accuracy** against a converged ``direct`` reference (``reference.cache.cached_reference``, paths of
    length 2, ``--ref-spp``): relMSE over the image and away from shadow edges (pixels whose exact
    visibility is constant, for every light, within a ``(2k+1)^2`` window; ``k`` = 2 at 512 pixels, scaled)
-   and also away from geometric edges (``matedit.app.compare.interior_mask``), the fractions masked out, the reference's own noise (its noise floor), and the shadow disagreement
-   fraction (pixels whose shadow-map visibility differs from exact shadow rays by more than 0.5).
+   and also away from geometric edges (``matedit.app.compare.interior_mask``), the fractions masked out, the
+   reference's own noise (its noise floor), and the shadow disagreement fraction (pixels whose shadow-map
+   visibility differs from exact shadow rays by more than 0.5).
 
-Targets (issue #3): relMSE <= 1e-3 away from shadow edges; shadow disagreement <= 1 %; G-buffer + shadow
-maps + direct <= 0.1 s warm; a BRDF-only re-shade <= 20 ms with no kernel compiled.
+Targets (``TARGETS``; the JSON's ``targets_met`` says which were met): relMSE <= 1e-3 away from shadow
+edges; shadow disagreement <= 1 %; G-buffer + shadow maps + direct <= 0.1 s warm; a BRDF-only re-shade
+<= 20 ms with no kernel compiled. ``scripts/make_docs.py`` turns the JSON into ``docs/benchmarks.md``.
 
 Usage::
 

@@ -106,7 +106,7 @@ class _CompileCount:
 
     (A :class:`matedit.core.timing.KernelCounter` around ``render`` would be the direct way, but nesting it around
     the StageTimer's own counters fails in ``KernelCounter.__exit__``: ``_ACTIVE.remove`` removes the first
-    *equal* list, not the counter's own; reported in the issue note.) Kernels launched between two timed
+    *equal* list, not the counter's own.) Kernels launched between two timed
     stages are drained by the next stage's counter and not seen, so this is a lower bound; for ``full`` only
     the final sum and read-back run outside the timers, after the last one, and are counted.
     """
