@@ -104,9 +104,8 @@ class _CompileCount:
     """Kernels compiled while a renderer re-renders: those its :class:`~matedit.core.timing.StageTimer` saw in the
     stages that ran, plus those launched outside any timed stage.
 
-    (A :class:`matedit.core.timing.KernelCounter` around ``render`` would be the direct way, but nesting it around
-    the StageTimer's own counters fails in ``KernelCounter.__exit__``: ``_ACTIVE.remove`` removes the first
-    *equal* list, not the counter's own.) Kernels launched between two timed
+    (Written when :class:`matedit.core.timing.KernelCounter` s did not nest; they do now, so a counter around
+    ``render`` would be the direct way.) Kernels launched between two timed
     stages are drained by the next stage's counter and not seen, so this is a lower bound; for ``full`` only
     the final sum and read-back run outside the timers, after the last one, and are counted.
     """

@@ -91,7 +91,8 @@ class KernelCounter:
 
     @property
     def compiled(self) -> int:
-        """Kernels compiled (not found in the in-memory cache) so far; see :func:`count_compiled`."""
+        """Kernels compiled (not found in the in-memory cache) since the counter was entered; see
+        :func:`count_compiled`."""
         return count_compiled(self.entries)[0]
 
     @property
