@@ -104,10 +104,10 @@ class _CompileCount:
     """Kernels compiled while a renderer re-renders: those its :class:`~matedit.core.timing.StageTimer` saw in the
     stages that ran, plus those launched outside any timed stage.
 
-    (Written when :class:`matedit.core.timing.KernelCounter` s did not nest; they do now, so a counter around
-    ``render`` would be the direct way.) Kernels launched between two timed
-    stages are drained by the next stage's counter and not seen, so this is a lower bound; for ``full`` only
-    the final sum and read-back run outside the timers, after the last one, and are counted.
+    Kernels launched between two timed stages are drained by the next stage's counter and not seen, so this
+    is a lower bound; for ``full`` only the final sum and read-back run outside the timers, after the last
+    one, and are counted. (:class:`matedit.core.timing.KernelCounter` s nest, so one around ``render`` would
+    see every kernel.)
     """
 
     def __init__(self, timer):
