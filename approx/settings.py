@@ -241,7 +241,7 @@ class PRCSettings:
             _need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, f"{name}={v}",
                   "must be a finite number > 0", f"use e.g. {getattr(PRCSettings, name)}")
         _need(isinstance(self.splat_prune, (int, float)) and 0.0 <= self.splat_prune < 0.5,
-              f"splat_prune={self.splat_prune}", "must lie in [0, 0.5)", "use e.g. 0.02")
+              f"splat_prune={self.splat_prune}", "must lie in [0, 0.5)", f"use e.g. {PRCSettings.splat_prune}")
         _need(0.0 < self.max_normal_deg < 90.0, f"max_normal_deg={self.max_normal_deg}",
               "the normal tolerance must lie in (0, 90) degrees", "use e.g. 30")
         for name in ("record_neighbours", "spacing_neighbours", "candidates_per_cache"):
