@@ -59,6 +59,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from reference.lights import incident_light, scene_lights
+from reference.media import translucent_shapes
 from reference.visibility import exact_visibility
 
 from .caches import greedy_poisson
@@ -300,7 +301,8 @@ def traced_indirect_irradiance(scene_data, samples: IrradianceSamples, visibilit
     hit = si.is_valid()
     # Light of translucent objects (their own, or another's) is not gathered here.
     oid = scene_data.object_ids(si.shape, hit)
-    translucent = np.array([s.interior_medium() is not None for s in scene_data.shapes] + [False], dtype=bool)
+    translucent = np.zeros(len(scene_data.shapes) + 1, dtype=bool)     # + the miss id
+    translucent[translucent_shapes(scene_data.shapes)] = True
     is_tr = dr.gather(mi.Bool, mi.Bool(translucent), dr.minimum(oid, len(translucent) - 1), hit)
     hit &= ~is_tr
     if integrator is not None:

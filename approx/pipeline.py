@@ -27,9 +27,10 @@ from matedit.core.timing import StageTimer
 from .direct import LightSamples, light_samples, shade_direct, weighted_visibility
 from .gbuffer import GBuffer, render_gbuffer
 from .scene_data import SceneData
-from .settings import ApproxSettings
+from .settings import ApproxSettings, TranslucentSettings
 from .shadowmap import ShadowAtlas, build_shadow_maps
 from .translucent import TranslucentRenderer
+from .translucent_medium import translucent_objects
 
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
@@ -71,6 +72,8 @@ class ApproxRenderer:
     scene : mitsuba.Scene
         A scene loaded by :func:`reference.load_scene` (one shape per object).
     settings : ApproxSettings, optional
+    translucent : approx.settings.TranslucentSettings, optional
+        Settings of the scene's translucent objects (:meth:`translucent_renderer`).
 
     Examples
     --------
@@ -80,8 +83,10 @@ class ApproxRenderer:
     >>> after = renderer.render("direct").image     # re-shaded: no ray, no compile # doctest: +SKIP
     """
 
-    def __init__(self, scene, settings: ApproxSettings | None = None):
+    def __init__(self, scene, settings: ApproxSettings | None = None, *,
+                 translucent: TranslucentSettings | None = None):
         self.settings = (settings or ApproxSettings()).validate()
+        self.translucent_settings = (translucent or TranslucentSettings()).validate()
         self.scene_data = SceneData.from_scene(scene)
         self.timer = StageTimer()
         self._gbuffer: GBuffer | None = None
@@ -89,7 +94,8 @@ class ApproxRenderer:
         self._samples: LightSamples | None = None
         self._radiance = None
         self._coverage = None
-        self._translucent = None
+        self._translucent: TranslucentRenderer | None = None    # the stage's, lit by settings.indirect
+        self._translucent_lit: dict = {}     # indirect source -> a renderer of the same objects lit by it
 
     # -- cached stages ----------------------------------------------------------------------------
 
@@ -136,26 +142,39 @@ class ApproxRenderer:
             self._atlas = None
             self._samples = None
             self._translucent = None
+            self._translucent_lit = {}
         self._radiance = None
 
-    def translucent_renderer(self):
-        """The dipole splatting renderer of the scene's translucent objects (approx/translucent.py), built once.
+    def translucent_renderer(self, indirect: str | None = None) -> TranslucentRenderer:
+        """The dipole splatting of the scene's translucent objects (:mod:`approx.translucent`), built once.
 
-        Its irradiance comes from the lights through this renderer's shadow maps and, by default, a
-        one-bounce traced gather (:class:`approx.translucent.TranslucentSettings`): this is the stage
-        ``translucent`` on its own. In the ``full`` stage of :class:`approx.prc.PRCRenderer` the radiance
-        caches light the samples instead (:meth:`approx.prc.PRCRenderer.translucent_radiance`).
+        This renderer is the one owner of the objects' samples, hierarchy and media. Without ``indirect``
+        it is the stage ``translucent`` on its own: the lights through this renderer's shadow maps plus
+        ``TranslucentSettings.indirect`` (default a one-bounce traced gather). With another ``indirect``
+        (a value of that field; :class:`approx.translucent_gi.TranslucentGI` asks for ``external``, set from
+        the radiance caches each frame) it is the same objects lit by that source
+        (:meth:`approx.translucent.TranslucentRenderer.with_indirect`): one set of samples and one medium,
+        so a medium edit through either is seen by both.
+
+        Raises
+        ------
+        UserError
+            For a scene without a translucent object.
         """
         if self._translucent is None:
-            atlas = self.shadow_maps()
-            with self.timer("translucent_setup"):
-                self._translucent = TranslucentRenderer(self.scene_data, visibility=atlas.visibility)
-            if not self._translucent.objects:
-                self._translucent = None
+            if not translucent_objects(self.scene_data):
                 raise UserError("--stage translucent", "this scene has no translucent object (no medium)",
                                 "render the direct or full stage instead, or add a closed shape with a null "
                                 "BSDF and a homogeneous interior")
-        return self._translucent
+            atlas = self.shadow_maps()
+            with self.timer("translucent_setup"):
+                self._translucent = TranslucentRenderer(self.scene_data, self.translucent_settings,
+                                                        visibility=atlas.visibility)
+        if indirect is None or indirect == self._translucent.settings.indirect:
+            return self._translucent
+        if indirect not in self._translucent_lit:
+            self._translucent_lit[indirect] = self._translucent.with_indirect(indirect)
+        return self._translucent_lit[indirect]
 
     # -- edits ------------------------------------------------------------------------------------
 

@@ -16,12 +16,14 @@ from dataclasses import asdict, dataclass, field
 from matedit.core.settings import need as _need
 
 __all__ = ["GBufferSettings", "ShadowSettings", "PRCSettings", "TranslucentSettings", "ApproxSettings",
-           "SPLAT_WEIGHTS", "DIFFUSION_MODELS"]
+           "SPLAT_WEIGHTS", "DIFFUSION_MODELS", "INDIRECT_WITH_CACHES"]
 
 #: Splat weights of the radiance caches (:func:`approx.splat.splat_weight`).
 SPLAT_WEIGHTS = ("gautron", "gaussian")
 #: Diffusion profiles of translucent objects (:mod:`approx.dipole`).
 DIFFUSION_MODELS = ("jensen", "better")
+#: Indirect sources of translucent samples in the PRC stages; the first two read the radiance caches.
+INDIRECT_WITH_CACHES = ("gather", "lookup", "traced", "path", "none")
 
 
 @dataclass(frozen=True)
@@ -255,76 +257,16 @@ def mosaic(tiles: np.ndarray, columns: int | None = None) -> np.ndarray:
     return out
 
 
-@dataclass
-class TranslucentRecords:
-    """The lumitexel hit records on translucent objects and the map floats their light goes to (cold).
-
-    Attributes
-    ----------
-    lanes : mi.UInt32
-        Their record lanes ``c T + t`` (cache ``c``, compact texel ``t`` of ``paraboloid_grid(N).traced``).
-    points : approx.translucent.SurfaceLookup or None
-        Their interpolation from the objects' samples; None when no record hits an object.
-    width : int
-        Hit records in all.
-    n, wo : mi.Vector3f
-        Their normals and directions towards the cache.
-    slot, target : mi.UInt32
-        Per (record, texel) pair: the record (index into ``lanes``) and the float of channel 0 it feeds
-        in the cache-major maps, ``3 c N^2 + o`` (channel ``k``: ``+ k N^2``). A record feeds its own
-        texel ``traced[t]`` and the outside-disk texels filled from it (``fill_index``), the layout of
-        :func:`approx.lumitexel.to_maps`; every map float has one record at most, so the adds do not
-        conflict. Sorted by target.
-    """
-    lanes: mi.UInt32
-    points: object
-    width: int
-    n: mi.Vector3f = None
-    wo: mi.Vector3f = None
-    slot: mi.UInt32 = None
-    target: mi.UInt32 = None
-
-    @property
-    def count(self) -> int:
-        return dr.width(self.lanes) if self.points is not None else 0
-
-    @property
-    def pairs(self) -> int:
-        return dr.width(self.target) if self.target is not None else 0
-
-
-def record_texels(lanes: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(record, channel-0 float) pairs of hit-record lanes in ``size x size`` cache-major maps (host).
-
-    Record lane ``c T + t`` goes to texel ``o`` of cache ``c`` for every ``o`` with ``fill_index[o] == t``
-    (:func:`approx.lumitexel.to_maps`: the traced texel ``traced[t]`` and the outside-disk texels that copy
-    it). Returns ``slot`` (index into ``lanes``) and ``target = 3 c N^2 + o``, sorted by target.
-    """
-    grid = paraboloid_grid(size)
-    fill = np.asarray(grid.fill_index, dtype=np.int64)
-    T, m2 = grid.traced_count, size * size
-    lanes = np.asarray(lanes, dtype=np.int64)
-    order = np.argsort(fill, kind="stable")                   # texels grouped by the record they copy
-    start = np.searchsorted(fill[order], np.arange(T + 1))
-    c, t = lanes // T, lanes % T
-    count = start[t + 1] - start[t]                           # >= 1: a traced texel copies itself
-    slot = np.repeat(np.arange(lanes.size), count)
-    within = np.arange(slot.size) - np.repeat(np.cumsum(count) - count, count)
-    o = order[np.repeat(start[t], count) + within]
-    target = 3 * c[slot] * m2 + o
-    k = np.argsort(target, kind="stable")
-    return slot[k], target[k]
-
-
 @dataclass(frozen=True)
 class TranslucentSettings:
-    """Settings of the translucent stage.
+    """Settings of translucent objects: samples, hierarchy, profile, and the sources of their indirect light.
 
     Attributes
     ----------
     model : str
-        Diffusion profile: ``jensen`` (classical dipole, Lambertian; default: it measures best against volpath,
-        ``tests/test_dipole.py::test09``) or ``better`` (d'Eon's D, directional diffusion radiance).
+        Diffusion profile: ``jensen`` (classical dipole of Jensen et al. 2001, Lambertian; default: it compares
+        best with volpath, ``tests/test_dipole.py::test09``) or ``better`` (d'Eon 2012's D, directional
+        diffusion radiance).
     spacing_mfp : float
         Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
     sample_count : int or None
@@ -340,13 +282,25 @@ class TranslucentSettings:
         The profile is cut where its tail holds this fraction of its exitance (default 1e-3).
     single_scattering : bool
         Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) (default False: the
-        dipole's real source, one mean free path deep, already holds the first scattering; adding it
-        measures 25 % too bright on a slab).
+        dipole's real source, one mean free path deep, already holds the first scattering, so adding it
+        counts that light twice; ``tests/test_dipole.py`` compares both against volpath on a slab).
     indirect : str
-        Indirect irradiance at the samples: ``traced`` (one-bounce gather, :func:`traced_indirect_irradiance`),
-        ``path`` (path-traced gather with Mitsuba's ``volpath``: all bounces; a measurement tool, slow),
-        ``none``, or ``external`` (set by :meth:`TranslucentRenderer.set_indirect`, e.g. from the radiance
-        caches). Default ``traced``.
+        Indirect irradiance at the samples in the ``translucent`` stage: ``traced`` (one-bounce gather,
+        :func:`approx.irradiance_samples.traced_indirect_irradiance`), ``path`` (path-traced gather with
+        Mitsuba's ``volpath``: all bounces; a measurement tool, slow), ``none``, or ``external`` (set by
+        :meth:`approx.translucent.TranslucentRenderer.set_indirect`). Default ``traced``.
+    indirect_with_caches : str
+        Indirect irradiance at the samples in the PRC stages (``full``, :mod:`approx.translucent_gi`):
+        ``gather`` (default; a final gather through the radiance caches,
+        :class:`approx.irradiance_samples.CacheIrradiance`), ``lookup`` (the caches' cosine level at the
+        samples), or the stage's own ``traced``, ``path``, ``none``. ``scripts/bench_translucent.py`` (part
+        ``prc``) and ``tests/test_translucent.py::test11`` compare them against volpath.
+    feedback : str
+        Indirect light of the samples while the lumitexels are re-shaded, for ``indirect_with_caches =
+        gather``: ``previous`` (default) -- the previous frame's converged caches, re-shaded with the current
+        BRDFs at the gather hits (warm-started, like the bounce iteration; the first frame falls back to
+        ``two_bounce``); ``two_bounce`` -- the one-bounce lumitexels pre-convolved once more every frame (a
+        second pyramid per edit). ``scripts/bench_translucent.py`` (part ``prc``) compares them.
     indirect_rays : int
         Rays per sample of the traced gather (default 32).
     upsample_sigma : float
@@ -365,6 +319,8 @@ class TranslucentSettings:
     reach_tolerance: float = 1e-3
     single_scattering: bool = False
     indirect: str = "traced"
+    indirect_with_caches: str = "gather"
+    feedback: str = "previous"
     indirect_rays: int = 32
     upsample_sigma: float = 1.0
     max_footprint: int = 48
@@ -385,6 +341,10 @@ class TranslucentSettings:
              "the reach tolerance must be in [1e-6, 0.1]", "use e.g. 1e-3")
         _need(self.indirect in ("traced", "path", "none", "external"), f"indirect={self.indirect}",
              "unknown indirect source", "use traced, path, none or external")
+        _need(self.indirect_with_caches in INDIRECT_WITH_CACHES, f"indirect_with_caches={self.indirect_with_caches}",
+             "unknown indirect source of translucent objects", f"use {', '.join(INDIRECT_WITH_CACHES)}")
+        _need(self.feedback in ("previous", "two_bounce"), f"feedback={self.feedback}",
+             "unknown indirect light of translucent samples in the lumitexels", "use previous or two_bounce")
         _need(isinstance(self.indirect_rays, int) and 1 <= self.indirect_rays <= 1024,
              f"indirect_rays={self.indirect_rays}", "rays per sample must be 1 to 1024", "use e.g. 32")
         _need(0.1 <= self.upsample_sigma <= 10, f"upsample_sigma={self.upsample_sigma}",

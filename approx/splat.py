@@ -56,11 +56,12 @@ from scipy.spatial import cKDTree
 
 from reference.phong import reflect
 
+from .camera import Camera
 from .paraboloid import direction_to_map
 from .settings import SPLAT_WEIGHTS as WEIGHTS
 
 __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
-           "SplatPairs", "build_splat_pairs", "neighbour_pairs", "camera_projection"]
+           "SplatPairs", "build_splat_pairs", "neighbour_pairs"]
 
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
@@ -321,22 +322,6 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
 #  Screen-space splatting
 # ---------------------------------------------------------------------------------------------------
 
-def camera_projection(scene_data) -> tuple[np.ndarray, np.ndarray, float]:
-    """The camera's world-to-camera (4x4) and camera-to-sample (4x4) matrices (NumPy), and its near clip.
-
-    Sample space: ``[0, 1]^2`` over the film (x right, y down) after the homogeneous divide, as Mitsuba's
-    ``perspective`` sensor builds it (``mi.perspective_projection``).
-    """
-    params = mi.traverse(scene_data.sensor)
-    film = scene_data.sensor.film()
-    fov = float(np.asarray(params["x_fov"]).reshape(-1)[0])
-    near = float(np.asarray(params["near_clip"]).reshape(-1)[0])
-    far = float(np.asarray(params["far_clip"]).reshape(-1)[0])
-    proj = mi.perspective_projection(film.size(), film.crop_size(), film.crop_offset(), fov, near, far)
-    to_world = np.asarray(scene_data.sensor.world_transform().matrix, dtype=np.float64).reshape(4, 4)
-    return np.linalg.inv(to_world), np.asarray(proj.matrix, dtype=np.float64).reshape(4, 4), near
-
-
 @dataclass
 class SplatPairs:
     """Everything screen-space splatting needs for a fixed view (see :func:`build_splat_pairs`).
@@ -359,8 +344,10 @@ class SplatPairs:
 
 
 def _boxes(scene_data, caches):
-    """Pixel boxes ``x0, y0, w, h`` (NumPy int) covering each cache's validity sphere on screen."""
-    w2c, c2s, near = camera_projection(scene_data)
+    """Pixel boxes ``x0, y0, w, h`` (NumPy int) covering each cache's validity sphere on screen
+    (:class:`approx.camera.Camera`: sample space after the homogeneous divide, times the film size)."""
+    camera = Camera.of(scene_data)
+    w2c, c2s, near = camera.world_to_camera, camera.camera_to_sample, camera.near
     W, H = scene_data.width, scene_data.height
     p = np.concatenate([caches.positions, np.ones((caches.count, 1))], axis=1)
     cam = p @ w2c.T

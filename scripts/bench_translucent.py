@@ -1,4 +1,4 @@
-"""Benchmark of the translucent stage (issue 5): accuracy against volpath, speed, and where the dipole fails.
+"""Benchmark of the translucent stage: accuracy against volpath, speed, and where the dipole fails.
 
     python scripts/bench_translucent.py -o out/bench_translucent.json [--res 512] [--spp 512] [--parts ...]
 
@@ -12,7 +12,7 @@ Writes JSON with
   of it) and rest-of-frame relMSE for the samples' indirect irradiance ``gather`` (final gather through the
   caches, the default), ``lookup`` and ``traced``, and ``gather`` without the object's light in the
   lumitexels, and ``gather`` with the samples lit by two bounces in the lumitexels every frame
-  (``translucent_feedback="two_bounce"``, instead of the previous frame's caches); with the timings of the
+  (``TranslucentSettings(feedback="two_bounce")``, instead of the previous frame's caches); with the timings of the
   translucent parts (after one warm edit of the floor);
 - ``timing``: the translucent pass with ``--samples`` irradiance samples (default 20,000), after warm-up,
   and the first run (compile and view set-up) separately;
@@ -27,28 +27,37 @@ Writes JSON with
 from __future__ import annotations
 
 import argparse
+import gc
 import re
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import binary_dilation
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import reference  # noqa: E402  (after the path: the checkout's packages)
+from approx.gbuffer import render_gbuffer  # noqa: E402
+from approx.prc import PRCRenderer  # noqa: E402
+from approx.scene_data import SceneData  # noqa: E402
+from approx.settings import PRCSettings, TranslucentSettings  # noqa: E402
+from approx.shadowmap import build_shadow_maps  # noqa: E402
+from approx.translucent import TranslucentRenderer  # noqa: E402
+from matedit.core.imageio import write_exr, write_json  # noqa: E402
+from matedit.core.metrics import relmse  # noqa: E402
+from matedit.core.provenance import provenance  # noqa: E402
+from reference.cache import cached_reference  # noqa: E402
+from reference.render import noise_relmse  # noqa: E402
+
 SCENE = ROOT / "scenes" / "translucent.xml"
 #: The creature's height (its thinnest extent), for "mean free paths across".
 THICKNESS = 0.43
 
 
 def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shadowmap", repeats=3):
-    import drjit as dr
-    import reference
-    from approx.gbuffer import render_gbuffer
-    from approx.scene_data import SceneData
-    from approx.shadowmap import build_shadow_maps
-    from approx.translucent import TranslucentRenderer
-    from approx.settings import TranslucentSettings
     scene = reference.load_scene(scene_path, res=(res, res))
     sd = SceneData.from_scene(scene)
     gb = render_gbuffer(sd)
@@ -74,8 +83,6 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
            "warm_runs_s": [x["total_s"] for x in runs], "warm_process_s": float(np.median(cpu)),
            "stats": r.stats, "object_pixels": int(mask.sum()), "finite": bool(np.all(np.isfinite(img)))}
     if ref is not None:
-        from matedit.core.metrics import relmse
-        from reference.render import noise_relmse
         m3 = np.repeat(mask[..., None], 3, axis=2)
         out["relmse"] = relmse(img, ref.image, mask=mask)
         out["noise_relmse"] = noise_relmse(ref.half_a[m3], ref.half_b[m3], ref.image[m3],
@@ -88,15 +95,10 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
 def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, indirect="gather",
               object_light=True, feedback="previous"):
     """PRC ``full`` against ``ref``: object / near-object / rest relMSE, translucent timings."""
-    import reference
-    from scipy.ndimage import binary_dilation
-
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
-    from matedit.core.metrics import relmse
     scene = reference.load_scene(scene_path, res=(res, res))
     settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
-    r = PRCRenderer(scene, prc=settings, translucent_indirect=indirect, translucent_feedback=feedback)
+    r = PRCRenderer(scene, prc=settings,
+                    translucent=TranslucentSettings(indirect_with_caches=indirect, feedback=feedback))
     if not object_light:
         r.add_translucent_light = lambda maps: maps
     t0 = time.perf_counter()
@@ -124,18 +126,15 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
 def _warm_edits(res, *, caches=12000, repeats=3, translucent=True, scene_path=SCENE):
     """Warm BRDF edits of the PRC ``full`` frame: the floor's kd, alternating, after a cold frame and one warm-up.
 
-    ``translucent=False`` switches every translucent part off (:meth:`PRCRenderer.translucent_renderer`
+    ``translucent=False`` switches every translucent part off (:meth:`approx.translucent_gi.TranslucentGI.renderer`
     gives None): the opaque warm edit of the same scene, the baseline the object's extra cost is measured
     against. Returns wall and process seconds per edit (median and runs) and the last edit's stages.
     """
-    import reference
 
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
     scene = reference.load_scene(scene_path, res=(res, res))
     r = PRCRenderer(scene, prc=PRCSettings(caches=caches))
     if not translucent:
-        r.translucent_renderer = lambda: None
+        r.translucent.renderer = lambda: None
     t0 = time.perf_counter()
     r.render("full")
     cold = time.perf_counter() - t0
@@ -192,12 +191,7 @@ def main(argv=None) -> int:
         if tag not in known:
             p.error(f"--prc-variants: unknown variant '{tag}' (use {', '.join(known)})")
 
-    import reference
     variant = reference.use_variant()
-    from matedit.core.imageio import write_exr, write_json
-    from matedit.core.provenance import provenance
-    from reference.cache import cached_reference
-
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     report = {"machine": provenance(variant), "scene": str(SCENE.relative_to(ROOT)), "res": args.res,
@@ -245,7 +239,6 @@ def main(argv=None) -> int:
               flush=True)
 
     if "edit" in parts:
-        import gc
         edits = []
         for res_e in (int(x) for x in args.edit_res.split(",")):
             for variant_e in args.edit_variants.split(","):

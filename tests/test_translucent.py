@@ -2,13 +2,33 @@
 from __future__ import annotations
 
 import math
+import re
 
 import drjit as dr
+import mitsuba as mi
 import numpy as np
 import pytest
+from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
+import reference
+from approx import dipole
+from approx.caches import place_caches
+from approx.gbuffer import render_gbuffer
+from approx.irradiance_samples import CacheIrradiance, poisson_disk_samples, traced_indirect_irradiance
+from approx.lumitexel import to_maps
+from approx.paraboloid import paraboloid_grid
+from approx.pipeline import ApproxRenderer
+from approx.prc import PRCRenderer
+from approx.scene_data import SceneData
+from approx.settings import PRCSettings, TranslucentSettings
+from approx.shadowmap import build_shadow_maps
+from approx.translucent import TranslucentRenderer
+from approx.translucent_gi import record_texels
 from matedit.core.errors import UserError
+from matedit.core.metrics import relmse
+from matedit.core.timing import KernelCounter
+from reference.render import ReferenceSettings, render_reference
 
 from .conftest import SCENES, scene_xml
 
@@ -23,11 +43,6 @@ def _medium_sphere(*, radius=0.4, sigma_t=50.0, albedo="0.95", center=(0.0, 0.0,
 
 
 def _setup(write_scene, shapes, *, res=48, emitters=None, **settings):
-    import reference
-    from approx.gbuffer import render_gbuffer
-    from approx.scene_data import SceneData
-    from approx.translucent import TranslucentRenderer
-    from approx.settings import TranslucentSettings
     path = write_scene(scene_xml(shapes, width=res, height=res, emitters=emitters))
     sd = SceneData.from_scene(reference.load_scene(path))
     gb = render_gbuffer(sd)
@@ -36,8 +51,6 @@ def _setup(write_scene, shapes, *, res=48, emitters=None, **settings):
 
 
 def test01_poisson_disk_spacing_area_determinism(write_scene):
-    import reference
-    from approx.irradiance_samples import poisson_disk_samples
     scene = reference.load_scene(write_scene(scene_xml(_medium_sphere())))
     shape = [s for s in scene.shapes() if s.id() == "blob"][0]
     a = poisson_disk_samples(shape, 0.03, seed=3)
@@ -53,7 +66,6 @@ def test01_poisson_disk_spacing_area_determinism(write_scene):
 
 
 def test02_projection_matches_gbuffer_pixels(write_scene):
-    import mitsuba as mi
     sd, gb, tr = _setup(write_scene, _medium_sphere(), res=40)
     u, v, z = tr.camera.project(gb.points.p)
     lane = np.arange(gb.size)
@@ -65,7 +77,6 @@ def test02_projection_matches_gbuffer_pixels(write_scene):
 
 def _brute_force(tr, gb, mine):
     """Exact sum over all samples at the pixels' receivers (NumPy), Jensen profile."""
-    from approx import dipole
     obj = tr.objects[0]
     E = np.array(tr.sample_irradiance()).T * np.array(tr.samples.area)[:, None]
     sp = tr.samples.host[0].p
@@ -93,7 +104,6 @@ def test03_hierarchy_matches_brute_force(write_scene):
     relMSE 7e-4; near_spacings = 2 (the default, twice as fast): mean -1.3 %, relMSE 0.013 (errors on
     the unlit side, where only coarse levels contribute); 8: relMSE 7e-6.
     """
-    from matedit.core.metrics import relmse
     sd, gb, tr = _setup(write_scene, _medium_sphere(), indirect="none", spacing_mfp=0.75, near_spacings=4.0)
     result = tr.render(gb)
     assert len(tr.objects[0].levels) >= 3                           # the hierarchy is used
@@ -112,8 +122,6 @@ def test03_hierarchy_matches_brute_force(write_scene):
 
 def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
     """Uniform irradiance E on a sphere much larger than the profile: Lo = E Rd / pi (Jensen's Rd)."""
-    import mitsuba as mi
-    from approx import dipole
     sd, gb, tr = _setup(write_scene, _medium_sphere(radius=0.9, sigma_t=100.0, center=(0, 0, 0)),
                         indirect="external", res=32)
     tr.visibility = lambda index, p, ng, active=True: dr.zeros(mi.Float, dr.width(p))  # no direct light
@@ -126,7 +134,6 @@ def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
 
 
 def test05_finite_and_plausible_for_thin_low_albedo_and_shadowed(write_scene):
-    import mitsuba as mi
     # Thin: a sphere 2 mfp across, low albedo 0.5: finite, non-negative, not brighter than a white diffuser.
     sd, gb, tr = _setup(write_scene, _medium_sphere(radius=0.2, sigma_t=5.0, albedo="0.5"), indirect="none")
     r = tr.render(gb)
@@ -192,7 +199,6 @@ def test07_albedo_edit_needs_no_compile(write_scene):
     ('<rgb name="albedo" value="0.9"/><rgb name="sigma_t" value="1"/><float name="scale" value="0"/>', "scale"),
 ])
 def test08_bad_media_are_refused(write_scene, medium, match):
-    import reference
     shape = ('<shape type="sphere" id="blob"><float name="radius" value="0.3"/><bsdf type="null"/>'
              f'<medium type="homogeneous" name="interior">{medium}<phase type="isotropic"/></medium></shape>')
     with pytest.raises(UserError, match=match):
@@ -200,7 +206,6 @@ def test08_bad_media_are_refused(write_scene, medium, match):
 
 
 def test09_open_mesh_is_refused(write_scene):
-    import reference
     shape = ('<shape type="rectangle" id="sheet"><bsdf type="null"/>'
              '<medium type="homogeneous" name="interior"><rgb name="albedo" value="0.9"/>'
              '<rgb name="sigma_t" value="10"/><phase type="isotropic"/></medium></shape>')
@@ -215,13 +220,6 @@ def test_pipeline_translucent_stage_on_the_bundled_scene():
     with the default one-bounce gather (the 512x512 bench: 0.118); without the translucent term 0.65;
     reference noise (whole image) 0.019. The threshold 0.3 catches a lost translucent term.
     """
-    import reference
-    from approx.pipeline import ApproxRenderer
-    from matedit.core.metrics import relmse
-    from reference.render import ReferenceSettings, render_reference
-
-    from .conftest import SCENES
-
     scene = reference.load_scene(SCENES / "translucent.xml", res=(48, 48))
     renderer = ApproxRenderer(scene)
     direct = renderer.render("direct").image
@@ -243,12 +241,6 @@ _PRC_RES = 64
 @pytest.fixture(scope="module")
 def prc_translucent():
     """PRC `full` of translucent.xml at 64x64 (1,500 caches, 16x16 lumitexels) and volpath `full` (128 spp)."""
-    import reference
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
-    from reference.render import ReferenceSettings, render_reference
-
-    from .conftest import SCENES
     scene = reference.load_scene(SCENES / "translucent.xml", res=(_PRC_RES, _PRC_RES))
     settings = PRCSettings(caches=1500, lumitexel_size=16, bounce_size=16)
     renderer = PRCRenderer(scene, prc=settings)
@@ -258,7 +250,6 @@ def prc_translucent():
 
 
 def _near_object(mask, tmask, grow):
-    from scipy.ndimage import binary_dilation
     return binary_dilation(mask, iterations=grow) & (tmask == 0)
 
 
@@ -270,12 +261,11 @@ def test10_prc_full_includes_translucent_objects(prc_translucent):
     the rest of the frame 0.0145 (0.0097 against 256 spp). The object's mean is 16 % darker than volpath:
     the dipole's own bias here (the path-traced gather measures the same, scripts/bench_translucent.py).
     """
-    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     mask = tmask > 0.99
     assert np.isfinite(out.image).all() and mask.sum() > 80
-    assert renderer.translucent_indirect == "gather"
+    assert renderer.translucent.settings.indirect_with_caches == "gather"
     assert renderer.translucent_renderer().settings.indirect == "external"
     # The null boundary reflects nothing: on the object `full` is the translucent light alone.
     np.testing.assert_allclose(out.image[mask], out.channels["translucent"][mask], rtol=1e-5, atol=1e-7)
@@ -293,19 +283,17 @@ def test11_cache_gather_beats_the_traced_one_bounce_gather(prc_translucent):
     Measured object relMSE (64x64, reference 128 spp): gather 0.042, traced (one bounce) 0.104, lookup
     (cosine level at the samples, the caches being on other surfaces) 0.174.
     """
-    from approx.prc import PRCRenderer
-    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     mask = out.channels["translucent_mask"] > 0.99
     errs = {"gather": relmse(out.image, ref.image, mask=mask)}
     for mode in ("traced", "lookup"):
-        other = PRCRenderer(scene, prc=settings, translucent_indirect=mode).render("full").image
+        other = PRCRenderer(scene, prc=settings, translucent=TranslucentSettings(indirect_with_caches=mode)).render("full").image
         assert np.isfinite(other).all()
         errs[mode] = relmse(other, ref.image, mask=mask)
     print("object relMSE by indirect source", errs)
     assert errs["gather"] < errs["traced"] < errs["lookup"]
     with pytest.raises(UserError, match="indirect source"):
-        PRCRenderer(scene, prc=settings, translucent_indirect="caches")
+        PRCRenderer(scene, prc=settings, translucent=TranslucentSettings(indirect_with_caches="caches"))
 
 
 def test12_lumitexels_see_the_translucent_light(prc_translucent, monkeypatch):
@@ -314,8 +302,6 @@ def test12_lumitexels_see_the_translucent_light(prc_translucent, monkeypatch):
     Measured relMSE of the pixels within 5 px of the object (64x64, reference 128 spp): 0.021 with the
     object's light in the lumitexels (two-bounce irradiance on its samples), 0.039 without it.
     """
-    from approx.prc import PRCRenderer
-    from matedit.core.metrics import relmse
     scene, settings, renderer, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     near = _near_object(tmask > 0.99, tmask, 5)
@@ -336,15 +322,6 @@ def test12_lumitexels_see_the_translucent_light(prc_translucent, monkeypatch):
 
 def test13_cache_gather_one_bounce_matches_the_traced_gather(write_scene):
     """Without caches' light, the cache gather is the traced one-bounce gather (same rays, same shading)."""
-    import reference
-    from approx.caches import place_caches
-    from approx.irradiance_samples import CacheIrradiance, traced_indirect_irradiance
-    from approx.scene_data import SceneData
-    from approx.shadowmap import build_shadow_maps
-    from approx.translucent import TranslucentRenderer
-    from approx.settings import TranslucentSettings
-
-    from .conftest import SCENES
     sd = SceneData.from_scene(reference.load_scene(SCENES / "translucent.xml", res=(16, 16)))
     vis = build_shadow_maps(sd).visibility
     tr = TranslucentRenderer(sd, TranslucentSettings(sample_count=2000, indirect="none"), visibility=vis)
@@ -362,9 +339,6 @@ def test13_cache_gather_one_bounce_matches_the_traced_gather(write_scene):
 
 def test14_prc_full_with_an_unlit_translucent_object(write_scene):
     """A translucent object the light cannot see: finite, and its light is what the room sends it (here 0)."""
-    import reference
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
     below = ('<emitter type="point"><point name="position" x="0" y="0" z="-2"/>'
              '<rgb name="intensity" value="5"/></emitter>')
     scene = reference.load_scene(write_scene(scene_xml(_medium_sphere(), width=24, height=24, emitters=below)))
@@ -402,8 +376,6 @@ def test15_where_the_dipole_fails_stays_finite_and_plausible(write_scene, scale,
     re-render it), ``measured`` the relMSE then. With one sample per mean free path the 0.5-mfp slab had 22
     samples (relMSE 0.142 and 0.121): ``TranslucentSettings.min_samples`` (1024) keeps them above a floor.
     """
-    import reference
-    from approx.pipeline import ApproxRenderer
     renderer = ApproxRenderer(reference.load_scene(_slab(write_scene, scale=scale, albedo=albedo)))
     out = renderer.render("translucent")
     mask = out.channels["translucent_mask"] > 0.99
@@ -419,10 +391,6 @@ def test15_where_the_dipole_fails_stays_finite_and_plausible(write_scene, scale,
 @pytest.mark.parametrize("size", [8, 32])
 def test16_record_texels_scatter_equals_to_maps(size):
     """The compact scatter of a few records' light (`record_texels`) is `to_maps` of those records alone."""
-    import mitsuba as mi
-    from approx.lumitexel import to_maps
-    from approx.paraboloid import paraboloid_grid
-    from approx.prc import record_texels
     T, caches = paraboloid_grid(size).traced_count, 5
     rng = np.random.default_rng(7)
     lanes = np.sort(rng.choice(caches * T, size=caches * T // 7, replace=False))
@@ -441,9 +409,6 @@ def test16_record_texels_scatter_equals_to_maps(size):
 
 def _albedo_scene(folder, albedo):
     """translucent.xml with the creature's albedo replaced (for a freshly built reference renderer)."""
-    import re
-
-    from .conftest import SCENES
     text = (SCENES / "translucent.xml").read_text()
     text = text.replace('value="meshes/', f'value="{(SCENES / "meshes").as_posix()}/')
     text = re.sub(r'(<rgb name="albedo" value=")[^"]*(")', rf'\g<1>{albedo}, {albedo}, {albedo}\g<2>', text)
@@ -461,10 +426,6 @@ def test17_prc_set_medium_albedo_refreshes_full(prc_translucent, tmp_path):
     the samples by two bounces, the edited one through the previous frame's caches; bounce iteration
     warm-started).
     """
-    import reference
-    from approx.prc import PRCRenderer
-    from matedit.core.metrics import relmse
-    from matedit.core.timing import KernelCounter
     scene, settings, _, out, _ = prc_translucent
     renderer = PRCRenderer(scene, prc=settings)
     renderer.render("full")
@@ -492,18 +453,14 @@ def test17_prc_set_medium_albedo_refreshes_full(prc_translucent, tmp_path):
 def test18_prc_set_medium_sigma_t_rebuilds_the_samples(write_scene):
     """A sigma_t edit re-places the samples and rebuilds what hangs on them; `full` equals a renderer
     built with that medium (same seed, same samples). Measured: relMSE 0 on the frame (24x24, 64 caches)."""
-    import reference
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
-    from matedit.core.metrics import relmse
     settings = PRCSettings(caches=64, lumitexel_size=8, bounce_size=8)
     load = lambda scale: reference.load_scene(write_scene(scene_xml(_medium_sphere(sigma_t=scale), width=24, height=24)))  # noqa: E731
-    renderer = PRCRenderer(load(20.0), prc=settings, translucent_feedback="two_bounce")
+    renderer = PRCRenderer(load(20.0), prc=settings, translucent=TranslucentSettings(feedback="two_bounce"))
     before = renderer.render("full").image
     samples = renderer.translucent_renderer().samples.count
     renderer.set_medium("blob", sigma_t=40.0)
     after = renderer.render("full")
-    fresh = PRCRenderer(load(40.0), prc=settings, translucent_feedback="two_bounce").render("full").image
+    fresh = PRCRenderer(load(40.0), prc=settings, translucent=TranslucentSettings(feedback="two_bounce")).render("full").image
     assert renderer.translucent_renderer().samples.count != samples
     mask = after.channels["translucent_mask"] > 0.99
     assert not np.allclose(after.image[mask], before[mask])
@@ -521,14 +478,12 @@ def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent)
     Measured relMSE object / near the object (5 px): previous 0.0416 / 0.0193, two_bounce 0.0418 / 0.0206
     (the 128x128 bench with 12,000 caches: object 0.0379 vs 0.0385, near 0.0110 vs 0.0130).
     """
-    from approx.prc import PRCRenderer
-    from matedit.core.metrics import relmse
     scene, settings, _, out, ref = prc_translucent
     tmask = out.channels["translucent_mask"]
     mask, near = tmask > 0.99, _near_object(tmask > 0.99, tmask, 5)
     errs = {}
     for feedback in ("previous", "two_bounce"):
-        r = PRCRenderer(scene, prc=settings, translucent_feedback=feedback)
+        r = PRCRenderer(scene, prc=settings, translucent=TranslucentSettings(feedback=feedback))
         r.render("full")
         r.set_material("floor", kd=[0.3, 0.3, 0.3])
         r.render("full")
@@ -539,7 +494,7 @@ def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent)
     assert errs["previous"][0] < 1.05 * errs["two_bounce"][0]
     assert errs["previous"][1] < 1.05 * errs["two_bounce"][1]
     with pytest.raises(UserError, match="lumitexels"):
-        PRCRenderer(scene, prc=settings, translucent_feedback="three")
+        PRCRenderer(scene, prc=settings, translucent=TranslucentSettings(feedback="three"))
 
 
 def test20_prc_full_on_an_optically_thin_object(tmp_path):
@@ -548,11 +503,6 @@ def test20_prc_full_on_an_optically_thin_object(tmp_path):
     ``PRCRenderer`` used to crash there (``add_translucent_light`` with an empty level of fixed-cluster
     terms); the frame must render, finite and non-negative, with the object's pixels lit.
     """
-    import re
-
-    import reference
-    from approx.prc import PRCRenderer
-    from approx.settings import PRCSettings
     text = (SCENES / "translucent.xml").read_text()
     text = text.replace('value="meshes/blob.ply"', f'value="{(SCENES / "meshes" / "blob.ply").as_posix()}"')
     text = re.sub(r'(<float name="scale" value=")[^"]*(")', r'\g<1>1.1628\g<2>', text)
