@@ -40,9 +40,10 @@ alpha'))}) e^{-sqrt(3 (1 - alpha'))}`` (:func:`jensen_total_reflectance`).
 
 **Sample footprint** (:func:`profile_terms`, ``footprint``): an irradiance sample stands for a patch of area
 ``A_i`` (radius ``a = sqrt(A_i / pi)``). The profile averaged over that patch is approximated by pushing both
-sources deeper, ``z^2 -> z^2 + c a^2`` (``c = 0.4``: within 5 % of the exact disk average of the peak for
+sources deeper, ``z^2 -> z^2 + c a^2`` (``c = 0.4``, chosen to follow the exact disk average of the peak for
 ``a <= 1.5 z_r``), and each term is rescaled so that its plane total stays the closed form above: the
-softened profile blurs the peak the samples cannot resolve and conserves energy.
+softened profile blurs the peak the samples cannot resolve and conserves energy (``tests/test_dipole.py``
+test02 checks the totals against quadrature).
 
 Every function takes Dr.Jit arrays (``mi.Float`` or ``mi.Color3f``: per channel) or NumPy arrays, and is
 straight-line vector code (no branches on data). Parameters reach kernels as data, so an edit of
@@ -55,6 +56,8 @@ References
 .. [2] E. d'Eon, "A better dipole", 2012 -- ``D = (2 sigma_a + sigma_s') / (3 sigma_t'^2)``, ``C_phi``, ``C_E``.
 .. [3] R. Habel, P. H. Christensen, W. Jarosz, "Photon beam diffusion", EGSR 2013; pbrt-v4
    ``src/pbrt/bssrdf.cpp`` (``BeamDiffusionMS``) and Mitsuba 0.6 ``src/subsurface/dipole.cpp``, read as peers.
+.. [4] P. Hanrahan, W. Krueger, "Reflection from layered surfaces due to subsurface scattering", SIGGRAPH
+   1993 -- the single-scattering term (:func:`single_scattering`).
 """
 from __future__ import annotations
 

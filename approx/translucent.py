@@ -18,7 +18,18 @@ and lights the samples here: the lights through ``visibility``, plus an indirect
 (``TranslucentSettings.indirect``).
 
 Ground truth: volumetric path tracing (``reference.render_reference(scene, "translucent")``) on the same
-pixels.
+pixels; ``scripts/bench_translucent.py`` measures accuracy and speed.
+
+References
+----------
+.. [1] H. W. Jensen, S. R. Marschner, M. Levoy, P. Hanrahan, "A practical model for subsurface light
+   transport", SIGGRAPH 2001 -- eq. 4 (the dipole's ``Rd``), eq. 5 (the BSSRDF, here with ``Ft = 1``).
+.. [2] H. W. Jensen, J. Buhler, "A rapid hierarchical rendering technique for translucent materials",
+   SIGGRAPH 2002 -- irradiance samples, their spacing, the clustered hierarchy.
+.. [3] G. Chen, P. Peers, J. Zhang, X. Tong, "Real-time rendering of deformable heterogeneous translucent
+   objects using multiresolution splatting", The Visual Computer 28, 2012 -- the screen-space
+   multiresolution splats.
+.. [4] E. d'Eon, "A better dipole", 2012 -- the ``better`` profile.
 """
 from __future__ import annotations
 
