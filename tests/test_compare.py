@@ -145,6 +145,7 @@ def test05_disagreement_and_edge_mask_helpers():
     assert keep[:, 0:2].all() and keep[:, 4:].all() and not keep[:, 2:4].any()
 
 
+@pytest.mark.slow
 def test06_compare_cache_stages(write_scene, tmp_path, capsys, monkeypatch):
     """``matedit compare --stage full|indirect``: PRC against the cached path-traced reference of the stage."""
     monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))

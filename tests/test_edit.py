@@ -138,6 +138,7 @@ def _scaled_strokes(path, res, base=256):
     return [{**s, "points": [[x * k, y * k] for x, y in s["points"]], "radius": s["radius"] * k} for s in strokes]
 
 
+@pytest.mark.slow
 def test04_indirect_edit_back_wall_reflection(tmp_path):
     """The glossy back wall's reflection of the left wall turns red by editing the left wall (through the
     lumitexel hit records); the back wall's BRDF stays; a Mitsuba re-render moves towards the paint."""

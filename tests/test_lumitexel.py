@@ -129,6 +129,7 @@ def _texel_means(values, w, n_sel):
     return ((v * w[None, :, :, None]).sum(axis=2) / np.maximum(w.sum(axis=1), 1e-30)[None, :, None]).reshape(-1, 3)
 
 
+@pytest.mark.slow
 def test02_cornell_against_monte_carlo(cornell):
     scene, sd, caches, lum, state = cornell
     g = paraboloid_grid(16)

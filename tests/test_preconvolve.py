@@ -197,6 +197,7 @@ def test07_alpha_is_data(pyramid):
     assert not compiled
 
 
+@pytest.mark.slow
 def test08_lookups_over_monte_carlo_radiance():
     """Lookups of a pyramid built from Mitsuba's radiance at one Cornell-box cache (the 32x32 texel rays,
     64 paths each) against lobe integrals over Mitsuba's radiance on a 64x64 grid at the same point."""

@@ -189,12 +189,14 @@ def _check_against_path(scene, spp, save_images):
     return z
 
 
+@pytest.mark.slow
 def test04_matches_mitsuba_path_cornell_dict(save_images):
     """direct = path(2), direct + indirect1 = path(3), full = path(-1) on a 32x32 Cornell box."""
     # Measured (512 spp): max |z| 2.0 (direct), 2.4 (direct + indirect1), 2.3 (full).
     _check_against_path(cornell_scene(32), 512, save_images)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not CORNELL_XML.exists(), reason="scenes/cornell.xml not written yet")
 def test05_matches_mitsuba_path_cornell_xml(save_images):
     """The same on the project's Cornell box (scenes/cornell.xml) at 32x32."""
@@ -226,6 +228,7 @@ def test06_sphere_known_answers():
     np.testing.assert_allclose((res["direct"].image + res["indirect1"].image).mean(), (1 + k) * L1, rtol=2e-5)
 
 
+@pytest.mark.slow
 def test07_noise_estimate_matches_actual_error():
     """The noise relMSE from the halves agrees with the actual relMSE against the closed form (factor 2).
 
@@ -314,6 +317,7 @@ def test11_settings_are_checked():
     np.testing.assert_allclose(res.image, (24 * res.half_a + 16 * res.half_b) / 40, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test12_media_scenes_use_volpath():
     """On a media scene every stage comes from volpath; the deeper render replays the shallower one."""
     scene = media_scene(16)

@@ -71,6 +71,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test01_weak_regimes_stay_finite_and_bounded(case, ref_cache, tmp_path):
     c = CASES[case]
@@ -169,6 +170,7 @@ SMALL = ["--res", "32x32", "--ref-spp", "16", "--caches", "300", "--speed-caches
          "--stability-caches", "300", "--edit-spp", "8", "--no-progress"]
 
 
+@pytest.mark.slow
 def test02_report_opens_in_chromium_with_every_image_and_chart(ref_cache, tmp_path, capsys):
     out = tmp_path / "report"
     sweeps = _sweep_files(tmp_path)

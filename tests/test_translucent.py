@@ -120,6 +120,7 @@ def test03_hierarchy_matches_brute_force(write_scene):
     assert err < 2e-3
 
 
+@pytest.mark.slow
 def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
     """Uniform irradiance E on a sphere much larger than the profile: Lo = E Rd / pi (Jensen's Rd)."""
     sd, gb, tr = _setup(write_scene, _medium_sphere(radius=0.9, sigma_t=100.0, center=(0, 0, 0)),
@@ -253,6 +254,7 @@ def _near_object(mask, tmask, grow):
     return binary_dilation(mask, iterations=grow) & (tmask == 0)
 
 
+@pytest.mark.slow
 def test10_prc_full_includes_translucent_objects(prc_translucent):
     """`full` = PRC direct + indirect + dipole splats lit through the caches, against volpath's `full`.
 
@@ -277,6 +279,7 @@ def test10_prc_full_includes_translucent_objects(prc_translucent):
     assert 0.7 < out.image[mask].mean() / ref.image[mask].mean() < 1.1     # measured 0.84
 
 
+@pytest.mark.slow
 def test11_cache_gather_beats_the_traced_one_bounce_gather(prc_translucent):
     """The default (final gather through the caches) against the alternatives, same caches and pixels.
 
@@ -417,6 +420,7 @@ def _albedo_scene(folder, albedo):
     return path
 
 
+@pytest.mark.slow
 def test17_prc_set_medium_albedo_refreshes_full(prc_translucent, tmp_path):
     """`PRCRenderer.set_medium(albedo=...)` refreshes `full` (translucent pass and the caches that see the
     object), compiles nothing on a further albedo edit, and matches a renderer built with that albedo.
@@ -471,6 +475,7 @@ def test18_prc_set_medium_sigma_t_rebuilds_the_samples(write_scene):
         renderer.set_medium("blob", sigma_t=-1.0)
 
 
+@pytest.mark.slow
 def test19_previous_frame_feedback_is_no_worse_than_two_bounces(prc_translucent):
     """The lumitexels' object light through the previous frame's caches (default) against two bounces
     every frame: after an edit and its undo, both against volpath (64x64, 128 spp).
