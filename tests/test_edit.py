@@ -37,7 +37,8 @@ from edit.session import EditSession
 from edit.settings import EditSettings, Similarity
 from edit.solve import PixelFactors, solve_pixels
 from edit.verify import verify_edit
-from matedit.app.edit_command import add_parser, main
+from matedit.app.cli import main
+from matedit.app.edit_command import add_parser
 from matedit.core.color import display
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_exr

@@ -238,20 +238,3 @@ def run(args) -> int:
               + " (change before -> after)")
     print(f"  render it again  matedit render {outdir / 'scene.xml'} --method reference --stage full")
     return 0
-
-
-def main(argv=None) -> int:
-    """``matedit edit`` on its own (the tests call it): the same error handling as ``matedit.app.cli.main``."""
-    parser = argparse.ArgumentParser(prog="matedit")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_parser(sub)
-    args = parser.parse_args(argv)
-    try:
-        return args.run(args)
-    except UserError as exc:
-        print(f"matedit: error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())
