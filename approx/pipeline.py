@@ -21,6 +21,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from matedit.core import stages as stage_table
 from matedit.core.errors import UserError
 from matedit.core.timing import StageTimer
 
@@ -34,8 +35,9 @@ from .translucent_medium import translucent_objects
 
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
-#: Stages the fast path renders so far, in pipeline order (DESIGN.md section 4).
-STAGES = ("gbuffer", "shadow", "direct", "translucent")
+#: Stages this renderer renders as images: those of the stage table that need no radiance caches
+#: (:mod:`matedit.core.stages`; :class:`approx.prc.PRCRenderer` adds the others).
+STAGES = stage_table.names(where=lambda s: s.approx_image and not s.needs_caches)
 
 
 @dataclass

@@ -92,8 +92,8 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
     return out, img, mask
 
 
-def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, indirect="gather",
-              object_light=True, feedback="previous"):
+def _prc_full(res, ref, *, scene_path=SCENE, caches=PRCSettings.caches, lumitexel_size=PRCSettings.lumitexel_size,
+              indirect="gather", object_light=True, feedback="previous"):
     """PRC ``full`` against ``ref``: object / near-object / rest relMSE, translucent timings."""
     scene = reference.load_scene(scene_path, res=(res, res))
     settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
@@ -123,7 +123,7 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=12000, lumitexel_size=32, in
                         for k in keys if k in timings}}, out.image
 
 
-def _warm_edits(res, *, caches=12000, repeats=3, translucent=True, scene_path=SCENE):
+def _warm_edits(res, *, caches=PRCSettings.caches, repeats=3, translucent=True, scene_path=SCENE):
     """Warm BRDF edits of the PRC ``full`` frame: the floor's kd, alternating, after a cold frame and one warm-up.
 
     ``translucent=False`` switches every translucent part off (:meth:`approx.translucent_gi.TranslucentGI.renderer`
@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--output", default="out/bench_translucent.json", help="JSON output")
     p.add_argument("--res", type=int, default=512, help="square resolution of the accuracy test")
     p.add_argument("--spp", type=int, default=512, help="reference samples per pixel (cached)")
-    p.add_argument("--caches", type=int, default=12000, help="radiance caches of the PRC accuracy test")
+    p.add_argument("--caches", type=int, default=PRCSettings.caches, help="radiance caches of the PRC accuracy test")
     p.add_argument("--samples", type=int, default=20000, help="irradiance samples of the timing run")
     p.add_argument("--sweep-res", type=int, default=64, help="resolution of the sweeps")
     p.add_argument("--sweep-spp", type=int, default=256, help="reference spp of the sweeps")

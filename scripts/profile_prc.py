@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--scene", default=str(ROOT / "scenes" / "cornell.xml"))
     p.add_argument("--res", type=int, default=512)
-    p.add_argument("--caches", type=int, default=12000)
+    p.add_argument("--caches", type=int, default=None, help="radiance caches (default: PRCSettings.caches)")
     p.add_argument("--edits", type=int, default=3)
     p.add_argument("-o", "--output", default="out/profile_prc.json")
     args = p.parse_args(argv)
@@ -41,6 +41,8 @@ def main(argv=None) -> int:
     from matedit.core.timing import KernelCounter
 
     variant = reference.use_variant()
+    if args.caches is None:
+        args.caches = PRCSettings.caches
     r = PRCRenderer(reference.load_scene(args.scene, res=(args.res, args.res)), prc=PRCSettings(caches=args.caches))
     r.cold_start()
     r.render("full")
