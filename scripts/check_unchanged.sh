@@ -5,13 +5,16 @@
 #   scripts/check_unchanged.sh [OLD_REV [NEW_REV]]        (defaults: HEAD~1 and the working tree)
 #   RES=512 STAGES=full scripts/check_unchanged.sh df9137a  (the benchmarks of record's 512x512 images)
 #
+# RTOL (default 1e-6) is the tolerance relative to each channel's largest value. The translucent channel of
+# `full` on translucent.xml varies by about 5e-6 from run to run of the same code (float atomics in the
+# dipole splats' scatter-adds), so RTOL=1e-5 separates that noise from a real change.
 # Each revision is checked out into a temporary git worktree and run with this checkout's .venv (so both
 # use the same Mitsuba and Dr.Jit). About 3 minutes at the default 96x96 on 2 cores.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 "$root/scripts/setup"
 old=${1:-HEAD~1}; new=${2:-}
-res=${RES:-96}; caches=${CACHES:-3000}; stages=${STAGES:-direct indirect1 indirect full}
+res=${RES:-96}; caches=${CACHES:-3000}; stages=${STAGES:-gbuffer direct indirect1 indirect full}
 work=$(mktemp -d); trap 'git -C "$root" worktree remove --force "$work/old" >/dev/null 2>&1 || true;
   [ -n "$new" ] && git -C "$root" worktree remove --force "$work/new" >/dev/null 2>&1 || true; rm -rf "$work"' EXIT
 py="$root/.venv/bin/python"
@@ -46,4 +49,4 @@ else
 fi
 echo "check_unchanged: rendering $new" >&2
 snapshot "$newdir" "$work/out_new"
-"$py" "$root/scripts/compare_outputs.py" "$work/out_old" "$work/out_new"
+"$py" "$root/scripts/compare_outputs.py" --rtol "${RTOL:-1e-6}" "$work/out_old" "$work/out_new"
