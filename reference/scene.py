@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import warnings
 import xml.parsers.expat
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,6 +52,14 @@ PROPERTY_TAGS = frozenset({
     "transform", "translate", "rotate", "scale", "matrix", "lookat",
 })
 CLOSED_ANALYTIC_SHAPES = ("sphere", "cube")
+#: Largest film side, from the scene file or ``--res`` (a 16384^2 RGB float film is 3 GiB).
+MAX_RESOLUTION = 16384
+#: Property elements whose attributes hold numbers, and those attributes.
+_NUMERIC = {"float": ("value",), "integer": ("value",), "rgb": ("value",), "spectrum": ("value",),
+            "point": ("value", "x", "y", "z"), "vector": ("value", "x", "y", "z"),
+            "translate": ("value", "x", "y", "z"), "scale": ("value", "x", "y", "z"),
+            "rotate": ("value", "x", "y", "z", "angle"), "matrix": ("value",),
+            "lookat": ("origin", "target", "up")}
 HINTS = {
     "emitter": "use a point or spot light (delta lights, as shadow maps assume)",
     "bsdf": "use the phong BSDF (kd, ks, alpha); null only as the boundary of a translucent object",
@@ -171,6 +180,9 @@ def describe_scene(path) -> SceneDescription:
         raise UserError(r.where(root), f"the root element is <{root.tag}>, not <scene>",
                         'start the file with <scene version="3.0.0">')
     ids = {n.get("id"): n for n in root.iter() if n.get("id")}
+    for node in root.iter():              # numbers first: a NaN must not pass a range check by comparing false
+        if node.tag in _NUMERIC:
+            _check_finite(node, r)
     assets: list[Path] = []
     sensors = []
     for node in root.iter():
@@ -215,6 +227,34 @@ def describe_scene(path) -> SceneDescription:
                         "<rfilter type=\"box\"/> (Mitsuba's default filter is a Gaussian)",
                         "add <film type=\"hdrfilm\"> ... <rfilter type=\"box\"/> </film> to the sensor")
     return SceneDescription(path, root, assets, {k: v.line for k, v in ids.items()})
+
+
+def _check_film_size(desc: SceneDescription) -> None:
+    """The film's own size is within :data:`MAX_RESOLUTION`, as ``--res`` is, before Mitsuba allocates it."""
+    r = _Resolver(desc.root, desc.path)
+    for film in (n for n in desc.root.iter() if n.tag == "film"):
+        for name, p in film.props("integer").items():
+            if name in ("width", "height") and not 1 <= _floats(r.value(p) or "", r.where(p), name)[0] <= MAX_RESOLUTION:
+                raise UserError(r.where(p), f"the film's {name} is {r.value(p)}, outside 1..{MAX_RESOLUTION}",
+                                f"give the film a {name} of at most {MAX_RESOLUTION}, or override it with --res WxH")
+
+
+def _check_finite(node: Node, r: _Resolver) -> None:
+    """Every number of a property element is finite: NaN or Inf in a scene is refused at load, whatever the
+    parameter (a NaN albedo would otherwise reach the renderers' images)."""
+    for key in _NUMERIC.get(node.tag, ()):
+        text = r.value(node, key)
+        if text is None:
+            continue
+        name = node.get("name") or node.tag
+        # (spectra may be written as wavelength:value pairs)
+        v = _floats(re.sub(r":", " ", text), r.where(node), name if key == "value" else f"{name}.{key}")
+        if not np.all(np.isfinite(v)):
+            raise UserError(r.where(node), f"<{node.tag} name=\"{name}\"> has {key}=\"{text}\", which is not a "
+                            "finite number", "write finite numbers (no nan or inf)")
+        if node.tag == "integer" and v.size == 1 and v[0] != int(v[0]):
+            raise UserError(r.where(node), f"<integer name=\"{name}\"> has value=\"{text}\", not a whole number",
+                            "write a whole number, or use <float> for this parameter")
 
 
 def _check_phong_constants(node: Node, r: _Resolver) -> None:
@@ -351,6 +391,10 @@ def _check_loaded(scene, desc: SceneDescription) -> None:
             continue
         ranges = phong.parameter_ranges(bsdf, shape)
         label = f"phong BSDF of shape '{sid}'"
+        bounds = (ranges.kd_min, ranges.kd_max, ranges.ks_min, ranges.ks_max, ranges.sum_max, ranges.alpha_min)
+        if not all(np.all(np.isfinite(b)) for b in bounds):
+            raise UserError(where, f"{label}: a kd, ks or alpha texture holds NaN or Inf values",
+                            "replace the non-finite texels or vertex values with numbers in range")
         if min(ranges.kd_min.min(), ranges.ks_min.min()) < 0 or max(ranges.kd_max.max(), ranges.ks_max.max()) > 1:
             raise UserError(where, f"{label}: a kd or ks texture has values outside [0, 1]",
                             "rescale the texture into [0, 1]")
@@ -367,8 +411,8 @@ def _check_loaded(scene, desc: SceneDescription) -> None:
 def parse_resolution(text: str, *, option: str = "--res") -> tuple[int, int]:
     """Parse ``WxH`` (e.g. ``512x512``) into positive integers (UserError otherwise)."""
     m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", str(text))
-    if not m or int(m.group(1)) <= 0 or int(m.group(2)) <= 0 or max(int(m.group(1)), int(m.group(2))) > 16384:
-        raise UserError(f"{option} {text}", "resolution must be WIDTHxHEIGHT with both in 1..16384",
+    if not m or int(m.group(1)) <= 0 or int(m.group(2)) <= 0 or max(int(m.group(1)), int(m.group(2))) > MAX_RESOLUTION:
+        raise UserError(f"{option} {text}", f"resolution must be WIDTHxHEIGHT with both in 1..{MAX_RESOLUTION}",
                         f"write e.g. {option} 256x256")
     return int(m.group(1)), int(m.group(2))
 
@@ -417,6 +461,8 @@ def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = Tru
     if res is not None and (int(res[0]) <= 0 or int(res[1]) <= 0):
         raise UserError(f"--res {res[0]}x{res[1]}", "resolution must be positive", "write e.g. --res 256x256")
     desc = describe_scene(path)
+    if res is None:
+        _check_film_size(desc)
     text = _scene_text(desc, res)
     try:
         scene = mi.load_string(text, optimize=False)
@@ -426,6 +472,9 @@ def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = Tru
                         "fix the element it names (see DESIGN.md section 3 for what a scene may hold)") from None
     if validate:
         _check_loaded(scene, desc)
+        if not scene.emitters():
+            warnings.warn(f"{desc.path}: the scene has no light, so every render of it is black "
+                          "(add a <emitter type=\"point\"> or \"spot\")", UserWarning, stacklevel=2)
     return scene
 
 

@@ -112,7 +112,7 @@ def test09_kd_plus_ks_above_one(write_scene):
 @pytest.mark.parametrize("alpha", ["0", "-3", "nan"])
 def test10_alpha_not_positive(write_scene, alpha):
     shape = f'<shape type="sphere" id="ball">{phong_xml(alpha=alpha)}</shape>'
-    refused(write_scene(scene_xml(shape)), "alpha", "> 0")
+    refused(write_scene(scene_xml(shape)), "alpha", "> 0" if alpha != "nan" else "not a finite number")
 
 
 def test11_kd_outside_unit_range(write_scene):
@@ -203,3 +203,36 @@ def test21_describe_scene_keeps_lines(write_scene):
     desc = describe_scene(write_scene(scene_xml()))
     assert desc.lines_by_id["floor"] > 1
     assert reference.use_variant() == "llvm_ad_rgb"
+
+
+# --- test22-24: numbers that are not numbers, films too large, scenes without light --------------------
+@pytest.mark.parametrize("bad", ["nan, 0.3, 0.3", "0.3, inf, 0.3", "-inf"])
+def test22_non_finite_numbers_are_refused_at_load(write_scene, bad):
+    """NaN/Inf anywhere (a kd, a light's intensity, a transform) is refused like alpha = inf, naming the
+    element and its line: it would otherwise reach the images."""
+    refused(write_scene(scene_xml(phong_xml(kd=bad).join(['<shape type="sphere" id="ball">', '</shape>']))),
+            "kd", "not a finite number")
+    emit = f'<emitter type="point"><point name="position" x="0" y="0" z="2"/><rgb name="intensity" value="{bad}"/></emitter>'
+    refused(write_scene(scene_xml(emitters=emit), "light.xml"), "intensity", "not a finite number")
+    token = next(t.strip() for t in bad.split(",") if "n" in t)          # the nan / inf of the case
+    moved = (f'<shape type="sphere" id="ball"><transform name="to_world"><translate x="{token}"/>'
+             f'</transform>{phong_xml()}</shape>')
+    refused(write_scene(scene_xml(moved), "moved.xml"), "translate", "not a finite number")
+
+
+def test23_film_larger_than_the_resolution_limit(write_scene):
+    """A film of 100000 x 100000 from the scene file is refused before anything is allocated, as --res
+    is (same limit); the message names the film's line and the limit."""
+    text = scene_xml().replace('<integer name="width" value="32"/>', '<integer name="width" value="100000"/>')
+    path = write_scene(text)
+    msg = refused(path, "width", "16384")
+    assert "--res" in msg
+    assert load_scene(path, res=(16, 16)).sensors()[0].film().size().x == 16      # --res overrides it
+    with pytest.raises(UserError, match="16384"):
+        parse_resolution("20000x10")
+
+
+def test24_scene_without_light_warns(write_scene):
+    """A scene with no emitter loads (it is legal) but says that every render of it is black."""
+    with pytest.warns(UserWarning, match="no light"):
+        load_scene(write_scene(scene_xml(emitters="")))
