@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from matedit.app.cli import main
+from matedit.core.imageio import read_exr
 
 from .conftest import ROOT, phong_xml, scene_xml
 
@@ -165,3 +166,14 @@ def test10_approx_full_on_a_lone_plane_is_its_direct_light(write_scene, outdir, 
     direct, full = read_exr(outdir / "direct.exr"), read_exr(outdir / "full.exr")
     assert direct.max() > 0
     assert np.abs(full - direct).max() <= 1e-6 * direct.max()  # measured: 0 (no indirect light at all)
+
+
+def test14_no_light_scene_renders_with_one_warning(write_scene, tmp_path, capsys):
+    """A scene without light is legal: it renders (black, finite) with exit 0 and one line of warning."""
+    from .conftest import scene_xml
+    out = tmp_path / "black.exr"
+    assert main(["render", str(write_scene(scene_xml(emitters=""))), "--method", "approx", "--stage", "direct",
+                 "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "matedit: warning:" in err and "no light" in err and "Traceback" not in err
+    assert read_exr(out).max() == 0.0

@@ -10,6 +10,7 @@ import argparse
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import reference
@@ -183,11 +184,19 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Warnings to the user read as the errors do: ``matedit: warning: ...`` (MATEDIT_DEBUG=1: Python's form)."""
+    print(f"matedit: warning: {message}", file=file or sys.stderr)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.run(args)
+        with warnings.catch_warnings():           # restored on return: callers keep their own warning display
+            if os.environ.get("MATEDIT_DEBUG") != "1":
+                warnings.showwarning = _show_warning
+            return args.run(args)
     except UserError as exc:
         print(f"matedit: error: {exc}", file=sys.stderr)
         return 2
