@@ -1,11 +1,30 @@
-"""Paint input (DESIGN.md section 6): an RGBA image or a stroke list, to a mask and target radiance.
+"""Paint input (DESIGN.md section 6): an RGBA image, a stroke list or paint on the flattened render, to a mask,
+a per-pixel weight and target radiance.
 
-Two formats, both at the render resolution ``W x H``:
-- an **RGBA image** (PNG): ``alpha > 0`` marks painted pixels, RGB is the target colour in display sRGB;
+Three kinds of input, all at the render resolution ``W x H``, each read by one loader:
+
+- an **RGBA image** (PNG, :func:`paint_from_rgba`): RGB is the target colour in display sRGB (straight alpha);
+  alpha is the pixel's **weight**, and a pixel is **painted** when its alpha is at least the threshold
+  :attr:`edit.settings.EditSettings.paint_alpha_threshold` (default 0.5; ``matedit edit --alpha-threshold``).
+  Why a threshold and not ``alpha > 0``: an image editor's soft or antialiased brush fades its alpha to 0
+  over a few pixels around the stroke; those faint pixels are the brush's antialiasing, not paint the user
+  meant, and counting them at full strength would paint a ring several pixels wide around the stroke (for a
+  small dot, several times the dot's area). Half coverage is where an antialiased edge lies, so 0.5 keeps
+  the stroke as drawn. A hard-edged image (alpha 0 or 1) paints what it painted with any threshold;
 - a **stroke list** (JSON): ``[{"points": [[x, y], ...], "radius": px, "color": "#rrggbb"}, ...]`` in pixel
   coordinates (origin at the top-left corner of the image, pixel ``(i, j)`` has its centre at
   ``(i + 0.5, j + 0.5)``). A pixel is painted by a stroke when its centre lies within ``radius`` of the
-  stroke's polyline (a single point paints a disk); later strokes paint over earlier ones.
+  stroke's polyline (a single point paints a disk); later strokes paint over earlier ones; weight 1;
+- **paint on the flattened render** (any PNG with ``--base RENDER.png``, :func:`paint_on_base`): the user
+  painted over a copy of the render (``OUTDIR/before.png`` of ``matedit edit``, or the PNG beside
+  ``matedit render --method approx ... -o X.exr``). A pixel is painted where the paint differs from the base
+  by more than :data:`BASE_TOLERANCE` (2) 8-bit display levels in some channel; its target colour is the
+  paint's RGB there; weight 1. Why 2 levels: the render's PNG is written and read back exactly, so an
+  untouched pixel differs by 0, yet an editor that re-encodes the image (colour management through an ICC
+  profile, a 16-bit working space, dithering on export) can move untouched pixels by a level or so; a
+  deliberate stroke changes a colour by far more than 2 levels of 255. A paint with an alpha channel is first
+  flattened over the base (``alpha * paint + (1 - alpha) * base``: what the user saw); the base's own alpha,
+  if any, is ignored.
 
 The target radiance is :func:`matedit.core.color.display_inverse` of the painted colour (the inverse of the display
 transform the renders are viewed with). Every problem with the file is a :class:`~matedit.core.errors.UserError`
@@ -24,8 +43,14 @@ from matedit.core.color import display_inverse, parse_hex_color
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_png
 
-__all__ = ["Paint", "load_paint", "rasterize_strokes", "paint_from_arrays", "painted_objects"]
+from .settings import EditSettings
 
+__all__ = ["Paint", "BASE_TOLERANCE", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
+           "paint_on_base", "painted_objects"]
+
+#: Paint on the flattened render (``--base``): a pixel is painted where some channel differs from the base by
+#: more than this many 8-bit display levels (of 255; module docstring).
+BASE_TOLERANCE = 2
 
 @dataclass
 class Paint:
@@ -45,6 +70,11 @@ class Paint:
         Display exposure the paint was made under.
     strokes : int
         Number of strokes (0 for an image).
+    weight : numpy.ndarray, (H, W)
+        Each pixel's weight in [0, 1]: an RGBA image's alpha where painted, 1 on a stroke or on paint made
+        on the flattened render, 0 outside the mask (default: the mask). The direct solve
+        (:mod:`edit.solve`) finds each painted pixel's BRDF from that pixel alone, so it reads the mask (a
+        weight would not change a pixel's own solution); the weight is what a fit pooled over pixels reads.
     """
     mask: np.ndarray
     srgb: np.ndarray
@@ -52,6 +82,11 @@ class Paint:
     source: str = "<array>"
     exposure: float = 1.0
     strokes: int = 0
+    weight: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.weight is None:
+            self.weight = self.mask.astype(np.float64)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -62,8 +97,10 @@ class Paint:
         return int(self.mask.sum())
 
 
-def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 1.0, strokes: int = 0) -> Paint:
-    """A :class:`Paint` from a mask and display colours (checks them; empty mask is an error)."""
+def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 1.0, strokes: int = 0,
+                      weight=None) -> Paint:
+    """A :class:`Paint` from a mask and display colours (checks them; empty mask is an error); ``weight``
+    (HxW, default 1) is kept on the painted pixels, 0 elsewhere."""
     mask = np.asarray(mask, dtype=bool)
     srgb = np.asarray(srgb, dtype=np.float64)
     if srgb.shape != mask.shape + (3,):
@@ -71,10 +108,17 @@ def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 
                         "give an HxWx3 colour image matching the HxW mask")
     if not mask.any():
         raise UserError(source, "the paint covers no pixel (empty mask)",
-                        "paint at least one pixel (alpha > 0 in an RGBA image, or a stroke inside the image)")
+                        "paint at least one pixel (alpha at or above the threshold in an RGBA image, or a "
+                        "stroke inside the image)")
     srgb = np.where(mask[..., None], np.clip(np.nan_to_num(srgb, nan=0.0), 0.0, 1.0), 0.0)
     target = np.where(mask[..., None], display_inverse(srgb, exposure=exposure), 0.0)
-    return Paint(mask=mask, srgb=srgb, target=target, source=source, exposure=float(exposure), strokes=strokes)
+    weight = np.ones(mask.shape) if weight is None else np.asarray(weight, dtype=np.float64)
+    if weight.shape != mask.shape:
+        raise UserError(source, f"paint weights have shape {weight.shape}, expected {mask.shape}",
+                        "give an HxW weight image matching the HxW mask")
+    weight = np.where(mask, np.clip(weight, 0.0, 1.0), 0.0)
+    return Paint(mask=mask, srgb=srgb, target=target, source=source, exposure=float(exposure), strokes=strokes,
+                 weight=weight)
 
 
 def _segment_distance(px, py, a, b):
@@ -144,17 +188,142 @@ def rasterize_strokes(strokes, width: int, height: int, *, where: str = "strokes
     return mask, srgb
 
 
-def load_paint(path, *, width: int, height: int, exposure: float = 1.0) -> Paint:
-    """Read a paint file (RGBA PNG or stroke JSON) for a render of ``width x height``.
+def _check_size(path, image: np.ndarray, width: int, height: int, what: str) -> None:
+    """``image`` must be ``width x height`` (the render's size); ``what`` names it in the message."""
+    if image.shape[:2] != (height, width):
+        raise UserError(path, f"the {what} is {image.shape[1]}x{image.shape[0]}, the render is {width}x{height}",
+                        f"paint at the render resolution {width}x{height} (or render with --res "
+                        f"{image.shape[1]}x{image.shape[0]})")
+
+
+def _threshold(alpha_threshold) -> float:
+    """The alpha threshold, validated as :class:`edit.settings.EditSettings` validates it."""
+    return EditSettings(paint_alpha_threshold=alpha_threshold).validate().paint_alpha_threshold
+
+
+def paint_from_rgba(image, *, alpha_threshold: float = EditSettings.paint_alpha_threshold, source: str = "<array>",
+                    exposure: float = 1.0) -> Paint:
+    """A :class:`Paint` from an RGBA image (HxWx4 display values in [0, 1], straight alpha): painted where
+    ``alpha >= alpha_threshold``, weight = alpha there (module docstring).
+
+    Raises
+    ------
+    UserError
+        A threshold outside ``(0, 1]``; no pixel with alpha at or above the threshold (the message gives the
+        largest alpha found).
+    """
+    t = _threshold(alpha_threshold)
+    image = np.asarray(image, dtype=np.float64)
+    if image.ndim != 3 or image.shape[2] != 4:
+        raise UserError(source, f"an RGBA paint image has shape HxWx4, this one {image.shape}",
+                        "save the paint as RGBA (alpha = 1 where painted, RGB = the target colour)")
+    alpha = np.nan_to_num(image[..., 3], nan=0.0)
+    mask = alpha >= t
+    if not mask.any():
+        largest = float(alpha.max()) if alpha.size else 0.0
+        problem = ("alpha is 0 everywhere" if largest <= 0.0 else
+                   f"the largest alpha is {largest:.3g} ({round(255 * largest)}/255), below the threshold {t:g}")
+        raise UserError(source, f"the paint image has no painted pixel ({problem}; a pixel is painted where its "
+                        f"alpha is at least {t:g})",
+                        f"paint with alpha >= {t:g} where the colour should change (a soft brush's faint edge "
+                        f"is not paint), or lower the threshold with --alpha-threshold")
+    return paint_from_arrays(mask, image[..., :3], source=source, exposure=exposure, weight=alpha)
+
+
+def paint_on_base(image, base, *, source: str = "<array>", base_source: str = "<array>",
+                  exposure: float = 1.0) -> Paint:
+    """A :class:`Paint` from an image painted on the flattened render ``base`` (both HxWx3 or HxWx4 display
+    values in [0, 1], same size): painted where some channel differs by more than :data:`BASE_TOLERANCE`
+    8-bit levels; the paint's alpha, if any, flattens it over the base first (module docstring).
+
+    Raises
+    ------
+    UserError
+        Images of different sizes; a paint that nowhere differs from the base by more than the tolerance
+        (the message gives the largest difference found).
+    """
+    image = np.asarray(image, dtype=np.float64)
+    base_rgb = np.asarray(base, dtype=np.float64)[..., :3]
+    if image.shape[:2] != base_rgb.shape[:2]:
+        raise UserError(source, f"the paint is {image.shape[1]}x{image.shape[0]}, the base render {base_source} is "
+                        f"{base_rgb.shape[1]}x{base_rgb.shape[0]}",
+                        "paint on a copy of the base render and save it at the same size")
+    rgb = image[..., :3]
+    if image.shape[-1] == 4:
+        a = image[..., 3:4]
+        rgb = a * rgb + (1.0 - a) * base_rgb
+    levels = np.rint(255.0 * np.abs(rgb - base_rgb).max(axis=-1))     # 8-bit display levels
+    mask = levels > BASE_TOLERANCE
+    if not mask.any():
+        raise UserError(source, f"the paint does not differ from the base render {base_source} anywhere (largest "
+                        f"difference {int(levels.max())}/255; a pixel is painted where it differs by more than "
+                        f"{BASE_TOLERANCE}/255)",
+                        "paint on a copy of the base render and give that copy to --paint, the unpainted render "
+                        "to --base")
+    return paint_from_arrays(mask, rgb, source=source, exposure=exposure)
+
+
+def _strokes_paint(path: Path, width: int, height: int, exposure: float) -> Paint:
+    """The loader of a stroke list (JSON)."""
+    try:
+        strokes = json.loads(path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(path, f"not valid JSON ({exc})", "write the strokes as a JSON list") from None
+    if isinstance(strokes, dict) and "strokes" in strokes:
+        strokes = strokes["strokes"]
+    mask, srgb = rasterize_strokes(strokes, width, height, where=str(path))
+    if not mask.any():
+        raise UserError(path, "no stroke reaches a pixel of the image (empty mask)",
+                        f"give stroke points inside the {width}x{height} image")
+    return paint_from_arrays(mask, srgb, source=str(path), exposure=exposure, strokes=len(strokes))
+
+
+def _rgba_paint(path: Path, width: int, height: int, exposure: float, alpha_threshold: float) -> Paint:
+    """The loader of an RGBA image (alpha = weight, painted at or above the threshold)."""
+    img = read_png(path)
+    if img.ndim != 3 or img.shape[2] != 4:
+        raise UserError(path, "the paint image has no alpha channel (RGB), so painted pixels cannot be told apart",
+                        "save it as RGBA (alpha = 1 where painted, RGB = the target colour), or, if you painted "
+                        "on the render itself, give that render with --base RENDER.png")
+    _check_size(path, img, width, height, "paint image")
+    return paint_from_rgba(img, alpha_threshold=alpha_threshold, source=str(path), exposure=exposure)
+
+
+def _base_paint(path: Path, base: Path, width: int, height: int, exposure: float) -> Paint:
+    """The loader of paint on the flattened render ``base``."""
+    if not base.is_file():
+        raise UserError(base, "base render not found",
+                        "give --base the PNG you painted on (OUTDIR/before.png of matedit edit, or the .png "
+                        "beside matedit render -o X.exr)")
+    base_img = read_png(base)
+    if base_img.shape[:2] != (height, width):
+        raise UserError(base, f"the base render is {base_img.shape[1]}x{base_img.shape[0]}, the edit renders at "
+                        f"{width}x{height}",
+                        f"give --base a render at {width}x{height}, or edit at the base's size with --res "
+                        f"{base_img.shape[1]}x{base_img.shape[0]}")
+    img = read_png(path)
+    return paint_on_base(img, base_img, source=str(path), base_source=str(base), exposure=exposure)
+
+
+def load_paint(path, *, width: int, height: int, exposure: float = 1.0,
+               alpha_threshold: float = EditSettings.paint_alpha_threshold, base=None) -> Paint:
+    """Read a paint file (stroke JSON, RGBA PNG, or with ``base`` a PNG painted on that render) for a render
+    of ``width x height`` (module docstring).
 
     Parameters
     ----------
     path : str or Path
-        ``.json``: a stroke list; anything else: an RGBA image.
+        ``.json``: a stroke list; anything else: an image.
     width, height : int
         The render resolution the paint must match.
     exposure : float
         Exposure of the display the paint was made on (default 1).
+    alpha_threshold : float
+        RGBA image: alpha at or above which a pixel is painted, in ``(0, 1]`` (default
+        ``EditSettings.paint_alpha_threshold``).
+    base : str or Path, optional
+        The render (PNG) the paint was made on; painted = differs from it by more than
+        :data:`BASE_TOLERANCE` levels.
 
     Returns
     -------
@@ -163,37 +332,23 @@ def load_paint(path, *, width: int, height: int, exposure: float = 1.0) -> Paint
     Raises
     ------
     UserError
-        Missing or unreadable file, bad JSON or stroke schema, an image of the wrong size or without an
-        alpha channel, an empty mask.
+        Missing or unreadable file, bad JSON or stroke schema, ``base`` with a stroke list, an image of the
+        wrong size or without an alpha channel (without ``base``), a base of the wrong size, an alpha
+        threshold outside ``(0, 1]``, an empty mask (alpha below the threshold everywhere, or a paint
+        identical to its base).
     """
     p = Path(path)
     if not p.is_file():
         raise UserError(p, "paint file not found", "check the path (demo paint files are in scenes/paint/)")
     if p.suffix.lower() == ".json":
-        try:
-            strokes = json.loads(p.read_text())
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise UserError(p, f"not valid JSON ({exc})", "write the strokes as a JSON list") from None
-        if isinstance(strokes, dict) and "strokes" in strokes:
-            strokes = strokes["strokes"]
-        mask, srgb = rasterize_strokes(strokes, width, height, where=str(p))
-        if not mask.any():
-            raise UserError(p, "no stroke reaches a pixel of the image (empty mask)",
-                            f"give stroke points inside the {width}x{height} image")
-        return paint_from_arrays(mask, srgb, source=str(p), exposure=exposure, strokes=len(strokes))
-    img = read_png(p)
-    if img.ndim != 3 or img.shape[2] != 4:
-        raise UserError(p, "the paint image has no alpha channel (RGB), so painted pixels cannot be told apart",
-                        "save it as RGBA: alpha > 0 where painted, RGB = the target colour")
-    if img.shape[:2] != (height, width):
-        raise UserError(p, f"the paint image is {img.shape[1]}x{img.shape[0]}, the render is {width}x{height}",
-                        f"paint at the render resolution {width}x{height} (or render with --res "
-                        f"{img.shape[1]}x{img.shape[0]})")
-    mask = img[..., 3] > 0
-    if not mask.any():
-        raise UserError(p, "the paint image has no painted pixel (alpha is 0 everywhere)",
-                        "paint with alpha > 0 where the colour should change")
-    return paint_from_arrays(mask, img[..., :3], source=str(p), exposure=exposure)
+        if base is not None:
+            raise UserError(f"--base {base}", f"--base is for paint images painted on the render; {p} is a stroke "
+                            "list, which gives its colours itself",
+                            "drop --base, or give --paint the PNG you painted on the base render")
+        return _strokes_paint(p, width, height, exposure)
+    if base is not None:
+        return _base_paint(p, Path(base), width, height, exposure)
+    return _rgba_paint(p, width, height, exposure, alpha_threshold)
 
 
 def painted_objects(paint: Paint, object_ids: np.ndarray, *, invalid: int = INVALID_OBJECT) -> dict[int, np.ndarray]:

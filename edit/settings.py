@@ -1,7 +1,8 @@
 """Settings of the editor, with their defaults: one home for what ``matedit edit`` and the scripts offer.
 
 :class:`EditSettings` groups the session's settings (radiance caches of the preview, map resolution, the
-similarity of the propagation, refinement rounds, edit mode, seed, display exposure, Mitsuba check);
+similarity of the propagation, refinement rounds, edit mode, seed, display exposure, Mitsuba check, the
+alpha threshold of paint images);
 :class:`Similarity` holds the parameters of the propagation by similarity (:mod:`edit.propagate`, after
 Nguyen et al. 2013). ``matedit.app.edit_command`` builds its option defaults from these fields, and
 ``EditSettings.asdict()`` is what the edit's JSON sidecar records. Every value is validated with
@@ -89,6 +90,9 @@ class EditSettings:
         Display exposure the paint was made under (default 1).
     verify_spp : int
         Samples per pixel of the Mitsuba re-render that checks an edit (default 256).
+    paint_alpha_threshold : float
+        An RGBA paint image paints the pixels whose alpha is at least this, in ``(0, 1]`` (default 0.5: a
+        soft brush's faint edge, its antialiasing, is not paint; :mod:`edit.paint`).
     """
     mode: str = "direct"
     caches: int = PRCSettings.caches
@@ -100,6 +104,7 @@ class EditSettings:
     seed: int = 0
     exposure: float = 1.0
     verify_spp: int = 256
+    paint_alpha_threshold: float = 0.5
 
     def validate(self) -> "EditSettings":
         need(self.mode in MODES, f"--mode {self.mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
@@ -114,6 +119,9 @@ class EditSettings:
         need_int(self.seed, "seed", 0, 2**63 - 1, "use e.g. --seed 0")
         need_finite(self.exposure, "exposure", "use e.g. --exposure 1", lo=0, lo_open=True)
         need_int(self.verify_spp, "verify_spp", 2, 1 << 20, "use e.g. --verify-spp 256")
+        need_finite(self.paint_alpha_threshold, "--alpha-threshold",
+                    "give an alpha in (0, 1] at or above which a paint image's pixel counts as painted, e.g. "
+                    "--alpha-threshold 0.5", lo=0, lo_open=True, hi=1)
         return self
 
     def asdict(self) -> dict:

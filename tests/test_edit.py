@@ -15,6 +15,13 @@
 - test07: ``matedit edit --verify`` end to end (direct and indirect), its sidecar recording the settings.
 - test08: a mesh gets a per-vertex map that renders back as the session rendered it.
 - test09: the editor's settings: defaults with one home (the CLI's defaults are theirs), validation.
+- test10: paint from image editors through the CLI: ``--base`` on a ``matedit render`` PNG and a painted copy
+  edits exactly the painted pixels; every bad input of it (alpha below the threshold, a threshold outside
+  (0, 1], a base of the wrong size, a base identical to the paint, --base with strokes): exit 2, one message,
+  nothing written.
+- test11: the bundled soft-brush PNG (scenes/paint/cornell_floor_soft_dot.png) end to end with ``--verify``:
+  its 81 painted pixels (alpha >= 0.5) are the mask, not its halo, and the Mitsuba re-render moves towards
+  the paint there.
 """
 from __future__ import annotations
 
@@ -330,3 +337,70 @@ def test09_settings_one_home():
                        (EditSettings(similarity=Similarity(neighbours=0)), "neighbours=0")):
         with pytest.raises(UserError, match=where):
             bad.validate()
+
+
+def test10_cli_paint_from_image_editors(tmp_path, capsys):
+    """--base: painted = differs from the render; the new options' bad inputs are refused (exit 2)."""
+    d = EditSettings()
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["edit", str(CORNELL), "--paint", "p.png"])
+    assert (args.alpha_threshold, args.base) == (d.paint_alpha_threshold, None)
+    small = ["--res", "32x32", "--caches", "0", "--refine", "0", "--map-size", "8"]
+    render = tmp_path / "render.exr"
+    assert main(["render", str(CORNELL), "--method", "approx", "--stage", "direct", "--res", "32x32",
+                 "-o", str(render), "--no-progress"]) == 0
+    base = render.with_suffix(".png")
+    painted = np.asarray(Image.open(base)).copy()
+    painted[13:20, 4] = [200, 30, 20]                                  # 7 px on the left wall
+    Image.fromarray(painted).save(tmp_path / "painted.png")
+    capsys.readouterr()
+    out = tmp_path / "out"
+    assert main(["edit", str(CORNELL), "--paint", str(tmp_path / "painted.png"), "--base", str(base), *small,
+                 "-o", str(out)]) == 0
+    meta = json.loads((out / "edit.json").read_text())
+    assert meta["paint_pixels"] == 7 and meta["paint_base"] == str(base)
+    assert [(e["name"], e["painted_pixels"]) for e in meta["edits"]] == [("left_wall", 7)]
+    assert meta["paint_alpha_threshold"] == d.paint_alpha_threshold
+
+    def refused(argv, where, *needles):
+        never = tmp_path / "never"
+        assert main(["edit", str(CORNELL), *argv, *small, "-o", str(never)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("error:") == 1 and str(where) in err and "Fix:" in err, err
+        for n in needles:
+            assert n in err, err
+        assert not never.exists() and not [p for p in tmp_path.iterdir() if p.name.startswith(".never")]
+
+    faint = np.zeros((32, 32, 4), np.uint8)
+    faint[13:20, 4] = [200, 30, 20, 90]
+    Image.fromarray(faint, "RGBA").save(tmp_path / "faint.png")
+    refused(["--paint", str(tmp_path / "faint.png")], tmp_path / "faint.png", "threshold 0.5", "90/255")
+    for bad in ("0", "1.5"):
+        refused(["--paint", str(tmp_path / "faint.png"), "--alpha-threshold", bad], "--alpha-threshold", "(0, 1]")
+    Image.fromarray(painted[:20, :20]).save(tmp_path / "small_base.png")
+    refused(["--paint", str(tmp_path / "painted.png"), "--base", str(tmp_path / "small_base.png")],
+            tmp_path / "small_base.png", "20x20", "32x32")
+    refused(["--paint", str(base), "--base", str(base)], base, "does not differ")
+    (tmp_path / "s.json").write_text(json.dumps([{"points": [[4, 16]], "radius": 2, "color": "#aa2010"}]))
+    refused(["--paint", str(tmp_path / "s.json"), "--base", str(base)], "--base", "for paint images")
+
+
+@pytest.mark.slow
+def test11_bundled_soft_dot_end_to_end(tmp_path, capsys, monkeypatch):
+    """The bundled soft-brush PNG at its own 256x256 with --verify (few caches, 32 spp): the mask is the dab
+    (alpha >= 0.5), not its faint halo; Mitsuba's pixels there move towards the paint."""
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))
+    png = ROOT / "scenes" / "paint" / "cornell_floor_soft_dot.png"
+    alpha = np.asarray(Image.open(png))[..., 3]
+    dab = int((alpha >= 128).sum())
+    assert dab == 81 and (alpha > 0).sum() > 2 * dab
+    out = tmp_path / "out"
+    assert main(["edit", str(CORNELL), "--paint", str(png), "--caches", "800", "--refine", "1", "--map-size", "32",
+                 "--verify", "--verify-spp", "32", "-o", str(out)]) == 0
+    assert f"({dab} px)" in capsys.readouterr().out
+    meta = json.loads((out / "edit.json").read_text())
+    assert meta["paint_pixels"] == dab
+    assert [(e["name"], e["painted_pixels"]) for e in meta["edits"]] == [("floor", dab)]
+    moved = json.loads((out / "metrics.json").read_text())["painted_moved"]
+    assert moved["median_after"] < moved["median_before"] and moved["fraction_closer"] > 0.8, moved

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 import reference
-from edit.paint import load_paint
+from edit.paint import BASE_TOLERANCE, load_paint
 from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
 from edit.settings import MODES, EditSettings, Similarity
@@ -64,8 +64,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                     "with metrics into OUTDIR.")
     p.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml); never modified")
     p.add_argument("--paint", required=True, metavar="PAINT",
-                   help="RGBA PNG at the render resolution (alpha > 0 = painted) or stroke JSON "
-                        "(see scenes/paint/README.md)")
+                   help="what the edited surfaces should show, at the render resolution: a stroke JSON, an RGBA "
+                        "PNG (painted where alpha >= --alpha-threshold, RGB = the colour), or with --base a PNG "
+                        "painted on that render (see scenes/paint/README.md)")
+    p.add_argument("--alpha-threshold", type=float, default=d.paint_alpha_threshold, metavar="A",
+                   help="RGBA paint: alpha at or above which a pixel is painted, in (0, 1] (a soft brush's faint "
+                        "edge is its antialiasing, not paint)")
+    p.add_argument("--base", default=None, metavar="RENDER.png",
+                   help="the render PAINT was painted on (OUTDIR/before.png of an earlier matedit edit, or the "
+                        "PNG of matedit render --method approx -o X.exr): painted = differs from it by more "
+                        f"than {BASE_TOLERANCE}/255 in some channel")
     p.add_argument("-o", "--output", default=None, metavar="OUTDIR",
                    help="output folder (default: out/<scene>_<paint>)")
     p.add_argument("--mode", choices=MODES, default=d.mode,
@@ -137,15 +145,18 @@ def run(args) -> int:
     settings = EditSettings(mode=args.mode, caches=args.caches, refine=args.refine, map_size=args.map_size,
                             similarity=Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
                                                   sigma_brdf=args.sigma_brdf),
-                            seed=args.seed, exposure=args.exposure, verify_spp=args.verify_spp).validate()
+                            seed=args.seed, exposure=args.exposure, verify_spp=args.verify_spp,
+                            paint_alpha_threshold=args.alpha_threshold).validate()
     # The paint's size is checked against the scene's film before the renderer starts.
     w_h = res
     if w_h is None:
         film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
         w_h = (int(film[0]), int(film[1]))
-    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=settings.exposure)
+    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=settings.exposure,
+                       alpha_threshold=settings.paint_alpha_threshold, base=args.base)
     print(f"matedit edit: {scene_path} at {w_h[0]}x{w_h[1]}, {settings.caches} caches, paint {paint_path} "
-          f"({paint.pixel_count} px), mode {settings.mode}", flush=True)
+          + (f"on {args.base} " if args.base else "")
+          + f"({paint.pixel_count} px), mode {settings.mode}", flush=True)
     session = EditSession(scene_path, settings, res=w_h)
     print(f"  renderer ready in {session.timings['cold_s']:.1f} s", flush=True)
     with warnings.catch_warnings():
@@ -159,7 +170,8 @@ def run(args) -> int:
     gb = session.gbuffer
     coverage = gb.resolve(gb.points.valid)
     edit_meta = {
-        "scene": str(scene_path), "paint": paint.source, "resolution": list(w_h), **settings.asdict(),
+        "scene": str(scene_path), "paint": paint.source, "paint_base": args.base, "paint_pixels": paint.pixel_count,
+        "resolution": list(w_h), **settings.asdict(),
         "edits": [e.__dict__ for e in result.edits], "warnings": result.warnings,
         "approx_painted_delta_e_median": result.painted_delta_e, "timings": result.timings,
         "renderer_timings": session.renderer.timings(), "provenance": provenance(variant),

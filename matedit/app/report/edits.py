@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 import reference
-from edit.paint import load_paint, paint_from_arrays, rasterize_strokes
+from edit.paint import load_paint, paint_from_arrays, paint_from_rgba, rasterize_strokes
 from edit.scene_writer import write_edited_scene
 from edit.session import MODES, EditSession
 from edit.verify import verify_edit
@@ -72,7 +72,7 @@ def _scaled_paint(paint_path: Path, res, native, exposure: float):
     rows = np.minimum((np.arange(h) + 0.5) / sy, image.shape[0] - 1).astype(int)
     cols = np.minimum((np.arange(w) + 0.5) / sx, image.shape[1] - 1).astype(int)
     image = image[rows][:, cols]
-    return paint_from_arrays(image[..., 3] > 0, image[..., :3], source=str(paint_path), exposure=exposure)
+    return paint_from_rgba(image, source=str(paint_path), exposure=exposure)
 
 
 class _EditContext:
