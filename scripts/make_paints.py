@@ -7,14 +7,15 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
 
 ``cornell_floor_soft_dot.png``
     256x256, for ``scenes/cornell.xml``: one dab of a soft round brush on the glossy floor, in front of the
-    box and clear of the sphere's shadow, centred on pixel (132, 228). Alpha is 1 within 2 px of the
+    box and clear of the sphere's shadow, centred on pixel (132, 232). Alpha is 1 within 2 px of the
     centre and falls linearly to 0 at 8 px, so it is 0.5 at 5 px: with the default alpha threshold
     (``EditSettings.paint_alpha_threshold``, 0.5) the dab paints the 81 pixels whose centres lie within
     5 px of the dab's centre (the stroke as drawn); the fainter ring out to 8 px is the brush's
-    antialiasing, which an ``alpha > 0`` rule would count as paint. Its colour, :data:`FLOOR_DOT_COLOR`, is
-    a warm tint the floor's Phong BRDF can show (``kd + ks <= 1`` with its ``ks`` 0.5). The pixel
-    centred dab is symmetric, and the centre's coordinates are multiples of 4 but not of 8, so the paint
-    keeps pixels when the report resamples it (nearest neighbour) to 128, 64 or 32 pixels.
+    antialiasing, which an ``alpha > 0`` rule would count as paint. Its colour, :data:`FLOOR_DOT_COLOR`, a moss
+    green, is one the floor's Phong BRDF can show (``kd + ks <= 1`` with its ``ks`` 0.5: the direct edit
+    reports it reachable, no "not reachable" warning). The pixel
+    centred dab is symmetric, and its centre (x = 4 mod 8, y = 8 mod 16) keeps a painted pixel when the
+    report resamples the paint (nearest neighbour) to 128, 64, 32 or 16 pixels.
 
 Everything here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
 script writes the same pixels. ``--check`` only compares the paint already in ``--out`` with a freshly
@@ -35,7 +36,7 @@ from matedit.core.imageio import read_png, write_png_uint8
 ROOT = Path(__file__).resolve().parents[1]
 
 #: The floor dab's colour (display sRGB).
-FLOOR_DOT_COLOR = "#7a6656"
+FLOOR_DOT_COLOR = "#5a7a4a"
 
 
 def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, feather: float,
@@ -59,7 +60,7 @@ def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, fe
 
 def paints() -> dict[str, np.ndarray]:
     """Every bundled PNG paint by file name (the module docstring describes each)."""
-    return {"cornell_floor_soft_dot.png": soft_dot(256, 256, (132, 228), radius=5.0, feather=6.0,
+    return {"cornell_floor_soft_dot.png": soft_dot(256, 256, (132, 232), radius=5.0, feather=6.0,
                                                    color=FLOOR_DOT_COLOR)}
 
 

@@ -403,4 +403,4 @@ def test11_bundled_soft_dot_end_to_end(tmp_path, capsys, monkeypatch):
     assert meta["paint_pixels"] == dab
     assert [(e["name"], e["painted_pixels"]) for e in meta["edits"]] == [("floor", dab)]
     moved = json.loads((out / "metrics.json").read_text())["painted_moved"]
-    assert moved["median_after"] < moved["median_before"] and moved["fraction_closer"] > 0.8, moved
+    assert moved["median_after"] < moved["median_before"] - 8.0 and moved["fraction_closer"] > 0.8, moved

@@ -170,7 +170,7 @@ def test07_bundled_soft_dot(tmp_path, capsys):
     assert np.array_equal(fresh, bundled)
     paint = load_paint(ROOT / "scenes" / "paint" / "cornell_floor_soft_dot.png", width=256, height=256)
     ys, xs = np.mgrid[0:256, 0:256]
-    assert np.array_equal(paint.mask, (xs - 132) ** 2 + (ys - 228) ** 2 <= 25)     # the 5-px dab: 81 px
+    assert np.array_equal(paint.mask, (xs - 132) ** 2 + (ys - 232) ** 2 <= 25)     # the 5-px dab: 81 px
     halo = (bundled[..., 3] > 0) & ~paint.mask
     assert paint.pixel_count == 81 and halo.sum() > paint.pixel_count            # a faint ring, not paint
     assert json.loads((ROOT / "scenes" / "paint" / "modes.json").read_text())["cornell_floor_soft_dot.png"] == "direct"
