@@ -73,7 +73,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--base", default=None, metavar="RENDER.png",
                    help="the render PAINT was painted on (OUTDIR/before.png of an earlier matedit edit, or the "
                         "PNG of matedit render --method approx -o X.exr): painted = differs from it by more "
-                        f"than {BASE_TOLERANCE}/255 in some channel")
+                        f"than {BASE_TOLERANCE}/255 in some channel (default: none; an RGBA paint's alpha "
+                        "marks what is painted)")
     p.add_argument("-o", "--output", default=None, metavar="OUTDIR",
                    help="output folder (default: out/<scene>_<paint>)")
     p.add_argument("--mode", choices=MODES, default=d.mode,
