@@ -2,13 +2,15 @@
 
 Nguyen et al. 2013 optimise the reflectance of the painted surface so that its pixels show the paint.
 Here (:mod:`edit.solve`) that is a per-pixel solve on the linear model ``L_p = kd D_p + ks S_p(alpha) + O_p``
-(the option A or B closest to the paint). A :class:`DirectPlan` keeps that solve, and each round of
+(option A, B or C: diffuse, specular or joint). A :class:`DirectPlan` keeps that solve, and each round of
 :meth:`DirectPlan.apply`:
 
-1. round 0 takes the solved ``kd`` (or ``ks``) per painted pixel; a later round adds a Newton step on the
-   residual of the previous round's render, ``kd += (T - L) / D`` (``ks += (T - L) / S(alpha)``), clipped
-   to the admissible set -- the model is linear in the edited parameter, so this absorbs what the factors
-   left out (the surface's light reaching itself);
+1. round 0 takes the solved ``kd``, ``ks`` per painted pixel; a later round adds a Newton step on the
+   residual of the previous round's render, ``kd += (T - L) / D`` (A), ``ks += (T - L) / S(alpha)`` (B),
+   clipped to the admissible set, or for C the minimum-change step of both onto the line
+   ``kd D + ks S = kd_i D + ks_i S + (T - L)`` inside the admissible triangle (:func:`edit.solve.joint_solve`
+   from the current pair) -- the model is linear in the edited parameters, so this absorbs what the
+   factors left out (the surface's light reaching itself);
 2. makes the pixels the edit samples (:class:`edit.propagate.EditSamples`: the pixel's mean position,
    normal and BRDF, the wanted change) and spreads them over the object by similarity into a map
    (:meth:`edit.session.EditSession.build_map`), written into the renderer
@@ -23,7 +25,7 @@ import numpy as np
 from .paint import Paint
 from .propagate import EditSamples
 from .results import ObjectEdit, ObjectMap
-from .solve import PixelFactors, PixelSolution, pixel_factors, solve_pixels
+from .solve import PixelFactors, PixelSolution, joint_solve, pixel_factors, solve_pixels
 
 __all__ = ["DirectPlan"]
 
@@ -60,13 +62,14 @@ class DirectPlan:
 
     @classmethod
     def solve(cls, session, obj: int, mask: np.ndarray, paint: Paint, alphas) -> "DirectPlan":
-        """Factors and per-pixel solve of object ``obj``'s painted pixels (options A and B, ``alphas`` the
-        candidate exponents of B besides the object's own)."""
+        """Factors and per-pixel solve of object ``obj``'s painted pixels (options A, B and C, ``alphas`` the
+        candidate exponents of B and C besides the object's own; C's margin from the session's settings)."""
         with session.timed("factors"):
             f = pixel_factors(session, obj, mask, sorted({session.alpha_of(obj), *alphas}))
         with session.timed("solve"):
             sol = solve_pixels(f, paint.target.reshape(-1, 3)[f.pixels], paint.srgb.reshape(-1, 3)[f.pixels],
-                               alphas=alphas, exposure=session.edit_settings.exposure)
+                               alphas=alphas, exposure=session.edit_settings.exposure,
+                               joint_margin=session.edit_settings.joint_margin)
         return cls(obj=obj, mask=mask, factors=f, solution=sol)
 
     @property
@@ -85,10 +88,14 @@ class DirectPlan:
             self.base = session.current_map(self.obj)
             self.kd, self.ks = sol.kd.copy(), sol.ks.copy()
         else:
-            # Newton step on the rendered residual: L = kd D + ks S + O is linear in the edited parameter.
+            # Newton step on the rendered residual: L = kd D + ks S + O is linear in the edited parameters.
             cur = previous.reshape(-1, 3)[f.pixels]
             resid = paint.target.reshape(-1, 3)[f.pixels] - cur
-            if sol.option == "specular":
+            if sol.option == "joint":
+                s = f.specular[sol.alpha]
+                self.kd, self.ks, _ = joint_solve(f.diffuse, s, self.kd * f.diffuse + self.ks * s + resid,
+                                                  self.kd, self.ks)
+            elif sol.option == "specular":
                 s = f.specular[sol.alpha]
                 ok = s > 1e-6
                 self.ks = np.clip(self.ks + np.where(ok, resid / np.where(ok, s, 1.0), 0.0), 0.0,

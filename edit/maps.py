@@ -174,8 +174,10 @@ class SurfaceMaps:
     def propagate(self, obj: int, samples: EditSamples, base: ObjectMap, option: str, alpha: float,
                   similarity: Similarity, cache: dict | None = None) -> tuple[ObjectMap, dict]:
         """``base`` plus the similarity interpolation of the samples' changes (:func:`edit.propagate.interpolate`),
-        made admissible (``kd, ks`` in ``[0, 1]``, ``kd + ks <= 1``: the solved parameter of ``option`` --
-        ``diffuse`` or ``specular`` -- gives way); also the interpolation's info. ``cache``: the neighbour
+        made admissible (``kd, ks`` in ``[0, 1]``, ``kd + ks <= 1``: the solved parameter of ``option``
+        gives way -- ``kd`` for ``diffuse``, ``ks`` for ``specular``; for ``joint``, where both were solved,
+        both give way equally, the closest admissible pair (the Euclidean projection onto the edge
+        ``kd + ks = 1``, clipped to its ends)); also the interpolation's info. ``cache``: the neighbour
         search kept over the rounds of one edit."""
         s = self.surface(obj)
         brdf = np.concatenate([base.kd.reshape(-1, 3), base.ks.reshape(-1, 3)], axis=1)
@@ -185,7 +187,11 @@ class SurfaceMaps:
         kd = base.kd.reshape(-1, 3) + np.where(valid, dkd, 0.0)
         ks = base.ks.reshape(-1, 3) + np.where(valid, dks, 0.0)
         kd, ks = np.clip(kd, 0.0, 1.0), np.clip(ks, 0.0, 1.0)
-        if option == "specular":
+        if option == "joint":
+            excess = np.maximum(kd + ks - 1.0, 0.0)
+            kd, ks = np.clip(kd - excess / 2, 0.0, 1.0), np.clip(ks - excess / 2, 0.0, 1.0)
+            kd = np.minimum(kd, 1.0 - ks)
+        elif option == "specular":
             ks = np.minimum(ks, 1.0 - kd)
         else:
             kd = np.minimum(kd, 1.0 - ks)

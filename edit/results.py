@@ -35,7 +35,11 @@ class ObjectMap:
 
 @dataclass
 class ObjectEdit:
-    """What an edit did to one object (for sidecars, warnings and the scene writer)."""
+    """What an edit did to one object (for sidecars, warnings and the scene writer).
+
+    ``option`` is the solve's (:data:`edit.solve.OPTIONS`: ``diffuse``, ``specular`` or ``joint``, which
+    parameters of the map changed); the indirect edit's sources are ``diffuse``.
+    """
     object_id: int
     name: str
     mode: str

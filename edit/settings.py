@@ -89,6 +89,10 @@ class EditSettings:
         Display exposure the paint was made under (default 1).
     verify_spp : int
         Samples per pixel of the Mitsuba re-render that checks an edit (default 256).
+    joint_margin : float
+        The direct solve's option C (``kd`` and ``ks`` changed together, :mod:`edit.solve`) wins only when its
+        mean predicted ΔE2000 in the paint is at least this much below the better single-lobe option
+        (default 1; a large value keeps the seed's two options only).
     """
     mode: str = "direct"
     caches: int = PRCSettings.caches
@@ -100,6 +104,7 @@ class EditSettings:
     seed: int = 0
     exposure: float = 1.0
     verify_spp: int = 256
+    joint_margin: float = 1.0
 
     def validate(self) -> "EditSettings":
         need(self.mode in MODES, f"--mode {self.mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
@@ -114,6 +119,7 @@ class EditSettings:
         need_int(self.seed, "seed", 0, 2**63 - 1, "use e.g. --seed 0")
         need_finite(self.exposure, "exposure", "use e.g. --exposure 1", lo=0, lo_open=True)
         need_int(self.verify_spp, "verify_spp", 2, 1 << 20, "use e.g. --verify-spp 256")
+        need_finite(self.joint_margin, "joint_margin", "use e.g. 1", lo=0)
         return self
 
     def asdict(self) -> dict:

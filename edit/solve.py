@@ -12,15 +12,39 @@ With the exponent fixed, the rendered radiance of a pixel of object ``o`` is lin
 - ``O_p`` -- what the pixel's samples on *other* objects contribute (edge pixels);
 
 each the mean over the pixel's G-buffer samples (the box filter of the film). So, for a target ``T_p``
-(paint through the inverse display transform), two one-parameter solves per channel
+(paint through the inverse display transform) and ``r_p = T_p - O_p``, three solves per channel
 (:func:`solve_pixels`):
-    A, diffuse only:  kd = clip((T - O - ks S(alpha_0)) / D, 0, 1 - ks)          (ks, alpha kept)
-    B, specular only: ks = clip((T - O - kd D) / S(alpha), 0, 1 - kd)              (kd kept),
+    A, diffuse only:  kd = clip((r - ks S(alpha_0)) / D, 0, 1 - ks)              (ks, alpha kept)
+    B, specular only: ks = clip((r - kd D) / S(alpha), 0, 1 - kd)                 (kd kept),
                       for every alpha of a candidate set
+    C, joint:         (kd, ks) = the admissible pair closest to the current one among those that
+                      minimise |kd D + ks S(alpha) - r|, for every alpha B tries (:func:`joint_solve`)
 
-and the option whose prediction is closest to the paint (mean CIEDE2000 over the object's painted pixels)
-wins. The clip is the admissible set of DESIGN.md section 3 (``kd, ks in [0, 1]``, ``kd + ks <= 1``):
-a target it cannot reach gets the closest admissible value and a warning with the residual.
+A and B are the seed's two options; A is capped by the surface's own ``ks`` (``kd <= 1 - ks``) and B
+cannot lower a channel below ``kd D``, so a saturated colour on a glossy surface (e.g. blue on a grey
+glossy wall: red and green down, blue up) is reachable by neither, only by both lobes changing together.
+The option whose prediction is closest to the paint (mean CIEDE2000 over the object's painted pixels)
+wins, except that C must beat the better of A and B by ``joint_margin``
+(:attr:`edit.settings.EditSettings.joint_margin`): where a single lobe reaches the paint, C reaches it
+too (it contains both as special cases) and the seed's simpler, one-parameter edit is kept (the
+Figure 2 wall stays a diffuse edit). Every solve lies in the admissible set of DESIGN.md section 3
+(``kd, ks in [0, 1]``, ``kd + ks <= 1``): a target it cannot reach gets the closest admissible value and
+the winner's ``clamped`` pixels carry a warning with the residual -- with C among the options, a pixel is
+unreachable by any admissible BRDF at the chosen exponent whenever C is the winner.
+
+**Why per pixel, and which pair.** C's unknowns are per pixel, as A's and B's are: one equation
+``kd D_p + ks S_p = r_p`` in two unknowns per channel. Sharing one (kd, ks) over the painted region
+(two unknowns, P equations) would be determined, but it could not keep the surface's spatially varying
+maps nor follow light that varies over the region, which a uniform paint on a lit surface needs. The
+per-pixel problem is regularised by minimum change: among the admissible pairs with the smallest
+residual, the one closest (Euclidean in (kd, ks)) to the pixel's current pair. The admissible set is the
+triangle ``kd >= 0, ks >= 0, kd + ks <= 1``; over it the model value ``g = kd D + ks S`` (``D, S >= 0``)
+ranges over ``[0, max(D, S)]``, so the smallest residual is reached on the line ``g = clip(r, 0, max(D,
+S))``, which meets the triangle in a segment (or a vertex). The closest point of a segment is the foot of
+the perpendicular from the current pair, ``x0 + (g - g0) (D, S) / (D^2 + S^2)``, moved along the line
+``(S, -D)`` into the segment -- the KKT cases of the problem (the unconstrained minimum, an edge, a vertex)
+in closed form, vectorised. The minimum-change step puts the change where the pixel is sensitive: mostly
+``ks`` in a highlight (``S >> D``), mostly ``kd`` elsewhere.
 
 The factors come from :func:`pixel_factors` (Dr.Jit, on the painted pixels' samples only).
 """
@@ -38,10 +62,14 @@ from matedit.core.metrics import delta_e2000
 from reference.phong import phong_lobes, reflect
 
 from .maps import as_rows
+from .settings import EditSettings
 
-__all__ = ["PixelFactors", "PixelSolution", "pixel_factors", "solve_pixels", "sub_pairs", "DEFAULT_ALPHAS"]
+__all__ = ["PixelFactors", "PixelSolution", "pixel_factors", "solve_pixels", "joint_solve", "sub_pairs",
+           "DEFAULT_ALPHAS", "OPTIONS"]
 
-#: Exponents option B tries besides the object's own (broad to sharp).
+#: The solve's options (module docstring): A, B and C.
+OPTIONS = ("diffuse", "specular", "joint")
+#: Exponents options B and C try besides the object's own (broad to sharp).
 DEFAULT_ALPHAS = (5.0, 10.0, 20.0, 40.0, 80.0, 160.0, 320.0)
 #: Factor below which a pixel carries no information about a parameter (shadow, no highlight).
 _TINY = 1e-6
@@ -86,7 +114,7 @@ class PixelSolution:
     Attributes
     ----------
     option : str
-        ``diffuse`` (A) or ``specular`` (B).
+        One of :data:`OPTIONS`: ``diffuse`` (A), ``specular`` (B) or ``joint`` (C).
     kd, ks : numpy.ndarray (P, 3)
         Solved parameters per pixel (admissible).
     alpha : float
@@ -96,7 +124,7 @@ class PixelSolution:
         Pixels where a channel hit the admissible bounds and the prediction is more than 1 ΔE2000 off the
         paint (the paint is not reachable there).
     options : dict
-        Mean ΔE of every option tried (``diffuse``, ``specular@alpha``).
+        Mean ΔE of every option tried (``diffuse``, ``specular@alpha``, ``joint@alpha``).
     """
     option: str
     kd: np.ndarray
@@ -206,41 +234,93 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
                         normal=normal)
 
 
+def joint_solve(d: np.ndarray, s: np.ndarray, r: np.ndarray, kd0: np.ndarray, ks0: np.ndarray):
+    """Option C per pixel and channel: the admissible ``(kd, ks)`` closest to ``(kd0, ks0)`` among those
+    minimising ``|kd d + ks s - r|`` (module docstring: the line ``kd d + ks s = clip(r, 0, max(d, s))``
+    cut by the triangle ``kd, ks >= 0, kd + ks <= 1``, the foot of the perpendicular clipped into it).
+
+    Parameters
+    ----------
+    d, s : numpy.ndarray
+        ``D`` and ``S(alpha)`` (any shape, broadcast together; factors below a tiny threshold count as 0:
+        the parameter is then not seen and keeps its value).
+    r : numpy.ndarray
+        Wanted model value ``T - O``.
+    kd0, ks0 : numpy.ndarray
+        The current, admissible pair (the point of minimum change).
+
+    Returns
+    -------
+    kd, ks : numpy.ndarray
+        Admissible.
+    clamped : numpy.ndarray of bool
+        Where ``r`` is out of the admissible range ``[0, max(d, s)]`` (the residual is not zero; a pixel that
+        sees neither lobe reaches only ``r = 0``).
+    """
+    d = np.where(d > _TINY, d, 0.0)
+    s = np.where(s > _TINY, s, 0.0)
+    seen = (d > 0.0) | (s > 0.0)
+    g = np.clip(r, 0.0, np.maximum(d, s))               # the closest value the triangle can give
+    n2 = np.where(seen, d * d + s * s, 1.0)
+    lam = np.where(seen, (g - (kd0 * d + ks0 * s)) / n2, 0.0)
+    kdp, ksp = kd0 + lam * d, ks0 + lam * s             # foot of the perpendicular on the line
+    # Along the line (kd, ks) = (kdp, ksp) + t (s, -d): each side of the triangle bounds t; t = 0 is closest.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.where(s > 0.0, -kdp / s, -np.inf)                       # kd >= 0
+        hi = np.where(d > 0.0, ksp / d, np.inf)                         # ks >= 0
+        slope, room = s - d, 1.0 - kdp - ksp                            # kd + ks <= 1
+        edge = room / np.where(slope != 0.0, slope, 1.0)
+    hi = np.where(slope > 0.0, np.minimum(hi, edge), hi)
+    lo = np.where(slope < 0.0, np.maximum(lo, edge), lo)
+    t = np.minimum(np.maximum(0.0, lo), hi)             # an empty interval (rounding) takes its upper end
+    kd = np.clip(kdp + t * s, 0.0, 1.0)
+    ks = np.clip(ksp - t * d, 0.0, 1.0)
+    kd = np.minimum(kd, 1.0 - ks)
+    clamped = np.abs(g - r) > 1e-6 * np.maximum(1.0, np.abs(r))
+    return kd, ks, clamped
+
+
 def _delta_e(radiance, paint_srgb, exposure) -> np.ndarray:
     return delta_e2000(display(np.clip(np.nan_to_num(radiance), 0.0, None), exposure=exposure), paint_srgb)
 
 
 def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *, alphas=DEFAULT_ALPHAS,
-                 modes=("diffuse", "specular"), exposure: float = 1.0) -> PixelSolution:
-    """Solve options A (diffuse) and B (specular, every candidate exponent); keep the best (module docstring).
+                 modes=OPTIONS, exposure: float = 1.0,
+                 joint_margin: float = EditSettings.joint_margin) -> PixelSolution:
+    """Solve options A (diffuse), B (specular) and C (joint; B and C for every candidate exponent); keep the
+    best, C only when it beats the better of A and B by ``joint_margin`` (module docstring).
 
     Parameters
     ----------
     f : PixelFactors
-        Must hold ``S`` for ``f.alpha`` and for every exponent of ``alphas`` used by option B.
+        Must hold ``S`` for ``f.alpha`` and for every exponent of ``alphas`` (options B and C).
     target : numpy.ndarray (P, 3)
         Target radiance per pixel.
     paint_srgb : numpy.ndarray (P, 3)
         The painted display colours (what ΔE is measured against).
     alphas : sequence of float
-        Candidate exponents of option B (the object's own is always tried too).
+        Candidate exponents of options B and C (the object's own is always tried too).
     modes : sequence of str
-        Options to try (``diffuse``, ``specular``).
+        Options to try (of :data:`OPTIONS`).
     exposure : float
+    joint_margin : float
+        Mean ΔE2000 by which C must beat the better of A and B to win (when A or B is tried).
 
     Returns
     -------
     PixelSolution
     """
-    candidates: list[PixelSolution] = []
-    options: dict[str, float] = {}          # mean ΔE per option tried: "diffuse", "specular@alpha"
+    single: list[PixelSolution] = []        # A and B
+    joint: list[PixelSolution] = []         # C
+    options: dict[str, float] = {}          # mean ΔE per option tried: "diffuse", "specular@alpha", "joint@alpha"
 
-    def candidate(name: str, kd, ks, alpha: float, predicted, clamped) -> None:
+    def candidate(into: list, name: str, kd, ks, alpha: float, predicted, clamped) -> None:
         c = PixelSolution(option=name.split("@")[0], kd=kd, ks=ks, alpha=float(alpha), clamped=clamped,
                           delta_e=_delta_e(predicted, paint_srgb, exposure))
         options[name] = float(c.delta_e.mean())
-        candidates.append(c)
+        into.append(c)
 
+    exponents = sorted({float(f.alpha), *[float(x) for x in alphas]})
     if "diffuse" in modes:
         s0 = f.specular[f.alpha]
         num = target - f.other - f.ks * s0
@@ -249,20 +329,33 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
         hi = np.maximum(1.0 - f.ks, 0.0)
         kd = np.clip(raw, 0.0, hi)
         clamped = (ok & (np.abs(kd - raw) > 1e-6)).any(axis=1)
-        candidate("diffuse", kd, f.ks.copy(), f.alpha, kd * f.diffuse + f.ks * s0 + f.other, clamped)
+        candidate(single, "diffuse", kd, f.ks.copy(), f.alpha, kd * f.diffuse + f.ks * s0 + f.other, clamped)
     if "specular" in modes:
-        for a in sorted({float(f.alpha), *[float(x) for x in alphas]}):
+        for a in exponents:
             s = f.specular[a]
             num = target - f.other - f.kd * f.diffuse
             ok = s > _TINY
             raw = np.where(ok, num / np.where(ok, s, 1.0), f.ks)
             ks = np.clip(raw, 0.0, np.maximum(1.0 - f.kd, 0.0))
             clamped = (ok & (np.abs(ks - raw) > 1e-6)).any(axis=1) | ~ok.all(axis=1)
-            candidate(f"specular@{a:g}", f.kd.copy(), ks, a, f.kd * f.diffuse + ks * s + f.other, clamped)
-    best = None
-    for c in candidates:
-        if best is None or c.delta_e.mean() < best.delta_e.mean() - 1e-9:
-            best = c
+            candidate(single, f"specular@{a:g}", f.kd.copy(), ks, a, f.kd * f.diffuse + ks * s + f.other, clamped)
+    if "joint" in modes:
+        for a in exponents:
+            s = f.specular[a]
+            kd, ks, clamped = joint_solve(f.diffuse, s, target - f.other, f.kd, f.ks)
+            candidate(joint, f"joint@{a:g}", kd, ks, a, kd * f.diffuse + ks * s + f.other, clamped.any(axis=1))
+
+    def first_best(cands):
+        best = None
+        for c in cands:
+            if best is None or c.delta_e.mean() < best.delta_e.mean() - 1e-9:
+                best = c
+        return best
+
+    best, best_joint = first_best(single), first_best(joint)
+    if best_joint is not None and (best is None
+                                   or best_joint.delta_e.mean() <= best.delta_e.mean() - joint_margin):
+        best = best_joint
     best.clamped = best.clamped & (best.delta_e > 1.0)     # unreachable: clamped *and* visibly off the paint
     best.options = options
     return best
