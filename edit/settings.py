@@ -93,6 +93,10 @@ class EditSettings:
     paint_alpha_threshold : float
         An RGBA paint image paints the pixels whose alpha is at least this, in ``(0, 1]`` (default 0.5: a
         soft brush's faint edge, its antialiasing, is not paint; :mod:`edit.paint`).
+    joint_margin : float
+        The direct solve's option C (``kd`` and ``ks`` changed together, :mod:`edit.solve`) wins only when its
+        mean predicted ΔE2000 in the paint is at least this much below the better single-lobe option
+        (default 1; a large value keeps the seed's two options only).
     """
     mode: str = "direct"
     caches: int = PRCSettings.caches
@@ -105,6 +109,7 @@ class EditSettings:
     exposure: float = 1.0
     verify_spp: int = 256
     paint_alpha_threshold: float = 0.5
+    joint_margin: float = 1.0
 
     def validate(self) -> "EditSettings":
         need(self.mode in MODES, f"--mode {self.mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
@@ -122,6 +127,7 @@ class EditSettings:
         need_finite(self.paint_alpha_threshold, "--alpha-threshold",
                     "give an alpha in (0, 1] at or above which a paint image's pixel counts as painted, e.g. "
                     "--alpha-threshold 0.5", lo=0, lo_open=True, hi=1)
+        need_finite(self.joint_margin, "joint_margin", "use e.g. 1", lo=0)
         return self
 
     def asdict(self) -> dict:
