@@ -9,7 +9,7 @@ groups the tests by this session-scoped parameter, so each backend is set up onc
 are built under the variant of their tests. ``MATEDIT_VARIANT`` is set to the active variant, so code
 that calls ``reference.use_variant()`` (and CLI subprocesses) follow it.
 
-``-m "not slow"`` runs the fast tests alone (about a minute); CI runs everything.
+``-m "not slow"`` runs the fast tests alone (about two minutes on 2 cores); CI runs everything.
 """
 from __future__ import annotations
 
