@@ -241,7 +241,8 @@ class EditSession:
 
     # -- the edit ------------------------------------------------------------------------------------
 
-    def apply_paint(self, paint: Paint, *, mode: str | None = None, refine: int | None = None, source=None,
+    def apply_paint(self, paint: Paint, *, mode: str | None = None, reach: str | None = None,
+                    feather: float | None = None, refine: int | None = None, source=None,
                     alphas=DEFAULT_ALPHAS, full_preview: bool = True) -> EditResult:
         """Plan the BRDF changes the paint asks for, apply them and render the preview.
 
@@ -253,6 +254,10 @@ class EditSession:
             ``direct`` (edit the painted surfaces), ``indirect`` (edit the surfaces that light them,
             :mod:`edit.indirect`; needs PRC) or ``auto`` (direct where it reaches the paint, median
             predicted ΔE2000 at most ``auto_delta_e``, indirect otherwise); default the settings'.
+        reach : str, optional
+            How far the stroke reaches, one of :data:`edit.settings.REACHES`; default the settings'.
+        feather : float, optional
+            ``local`` reach: fall-off width in pixels; default the settings'.
         refine : int, optional
             Newton refinements on the rendered residual (0 = one solve, the interactive path); default
             the settings'.

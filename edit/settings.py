@@ -16,7 +16,12 @@ from dataclasses import dataclass, field
 from approx.settings import PRCSettings
 from matedit.core.settings import need, need_finite, need_int
 
-__all__ = ["MODES", "Similarity", "EditSettings"]
+__all__ = ["MODES", "REACHES", "Similarity", "EditSettings"]
+
+#: How far a stroke reaches (:mod:`edit.propagate`): ``local`` (the change falls off with the distance from
+#: the stroke on the surface, over ``feather`` pixels), ``object`` (the painted object wherever its normal and
+#: BRDF match the stroke's), ``material`` (every surface whose original BRDF matches the painted one).
+REACHES = ("local", "object", "material")
 
 #: Edit modes: ``direct`` edits the painted surfaces (:mod:`edit.direct`), ``indirect`` the surfaces that
 #: light them (:mod:`edit.indirect`), ``auto`` the painted ones where that reaches the paint, else indirect.
@@ -93,6 +98,11 @@ class EditSettings:
     paint_alpha_threshold : float
         An RGBA paint image paints the pixels whose alpha is at least this, in ``(0, 1]`` (default 0.5: a
         soft brush's faint edge, its antialiasing, is not paint; :mod:`edit.paint`).
+    reach : str
+        Default reach of a stroke, one of :data:`REACHES` (default ``local``).
+    feather : float
+        ``local`` reach: width of the fall-off around the stroke, in pixels of the render at the stroke
+        (default 4).
     joint_margin : float
         The direct solve's option C (``kd`` and ``ks`` changed together, :mod:`edit.solve`) wins only when its
         mean predicted ΔE2000 in the paint is at least this much below the better single-lobe option
@@ -110,6 +120,8 @@ class EditSettings:
     verify_spp: int = 256
     paint_alpha_threshold: float = 0.5
     joint_margin: float = 1.0
+    reach: str = "local"
+    feather: float = 4.0
 
     def validate(self) -> "EditSettings":
         need(self.mode in MODES, f"--mode {self.mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
@@ -128,6 +140,8 @@ class EditSettings:
                     "give an alpha in (0, 1] at or above which a paint image's pixel counts as painted, e.g. "
                     "--alpha-threshold 0.5", lo=0, lo_open=True, hi=1)
         need_finite(self.joint_margin, "joint_margin", "use e.g. 1", lo=0)
+        need(self.reach in REACHES, f"--reach {self.reach}", "unknown reach", f"use one of {', '.join(REACHES)}")
+        need_finite(self.feather, "--feather", "give the fall-off width in pixels, e.g. --feather 4", lo=0)
         return self
 
     def asdict(self) -> dict:
