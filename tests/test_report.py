@@ -28,7 +28,7 @@ import pytest
 
 from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries
 from matedit.app.cli import main
-from matedit.app.report import bundled_paints, paint_mode, parse_sweeps, stability_point, svg_chart
+from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
 from reference.scene import describe_scene
 from reference.variants import scene_variant
 
@@ -299,5 +299,8 @@ def test_paint_modes_of_the_bundled_paints(tmp_path):
     assert paint_mode(paints["cornell_left_wall_red.json"]) == "direct"
     assert paint_mode(paints["cornell_back_wall_reflection_red.json"]) == "indirect"
     assert paint_mode(paints["cornell_back_wall_reflection_red.json"], "auto") == "auto"
+    assert paint_reach(paints["cornell_left_wall_red.json"]) == "object"   # Figure 2: the whole wall
+    assert paint_reach(paints["cornell_floor_soft_dot.png"]) == "local"    # a plain mode entry: the default reach
     (tmp_path / "x.json").write_text("[]")
     assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
+    assert paint_reach(tmp_path / "x.json") == "local"

@@ -29,10 +29,10 @@ from __future__ import annotations
 from .build import build_report
 from .charts import svg_chart
 from .command import add_parser, parse_sweeps, run
-from .edits import bundled_paints, paint_mode
+from .edits import bundled_paints, paint_mode, paint_reach
 from .settings import SWEEPS, ReportSettings
 from .stability import stability_point
 from .stages import STAGE_ORDER
 
 __all__ = ["ReportSettings", "STAGE_ORDER", "SWEEPS", "svg_chart", "stability_point", "bundled_paints",
-           "paint_mode", "parse_sweeps", "build_report", "add_parser", "run"]
+           "paint_mode", "paint_reach", "parse_sweeps", "build_report", "add_parser", "run"]

@@ -1,7 +1,7 @@
 """The report's edit sections: each bundled paint of a scene, applied and checked against Mitsuba.
 
 For every paint of ``scenes/paint/`` made for a scene (``<scene>_*.json|png``, strokes or an image), in the
-mode it is meant for (``scenes/paint/modes.json``): before, paint, after, the Mitsuba re-render of the
+mode and reach it is meant for (``scenes/paint/modes.json``): before, paint, after, the Mitsuba re-render of the
 edited scene and the ΔE2000 maps (:class:`edit.session.EditSession`, :func:`edit.verify.verify_edit`).
 """
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 import reference
 from edit.paint import load_paint, paint_from_arrays, paint_from_rgba, rasterize_strokes
 from edit.scene_writer import write_edited_scene
-from edit.session import MODES, EditSession
+from edit.session import EditSession
+from edit.settings import MODES, REACHES, EditSettings
 from edit.verify import verify_edit
 from matedit.core.color import display, to_uint8
 from matedit.core.imageio import read_png
@@ -27,9 +28,11 @@ from .cache import ROOT, ImageSink, SectionCache
 from .html import img, num, slider, table
 from .settings import ReportSettings
 
-__all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "edit_sections", "edits_html"]
+__all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "paint_reach", "edit_sections", "edits_html"]
 
-#: Beside the paint files: the edit mode each bundled paint is meant for (``{"file.json": "indirect"}``).
+#: Beside the paint files: the edit mode (and reach) each bundled paint is meant for: ``{"file.json":
+#: "indirect"}`` or ``{"file.json": {"mode": "direct", "reach": "object"}}`` (reach: ``EditSettings.reach``
+#: where not given).
 PAINT_MODES = "modes.json"
 
 
@@ -41,17 +44,28 @@ def bundled_paints(scene_path) -> list[Path]:
                   and p.name != PAINT_MODES)
 
 
+def _paint_entry(paint_path) -> dict:
+    """The paint's entry of ``modes.json`` beside it, as ``{"mode": ..., "reach": ...}`` (empty if none)."""
+    table_path = Path(paint_path).parent / PAINT_MODES
+    if not table_path.is_file():
+        return {}
+    entry = json.loads(table_path.read_text()).get(Path(paint_path).name)
+    return {"mode": entry} if isinstance(entry, str) else dict(entry or {})
+
+
 def paint_mode(paint_path, override: str | None = None) -> str:
     """The mode to edit with: ``override`` if given, else the paint's own (``scenes/paint/modes.json``),
     else ``direct``."""
     if override:
         return override
-    table_path = Path(paint_path).parent / PAINT_MODES
-    if table_path.is_file():
-        mode = json.loads(table_path.read_text()).get(Path(paint_path).name)
-        if mode in MODES:
-            return mode
-    return "direct"
+    mode = _paint_entry(paint_path).get("mode")
+    return mode if mode in MODES else "direct"
+
+
+def paint_reach(paint_path) -> str:
+    """The reach the paint is meant for (``scenes/paint/modes.json``), else ``EditSettings.reach``."""
+    reach = _paint_entry(paint_path).get("reach")
+    return reach if reach in REACHES else EditSettings.reach
 
 
 def _scaled_paint(paint_path: Path, res, native, exposure: float):
@@ -95,7 +109,7 @@ class _EditContext:
         release_memory()
 
 
-def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, sink: ImageSink,
+def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, reach: str, work: Path, sink: ImageSink,
                   progress: bool) -> dict:
     scene_path, s = ctx.scene_path, ctx.settings
     film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
@@ -103,7 +117,7 @@ def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, si
     session = ctx.session()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, mode=mode)         # refine: EditSettings.refine, as matedit edit
+        result = session.apply_paint(paint, mode=mode, reach=reach)   # refine: EditSettings.refine, as matedit edit
     folder = work / f"edit_{sink.key}"
     folder.mkdir(parents=True, exist_ok=True)
     maps = {session.names[o]: m for o, m in session.maps.items()}
@@ -120,7 +134,7 @@ def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, work: Path, si
               "after": sink.radiance("after", result.after), "mitsuba": sink.radiance("mitsuba", image),
               "delta_e_approx": sink.error("delta_e_approx", dmaps["delta_e_approx"], 10.0),
               "delta_e_paint": sink.error("delta_e_paint", dmaps["delta_e_paint"], 10.0)}
-    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "images": images,
+    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "reach": reach, "images": images,
             "metrics": metrics, "edits": [{k: v for k, v in e.__dict__.items() if k != "info"} for e in result.edits],
             "warnings": result.warnings, "approx_painted_delta_e_median": result.painted_delta_e,
             "timings": result.timings}
@@ -132,13 +146,14 @@ def edit_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSe
     ctx = _EditContext(scene_path, s)
     recs = []
     for paint in bundled_paints(scene_path):
-        mode = paint_mode(paint, s.edit_mode)
+        mode, reach = paint_mode(paint, s.edit_mode), paint_reach(paint)
         inputs = {"section": "edit", "scene_hash": shash, "paint": hashlib.sha256(paint.read_bytes()).hexdigest(),
-                  "res": list(s.res), "spp": s.edit_spp, "mode": mode, "caches": s.caches,
+                  "res": list(s.res), "spp": s.edit_spp, "mode": mode, "reach": reach, "caches": s.caches,
                   "lumitexel": s.lumitexel_size, "shadow": s.shadow_res, "seed": s.seed, "exposure": s.exposure}
         recs.append(cache.get_or_compute(
             f"edit {scene_path.name} with {paint.name}", inputs,
-            lambda sink, paint=paint, mode=mode: _edit_section(ctx, paint, mode, work, sink, progress)))
+            lambda sink, paint=paint, mode=mode, reach=reach: _edit_section(ctx, paint, mode, reach, work, sink,
+                                                                            progress)))
     ctx.close()
     return recs
 
@@ -155,7 +170,7 @@ def _edit_html(e: dict) -> str:
             ["edited objects", html.escape(", ".join(f'{x["name"]} ({x["mode"]}, {x["option"]})' for x in e["edits"]))]]
     warn = "".join(f'<p class="note warn">{html.escape(w)}</p>' for w in e["warnings"])
     return (f'<h3>{html.escape(Path(e["paint"]).name)} on {html.escape(Path(e["scene"]).name)} '
-            f'(mode {e["mode"]})</h3><div class="row">{img(im["before"], "before (approx)")}'
+            f'(mode {e["mode"]}, reach {e.get("reach", "object")})</h3><div class="row">{img(im["before"], "before (approx)")}'
             f'{img(im["paint"], "paint")}{img(im["after"], "after (approx)")}{img(im["mitsuba"], "Mitsuba re-render")}'
             f'{img(im["delta_e_approx"], "ΔE2000 approx vs Mitsuba (0..10)")}'
             f'{img(im["delta_e_paint"], "ΔE2000 Mitsuba vs paint (0..10)")}{slider(im["after"], im["mitsuba"])}</div>'
