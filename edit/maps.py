@@ -375,3 +375,28 @@ class SurfaceMaps:
         self._refresh_records()
         self.maps.clear()
         self.renderer.reset_material()
+
+    def restore(self, obj: int) -> None:
+        """Undo object ``obj``'s map alone (the stroke log's undo, :mod:`edit.editor`): its lanes of every
+        point set take their unedited values again (the other objects' maps stay), the records' bounce copy
+        follows, and the renderer drops the object's material override. Nothing to do for an unedited
+        object."""
+        if obj not in self.maps:
+            return
+        for k, ps in enumerate(self._sets):
+            lanes, idx = self.lanes(obj, k)
+            if lanes.size == 0:
+                continue
+            points = ps.points
+            width = dr.width(points.p)
+            for name, original in (("kd", ps.kd0), ("ks", ps.ks0)):
+                arr = getattr(points, name)
+                if dr.width(arr) != width:                  # a constant (width 1): widen before writing lanes
+                    arr = arr + dr.zeros(mi.Color3f, width)
+                value = original if dr.width(original) == 1 else dr.gather(mi.Color3f, original, idx)
+                dr.scatter(arr, value, idx)
+                setattr(points, name, arr)
+            dr.eval(points.kd, points.ks)
+        self._refresh_records(obj)
+        del self.maps[obj]
+        self.renderer.reset_material(obj)

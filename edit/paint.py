@@ -46,7 +46,7 @@ from matedit.core.imageio import read_png
 from .settings import EditSettings
 
 __all__ = ["Paint", "BASE_TOLERANCE", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
-           "paint_on_base", "painted_objects"]
+           "paint_from_strokes", "paint_on_base", "painted_objects"]
 
 #: Paint on the flattened render (``--base``): a pixel is painted where some channel differs from the base by
 #: more than this many 8-bit display levels (of 255; module docstring).
@@ -263,19 +263,32 @@ def paint_on_base(image, base, *, source: str = "<array>", base_source: str = "<
     return paint_from_arrays(mask, rgb, source=source, exposure=exposure)
 
 
+def paint_from_strokes(strokes, width: int, height: int, *, source: str = "<strokes>",
+                       exposure: float = 1.0) -> Paint:
+    """A :class:`Paint` from a stroke list as a stroke JSON file holds it (a list, or ``{"strokes": [...]}``;
+    module docstring), rasterised at ``width x height``; ``source`` names it in messages.
+
+    Raises
+    ------
+    UserError
+        A list that does not follow the schema, or strokes that reach no pixel of the image.
+    """
+    if isinstance(strokes, dict) and "strokes" in strokes:
+        strokes = strokes["strokes"]
+    mask, srgb = rasterize_strokes(strokes, width, height, where=source)
+    if not mask.any():
+        raise UserError(source, "no stroke reaches a pixel of the image (empty mask)",
+                        f"give stroke points inside the {width}x{height} image")
+    return paint_from_arrays(mask, srgb, source=source, exposure=exposure, strokes=len(strokes))
+
+
 def _strokes_paint(path: Path, width: int, height: int, exposure: float) -> Paint:
     """The loader of a stroke list (JSON)."""
     try:
         strokes = json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise UserError(path, f"not valid JSON ({exc})", "write the strokes as a JSON list") from None
-    if isinstance(strokes, dict) and "strokes" in strokes:
-        strokes = strokes["strokes"]
-    mask, srgb = rasterize_strokes(strokes, width, height, where=str(path))
-    if not mask.any():
-        raise UserError(path, "no stroke reaches a pixel of the image (empty mask)",
-                        f"give stroke points inside the {width}x{height} image")
-    return paint_from_arrays(mask, srgb, source=str(path), exposure=exposure, strokes=len(strokes))
+    return paint_from_strokes(strokes, width, height, source=str(path), exposure=exposure)
 
 
 def _rgba_paint(path: Path, width: int, height: int, exposure: float, alpha_threshold: float) -> Paint:

@@ -239,6 +239,20 @@ class EditSession:
         """Undo every edit of the session."""
         self.surfaces.reset()
 
+    def restore(self, maps: dict[int, ObjectMap]) -> None:
+        """Put the maps back to ``maps`` (a snapshot of :attr:`maps`, e.g. before a stroke; the stroke log's
+        undo, :mod:`edit.editor`): an object of ``maps`` whose map now differs gets it back
+        (:meth:`set_map`), an edited object missing from ``maps`` its unedited BRDF
+        (:meth:`edit.maps.SurfaceMaps.restore`); the next render re-shades."""
+        with self.timed("map_write"):
+            for obj in [o for o in self.surfaces.maps if o not in maps]:
+                self.surfaces.restore(obj)
+            for obj, m in maps.items():
+                now = self.surfaces.maps.get(obj)
+                if (now is None or now.kind != m.kind or now.alpha != m.alpha
+                        or not (np.array_equal(now.kd, m.kd) and np.array_equal(now.ks, m.ks))):
+                    self.surfaces.write(obj, m)
+
     # -- the edit ------------------------------------------------------------------------------------
 
     def apply_paint(self, paint: Paint, *, mode: str | None = None, reach: str | None = None,

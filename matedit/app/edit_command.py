@@ -1,14 +1,24 @@
 """``matedit edit SCENE --paint P -o DIR``: paint in, edited scene and renders out (DESIGN.md sections 6, 8).
 
-``matedit.app.cli`` adds it with :func:`add_parser` (which sets ``run``). Writes, into ``OUTDIR``:
+``matedit.app.cli`` adds it with :func:`add_parser` (which sets ``run``). ``--paint`` takes a single paint or a
+stroke log (:mod:`edit.strokes`: strokes solved in order, each on top of the ones before, with undos); the
+log runs on one warm :class:`edit.editor.Editor`. ``--mode``, ``--reach``, ``--feather``, ``--source``,
+``--alpha-threshold`` and ``--base`` apply to a single paint and are the defaults of log strokes without
+their own (``--base``: of the strokes whose paint is an image). Every log problem (a bad field, an undo past
+the first stroke, a paint missing or of the wrong size, a log whose undos leave no stroke) is found before the
+renderer starts. Writes, into ``OUTDIR``:
 ==================  ==================================================================================
 ``scene.xml``       the edited scene (loads with ``reference.load_scene`` and in Mitsuba via our plugin),
                     maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``)
-``before.exr/png``  approx render of the input scene
-``after.exr/png``   approx render after the edit
+``before.exr/png``  approx render of the input scene (before the first stroke)
+``after.exr/png``   approx render after the edit (after the last entry of a log)
 ``edit.json``       what was solved per object, warnings (with residuals), timings (editor / renderer
                     split), settings, provenance, and ``reload_check``: the written scene rendered again
-                    by the fast path (direct light) against the session's own render
+                    by the fast path (direct light) against the session's own render; ``strokes``: each
+                    entry of the log (a single paint: one) with its paint, mode, reach, feather, source,
+                    its objects' edits, warnings and timings (or ``undo``); ``final``: the strokes that
+                    remain and the edited objects' maps; ``edits``/``warnings``: the remaining strokes'
+                    (``paint_pixels`` and ``--verify`` use their union, later strokes over earlier ones)
 ``verify.exr/png``  with ``--verify``: Mitsuba re-render of the edited scene (``--verify-spp`` samples per pixel)
 ``verify_before.*`` with ``--verify`` (unless ``--no-verify-before``): Mitsuba render of the input scene at
                     the same settings, from the reference cache when it was rendered before
@@ -36,14 +46,17 @@ from pathlib import Path
 import numpy as np
 
 import reference
+from edit.editor import Editor
 from edit.paint import BASE_TOLERANCE, load_paint
 from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
-from edit.settings import MODES, EditSettings, Similarity
+from edit.settings import MODES, REACHES, EditSettings, Similarity
+from edit.strokes import Undo, StrokeLog, load_log, union_paint
 from edit.verify import verify_edit
+from matedit.core.color import display
 from matedit.core.errors import UserError
 from matedit.core.imageio import write_exr, write_json, write_png, write_png_uint8
-from matedit.core.metrics import error_map_image
+from matedit.core.metrics import delta_e2000, error_map_image
 from matedit.core.provenance import provenance
 from reference.cache import cached_reference
 from reference.scene import parse_resolution
@@ -65,8 +78,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml); never modified")
     p.add_argument("--paint", required=True, metavar="PAINT",
                    help="what the edited surfaces should show, at the render resolution: a stroke JSON, an RGBA "
-                        "PNG (painted where alpha >= --alpha-threshold, RGB = the colour), or with --base a PNG "
-                        "painted on that render (see scenes/paint/README.md)")
+                        "PNG (painted where alpha >= --alpha-threshold, RGB = the colour), with --base a PNG "
+                        "painted on that render, or a stroke log (JSON: strokes solved in order, each with its "
+                        "own paint, mode and reach, and undos; see scenes/paint/README.md)")
     p.add_argument("--alpha-threshold", type=float, default=d.paint_alpha_threshold, metavar="A",
                    help="RGBA paint: alpha at or above which a pixel is painted, in (0, 1] (a soft brush's faint "
                         "edge is its antialiasing, not paint)")
@@ -79,7 +93,16 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="output folder (default: out/<scene>_<paint>)")
     p.add_argument("--mode", choices=MODES, default=d.mode,
                    help="direct: edit the painted surfaces; indirect: edit the surfaces that light them "
-                        "(their BRDF stays); auto: direct where it reaches the paint, else indirect")
+                        "(their BRDF stays); auto: direct where it reaches the paint, else indirect; a log stroke's "
+                        "own mode wins")
+    p.add_argument("--reach", choices=REACHES, default=d.reach,
+                   help="how far a stroke reaches: local (falls off with the distance from the stroke over "
+                        "--feather pixels), object (the painted object where its normal and BRDF match), "
+                        "material (every surface whose BRDF matches the painted one); a log stroke's own "
+                        "reach wins")
+    p.add_argument("--feather", type=float, default=d.feather, metavar="PX",
+                   help="local reach: width of the fall-off around the stroke, in pixels (>= 0); a log "
+                        "stroke's own feather wins")
     p.add_argument("--source", default=None, metavar="OBJECT",
                    help="indirect mode: the object to edit (default: the one lighting the paint most)")
     p.add_argument("--res", default=None, metavar="WxH", help="render resolution (default: the scene's)")
@@ -126,6 +149,48 @@ def _check_outdir(outdir: Path, overwrite: bool) -> None:
         raise UserError(outdir, f"cannot be written ({probe} is not writable)", "choose a folder you can write to")
 
 
+def _load_log(paint_path: Path, w_h, settings: EditSettings, base) -> StrokeLog:
+    """``--paint`` as a stroke log with every paint loaded and the whole log checked (a single paint: a log
+    of one stroke, loaded as before logs existed); refuses a log whose undos leave no stroke."""
+    log = load_log(paint_path)
+    if log.single_paint:
+        paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=settings.exposure,
+                           alpha_threshold=settings.paint_alpha_threshold, base=base)
+        log = StrokeLog.single(paint, where=str(paint_path))
+    else:
+        log = log.loaded(w_h[0], w_h[1], exposure=settings.exposure, alpha_threshold=settings.paint_alpha_threshold,
+                         base=base)
+    log.check(settings=settings)
+    if not log.remaining():
+        raise UserError(paint_path, "the log's undos leave no stroke, so the edit would change nothing",
+                        "remove the last undo (or the log's last strokes and their undo)")
+    return log
+
+
+def _painted_delta_e(after, paint, session, exposure: float) -> dict:
+    """Median ΔE2000 of ``after`` against ``paint`` in each object's painted pixels (what
+    :meth:`edit.session.EditSession.apply_paint` reports for one stroke, for a whole log)."""
+    ids = session.object_id_image()
+    de = np.full(paint.shape, np.nan)
+    de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=exposure), paint.srgb[paint.mask])
+    return {session.names[o]: float(np.median(de[paint.mask & (ids == o)]))
+            for o in np.unique(ids[paint.mask]) if o < len(session.names)}
+
+
+def _summed(timings: list[dict]) -> dict:
+    """Per-stroke timings added up, key by key (``steps_s`` step by step)."""
+    out: dict = {}
+    for t in timings:
+        for k, v in t.items():
+            if isinstance(v, dict):
+                out.setdefault(k, {})
+                for kk, vv in v.items():
+                    out[k][kk] = out[k].get(kk, 0.0) + vv
+            else:
+                out[k] = out.get(k, 0.0) + v
+    return out
+
+
 def run(args) -> int:
     """Run ``matedit edit`` with parsed arguments; returns the exit status (UserError propagates)."""
     scene_path = Path(args.scene)
@@ -147,34 +212,64 @@ def run(args) -> int:
                             similarity=Similarity(sigma_position=args.sigma_position, sigma_normal=args.sigma_normal,
                                                   sigma_brdf=args.sigma_brdf),
                             seed=args.seed, exposure=args.exposure, verify_spp=args.verify_spp,
-                            paint_alpha_threshold=args.alpha_threshold).validate()
-    # The paint's size is checked against the scene's film before the renderer starts.
+                            paint_alpha_threshold=args.alpha_threshold, reach=args.reach,
+                            feather=args.feather).validate()
+    # The paints' sizes and the whole log are checked against the scene's film before the renderer starts.
     w_h = res
     if w_h is None:
         film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
         w_h = (int(film[0]), int(film[1]))
-    paint = load_paint(paint_path, width=w_h[0], height=w_h[1], exposure=settings.exposure,
-                       alpha_threshold=settings.paint_alpha_threshold, base=args.base)
+    log = _load_log(paint_path, w_h, settings, args.base)
+    remaining = log.remaining()
+    paint = union_paint([e.paint for e in remaining], source=log.source)
     print(f"matedit edit: {scene_path} at {w_h[0]}x{w_h[1]}, {settings.caches} caches, paint {paint_path} "
           + (f"on {args.base} " if args.base else "")
-          + f"({paint.pixel_count} px), mode {settings.mode}", flush=True)
+          + (f"({paint.pixel_count} px), mode {settings.mode}" if log.single_paint else
+             f"(log: {len(log.strokes)} stroke(s), {len(log.entries) - len(log.strokes)} undo(s), "
+             f"{len(remaining)} remaining; {paint.pixel_count} px painted), default mode {settings.mode}, "
+             f"reach {settings.reach}"), flush=True)
     session = EditSession(scene_path, settings, res=w_h)
     print(f"  renderer ready in {session.timings['cold_s']:.1f} s", flush=True)
+    editor = Editor(session, source=args.source)
+    entries = []
+
+    def progress(i, entry, result, seconds):
+        if isinstance(entry, Undo):
+            entries.append({"entry": i, "undo": entry.count, "seconds": seconds})
+            print(f"  undo {entry.count}: {len(editor.history)} stroke(s) remain", flush=True)
+            return
+        entries.append({"entry": i, "paint": entry.paint.source, "paint_pixels": entry.paint.pixel_count,
+                        **entry.settings(settings, args.source), "edits": [e.__dict__ for e in result.edits],
+                        "warnings": result.warnings, "approx_painted_delta_e_median": result.painted_delta_e,
+                        "timings": result.timings})
+        for note in result.warnings:
+            print(f"  warning: {note}", file=sys.stderr)
+        src = entry.paint.source
+        lead = "" if log.single_paint else (f"strokes[{i}]" + ("" if src.endswith(f"strokes[{i}].paint") else
+                                                                f" ({src})") + ": ")
+        for e in result.edits:
+            print(f"  {lead}edited '{e.name}' ({e.mode}, {e.option}, alpha {e.alpha:g}); approx median ΔE2000 in the "
+                  "paint: " + ", ".join(f"{k} {v:.2f}" for k, v in result.painted_delta_e.items()), flush=True)
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, source=args.source)
-    for note in result.warnings:
-        print(f"  warning: {note}", file=sys.stderr)
-    for e in result.edits:
-        print(f"  edited '{e.name}' ({e.mode}, {e.option}, alpha {e.alpha:g}); approx median ΔE2000 in the paint: "
-              + ", ".join(f"{k} {v:.2f}" for k, v in result.painted_delta_e.items()), flush=True)
+        results = editor.run_log(log, progress)
+    before, after = results[0].before, editor.render()
+    kept = editor.history                              # the strokes that remain, and their log entries
+    final_entries = [i for i, e in enumerate(log.entries) if any(e is r for r in remaining)]
     gb = session.gbuffer
     coverage = gb.resolve(gb.points.valid)
     edit_meta = {
         "scene": str(scene_path), "paint": paint.source, "paint_base": args.base, "paint_pixels": paint.pixel_count,
-        "resolution": list(w_h), **settings.asdict(),
-        "edits": [e.__dict__ for e in result.edits], "warnings": result.warnings,
-        "approx_painted_delta_e_median": result.painted_delta_e, "timings": result.timings,
+        "resolution": list(w_h), **settings.asdict(), "source": args.source,
+        "edits": [e.__dict__ for h in kept for e in h.result.edits],
+        "warnings": [n for h in kept for n in h.result.warnings],
+        "approx_painted_delta_e_median": (results[0].painted_delta_e if log.single_paint else
+                                          _painted_delta_e(after, paint, session, settings.exposure)),
+        "timings": results[0].timings if log.single_paint else _summed([r.timings for r in results]),
+        "strokes": entries,
+        "final": {"entries": final_entries, "edited_objects": [session.names[o] for o in session.maps],
+                  "maps": {session.names[o]: {"kind": m.kind, "alpha": m.alpha} for o, m in session.maps.items()}},
         "renderer_timings": session.renderer.timings(), "provenance": provenance(variant),
     }
     outdir.parent.mkdir(parents=True, exist_ok=True)
@@ -192,7 +287,7 @@ def run(args) -> int:
             "what": "approx direct light of the written scene vs the session's, median/max |difference|",
             "median_abs": float(np.median(diff)), "max_abs": float(np.max(diff))}
         del reloaded
-        for name, img in (("before", result.before), ("after", result.after)):
+        for name, img in (("before", before), ("after", after)):
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
             write_png(staging / f"{name}.png", img, exposure=settings.exposure)
         if args.verify:
@@ -203,7 +298,7 @@ def run(args) -> int:
                                               variant=variant, progress=False).image
                 write_exr(staging / "verify_before.exr", ref_before)
                 write_png(staging / "verify_before.png", ref_before, exposure=settings.exposure)
-            image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, result.before, result.after, res=w_h,
+            image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, before, after, res=w_h,
                                                 spp=settings.verify_spp, seed=settings.seed, exposure=settings.exposure,
                                                 coverage=coverage, reference_before=ref_before,
                                                 object_ids=session.object_id_image(), edited=list(session.maps))

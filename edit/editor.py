@@ -1,0 +1,308 @@
+"""The editor a studio holds warm: strokes applied in order on one session, undo, and replayable logs.
+
+Nguyen et al. 2013 edit interactively: every stroke is solved on top of the BRDFs the strokes before it
+left, and the preview follows. :class:`Editor` wraps one :class:`edit.session.EditSession` (the warm
+renderer) and keeps the strokes applied (:attr:`Editor.history`):
+
+- :meth:`Editor.apply` solves a stroke (:class:`edit.strokes.Stroke` or a :class:`edit.paint.Paint`) with
+  its own mode, reach, feather and source; the session's current maps are the base of its solve.
+- :meth:`Editor.undo` drops the last strokes and returns the **exact** earlier maps: before each stroke the
+  editor snapshots the session's maps (copies of each :class:`edit.results.ObjectMap`) and writes them back
+  (:meth:`edit.session.EditSession.restore`: objects that had a map get it again, objects that had none
+  their unedited BRDF, :meth:`edit.maps.SurfaceMaps.restore`). The renderer's point sets then hold the same
+  values as before the stroke.
+- The image after an undo equals the earlier one too. The renderer's bounce iteration is warm-started from
+  the previous solution (:mod:`approx.prc`), so re-rendering the same maps from another starting point
+  agrees only within the iteration's tolerance; the editor therefore also keeps, with each snapshot, the
+  renderer's cached state of that moment (its lumitexel state, warm start, images and direct radiance:
+  references, not copies) and puts it back with the maps, so the render after an undo is the earlier
+  render, bit for bit, and costs nothing. Only the last ``exact_undo`` snapshots keep it (each holds the
+  lumitexels of one state, which at production cache counts is large); an undo further back re-renders the
+  restored maps (exact maps; the image within the bounce iteration's tolerance).
+- :meth:`Editor.run_log` applies a :class:`edit.strokes.StrokeLog` (strokes and undos in order), checked
+  whole and with every paint loaded before the first solve; it starts from the state the editor began in
+  (renderer state included), so the same log gives the same maps bit for bit, run once or again on the same
+  editor. A failure during a solve restores the state before the log.
+
+The renderer's cached state is read and written through :data:`_RENDER_CACHE`, the names of the fields of
+``approx.pipeline.ApproxRenderer`` and ``approx.prc.PRCRenderer`` (and its ``TranslucentGI``) that depend
+on the materials; approx offers no public snapshot of them.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from matedit.core.errors import UserError
+from matedit.core.settings import need_int
+
+from .paint import Paint
+from .results import EditResult, ObjectMap
+from .session import EditSession
+from .strokes import Stroke, StrokeLog, Undo, load_log, undo_error, union_paint
+
+__all__ = ["Editor", "AppliedStroke"]
+
+#: The renderer fields that depend on the materials (cached renders and the bounce iteration's warm start),
+#: per owner: the G-buffer renderer, the PRC renderer, its translucent coupling.
+_RENDER_CACHE = {"base": ("_radiance",), "prc": ("_state1", "_state", "_images", "_previous_indirect"),
+                 "translucent": ("_previous_pyramid",)}
+
+
+def _cache_owners(session: EditSession) -> dict:
+    prc = session.renderer if session.has_indirect else None
+    return {"base": session.base, "prc": prc, "translucent": getattr(prc, "translucent", None)}
+
+
+def _render_state(session: EditSession) -> dict:
+    """The renderer's material-dependent caches now (references; dicts copied)."""
+    out = {}
+    for key, owner in _cache_owners(session).items():
+        if owner is not None:
+            out[key] = {n: (dict(v) if isinstance(v, dict) else v)
+                        for n in _RENDER_CACHE[key] if hasattr(owner, n) for v in (getattr(owner, n),)}
+    return out
+
+
+def _set_render_state(session: EditSession, state: dict) -> None:
+    """Put back caches taken by :func:`_render_state` (after the maps they belong to are restored)."""
+    for key, owner in _cache_owners(session).items():
+        for n, v in state.get(key, {}).items() if owner is not None else ():
+            setattr(owner, n, dict(v) if isinstance(v, dict) else v)
+
+
+@dataclass
+class _Snapshot:
+    """The session's maps (copies) and, optionally, the renderer's cached state, at one moment."""
+    maps: dict
+    render: dict | None
+
+
+@dataclass
+class AppliedStroke:
+    """A stroke in :attr:`Editor.history`: the stroke, its loaded paint, what its solve did, and the state
+    before it (what :meth:`Editor.undo` returns to)."""
+    stroke: Stroke
+    paint: Paint
+    result: EditResult
+    before: _Snapshot = field(repr=False)
+
+
+class Editor:
+    """Strokes, undo and logs on one warm :class:`~edit.session.EditSession` (module docstring).
+
+    Parameters
+    ----------
+    session : EditSession
+        The open scene; its maps when the editor is made are the state :meth:`reset` returns to.
+    exact_undo : int
+        How many of the latest snapshots keep the renderer's cached state (the render after an undo to
+        them is the earlier render, bit for bit; further back the restored maps are re-rendered). Default 16.
+    source : str, optional
+        Default ``source`` of indirect strokes without one.
+
+    Examples
+    --------
+    >>> editor = Editor(EditSession("scenes/cornell.xml", res=(128, 128)))          # doctest: +SKIP
+    >>> r1 = editor.apply(Stroke(Path("a.json"), reach="object"))                   # doctest: +SKIP
+    >>> r2 = editor.apply(Stroke(Path("b.png"), mode="direct"))                     # doctest: +SKIP
+    >>> maps = editor.undo()          # the maps after r1, exactly                  # doctest: +SKIP
+    >>> image = editor.render()       # r1.after, exactly                           # doctest: +SKIP
+    """
+
+    def __init__(self, session: EditSession, *, exact_undo: int = 16, source=None):
+        need_int(exact_undo, "exact_undo", 0, 1 << 20, "keep e.g. 16 renderer states for exact undo (0: none)")
+        self.session = session
+        self.exact_undo = exact_undo
+        self.source = source
+        self._history: list[AppliedStroke] = []
+        self._start = self._snapshot(render=True)      # the state reset() and run_log() start from
+
+    # -- the state now -------------------------------------------------------------------------------
+
+    @property
+    def history(self) -> list[AppliedStroke]:
+        """The strokes applied, oldest first (a copy of the list)."""
+        return list(self._history)
+
+    @property
+    def strokes(self) -> list[Stroke]:
+        """The strokes applied, oldest first."""
+        return [h.stroke for h in self._history]
+
+    @property
+    def maps(self) -> dict[int, ObjectMap]:
+        """The edited objects' maps now, by object id (copies)."""
+        return {o: m.copy() for o, m in self.session.maps.items()}
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """The render's ``(width, height)``: the size every paint must have."""
+        gb = self.session.gbuffer
+        return gb.width, gb.height
+
+    def render(self) -> np.ndarray:
+        """The current image (HxWx3 linear radiance, :meth:`edit.session.EditSession.render`)."""
+        return self.session.render()
+
+    def paint(self) -> Paint:
+        """The paint of the strokes applied, later over earlier (:func:`edit.strokes.union_paint`): what the
+        edit as a whole is checked against.
+
+        Raises
+        ------
+        UserError
+            With no stroke applied.
+        """
+        return union_paint([h.paint for h in self._history], source=f"{len(self._history)} stroke(s)")
+
+    # -- strokes -------------------------------------------------------------------------------------
+
+    def load(self, stroke) -> Stroke:
+        """``stroke`` (a :class:`~edit.strokes.Stroke`, a :class:`~edit.paint.Paint`, or a paint file) with
+        its paint loaded at the render size and its settings checked against the session.
+
+        Raises
+        ------
+        UserError
+            A paint :meth:`edit.strokes.Stroke.load` refuses; an indirect stroke without radiance caches; a
+            source that is no object of the scene.
+        """
+        if not isinstance(stroke, Stroke):
+            stroke = StrokeLog.single(stroke).entries[0]
+        w, h = self.size
+        es = self.session.edit_settings
+        paint = stroke.load(w, h, exposure=es.exposure, alpha_threshold=es.paint_alpha_threshold)
+        stroke.check_mode(es, has_indirect=self.session.has_indirect)
+        src = stroke.settings(es, self.source)["source"]
+        if isinstance(src, str) and src not in self.session.names:
+            raise UserError(f"{stroke.where}.source", f"no object '{src}' in the scene",
+                            f"use one of {', '.join(self.session.names)}")
+        return Stroke(paint=paint, mode=stroke.mode, reach=stroke.reach, feather=stroke.feather,
+                      source=stroke.source, where=stroke.where)
+
+    def apply(self, stroke) -> EditResult:
+        """Solve one stroke on top of the strokes before it and render the preview.
+
+        Parameters
+        ----------
+        stroke : Stroke, Paint, str or Path
+            Its ``mode``, ``reach``, ``feather`` and ``source`` (None: the session's defaults, and the
+            editor's ``source``) go to :meth:`edit.session.EditSession.apply_paint`.
+
+        Returns
+        -------
+        EditResult
+            The session's (``before``: the image before this stroke, ``after``: with it).
+
+        Raises
+        ------
+        UserError
+            As :meth:`load` and :meth:`edit.session.EditSession.apply_paint`; the state is then as before.
+        """
+        return self._apply(self.load(stroke))
+
+    def _apply(self, stroke: Stroke) -> EditResult:
+        before = self._snapshot(render=self.exact_undo > 0)
+        s = stroke.settings(self.session.edit_settings, self.source)
+        try:
+            result = self.session.apply_paint(stroke.paint, mode=s["mode"], reach=s["reach"], feather=s["feather"],
+                                              source=s["source"])
+        except BaseException:
+            self._restore(before)
+            raise
+        self._history.append(AppliedStroke(stroke, stroke.paint, result, before))
+        for h in self._history[:-self.exact_undo or None]:     # only the latest keep a renderer state
+            h.before.render = None
+        return result
+
+    def undo(self, count: int = 1) -> dict[int, ObjectMap]:
+        """Drop the last ``count`` strokes: the maps (and, within ``exact_undo``, the render) return exactly
+        to what they were before them. Returns the maps now (:attr:`maps`).
+
+        Raises
+        ------
+        UserError
+            ``count`` not a whole number >= 1, or more than the strokes applied.
+        """
+        if not (isinstance(count, int) and not isinstance(count, bool) and count >= 1):
+            raise UserError(f"undo {count!r}", "the number of strokes to undo must be a whole number >= 1",
+                            "undo 1 to drop the last stroke")
+        if count > len(self._history):
+            raise undo_error(f"undo {count}", count, len(self._history))
+        target = self._history[-count].before
+        del self._history[-count:]
+        self._restore(target)
+        return self.maps
+
+    def reset(self) -> None:
+        """Undo every stroke: back to the state the editor began in (renderer state included)."""
+        self._history.clear()
+        self._restore(self._start)
+
+    def run_log(self, log, progress=None, *, append: bool = False) -> list[EditResult]:
+        """Apply a stroke log: its strokes and undos in order.
+
+        Parameters
+        ----------
+        log : StrokeLog, str or Path
+            A log, or a file :func:`edit.strokes.load_log` reads (a log, or a single paint).
+        progress : callable, optional
+            ``progress(index, entry, result, seconds)`` after each entry (``entry`` with its paint loaded,
+            ``result`` None for an undo, ``seconds`` the entry's wall time).
+        append : bool
+            False (default): start from the state the editor began in (:meth:`reset`), so the result depends
+            on the log alone; True: on top of the strokes applied (the log's undos may drop them).
+
+        Returns
+        -------
+        list of EditResult
+            One per stroke entry, in order (undone strokes included).
+
+        Raises
+        ------
+        UserError
+            Found before any solve: a bad entry, an undo past the first stroke, a log without a stroke, a
+            paint that does not load or has the wrong size, an indirect stroke without radiance caches.
+            Found during a solve (as :meth:`apply`): the editor returns to the state before the log.
+        """
+        if not isinstance(log, StrokeLog):
+            log = load_log(log)
+        log.check(applied=len(self._history) if append else 0)
+        loaded = [e if isinstance(e, Undo) else self.load(e) for e in log.entries]   # every paint, before solving
+        saved, state = list(self._history), self._snapshot(render=True)
+        results = []
+        try:
+            if not append:
+                self.reset()
+            for i, entry in enumerate(loaded):
+                t0 = time.perf_counter()
+                if isinstance(entry, Undo):
+                    self.undo(entry.count)
+                    result = None
+                else:
+                    result = self._apply(entry)
+                    results.append(result)
+                if progress is not None:
+                    progress(i, entry, result, time.perf_counter() - t0)
+        except BaseException:
+            self._history = saved
+            self._restore(state)
+            raise
+        return results
+
+    # -- snapshots -----------------------------------------------------------------------------------
+
+    def _snapshot(self, *, render: bool) -> _Snapshot:
+        """The maps now and (``render``) the renderer's state of their render (rendered first if needed)."""
+        if render:
+            self.session.render()
+        return _Snapshot({o: m.copy() for o, m in self.session.maps.items()},
+                         _render_state(self.session) if render else None)
+
+    def _restore(self, snap: _Snapshot) -> None:
+        self.session.restore(snap.maps)
+        if snap.render is not None:
+            _set_render_state(self.session, snap.render)
