@@ -105,6 +105,20 @@ def test01_log_parsing(tmp_path):
     assert union_paint([pa]) is pa
 
 
+def test01b_bundled_log():
+    """scenes/paint/logs/cornell_three_strokes.json: three strokes (files relative to the log, one inline) and
+    an undo; what remains is the wall and the dot, whose paints it loads as the single files load."""
+    from edit.paint import load_paint
+    path = ROOT / "scenes" / "paint" / "logs" / "cornell_three_strokes.json"
+    log = load_log(path).check().loaded(256, 256)
+    wall, dot = (load_paint(ROOT / "scenes" / "paint" / n, width=256, height=256)
+                 for n in ("cornell_left_wall_red.json", "cornell_floor_soft_dot.png"))
+    kept = log.remaining()
+    assert [e.reach for e in kept] == ["object", "local"] and len(log.strokes) == 3
+    assert np.array_equal(kept[0].paint.mask, wall.mask) and np.array_equal(kept[1].paint.mask, dot.mask)
+    assert union_paint([e.paint for e in kept]).pixel_count == int((wall.mask | dot.mask).sum())
+
+
 def _bad_logs(tmp_path) -> list:
     """(log items or a path, text the message must hold, where it must name)."""
     Image.fromarray(np.full((20, 20, 4), 255, np.uint8), "RGBA").save(tmp_path / "small.png")
