@@ -16,6 +16,9 @@ spatially varying Phong BRDFs that show them. Modules, in the order an edit runs
 8. :mod:`edit.results` -- what an edit produces (maps, per-object edits, the result of one paint).
 9. :mod:`edit.scene_writer` -- the edited scene XML with its maps (EXR bitmaps or PLY vertex attributes).
 10. :mod:`edit.verify` -- Mitsuba re-render of the edited scene and the metrics.
+11. :mod:`edit.strokes` -- the stroke log: strokes (paint, mode, reach, feather) and undos, checked whole.
+12. :mod:`edit.editor` -- :class:`~edit.editor.Editor`: strokes applied in order on one warm session, exact
+    undo, deterministic logs (what a studio holds).
 
 ``matedit edit`` (:mod:`matedit.app.edit_command`) drives them.
 """
