@@ -30,8 +30,9 @@ import pytest
 from PIL import Image
 
 from edit.editor import Editor
-from edit.paint import paint_from_strokes
+from edit.paint import load_paint, paint_from_strokes
 from edit.session import EditSession
+from edit.settings import EditSettings
 from edit.strokes import Stroke, StrokeLog, Undo, is_log, load_log, union_paint
 from matedit.app import edit_command
 from matedit.app.cli import main
@@ -108,7 +109,6 @@ def test01_log_parsing(tmp_path):
 def test01b_bundled_log():
     """scenes/paint/logs/cornell_three_strokes.json: three strokes (files relative to the log, one inline) and
     an undo; what remains is the wall and the dot, whose paints it loads as the single files load."""
-    from edit.paint import load_paint
     path = ROOT / "scenes" / "paint" / "logs" / "cornell_three_strokes.json"
     log = load_log(path).check().loaded(256, 256)
     wall, dot = (load_paint(ROOT / "scenes" / "paint" / n, width=256, height=256)
@@ -150,7 +150,6 @@ def test02_bad_logs_api(tmp_path):
         with pytest.raises(UserError, match="no stroke"):
             load_log(_log(tmp_path, items)).check()
     # An indirect stroke without radiance caches names the stroke's own field, or --mode for the default.
-    from edit.settings import EditSettings
     with pytest.raises(UserError) as exc:
         load_log(_log(tmp_path, [{"paint": WALL, "mode": "indirect"}])).check(settings=EditSettings(caches=0))
     assert exc.value.where.endswith("strokes[0].mode")
