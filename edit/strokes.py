@@ -250,16 +250,16 @@ class StrokeLog:
         return [e for e in self.entries if isinstance(e, Stroke)]
 
     def check(self, *, applied: int = 0, settings: EditSettings | None = None) -> "StrokeLog":
-        """Check the whole log before anything is solved: at least one stroke, no undo past the first stroke
-        (``applied``: strokes already applied before the log runs), and, with ``settings``, no indirect
-        stroke without radiance caches. Returns the log.
+        """Check the whole log before anything is solved: at least one stroke (undos alone only on top of
+        ``applied`` strokes, those applied before the log runs), no undo past the first stroke, and, with
+        ``settings``, no indirect stroke without radiance caches. Returns the log.
 
         Raises
         ------
         UserError
             Naming the log and the item.
         """
-        if not self.strokes:
+        if not self.entries or (not self.strokes and applied == 0):
             raise UserError(self.source, "the log holds no stroke", f"add at least one stroke, e.g. {_EXAMPLE}")
         depth = applied
         for e in self.entries:
