@@ -15,6 +15,13 @@ Here (:mod:`edit.solve`) that is a per-pixel solve on the linear model ``L_p = k
    normal and BRDF, the wanted change) and spreads them over the object by similarity into a map
    (:meth:`edit.session.EditSession.build_map`), written into the renderer
    (:meth:`edit.session.EditSession.set_map`).
+
+How far the map changes is the stroke's reach (:mod:`edit.propagate`), resolved once per stroke into the
+plan's :class:`edit.settings.Similarity` (:meth:`edit.session.EditSession.stroke_similarity`): ``local`` and
+``object`` edit the painted object; ``material`` also the other objects whose original BRDF matches the
+stroke's (:attr:`DirectPlan.reached`), each with its own map built from the stroke's typical change
+(:meth:`edit.propagate.EditSamples.typical`) in the same round. The plan's :class:`edit.results.ObjectEdit`
+(one per plan, the painted object's) lists every object the stroke changed in ``info["reached"]``.
 """
 from __future__ import annotations
 
@@ -25,6 +32,7 @@ import numpy as np
 from .paint import Paint
 from .propagate import EditSamples
 from .results import ObjectEdit, ObjectMap
+from .settings import Similarity
 from .solve import PixelFactors, PixelSolution, joint_solve, pixel_factors, solve_pixels
 
 __all__ = ["DirectPlan"]
@@ -50,6 +58,16 @@ class DirectPlan:
         The per-pixel parameters being refined (set by round 0).
     neighbours : dict
         The propagation's neighbour search, kept over the rounds (the samples do not move).
+    similarity : Similarity or None
+        The stroke's similarity, reach and feather resolved (None: the session's for the mask,
+        :meth:`edit.session.EditSession.stroke_similarity`).
+    reached : list of int
+        ``material`` reach: the other objects the stroke changes (set by the session, which keeps an object
+        painted or reached by another plan of the same paint out).
+    reached_base : dict of int to ObjectMap
+        Their maps before the edit (set by round 0).
+    reached_neighbours : dict of int to dict
+        Their neighbour searches.
     """
     obj: int
     mask: np.ndarray
@@ -59,18 +77,26 @@ class DirectPlan:
     kd: np.ndarray | None = None
     ks: np.ndarray | None = None
     neighbours: dict = field(default_factory=dict)
+    similarity: Similarity | None = None
+    reached: list = field(default_factory=list)
+    reached_base: dict = field(default_factory=dict)
+    reached_neighbours: dict = field(default_factory=dict)
 
     @classmethod
-    def solve(cls, session, obj: int, mask: np.ndarray, paint: Paint, alphas) -> "DirectPlan":
+    def solve(cls, session, obj: int, mask: np.ndarray, paint: Paint, alphas, *,
+              similarity: Similarity | None = None) -> "DirectPlan":
         """Factors and per-pixel solve of object ``obj``'s painted pixels (options A, B and C, ``alphas`` the
-        candidate exponents of B and C besides the object's own; C's margin from the session's settings)."""
+        candidate exponents of B and C besides the object's own; C's margin from the session's settings);
+        ``similarity``: the stroke's (default: the session's settings resolved for ``mask``)."""
+        if similarity is None:
+            similarity = session.stroke_similarity(mask)
         with session.timed("factors"):
             f = pixel_factors(session, obj, mask, sorted({session.alpha_of(obj), *alphas}))
         with session.timed("solve"):
             sol = solve_pixels(f, paint.target.reshape(-1, 3)[f.pixels], paint.srgb.reshape(-1, 3)[f.pixels],
                                alphas=alphas, exposure=session.edit_settings.exposure,
                                joint_margin=session.edit_settings.joint_margin)
-        return cls(obj=obj, mask=mask, factors=f, solution=sol)
+        return cls(obj=obj, mask=mask, factors=f, solution=sol, similarity=similarity)
 
     @property
     def predicted_delta_e_median(self) -> float:
@@ -105,12 +131,34 @@ class DirectPlan:
                 self.kd = np.clip(self.kd + np.where(ok, resid / np.where(ok, f.diffuse, 1.0), 0.0), 0.0,
                                   np.maximum(1.0 - self.ks, 0.0))
         samples = EditSamples(position=f.position, normal=f.normal, brdf=np.concatenate([f.kd, f.ks], axis=1),
-                              delta_kd=self.kd - f.kd, delta_ks=self.ks - f.ks)
-        m, info = session.build_map(self.obj, samples, self.base, sol.option, sol.alpha, cache=self.neighbours)
+                              delta_kd=self.kd - f.kd, delta_ks=self.ks - f.ks, support=f.position)
+        m, info = session.build_map(self.obj, samples, self.base, sol.option, sol.alpha, similarity=self.similarity,
+                                    cache=self.neighbours)
         session.set_map(self.obj, m)
+        reached = {self.obj: _share(info)}
+        if self.reached:
+            typical = samples.typical()
+            for o in self.reached:
+                if previous is None:
+                    self.reached_base[o] = session.current_map(o)
+                mo, info_o = session.build_map(o, typical, self.reached_base[o], sol.option, sol.alpha,
+                                               similarity=self.similarity,
+                                               cache=self.reached_neighbours.setdefault(o, {}))
+                session.set_map(o, mo)
+                reached[o] = _share(info_o)
         return ObjectEdit(object_id=self.obj, name=session.names[self.obj], mode="direct", option=sol.option,
                           alpha=sol.alpha, painted_pixels=int(self.mask.sum()),
                           edit_samples=min(samples.count, session.edit_settings.max_edit_samples),
                           predicted_delta_e_median=self.predicted_delta_e_median,
                           clamped_fraction=float(np.mean(sol.clamped)),
-                          info={"similarity": info, "options": sol.options})
+                          info={"similarity": {k: v for k, v in info.items() if k != "weight"},
+                                "options": sol.options,
+                                "reach": info["reach"], "reached": [session.names[o] for o in reached],
+                                "changed_fraction": {session.names[o]: v for o, v in reached.items()}})
+
+
+def _share(info: dict) -> float:
+    """The fraction of an object's map points that take at least half of the change (``info["weight"]`` of
+    :func:`edit.propagate.interpolate`): how much of it a stroke reached."""
+    w = np.asarray(info.get("weight", ()))
+    return float(np.mean(w >= 0.5)) if w.size else 0.0

@@ -171,7 +171,8 @@ class IndirectPlan:
     neighbours: dict = field(default_factory=dict)
 
     @classmethod
-    def build(cls, session, receiver: int, mask: np.ndarray, paint: Paint, *, source=None) -> "IndirectPlan":
+    def build(cls, session, receiver: int, mask: np.ndarray, paint: Paint, *, source=None,
+              similarity=None) -> "IndirectPlan":
         """Precompute the receiver's transport and pick the source object (``source``: a name or id; default
         the object whose records carry the largest share of the receiver's lobe weights)."""
         with session.timed("factors"):

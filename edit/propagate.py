@@ -1,25 +1,46 @@
-"""Edit samples and their interpolation over a surface by similarity.
+"""Edit samples and their interpolation over a surface by similarity, and how far a stroke reaches.
 
 The paint covers a few pixels; the edit must reach the surface it means (Nguyen et al. 2013 spread a
 painted reflectance change over similar surface points; the similarity used here is the seed report's,
-section 2.2). A solve gives the wanted BRDF change ``delta_i`` (``kd``, ``ks``) at a few surface points,
-the *edit samples* ``i`` (painted pixels, or the hit records that light a painted region). The change at
-any other point ``p`` of the object is a similarity-weighted blend of theirs:
-    log w_i(p) = - |p - p_i|^2 / sigma_p^2  -  (1 - n . n_i) / sigma_n  -  |b(p) - b_i|^2 / sigma_b^2
+section 2.2: position, normal and BRDF closeness). A solve gives the wanted BRDF change ``delta_i`` (``kd``,
+``ks``) at a few surface points, the *edit samples* ``i`` (painted pixels, or the hit records that light a
+painted region). The change at any other point ``p`` is a similarity-weighted blend of theirs:
+    log w_i(p) = - |p - p_i|^2 / sigma_p^2  -  N (1 - n . n_i) / sigma_n  -  |b(p) - b_i|^2 / sigma_b^2
 
-    delta(p) = g(p) * sum_i softmax_i(log w(p)) delta_i,
-    g(p)     = max_i exp(-(1 - n . n_i) / sigma_n - |b(p) - b_i|^2 / sigma_b^2)
+    delta(p)  = g(p) f(p) sum_i softmax_i(log w(p)) delta_i,
+    g(p)      = max_i exp(-N (1 - n . n_i) / sigma_n - |b(p) - b_i|^2 / sigma_b^2)
 
-with ``n`` the unit normal and ``b`` the *original* BRDF (``kd``, ``ks``, 6 numbers). The softmax (weights
-normalised by their sum, computed stably from the log-weights) makes the position term decide *which* edit
-samples a point follows: inside a stroke each point follows its nearest samples (the paint is reproduced),
-outside it the nearest ones (the change extends over the surface, as in the report's Figure 2, where one
-stroke turns a whole wall red). The gate ``g`` decides *whether* the point takes the change at all: a point
-whose normal or original BRDF differs from every edit sample's keeps its BRDF (a different face of a box,
-the blue stripe of a textured wall).
+with ``n`` the unit normal and ``b`` the *original* BRDF (``kd``, ``ks``, 6 numbers: the values before this
+edit), ``N`` = 1 except for ``material`` reach (0). The softmax (weights normalised by their sum, computed
+stably from the log-weights) makes the position term decide *which* edit samples a point follows: inside a
+stroke each point follows its nearest samples (the paint is reproduced), outside it the nearest ones. The
+gate ``g`` decides *whether* the point takes the change at all: a point whose normal or original BRDF differs
+from every edit sample's keeps its BRDF (a different face of a box, the blue stripe of a textured wall).
+The fall-off ``f`` decides *how far* it goes, by the stroke's **reach** (:data:`edit.settings.REACHES`):
 
-The parameters and their defaults are :class:`edit.settings.Similarity`. Only the ``neighbours``
-nearest samples by position enter each blend (a k-d tree, ``scipy.spatial.cKDTree``).
+- ``local``: the change fades with the distance ``d(p) = min_j |p - s_j|`` from ``p`` to the stroke, its
+  points ``s_j`` being every painted pixel (:attr:`EditSamples.support`; the edit samples themselves when it
+  is None), over the feather ``F``:
+      f(p) = 1 - S(clip((d(p) - c) / F, 0, 1)),   S(t) = 3 t^2 - 2 t^3   (smoothstep)
+  (``F = 0``: ``f = 1`` where ``d <= c``, else 0). ``c`` (the *core*) is half the diagonal of a pixel's
+  footprint on the surface, so every point of a painted pixel takes the full change; ``f`` falls smoothly
+  (zero slope at both ends: no visible rim) to exactly 0 at ``d = c + F``, and nothing farther changes.
+  ``F`` is the user's feather in pixels times the smaller side of a pixel's footprint on the surface at the
+  stroke, so the soft edge reaches at most that many pixels in the image
+  (:meth:`edit.session.EditSession.stroke_similarity`). This is what a paint tool's brush does: the stroke
+  changes what it covers, with a soft edge;
+- ``object``: ``f = 1``, the painted object wherever its normal and original BRDF match the stroke's (the
+  report's Figure 2, where one stroke turns a whole wall red);
+- ``material``: ``f = 1`` and no normal term (``N = 0``): a material changes on every face; the BRDF gate
+  stays. Other objects whose original BRDF matches the stroke's take the change too
+  (:meth:`edit.session.EditSession.material_objects`, tolerance :data:`edit.settings.MATERIAL_TOLERANCE`), as
+  the blend of one sample, the stroke's typical change (:meth:`EditSamples.typical`): they lie apart from the
+  stroke, so no sample of it is nearer than another.
+
+``weight(p) = g(p) f(p)`` in ``[0, 1]`` is how much of the change ``p`` takes (what blends a parameter that
+is chosen, not interpolated, such as the Phong exponent of a map). The parameters and their defaults are
+:class:`edit.settings.Similarity`. Only the ``neighbours`` nearest samples by position enter each blend (a
+k-d tree, ``scipy.spatial.cKDTree``; one more query finds ``d``).
 """
 from __future__ import annotations
 
@@ -28,9 +49,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .settings import Similarity
+from .settings import DEFAULT_FEATHER, Similarity
 
-__all__ = ["EditSamples", "interpolate", "median_spacing"]
+__all__ = ["EditSamples", "falloff", "interpolate", "median_spacing"]
 
 
 @dataclass
@@ -44,20 +65,30 @@ class EditSamples:
         Original ``kd``, ``ks`` at the sample.
     delta_kd, delta_ks : numpy.ndarray (N, 3)
         Wanted change of ``kd`` and ``ks``.
+    support : numpy.ndarray (M, 3) or None
+        Where the stroke is: the points a ``local`` change falls off from (every painted pixel). None: the
+        samples' positions. A :meth:`subset` keeps the whole stroke (its support is this one's
+        :attr:`outline`), so a subset of the samples still has the stroke's outline.
     """
     position: np.ndarray
     normal: np.ndarray
     brdf: np.ndarray
     delta_kd: np.ndarray
     delta_ks: np.ndarray
+    support: np.ndarray | None = None
 
     @property
     def count(self) -> int:
         return int(self.position.shape[0])
 
+    @property
+    def outline(self) -> np.ndarray:
+        """The stroke's points: :attr:`support`, else the samples' positions."""
+        return self.position if self.support is None else self.support
+
     def subset(self, index) -> "EditSamples":
         return EditSamples(self.position[index], self.normal[index], self.brdf[index], self.delta_kd[index],
-                           self.delta_ks[index])
+                           self.delta_ks[index], self.outline)
 
     def at_most(self, count: int, seed: int) -> "EditSamples":
         """These samples, or a seeded random subset of ``count`` of them (in their order) when there are more:
@@ -67,6 +98,17 @@ class EditSamples:
         rng = np.random.default_rng(seed)
         return self.subset(np.sort(rng.choice(self.count, count, replace=False)))
 
+    def typical(self) -> "EditSamples":
+        """The samples as one: their mean position and normal, the per-channel median of their original BRDF
+        and of their change -- what a ``material`` stroke gives the other surfaces of the material (module
+        docstring; the median: a few pixels at a shadow edge, where the solve clamps, do not move it)."""
+        n = self.normal.mean(axis=0)
+        n = n / max(float(np.linalg.norm(n)), 1e-12)
+        return EditSamples(self.position.mean(axis=0, keepdims=True), n[None, :],
+                           np.median(self.brdf, axis=0, keepdims=True),
+                           np.median(self.delta_kd, axis=0, keepdims=True),
+                           np.median(self.delta_ks, axis=0, keepdims=True))
+
 
 def median_spacing(points: np.ndarray) -> float:
     """Median distance of each point to its nearest other point (0 for fewer than two points)."""
@@ -74,6 +116,16 @@ def median_spacing(points: np.ndarray) -> float:
         return 0.0
     d, _ = cKDTree(points).query(points, k=2)
     return float(np.median(d[:, 1]))
+
+
+def falloff(distance: np.ndarray, core: float, feather: float) -> np.ndarray:
+    """``f = 1 - S(clip((d - c) / F, 0, 1))``, ``S(t) = 3 t^2 - 2 t^3``; ``F = 0``: ``d <= c`` (module
+    docstring, ``local`` reach)."""
+    d = np.asarray(distance, dtype=np.float64)
+    if feather <= 0.0:
+        return (d <= core).astype(np.float64)
+    t = np.clip((d - core) / feather, 0.0, 1.0)
+    return 1.0 - t * t * (3.0 - 2.0 * t)
 
 
 def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, brdf: np.ndarray,
@@ -88,26 +140,34 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
     brdf : numpy.ndarray (Q, 6)
         The query points' original ``kd``, ``ks``.
     similarity : Similarity, optional
+        Its ``reach`` picks the fall-off; ``local`` uses ``feather`` and ``core`` (automatic from the
+        stroke's spacing where None).
     extent : float
         Size of the object (bounding-box diagonal): floor of the automatic ``sigma_p`` at ``1e-3 extent``.
     cache : dict, optional
-        Keeps the neighbour search (and the automatic ``sigma_p``) for sample and query positions seen before:
-        the refinement rounds of one edit move the samples' changes, not the samples.
+        Keeps the neighbour search (the automatic ``sigma_p``, the distance to the stroke) for sample and
+        query positions seen before: the refinement rounds of one edit move the samples' changes, not the
+        samples.
 
     Returns
     -------
     delta_kd, delta_ks : numpy.ndarray (Q, 3)
     info : dict
-        The parameters used (``sigma_position`` resolved).
+        The parameters used (``sigma_position``, ``feather``, ``core`` resolved), the ``reach`` and
+        ``weight``: the (Q,) share of the change each point takes, ``g f`` in ``[0, 1]``.
     """
     s = (similarity or Similarity()).validate()
     q = position.shape[0]
     if samples.count == 0 or q == 0:
-        return np.zeros((q, 3)), np.zeros((q, 3)), {"sigma_position": None}
+        return np.zeros((q, 3)), np.zeros((q, 3)), {"sigma_position": None, "reach": s.reach,
+                                                    "weight": np.zeros(q)}
     k = min(s.neighbours, samples.count)
-    key = (hash(samples.position.tobytes()), hash(position.tobytes()), k, s.sigma_position, s.position_scale, extent)
+    local = s.reach == "local"
+    outline = samples.outline if local else None
+    key = (hash(samples.position.tobytes()), hash(position.tobytes()), k, s.sigma_position, s.position_scale, extent,
+           None if outline is None else hash(outline.tobytes()))
     if cache is not None and key in cache:
-        idx, sigma_p = cache[key]
+        idx, sigma_p, dist, spacing = cache[key]
     else:
         sigma_p = s.sigma_position
         if sigma_p is None:
@@ -115,21 +175,38 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
         # One k-d tree query (single-threaded: thread start-up costs more than it saves at map sizes).
         _, idx = cKDTree(samples.position).query(position, k=k)
         idx = np.asarray(idx, dtype=np.int64).reshape(q, k)
+        dist = spacing = None
+        if local:                                  # distance to the stroke (all its points, not a subset)
+            dist = np.asarray(cKDTree(outline).query(position, k=1)[0], dtype=np.float64).reshape(q)
+            spacing = median_spacing(outline) if s.core is None or s.feather is None else 0.0
         if cache is not None:
             cache.clear()                          # one entry: the edit in progress
-            cache[key] = (idx, sigma_p)
+            cache[key] = (idx, sigma_p, dist, spacing)
     # One gather of everything a blend reads per neighbour, in float32: (Q, k, 21).
     packed = np.concatenate([samples.position, samples.normal, samples.brdf, samples.delta_kd, samples.delta_ks],
                             axis=1).astype(np.float32)[idx]
     dp = position.astype(np.float32)[:, None, :] - packed[..., 0:3]
     log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / np.float32(sigma_p ** 2)
-    cos_n = np.einsum("qc,qkc->qk", normal.astype(np.float32), packed[..., 3:6])
     db = brdf.astype(np.float32)[:, None, :] - packed[..., 6:12]
-    log_alike = -(1.0 - cos_n) / np.float32(s.sigma_normal) - np.einsum("qkc,qkc->qk", db, db) / np.float32(s.sigma_brdf ** 2)
+    log_alike = -np.einsum("qkc,qkc->qk", db, db) / np.float32(s.sigma_brdf ** 2)
+    if s.reach != "material":                      # a material changes on every face: no normal term
+        cos_n = np.einsum("qc,qkc->qk", normal.astype(np.float32), packed[..., 3:6])
+        log_alike = -(1.0 - cos_n) / np.float32(s.sigma_normal) + log_alike
     log_w = log_pos + log_alike
     w = np.exp(log_w - log_w.max(axis=1, keepdims=True))                    # stable softmax
-    w *= (np.exp(log_alike.max(axis=1)) / w.sum(axis=1))[:, None]           # ... times the gate g
+    gate = np.exp(log_alike.max(axis=1))
+    w *= (gate / w.sum(axis=1))[:, None]                                    # ... times the gate g
+    info = {"reach": s.reach, "sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
+            "sigma_brdf": s.sigma_brdf, "neighbours": k}
+    weight = gate.astype(np.float64)
+    if local:
+        core = s.core if s.core is not None else spacing / np.sqrt(2.0)
+        feather = s.feather if s.feather is not None else DEFAULT_FEATHER * spacing
+        f = falloff(dist, core, feather)
+        w *= f.astype(np.float32)[:, None]
+        weight = weight * f
+        info.update(feather=float(feather), core=float(core))
     delta = np.einsum("qk,qkc->qc", w, packed[..., 12:18]).astype(np.float64)
     delta_kd, delta_ks = delta[:, :3], delta[:, 3:]
-    return delta_kd, delta_ks, {"sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
-                                "sigma_brdf": s.sigma_brdf, "neighbours": k}
+    info["weight"] = np.clip(weight, 0.0, 1.0)
+    return delta_kd, delta_ks, info

@@ -47,12 +47,13 @@ from reference.scene import describe_scene
 
 from .direct import DirectPlan
 from .indirect import IndirectPlan
-from .maps import SurfaceMaps
+from .maps import SurfaceMaps, as_rows
 from .paint import Paint, painted_objects
 from .propagate import EditSamples, Similarity
 from .records import HitRecordView
 from .results import EditResult, ObjectMap
-from .settings import MODES, EditSettings
+from .settings import (MATERIAL_ALPHA_TOLERANCE, MATERIAL_TOLERANCE, MODES, EditSettings, need_feather,
+                       need_reach)
 from .solve import DEFAULT_ALPHAS
 
 __all__ = ["EditSession"]
@@ -101,6 +102,7 @@ class EditSession:
         self.scene_data = self.base.scene_data             # shapes, names and material table
         self._pair_start = None                            # NumPy start of each sample's splat pairs (cached)
         self._ids_image = None                             # each pixel's majority object (cached)
+        self._position_image = None                        # each pixel's mean position on it (cached)
         self._clock: dict[str, float] = {}                 # seconds per step since the last clock reset
         if prc is not None:
             self.renderer.cold_start()
@@ -169,6 +171,119 @@ class EditSession:
         if self._ids_image is None:
             self._ids_image = self.gbuffer.object_id_image()
         return self._ids_image
+
+    def position_image(self) -> np.ndarray:
+        """Each pixel's mean surface position over its samples on its majority object (HxWx3; NaN where most
+        samples hit nothing); the G-buffer is fixed: cached."""
+        if self._position_image is None:
+            gb = self.gbuffer
+            h, w, spp = gb.height, gb.width, gb.spp
+            p = as_rows(gb.points.p).reshape(h, w, spp, 3)
+            ids = np.asarray(gb.points.object_id, dtype=np.uint32).reshape(h, w, spp)
+            ids_img = self.object_id_image()
+            on = (ids == ids_img[..., None]) & (ids_img[..., None] != INVALID_OBJECT)
+            count = on.sum(axis=-1)
+            mean = (p * on[..., None]).sum(axis=2) / np.maximum(count, 1)[..., None]
+            self._position_image = np.where((count > 0)[..., None], mean, np.nan)
+        return self._position_image
+
+    def pixel_footprint(self, mask: np.ndarray) -> tuple[float, float]:
+        """The size of a pixel on the surface at the painted pixels ``mask`` (HxW bool), world units, across
+        and down the image: the median distance between the positions of horizontally (vertically) adjacent
+        pixels on the same object, one of them painted.
+
+        Where no such pair exists in one direction (a stroke one pixel wide between other objects) the other
+        direction's is used; where none exists at all, the camera's: the distance to the painted surface
+        times the angle between the camera rays through adjacent pixels.
+        """
+        pos, ids = self.position_image(), self.object_id_image()
+        mask = np.asarray(mask, dtype=bool)
+        out = []
+        for axis in (1, 0):                       # across (x), down (y)
+            a = [slice(None), slice(None)]
+            b = [slice(None), slice(None)]
+            a[axis], b[axis] = slice(None, -1), slice(1, None)
+            a, b = tuple(a), tuple(b)
+            pair = (mask[a] | mask[b]) & (ids[a] == ids[b]) & (ids[a] != INVALID_OBJECT)
+            d = np.linalg.norm(pos[b] - pos[a], axis=-1)[pair]
+            out.append(float(np.median(d)) if d.size else None)
+        if out[0] is None and out[1] is None:
+            cam = self.scene_data.camera_position()
+            dist = np.linalg.norm(pos[mask & (ids != INVALID_OBJECT)] - cam, axis=-1)
+            sensor = self.scene_data.sensor
+            w, h = self.gbuffer.width, self.gbuffer.height
+            r0, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(0.5, 0.5), mi.Point2f(0.5, 0.5))
+            r1, _ = sensor.sample_ray(0.0, 0.5, mi.Point2f(0.5 + 1.0 / w, 0.5 + 1.0 / h), mi.Point2f(0.5, 0.5))
+            cos = float(np.clip(np.asarray(dr.dot(r0.d, r1.d)).reshape(-1)[0], -1.0, 1.0))
+            size = float(np.median(dist)) * float(np.arccos(cos)) / np.sqrt(2.0) if dist.size else 0.0
+            return size, size
+        return (out[0] if out[0] is not None else out[1]), (out[1] if out[1] is not None else out[0])
+
+    def stroke_similarity(self, mask: np.ndarray, reach: str | None = None,
+                          feather: float | None = None) -> Similarity:
+        """The similarity of one stroke: the settings' (``EditSettings.similarity``) with the stroke's reach
+        (default ``EditSettings.reach``) and, for ``local``, its feather (pixels; default
+        ``EditSettings.feather``) in world units at the stroke ``mask`` (HxW bool), from the pixel's size on
+        the surface ``dx``, ``dy`` there (:meth:`pixel_footprint`; formula :mod:`edit.propagate`):
+        ``F = feather * min(dx, dy)`` and the core ``c = sqrt(dx^2 + dy^2) / 2``. The core is half the
+        pixel's diagonal, so every point of a painted pixel takes the full change; the feather is isotropic
+        on the surface, so it reaches at most ``feather`` pixels in the image in any direction (in a
+        foreshortened direction less, as a brush's soft edge on the surface itself would).
+
+        Raises
+        ------
+        UserError
+            An unknown reach, a feather that is negative or not a number.
+        """
+        es = self.edit_settings
+        reach = es.reach if reach is None else reach
+        feather = es.feather if feather is None else feather
+        need_reach(reach)
+        need_feather(feather)
+        if reach != "local":
+            return dataclasses.replace(es.similarity, reach=reach)
+        dx, dy = self.pixel_footprint(mask)
+        return dataclasses.replace(es.similarity, reach=reach, feather=float(feather) * min(dx, dy),
+                                   core=0.5 * float(np.hypot(dx, dy))).validate()
+
+    def material_objects(self, obj: int, mask: np.ndarray) -> list[int]:
+        """The other objects whose *original* BRDF (the scene's) matches that of object ``obj`` where the
+        stroke ``mask`` paints it (``material`` reach, :mod:`edit.propagate`).
+
+        The stroke's BRDF is the per-channel median of the scene's ``kd``, ``ks`` over its G-buffer samples
+        on ``obj``; another object matches when its scene exponent equals ``obj``'s within
+        :data:`edit.settings.MATERIAL_ALPHA_TOLERANCE` (relative) and some point of it has every channel of
+        ``kd`` and ``ks`` within :data:`edit.settings.MATERIAL_TOLERANCE` of the stroke's (a constant
+        material at its one value, a textured one at its map points), and when it can hold a map (a
+        rectangle, sphere, disk or mesh). An exponent given by a texture matches none.
+        """
+        mats = self.scene_data.materials
+        gb = self.gbuffer
+        pixels = np.flatnonzero(np.asarray(mask, dtype=bool).reshape(-1))
+        lanes = (pixels[:, None] * gb.spp + np.arange(gb.spp)[None, :]).reshape(-1)
+        on = np.asarray(gb.points.object_id, dtype=np.int64)[lanes] == obj
+        if not on.any() or mats.textured[obj, 2]:
+            return []
+        kd0, ks0 = self.surfaces.original_brdf(gb.points, mi.UInt32(lanes[on].astype(np.uint32)))
+        stroke = np.median(np.concatenate([kd0, ks0], axis=1), axis=0)
+        alpha = np.asarray(mats.base_alpha, dtype=np.float64).reshape(-1)
+        base = np.concatenate([as_rows(mats.base_kd), as_rows(mats.base_ks)], axis=1)   # (objects, 6)
+        out = []
+        for o in range(len(self.names)):
+            if o == obj or not mats.reflects[o] or mats.textured[o, 2]:
+                continue
+            if abs(alpha[o] - alpha[obj]) > MATERIAL_ALPHA_TOLERANCE * max(alpha[o], alpha[obj]):
+                continue
+            if not (self.surfaces.map_kind(o) == "bitmap" or self.scene_data.shapes[o].is_mesh()):
+                continue
+            if mats.textured[o, :2].any():
+                s = self.surfaces.surface(o)
+                values = np.concatenate([s.kd, s.ks], axis=1)[s.valid]
+            else:
+                values = base[o][None, :]
+            if np.any(np.abs(values - stroke).max(axis=1) <= MATERIAL_TOLERANCE):
+                out.append(o)
+        return out
 
     # -- timing --------------------------------------------------------------------------------------
 
@@ -255,9 +370,13 @@ class EditSession:
             :mod:`edit.indirect`; needs PRC) or ``auto`` (direct where it reaches the paint, median
             predicted ΔE2000 at most ``auto_delta_e``, indirect otherwise); default the settings'.
         reach : str, optional
-            How far the stroke reaches, one of :data:`edit.settings.REACHES`; default the settings'.
+            How far the stroke reaches, one of :data:`edit.settings.REACHES` (:mod:`edit.propagate`); default
+            the settings'. ``material``: a direct plan also edits every other object whose original BRDF
+            matches the painted one (:meth:`material_objects`; an object painted by the same paint keeps its
+            own plan); each edit's ``info["reached"]`` lists the objects it changed.
         feather : float, optional
-            ``local`` reach: fall-off width in pixels; default the settings'.
+            ``local`` reach: fall-off width in pixels of the render at the stroke, >= 0; default the settings'
+            (:meth:`stroke_similarity` turns it into world units).
         refine : int, optional
             Newton refinements on the rendered residual (0 = one solve, the interactive path); default
             the settings'.
@@ -278,21 +397,27 @@ class EditSession:
         Raises
         ------
         UserError
-            Paint of the wrong size, only on the background, on no editable object; an unknown mode or
-            source; indirect mode without radiance caches or without a surface lighting the paint.
+            Paint of the wrong size, only on the background, on no editable object; an unknown mode, reach or
+            source; a negative feather; indirect mode without radiance caches or without a surface lighting
+            the paint.
 
         Warns
         -----
         UserWarning
             Painted pixels on the background or on objects without a phong BSDF (ignored), and a paint that
             is not reachable with an admissible BRDF (the closest admissible one is kept; the message gives
-            the residual ΔE2000 of the after-render in the paint).
+            the residual ΔE2000 of the after-render in the paint); a ``material`` stroke on a BRDF no other
+            surface shares (it reached one object).
         """
         es = self.edit_settings
         mode = es.mode if mode is None else mode
         refine = es.refine if refine is None else refine
+        reach = es.reach if reach is None else reach
+        feather = es.feather if feather is None else feather
         if mode not in MODES:
             raise UserError(f"--mode {mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
+        need_reach(reach)
+        need_feather(feather)
         h, w = self.gbuffer.height, self.gbuffer.width
         if paint.shape != (h, w):
             raise UserError(paint.source, f"the paint is {paint.shape[1]}x{paint.shape[0]}, the render is {w}x{h}",
@@ -311,19 +436,28 @@ class EditSession:
         background = int((paint.mask & (ids == INVALID_OBJECT)).sum())
         if background:
             notes.append(f"{paint.source}: {background} painted pixel(s) lie on the background and were ignored")
-        plans = []
+        plans, claimed = [], set(per_object)
         for obj, mask in per_object.items():              # objects, each planned for itself
             if not self.scene_data.materials.reflects[obj]:
                 notes.append(f"object '{self.names[obj]}' has no phong BSDF (translucent); its {int(mask.sum())} "
                              "painted pixel(s) were ignored")
                 continue
+            sim = self.stroke_similarity(mask, reach, feather)
             plan = None
             if mode in ("direct", "auto"):
-                plan = DirectPlan.solve(self, obj, mask, paint, alphas)
+                plan = DirectPlan.solve(self, obj, mask, paint, alphas, similarity=sim)
                 if mode == "auto" and plan.predicted_delta_e_median > es.auto_delta_e and self.has_indirect:
                     plan = None
             if plan is None:
-                plan = IndirectPlan.build(self, obj, mask, paint, source=source)
+                plan = IndirectPlan.build(self, obj, mask, paint, source=source, similarity=sim)
+            elif sim.reach == "material":
+                # Objects painted by this paint keep their own plan; one reached by several plans, the first's.
+                shares = self.material_objects(obj, mask)
+                plan.reached = [o for o in shares if o not in claimed]
+                claimed.update(plan.reached)
+                if not shares:
+                    notes.append(f"reach material: no other surface shares the BRDF of '{self.names[obj]}'; "
+                                 "the stroke reached one object")
             plans.append(plan)
         if not plans:
             raise UserError(paint.source, "no painted pixel lies on an object that can be edited",

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 from approx.settings import PRCSettings
 from matedit.core.settings import need, need_finite, need_int
 
-__all__ = ["MODES", "REACHES", "Similarity", "EditSettings"]
+__all__ = ["MODES", "REACHES", "DEFAULT_FEATHER", "MATERIAL_TOLERANCE", "MATERIAL_ALPHA_TOLERANCE",
+           "Similarity", "EditSettings", "need_reach", "need_feather"]
 
 #: How far a stroke reaches (:mod:`edit.propagate`): ``local`` (the change falls off with the distance from
 #: the stroke on the surface, over ``feather`` pixels), ``object`` (the painted object wherever its normal and
@@ -27,10 +28,37 @@ REACHES = ("local", "object", "material")
 #: light them (:mod:`edit.indirect`), ``auto`` the painted ones where that reaches the paint, else indirect.
 MODES = ("direct", "indirect", "auto")
 
+#: Default feather of a ``local`` stroke, in pixels of the render at the stroke (:attr:`EditSettings.feather`).
+DEFAULT_FEATHER = 4.0
+
+#: ``material`` reach: an object shares the painted surface's original BRDF when some point of it has every
+#: channel of ``kd`` and ``ks`` within this of the stroke's and the same exponent within
+#: :data:`MATERIAL_ALPHA_TOLERANCE` (relative). Materials of a scene file that are meant to be the same have
+#: equal numbers; the tolerance absorbs float32 rounding and 8-bit texture quantisation (1/255 each), and two
+#: materials a user would call different (a grey of 0.30 and one of 0.32) stay apart.
+MATERIAL_TOLERANCE = 0.01
+MATERIAL_ALPHA_TOLERANCE = 0.01
+
+
+def need_reach(reach) -> None:
+    """``reach`` is one of :data:`REACHES` (else a :class:`~matedit.core.errors.UserError` naming ``--reach``)."""
+    need(reach in REACHES, f"--reach {reach}", "unknown reach", f"use one of {', '.join(REACHES)}")
+
+
+def need_feather(feather) -> None:
+    """``feather`` (pixels) is a finite number >= 0."""
+    need_finite(feather, "--feather", "give the fall-off width in pixels, e.g. --feather 4 (0: a hard edge)",
+                lo=0)
+
 
 @dataclass(frozen=True)
 class Similarity:
     """Parameters of the similarity that spreads an edit over a surface (formula: :mod:`edit.propagate`).
+
+    The sigmas and ``neighbours`` are settings (``EditSettings.similarity``). ``reach``, ``feather`` and
+    ``core`` describe one stroke: :meth:`edit.session.EditSession.stroke_similarity` fills them in from the
+    stroke's reach and its feather in pixels (``EditSettings.reach``, ``EditSettings.feather``, or the
+    stroke's own), so the settings' similarity leaves them at their defaults.
 
     Attributes
     ----------
@@ -45,12 +73,25 @@ class Similarity:
         ``sigma_b`` (default 0.1: BRDFs 0.1 apart in kd/ks weigh ``e^-1``).
     neighbours : int
         Edit samples per blend, the nearest by position (default 16).
+    reach : str
+        How far the change goes, one of :data:`REACHES` (default ``local``; :mod:`edit.propagate`).
+    feather : float or None
+        ``local``: width ``F`` of the fall-off beyond the stroke, world units; None (default) =
+        :data:`DEFAULT_FEATHER` times the median spacing of the stroke's points (a pixel's size on the
+        surface when they are pixels).
+    core : float or None
+        ``local``: distance ``c`` from a stroke point within which a surface point counts as painted, world
+        units (half the diagonal of a pixel's footprint on the surface: every point of a painted pixel lies
+        that close to its centre); None (default) = the median spacing of the stroke's points over ``sqrt 2``.
     """
     sigma_position: float | None = None
     position_scale: float = 2.0
     sigma_normal: float = 0.5
     sigma_brdf: float = 0.1
     neighbours: int = 16
+    reach: str = "local"
+    feather: float | None = None
+    core: float | None = None
 
     def validate(self) -> "Similarity":
         for name in ("position_scale", "sigma_normal", "sigma_brdf"):
@@ -60,6 +101,11 @@ class Similarity:
             need_finite(self.sigma_position, "similarity sigma_position",
                         "leave it out (automatic) or give a length in scene units", lo=0, lo_open=True)
         need_int(self.neighbours, "similarity neighbours", 1, 256, f"use e.g. {Similarity.neighbours}")
+        need_reach(self.reach)
+        for name in ("feather", "core"):
+            if getattr(self, name) is not None:
+                need_finite(getattr(self, name), f"similarity {name}",
+                            "leave it out (automatic) or give a length >= 0 in scene units", lo=0)
         return self
 
     def asdict(self) -> dict:
@@ -121,7 +167,7 @@ class EditSettings:
     paint_alpha_threshold: float = 0.5
     joint_margin: float = 1.0
     reach: str = "local"
-    feather: float = 4.0
+    feather: float = DEFAULT_FEATHER
 
     def validate(self) -> "EditSettings":
         need(self.mode in MODES, f"--mode {self.mode}", "unknown edit mode", f"use one of {', '.join(MODES)}")
@@ -140,8 +186,13 @@ class EditSettings:
                     "give an alpha in (0, 1] at or above which a paint image's pixel counts as painted, e.g. "
                     "--alpha-threshold 0.5", lo=0, lo_open=True, hi=1)
         need_finite(self.joint_margin, "joint_margin", "use e.g. 1", lo=0)
-        need(self.reach in REACHES, f"--reach {self.reach}", "unknown reach", f"use one of {', '.join(REACHES)}")
-        need_finite(self.feather, "--feather", "give the fall-off width in pixels, e.g. --feather 4", lo=0)
+        need_reach(self.reach)
+        need_feather(self.feather)
+        sim = self.similarity
+        need(sim.reach == Similarity.reach and sim.feather is None and sim.core is None,
+             f"similarity reach={sim.reach}, feather={sim.feather}, core={sim.core}",
+             "a stroke's reach and feather are not settings of the similarity",
+             "set EditSettings(reach=..., feather=...) (--reach, --feather) or pass them to apply_paint")
         return self
 
     def asdict(self) -> dict:

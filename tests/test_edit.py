@@ -86,7 +86,7 @@ def test02_direct_edit_left_wall(tmp_path):
     session = EditSession(CORNELL, EditSettings(caches=0, map_size=32), res=(48, 48))
     mask, srgb = rasterize_strokes([{"points": [[6, 20], [8, 28]], "radius": 2, "color": "#6a1810"}], 48, 48)
     paint = paint_from_arrays(mask, srgb)
-    result = session.apply_paint(paint, mode="direct", refine=1)
+    result = session.apply_paint(paint, mode="direct", reach="object", refine=1)   # the whole wall
     lw = session.names.index("left_wall")
     assert [e.name for e in result.edits] == ["left_wall"]
     assert result.painted_delta_e["left_wall"] < 1.0
@@ -306,7 +306,7 @@ def test08_vertex_map_mesh(tmp_path):
     box = session.names.index("box")
     mask, srgb = rasterize_strokes([{"points": [[30, 30]], "radius": 2.5, "color": "#283848"}], 48, 48)
     mask &= session.object_id_image() == box
-    result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", refine=1)
+    result = session.apply_paint(paint_from_arrays(mask, srgb), mode="direct", reach="object", refine=1)
     m = session.maps[box]
     assert m.kind == "vertex" and m.kd.shape[1] == 3
     assert result.painted_delta_e["box"] < 2.0        # 4 vertices a face: a smooth change only
