@@ -248,7 +248,7 @@ class IndirectPlan:
             self.base = session.current_map(src)
         # Smoother than a direct edit: the paint fixes what the receiver shows, which many source maps give
         # (one record's factor is decided by a few samples); a wider blend keeps the source's change smooth.
-        sim = session.edit_settings.similarity
+        sim = dataclasses.replace(session.edit_settings.similarity, reach="object")  # as before the reach settings
         if sim.sigma_position is None:
             sim = dataclasses.replace(sim, position_scale=sim.position_scale * INDIRECT_SMOOTHING,
                                       neighbours=min(256, sim.neighbours * 2))

@@ -8,12 +8,13 @@ BRDF-independent result. An edit (:meth:`EditSession.apply_paint`):
 1. finds the painted objects (each pixel's majority object; background pixels are ignored),
 2. plans each one's BRDF change -- directly (:class:`edit.direct.DirectPlan`: the per-pixel solve of
    :mod:`edit.solve`) or through the surfaces that light it (:class:`edit.indirect.IndirectPlan`),
-3. applies the plans: each spreads its change over the edited surface by similarity
-   (:mod:`edit.propagate`) into a spatially varying map (a ``bitmap`` over UVs, or per-vertex values) and
-   writes the map into the renderer's surface points (:mod:`edit.maps`: the G-buffer samples and the
-   lumitexels' hit records, so reflections of the edited surface change elsewhere too); the scene is
-   re-rendered: the lumitexels re-shaded and iterated, pre-convolved and splatted again (no ray traced, no
-   kernel compiled),
+3. applies the plans: each spreads its change over the edited surface by similarity, as far as the stroke's
+   reach (``local``, ``object`` or ``material``: :mod:`edit.propagate`, resolved per stroke by
+   :meth:`EditSession.stroke_similarity`), into a spatially varying map (a ``bitmap`` over UVs, or
+   per-vertex values) and writes the map into the renderer's surface points (:mod:`edit.maps`: the
+   G-buffer samples and the lumitexels' hit records, so reflections of the edited surface change elsewhere
+   too); the scene is re-rendered: the lumitexels re-shaded and iterated, pre-convolved and splatted again
+   (no ray traced, no kernel compiled),
 4. refines: the residual of the new render at the painted pixels updates the plans (a Newton step on the
    linear model), ``refine`` times.
 

@@ -145,10 +145,12 @@ class EditSettings:
         An RGBA paint image paints the pixels whose alpha is at least this, in ``(0, 1]`` (default 0.5: a
         soft brush's faint edge, its antialiasing, is not paint; :mod:`edit.paint`).
     reach : str
-        Default reach of a stroke, one of :data:`REACHES` (default ``local``).
+        Default reach of a stroke, one of :data:`REACHES` (default ``local``: a paint tool's brush changes
+        what it covers; ``object`` and ``material`` are the wider edits a user asks for by name).
     feather : float
-        ``local`` reach: width of the fall-off around the stroke, in pixels of the render at the stroke
-        (default 4).
+        ``local`` reach: width of the fall-off around the stroke, in pixels of the render at the stroke,
+        >= 0 (default :data:`DEFAULT_FEATHER`, 4: a soft edge a little wider than an antialiased brush's, so
+        the change does not end in a visible rim, yet a small dot stays a dot; 0: a hard edge).
     joint_margin : float
         The direct solve's option C (``kd`` and ``ks`` changed together, :mod:`edit.solve`) wins only when its
         mean predicted ΔE2000 in the paint is at least this much below the better single-lobe option

@@ -97,7 +97,8 @@ def _seed_formula(samples, p, n, b, sim, extent=1.0):
     delta = np.concatenate([samples.delta_kd, samples.delta_ks], axis=1)
     for j in range(p.shape[0]):                             # reference implementation: one point at a time
         i = idx[j]
-        alike = -(1 - samples.normal[i] @ n[j]) / sim.sigma_normal - np.sum((b[j] - samples.brdf[i]) ** 2, 1) / sim.sigma_brdf**2
+        alike = (-(1 - samples.normal[i] @ n[j]) / sim.sigma_normal
+                 - np.sum((b[j] - samples.brdf[i]) ** 2, 1) / sim.sigma_brdf**2)
         logw = -dist[j, i] ** 2 / sigma_p**2 + alike
         w = np.exp(logw - logw.max())
         out[j] = np.exp(alike.max()) * (w / w.sum()) @ delta[i]
