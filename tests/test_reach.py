@@ -14,9 +14,11 @@
 - test06: the pixel footprint at the stroke against the pinhole camera's closed form on the back wall.
 - test07: a small dot on the Cornell floor (96 px, direct light): ``local`` changes the floor's map only within
   the dot's radius plus the feather (less than 3 dot radii); ``object`` changes the whole floor.
+- test05b: ``apply_paint`` refuses an unknown reach and a negative feather before editing anything.
 - test08: ``material`` reach on a scene with a second sphere of the sphere's BRDF: both spheres change
-  (the second by the stroke's typical change, uniformly), nothing else; a stroke on the left wall (a BRDF no
-  other surface has) warns that it reached one object.
+  (the second by the stroke's typical change, uniformly: where it is lit as a painted pixel was, it shows
+  that pixel's paint), nothing else; a paint on both spheres plans each once; a stroke on the left wall (a
+  BRDF no other surface has) warns that it reached one object.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ from edit.session import EditSession
 from edit.settings import REACHES, EditSettings, Similarity
 from matedit.core.color import display
 from matedit.core.errors import UserError
+from matedit.core.metrics import delta_e2000
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell.xml"
@@ -280,11 +283,13 @@ def _two_spheres(tmp_path) -> Path:
 
 
 def test08_material_reach_across_objects(tmp_path):
-    session = EditSession(_two_spheres(tmp_path), EditSettings(caches=0, map_size=32, refine=0), res=(RES, RES))
+    session = EditSession(_two_spheres(tmp_path), EditSettings(caches=0, map_size=32, refine=1), res=(RES, RES))
     sphere, sphere2 = session.names.index("sphere"), session.names.index("sphere2")
-    assert session.material_objects(sphere, session.object_id_image() == sphere) == [sphere2]
+    ids = session.object_id_image()
+    assert session.material_objects(sphere, ids == sphere) == [sphere2]
     mask, _ = _disk(session, "sphere", 3.0, where=0.4)
-    paint = paint_from_arrays(mask, np.broadcast_to([0.6, 0.15, 0.1], mask.shape + (3,)))
+    before = display(session.render())
+    paint = paint_from_arrays(mask, np.clip(before * [1.25, 0.8, 0.8], 0.0, 1.0))      # redder, reachable
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         res = session.apply_paint(paint, reach="material")
@@ -292,11 +297,28 @@ def test08_material_reach_across_objects(tmp_path):
     assert res.edits[0].info["reached"] == ["sphere", "sphere2"]
     assert set(session.maps) == {sphere, sphere2}                           # the walls, floor and box keep theirs
     assert _changed(session, "sphere").mean() > 0.99 and _changed(session, "sphere2").all()
-    # The second sphere takes the stroke's typical change, the same everywhere on it (every face).
+    # The second sphere takes the stroke's typical change, the same everywhere on it (every face) ...
     kd2 = session.maps[sphere2].kd.reshape(-1, 3)
     assert np.abs(kd2 - kd2[0]).max() < 1e-6
     kd1 = session.maps[sphere].kd.reshape(-1, 3)
     assert kd2[0, 0] > 0.25 + 0.05 and kd1.min(0)[0] - 1e-6 <= kd2[0, 0] <= kd1.max(0)[0] + 1e-6
+    # ... so where it is lit as a painted pixel was (before: within ΔE2000 1 of it), it shows that pixel's paint.
+    b, a, want = before.reshape(-1, 3), display(res.after).reshape(-1, 3), paint.srgb.reshape(-1, 3)
+    on2, painted = np.flatnonzero(ids.reshape(-1) == sphere2), np.flatnonzero(mask.reshape(-1))
+    de = delta_e2000(np.repeat(b[on2][:, None, :], painted.size, 1), np.repeat(b[painted][None, :, :], on2.size, 0))
+    alike = de.min(axis=1) < 1.0
+    match = painted[de.argmin(axis=1)[alike]]
+    assert alike.sum() > 50                                                   # measured 218 pixels
+    assert np.median(delta_e2000(a[on2[alike]], want[match])) < 2.0          # measured 0.71
+    # A paint on both: each keeps its own plan (no object edited twice), and nothing is said to be alone.
+    session.reset()
+    mask2, _ = _disk(session, "sphere2", 2.0, where=0.5)
+    both = paint_from_arrays(mask | mask2, np.clip(before * [1.25, 0.8, 0.8], 0.0, 1.0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = session.apply_paint(both, reach="material")
+    assert not any("reach material" in str(w.message) for w in caught)
+    assert sorted(e.info["reached"] for e in res.edits) == [["sphere"], ["sphere2"]]
     # A BRDF no other surface has: the stroke reaches one object, and says so.
     session.reset()
     wall, _ = _disk(session, "left_wall", 3.0)
