@@ -33,9 +33,10 @@ The fall-off ``f`` decides *how far* it goes, by the stroke's **reach** (:data:`
   report's Figure 2, where one stroke turns a whole wall red);
 - ``material``: ``f = 1`` and no normal term (``N = 0``): a material changes on every face; the BRDF gate
   stays. Other objects whose original BRDF matches the stroke's take the change too
-  (:meth:`edit.session.EditSession.material_objects`, tolerance :data:`edit.settings.MATERIAL_TOLERANCE`), as
-  the blend of one sample, the stroke's typical change (:meth:`EditSamples.typical`): they lie apart from the
-  stroke, so no sample of it is nearer than another.
+  (:meth:`edit.session.EditSession.material_objects`: their BRDF in the scene file matches within
+  :data:`edit.settings.MATERIAL_TOLERANCE`), as the blend of one sample, the stroke's typical change
+  (:meth:`EditSamples.typical`): they lie apart from the stroke, where following its nearest samples would
+  pick an arbitrary part of it.
 
 ``weight(p) = g(p) f(p)`` in ``[0, 1]`` is how much of the change ``p`` takes (what blends a parameter that
 is chosen, not interpolated, such as the Phong exponent of a map). The parameters and their defaults are
