@@ -21,7 +21,9 @@ plan's :class:`edit.settings.Similarity` (:meth:`edit.session.EditSession.stroke
 ``object`` edit the painted object; ``material`` also the other objects whose original BRDF matches the
 stroke's (:attr:`DirectPlan.reached`), each with its own map built from the stroke's typical change
 (:meth:`edit.propagate.EditSamples.typical`) in the same round. The plan's :class:`edit.results.ObjectEdit`
-(one per plan, the painted object's) lists every object the stroke changed in ``info["reached"]``.
+(one per plan, the painted object's) lists every object the stroke changed in ``info["reached"]`` (the
+painted one first), with ``info["reach"]`` and, per reached object, ``info["changed_fraction"]``: the share
+of its map points that take at least half of the change (``weight`` of :func:`edit.propagate.interpolate`).
 """
 from __future__ import annotations
 
