@@ -171,7 +171,8 @@ class IndirectPlan:
     neighbours: dict = field(default_factory=dict)
 
     @classmethod
-    def build(cls, session, receiver: int, mask: np.ndarray, paint: Paint, *, source=None) -> "IndirectPlan":
+    def build(cls, session, receiver: int, mask: np.ndarray, paint: Paint, *, source=None,
+              similarity=None) -> "IndirectPlan":
         """Precompute the receiver's transport and pick the source object (``source``: a name or id; default
         the object whose records carry the largest share of the receiver's lobe weights)."""
         with session.timed("factors"):
@@ -247,7 +248,7 @@ class IndirectPlan:
             self.base = session.current_map(src)
         # Smoother than a direct edit: the paint fixes what the receiver shows, which many source maps give
         # (one record's factor is decided by a few samples); a wider blend keeps the source's change smooth.
-        sim = session.edit_settings.similarity
+        sim = dataclasses.replace(session.edit_settings.similarity, reach="object")  # as before the reach settings
         if sim.sigma_position is None:
             sim = dataclasses.replace(sim, position_scale=sim.position_scale * INDIRECT_SMOOTHING,
                                       neighbours=min(256, sim.neighbours * 2))
