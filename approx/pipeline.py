@@ -205,6 +205,16 @@ class ApproxRenderer:
         self.scene_data.materials.reset(obj)
         self._radiance = None
 
+    def material_state(self) -> dict:
+        """What this renderer computed from the current materials (references to device arrays, no copy): an
+        editor that puts the same materials back passes it to :meth:`restore_material_state`, so that the
+        render after an undo is the one before, bit for bit, without rendering again."""
+        return {"radiance": self._radiance}
+
+    def restore_material_state(self, state: dict) -> None:
+        """Put back a :meth:`material_state` taken when the materials were the ones now set."""
+        self._radiance = state["radiance"]
+
     # -- images -----------------------------------------------------------------------------------
 
     def render(self, stage: str) -> StageImage:

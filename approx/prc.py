@@ -247,6 +247,25 @@ class PRCRenderer:
         self.base.reset_material(obj)
         self._dirty()
 
+    def material_state(self) -> dict:
+        """What the renderer computed from the current materials (references, no copy): the direct light, the
+        lumitexels' shading and bounce iteration (with its warm start), the cached images and pyramids and the
+        translucent coupling's feedback. :meth:`restore_material_state` puts it back once the same materials
+        are set again -- an editor's undo then renders what it rendered before, bit for bit (the warm start
+        of the iteration otherwise makes a render depend on the edits before it, within its tolerance)."""
+        return {"base": self.base.material_state(), "state1": self._state1, "state": self._state,
+                "images": dict(self._images), "previous_indirect": self._previous_indirect,
+                "translucent": self.translucent.material_state() if self.translucent is not None else None}
+
+    def restore_material_state(self, state: dict) -> None:
+        """Put back a :meth:`material_state` taken when the materials were the ones now set."""
+        self.base.restore_material_state(state["base"])
+        self._state1, self._state = state["state1"], state["state"]
+        self._images = dict(state["images"])
+        self._previous_indirect = state["previous_indirect"]
+        if self.translucent is not None and state["translucent"] is not None:
+            self.translucent.restore_material_state(state["translucent"])
+
     def set_medium(self, obj, *, albedo=None, sigma_t=None) -> int:
         """Change a translucent object's medium; the next ``full`` redoes what depends on it.
 

@@ -136,6 +136,14 @@ class TranslucentGI:
         self._records: TranslucentRecords | None = None  # cold: lumitexel hit records on the objects
         self._previous_pyramid = None   # Pyramid.without_raw of the last frame's converged caches
 
+    def material_state(self) -> dict:
+        """The feedback that depends on the materials (the last frame's converged caches), for
+        :meth:`approx.prc.PRCRenderer.material_state`."""
+        return {"previous_pyramid": self._previous_pyramid}
+
+    def restore_material_state(self, state: dict) -> None:
+        self._previous_pyramid = state["previous_pyramid"]
+
     def renderer(self) -> TranslucentRenderer | None:
         """The objects lit for PRC (``external`` indirect for the cache sources, set each frame), or None
         for a scene without translucent objects."""

@@ -24,9 +24,9 @@ renderer) and keeps the strokes applied (:attr:`Editor.history`):
   (renderer state included), so the same log gives the same maps bit for bit, run once or again on the same
   editor. A failure during a solve restores the state before the log.
 
-The renderer's cached state is read and written through :data:`_RENDER_CACHE`, the names of the fields of
-``approx.pipeline.ApproxRenderer`` and ``approx.prc.PRCRenderer`` (and its ``TranslucentGI``) that depend
-on the materials; approx offers no public snapshot of them.
+The renderer's material-dependent state is taken and put back through its public
+``material_state`` / ``restore_material_state`` (:class:`approx.pipeline.ApproxRenderer`,
+:class:`approx.prc.PRCRenderer`).
 """
 from __future__ import annotations
 
@@ -44,34 +44,6 @@ from .session import EditSession
 from .strokes import Stroke, StrokeLog, Undo, load_log, undo_error, union_paint
 
 __all__ = ["Editor", "AppliedStroke"]
-
-#: The renderer fields that depend on the materials (cached renders and the bounce iteration's warm start),
-#: per owner: the G-buffer renderer, the PRC renderer, its translucent coupling.
-_RENDER_CACHE = {"base": ("_radiance",), "prc": ("_state1", "_state", "_images", "_previous_indirect"),
-                 "translucent": ("_previous_pyramid",)}
-
-
-def _cache_owners(session: EditSession) -> dict:
-    prc = session.renderer if session.has_indirect else None
-    return {"base": session.base, "prc": prc, "translucent": getattr(prc, "translucent", None)}
-
-
-def _render_state(session: EditSession) -> dict:
-    """The renderer's material-dependent caches now (references; dicts copied)."""
-    out = {}
-    for key, owner in _cache_owners(session).items():
-        if owner is not None:
-            out[key] = {n: (dict(v) if isinstance(v, dict) else v)
-                        for n in _RENDER_CACHE[key] if hasattr(owner, n) for v in (getattr(owner, n),)}
-    return out
-
-
-def _set_render_state(session: EditSession, state: dict) -> None:
-    """Put back caches taken by :func:`_render_state` (after the maps they belong to are restored)."""
-    for key, owner in _cache_owners(session).items():
-        for n, v in state.get(key, {}).items() if owner is not None else ():
-            setattr(owner, n, dict(v) if isinstance(v, dict) else v)
-
 
 @dataclass
 class _Snapshot:
@@ -300,9 +272,9 @@ class Editor:
         if render:
             self.session.render()
         return _Snapshot({o: m.copy() for o, m in self.session.maps.items()},
-                         _render_state(self.session) if render else None)
+                         self.session.renderer.material_state() if render else None)
 
     def _restore(self, snap: _Snapshot) -> None:
         self.session.restore(snap.maps)
         if snap.render is not None:
-            _set_render_state(self.session, snap.render)
+            self.session.renderer.restore_material_state(snap.render)
