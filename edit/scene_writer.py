@@ -1,11 +1,14 @@
 """The edited scene on disk: ``OUTDIR/scene.xml`` with its maps beside it (DESIGN.md section 6).
 
-The XML is the input's own tree (:func:`reference.scene.describe_scene`) with, for every edited object:
-- ``bitmap`` maps: the shape's BSDF replaced by a ``phong`` BSDF (same id) whose ``kd`` and ``ks`` are
-  ``bitmap`` textures -- float32 EXR files ``<object>_kd.exr``, ``<object>_ks.exr``, ``raw`` (linear),
-  ``wrap_mode = clamp``, bilinear, row ``j`` at ``v = (j + 1/2) / S`` -- and ``alpha`` a constant;
+The XML is the input's own tree (:func:`reference.scene.describe_scene`) with, for every edited object, the
+shape's BSDF replaced by a ``phong`` BSDF whose ``kd``, ``ks`` and ``alpha`` are the map's
+(:class:`edit.results.ObjectMap`; a parameter uniform over the object is written as a constant):
+- ``bitmap`` maps: ``bitmap`` textures -- float32 EXR files ``<object>_kd.exr``, ``<object>_ks.exr`` (RGB),
+  ``<object>_alpha.exr`` (one channel ``Y``, read by ``eval_1``), ``raw`` (linear), ``wrap_mode = clamp``,
+  bilinear, row ``j`` at ``v = (j + 1/2) / S``;
 - ``vertex`` maps: the shape written as ``<object>.ply`` (world-space vertices, so its ``to_world`` is
-  dropped) with per-vertex attributes ``vertex_kd``, ``vertex_ks`` read by ``mesh_attribute`` textures.
+  dropped; the subdivided mesh where the map lives on one, :mod:`edit.maps`) with per-vertex attributes
+  ``vertex_kd``, ``vertex_ks`` (3 channels) and ``vertex_alpha`` (1) read by ``mesh_attribute`` textures.
 
 Every other asset path is rewritten relative to ``OUTDIR`` (the input's files are referenced, not copied).
 All files are written to a temporary folder beside ``OUTDIR`` and moved into place only when all succeeded.
@@ -25,18 +28,24 @@ from reference.scene import Node
 __all__ = ["write_edited_scene", "bsdf_node"]
 
 
-def _rgb(name: str, value) -> Node:
+#: The map's parameters: (name, channels, the ObjectMap attribute).
+_PARAMETERS = (("kd", 3, "kd"), ("ks", 3, "ks"), ("alpha", 1, "alpha_map"))
+
+
+def _constant(name: str, value) -> Node:
     v = np.asarray(value, dtype=np.float64).reshape(-1)
+    if v.size == 1:
+        return Node("float", {"name": name, "value": f"{float(v[0]):.9g}"}, 0)
     return Node("rgb", {"name": name, "value": ", ".join(f"{float(c):.9g}" for c in v)}, 0)
 
 
 def bsdf_node(bsdf_id: str, m, files: dict) -> Node:
     """A ``phong`` BSDF node for map ``m`` (``files``: parameter -> file name, or absent for a constant)."""
     node = Node("bsdf", {"type": "phong", "id": bsdf_id}, 0)
-    for name in ("kd", "ks"):
-        data = getattr(m, name).reshape(-1, 3)
+    for name, channels, attr in _PARAMETERS:
+        data = getattr(m, attr).reshape(-1, channels)
         if name not in files:
-            node.children.append(_rgb(name, data[0]))
+            node.children.append(_constant(name, data[0]))
         elif m.kind == "bitmap":
             node.children.append(Node("texture", {"type": "bitmap", "name": name}, 0, [
                 Node("string", {"name": "filename", "value": files[name]}, 0),
@@ -46,33 +55,48 @@ def bsdf_node(bsdf_id: str, m, files: dict) -> Node:
         else:
             node.children.append(Node("texture", {"type": "mesh_attribute", "name": name}, 0, [
                 Node("string", {"name": "name", "value": f"vertex_{name}"}, 0)]))
-    node.children.append(Node("float", {"name": "alpha", "value": f"{float(m.alpha):.9g}"}, 0))
     return node
 
 
 def _uniform(a: np.ndarray) -> bool:
-    a = a.reshape(-1, 3)
-    return bool(np.all(np.abs(a - a[0]) <= 1e-6))
+    a = a.reshape(-1, a.shape[-1])
+    return bool(np.all(np.abs(a - a[0]) <= 1e-6 * np.maximum(1.0, np.abs(a[0]))))
+
+
+def _write_bitmap(path: Path, data: np.ndarray) -> None:
+    """A float32 EXR: RGB for 3 channels, one channel ``Y`` for 1 (Mitsuba's bitmap reads it with ``eval_1``)."""
+    if data.shape[-1] == 3:
+        write_exr(path, data.astype(np.float32), overwrite=True)
+        return
+    if not np.all(np.isfinite(data)):
+        raise ValueError(f"write_edited_scene: non-finite values in {path.name}")
+    with atomic_write(path, overwrite=True) as tmp:
+        mi.Bitmap(np.ascontiguousarray(data, dtype=np.float32)).write(tmp)
 
 
 def _write_ply(path: str, shape, m) -> None:
-    """The mesh with world-space vertices and per-vertex ``vertex_kd``, ``vertex_ks``."""
-    pos = mi.TensorXf(shape.vertex_positions_buffer()).numpy().reshape(-1, 3)
-    faces = mi.TensorXu(shape.faces_buffer()).numpy().reshape(-1, 3)
-    has_n = shape.has_vertex_normals()
-    has_uv = shape.has_vertex_texcoords()
-    mesh = mi.Mesh(shape.id() or "mesh", pos.shape[0], faces.shape[0], has_vertex_normals=has_n,
-                   has_vertex_texcoords=has_uv)
+    """The mesh (the map's subdivided one, else the shape's) with world-space vertices and per-vertex
+    ``vertex_kd``, ``vertex_ks``, ``vertex_alpha``."""
+    if m.mesh is not None:
+        pos, faces, nrm, uv = m.mesh.positions, m.mesh.faces, m.mesh.normals, m.mesh.texcoords
+    else:
+        pos = mi.TensorXf(shape.vertex_positions_buffer()).numpy().reshape(-1, 3)
+        faces = mi.TensorXu(shape.faces_buffer()).numpy().reshape(-1, 3)
+        nrm = mi.TensorXf(shape.vertex_normals_buffer()).numpy() if shape.has_vertex_normals() else None
+        uv = mi.TensorXf(shape.vertex_texcoords_buffer()).numpy() if shape.has_vertex_texcoords() else None
+    mesh = mi.Mesh(shape.id() or "mesh", pos.shape[0], faces.shape[0], has_vertex_normals=nrm is not None,
+                   has_vertex_texcoords=uv is not None)
     params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(pos.ravel())
-    params["faces"] = mi.UInt32(faces.ravel().astype(np.uint32))
-    if has_n:
-        params["vertex_normals"] = mi.Float(mi.TensorXf(shape.vertex_normals_buffer()).numpy().ravel())
-    if has_uv:
-        params["vertex_texcoords"] = mi.Float(mi.TensorXf(shape.vertex_texcoords_buffer()).numpy().ravel())
+    params["vertex_positions"] = mi.Float(np.ascontiguousarray(pos, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.ascontiguousarray(faces, np.uint32).ravel())
+    if nrm is not None:
+        params["vertex_normals"] = mi.Float(np.ascontiguousarray(nrm, np.float32).ravel())
+    if uv is not None:
+        params["vertex_texcoords"] = mi.Float(np.ascontiguousarray(uv, np.float32).ravel())
     params.update()
-    mesh.add_attribute("vertex_kd", 3, mi.Float(np.ascontiguousarray(m.kd, np.float32).ravel()))
-    mesh.add_attribute("vertex_ks", 3, mi.Float(np.ascontiguousarray(m.ks, np.float32).ravel()))
+    for name, _, attr in _PARAMETERS:
+        data = np.ascontiguousarray(getattr(m, attr), np.float32)
+        mesh.add_attribute(f"vertex_{name}", data.shape[-1], mi.Float(data.ravel()))
     mesh.write_ply(path)
 
 
@@ -111,14 +135,14 @@ def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relativ
         shape_node = by_id[name]
         files = {}
         if m.kind == "bitmap":
-            for p in ("kd", "ks"):
-                data = getattr(m, p)
+            for p, _, attr in _PARAMETERS:
+                data = getattr(m, attr)
                 if not _uniform(data):
                     files[p] = f"{name}_{p}.exr"
-                    write_exr(outdir / files[p], data.astype(np.float32), overwrite=True)
+                    _write_bitmap(outdir / files[p], data)
                     written.append(files[p])
         else:
-            files = {"kd": "", "ks": ""}
+            files = {p: "" for p, _, _ in _PARAMETERS}
             ply = f"{name}.ply"
             with atomic_write(outdir / ply, overwrite=True) as tmp:
                 _write_ply(tmp, shapes[name], m)

@@ -11,8 +11,10 @@ With the exponent fixed, the rendered radiance of a pixel of object ``o`` is lin
   E_l V_l`` plus the PRC glossy lobe (``kd = 0, ks = 1``);
 - ``O_p`` -- what the pixel's samples on *other* objects contribute (edge pixels);
 
-each the mean over the pixel's G-buffer samples (the box filter of the film). So, for a target ``T_p``
-(paint through the inverse display transform) and ``r_p = T_p - O_p``, three solves per channel
+each the mean over the pixel's G-buffer samples (the box filter of the film). The exponent is a map
+(:mod:`edit.maps`), so what the surface's specular lobe gives now, ``S_p(alpha_0)``, is evaluated with each
+sample's own current exponent (:attr:`PixelFactors.specular_current`). So, for a target ``T_p`` (paint
+through the inverse display transform) and ``r_p = T_p - O_p``, three solves per channel
 (:func:`solve_pixels`):
     A, diffuse only:  kd = clip((r - ks S(alpha_0)) / D, 0, 1 - ks)              (ks, alpha kept)
     B, specular only: ks = clip((r - kd D) / S(alpha), 0, 1 - kd)                 (kd kept),
@@ -45,6 +47,15 @@ the perpendicular from the current pair, ``x0 + (g - g0) (D, S) / (D^2 + S^2)``,
 ``(S, -D)`` into the segment -- the KKT cases of the problem (the unconstrained minimum, an edge, a vertex)
 in closed form, vectorised. The minimum-change step puts the change where the pixel is sensitive: mostly
 ``ks`` in a highlight (``S >> D``), mostly ``kd`` elsewhere.
+
+**Paint alpha as a weight.** A soft brush paints its edge with partial alpha ``w_p`` in ``[threshold, 1]``
+(:attr:`edit.paint.Paint.weight`): the pixel should move only part of the way to the paint, as the paint
+laid over the render with that opacity would show. The solve's target is that premultiplied blend,
+    T'_p = w_p T_p + (1 - w_p) L_p,
+``L_p`` the pixel's radiance before the edit; on the linear model every option then asks for ``w_p`` times the
+change it asks for at full opacity (the solved ``kd`` of A moves by exactly ``w_p`` times as much, before the
+admissible bounds), and ΔE is measured against the blend's display colour. :attr:`PixelSolution.target` keeps
+``T'`` for the refinement rounds.
 
 The factors come from :func:`pixel_factors` (Dr.Jit, on the painted pixels' samples only).
 """
@@ -92,9 +103,17 @@ class PixelFactors:
     kd, ks : numpy.ndarray (P, 3)
         Current parameters (mean over the object's samples in the pixel).
     alpha : float
-        The object's exponent now.
+        The object's exponent now as one number (:meth:`edit.session.EditSession.alpha_of`); ``specular``
+        holds ``S`` for it (the candidate "keep the object's exponent").
     position, normal : numpy.ndarray (P, 3)
         Mean position and unit normal of those samples.
+    specular_current : numpy.ndarray (P, 3) or None
+        ``S_p`` with each sample's own current exponent (its exponent map's value): what the specular lobe
+        gives per unit ``ks`` now. None: ``specular[alpha]`` (factors built by hand, a uniform exponent).
+    alpha_current : numpy.ndarray (P,) or None
+        The pixel's current exponent (geometric mean over the object's samples in it).
+    current : numpy.ndarray (P, 3) or None
+        The pixel's radiance before the edit (the render); None: the model's ``kd D + ks S + O``.
     """
     pixels: np.ndarray
     diffuse: np.ndarray
@@ -105,6 +124,21 @@ class PixelFactors:
     alpha: float
     position: np.ndarray
     normal: np.ndarray
+    specular_current: np.ndarray | None = None
+    alpha_current: np.ndarray | None = None
+    current: np.ndarray | None = None
+
+    @property
+    def specular_now(self) -> np.ndarray:
+        """``S_p(alpha_0)``: :attr:`specular_current`, else ``specular[alpha]``."""
+        return self.specular_current if self.specular_current is not None else self.specular[self.alpha]
+
+    @property
+    def radiance_now(self) -> np.ndarray:
+        """The pixel's radiance before the edit: :attr:`current`, else the model's ``kd D + ks S_p(alpha_0) + O``."""
+        if self.current is not None:
+            return self.current
+        return self.kd * self.diffuse + self.ks * self.specular_now + self.other
 
 
 @dataclass
@@ -125,6 +159,9 @@ class PixelSolution:
         paint (the paint is not reachable there).
     options : dict
         Mean ΔE of every option tried (``diffuse``, ``specular@alpha``, ``joint@alpha``).
+    target : numpy.ndarray (P, 3) or None
+        The radiance the solve aimed at: the paint's, blended with the render by the paint's weight (module
+        docstring); what refinement rounds should aim at too.
     """
     option: str
     kd: np.ndarray
@@ -133,6 +170,7 @@ class PixelSolution:
     delta_e: np.ndarray
     clamped: np.ndarray
     options: dict = field(default_factory=dict)
+    target: np.ndarray | None = None
 
 
 def sub_pairs(pairs, targets: np.ndarray, start_np: np.ndarray | None = None):
@@ -181,8 +219,12 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
     wo = dr.gather(mi.Vector3f, gb.wo, lanes)
     alphas = [float(a) for a in alphas]
 
+    # Each sample's current exponent (its map's value; the material table's where it overrides).
+    alpha_all = session.scene_data.materials.resolve(pts)[2]
+    alpha_now = dr.gather(mi.Float, alpha_all, lanes)
     diffuse = mi.Color3f(0.0)
     direct_spec = [mi.Color3f(0.0) for _ in alphas]
+    direct_now = mi.Color3f(0.0)
     alpha_vars = [dr.opaque(mi.Float, a) for a in alphas]        # data, not literals: no recompile per alpha
     for wi_all, e_all, v_all in zip(samples.wi, samples.irradiance, samples.visibility):
         wi = dr.gather(mi.Vector3f, wi_all, lanes)
@@ -191,7 +233,8 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
         diffuse += ev * dr.inv_pi
         for k, a in enumerate(alpha_vars):
             direct_spec[k] += ev * phong_lobes(a, cos_r)[1]
-    indirect_d, indirect_s = None, [None] * len(alphas)
+        direct_now += ev * phong_lobes(alpha_now, cos_r)[1]
+    indirect_d, indirect_s, indirect_now = None, [None] * len(alphas), None
     pyramid, pairs = session.indirect_handles()
     if pyramid is not None:
         sub = sub_pairs(pairs, lanes_np, session.pair_start)
@@ -203,12 +246,15 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
         for k, a in enumerate(alpha_vars):
             s = shade_pairs(sub, pyramid, zero, one, dr.full(mi.Float, 1.0, width) * a, cos_o, valid=pts.valid)
             indirect_s[k] = dr.gather(mi.Color3f, s, lanes)
+        indirect_now = dr.gather(mi.Color3f, shade_pairs(sub, pyramid, zero, one, alpha_all, cos_o, valid=pts.valid),
+                                 lanes)
     current = dr.gather(mi.Color3f, session.radiance(), lanes)
     kd = dr.gather(mi.Color3f, pts.kd, lanes)
     ks = dr.gather(mi.Color3f, pts.ks, lanes)
     on = dr.gather(mi.UInt32, pts.object_id, lanes) == obj
     p = dr.gather(mi.Point3f, pts.p, lanes)
-    dr.eval(diffuse, direct_spec, indirect_d, indirect_s, current, kd, ks, on, p, n)
+    dr.eval(diffuse, direct_spec, direct_now, indirect_d, indirect_s, indirect_now, current, kd, ks, on, p, n,
+            alpha_now)
 
     P = pixels.size
     on_np = np.asarray(on, dtype=bool).reshape(P, spp)
@@ -225,13 +271,16 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
     spec = {}
     for k, a in enumerate(alphas):
         spec[a] = per_pixel(direct_spec[k]) + (per_pixel(indirect_s[k]) if indirect_s[k] is not None else 0.0)
+    spec_now = per_pixel(direct_now) + (per_pixel(indirect_now) if indirect_now is not None else 0.0)
+    log_alpha = np.log(np.maximum(np.asarray(alpha_now, dtype=np.float64).reshape(P, spp), 1e-6))
+    alpha_px = np.exp((log_alpha * on_np).sum(axis=1) / cnt[:, 0])
     cur = as_rows(current).reshape(P, spp, 3)
     other = (cur * (1.0 - w)).sum(axis=1) / spp
     normal = per_pixel(n, True)
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     return PixelFactors(pixels=pixels, diffuse=d, specular=spec, other=other, kd=per_pixel(kd, True),
                         ks=per_pixel(ks, True), alpha=float(session.alpha_of(obj)), position=per_pixel(p, True),
-                        normal=normal)
+                        normal=normal, specular_current=spec_now, alpha_current=alpha_px, current=cur.mean(axis=1))
 
 
 def joint_solve(d: np.ndarray, s: np.ndarray, r: np.ndarray, kd0: np.ndarray, ks0: np.ndarray):
@@ -285,8 +334,8 @@ def _delta_e(radiance, paint_srgb, exposure) -> np.ndarray:
 
 
 def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *, alphas=DEFAULT_ALPHAS,
-                 modes=OPTIONS, exposure: float = 1.0,
-                 joint_margin: float = EditSettings.joint_margin) -> PixelSolution:
+                 modes=OPTIONS, exposure: float = 1.0, joint_margin: float = EditSettings.joint_margin,
+                 weight: np.ndarray | None = None) -> PixelSolution:
     """Solve options A (diffuse), B (specular) and C (joint; B and C for every candidate exponent); keep the
     best, C only when it beats the better of A and B by ``joint_margin`` (module docstring).
 
@@ -305,11 +354,19 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
     exposure : float
     joint_margin : float
         Mean ΔE2000 by which C must beat the better of A and B to win (when A or B is tried).
+    weight : numpy.ndarray (P,), optional
+        The paint's opacity per pixel (:attr:`edit.paint.Paint.weight` at ``f.pixels``): the target becomes the
+        premultiplied blend ``w T + (1 - w) L`` with the render before the edit (module docstring); default 1.
 
     Returns
     -------
     PixelSolution
     """
+    if weight is not None:
+        w = np.clip(np.asarray(weight, dtype=np.float64).reshape(-1), 0.0, 1.0)[:, None]
+        target = w * target + (1.0 - w) * f.radiance_now
+        soft = w[:, 0] < 1.0
+        paint_srgb = np.where(soft[:, None], display(np.clip(target, 0.0, None), exposure=exposure), paint_srgb)
     single: list[PixelSolution] = []        # A and B
     joint: list[PixelSolution] = []         # C
     options: dict[str, float] = {}          # mean ΔE per option tried: "diffuse", "specular@alpha", "joint@alpha"
@@ -322,7 +379,7 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
 
     exponents = sorted({float(f.alpha), *[float(x) for x in alphas]})
     if "diffuse" in modes:
-        s0 = f.specular[f.alpha]
+        s0 = f.specular_now
         num = target - f.other - f.ks * s0
         ok = f.diffuse > _TINY
         raw = np.where(ok, num / np.where(ok, f.diffuse, 1.0), f.kd)
@@ -358,4 +415,5 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
         best = best_joint
     best.clamped = best.clamped & (best.delta_e > 1.0)     # unreachable: clamped *and* visibly off the paint
     best.options = options
+    best.target = target
     return best

@@ -395,7 +395,8 @@ def _check_loaded(scene, desc: SceneDescription) -> None:
         if not all(np.all(np.isfinite(b)) for b in bounds):
             raise UserError(where, f"{label}: a kd, ks or alpha texture holds NaN or Inf values",
                             "replace the non-finite texels or vertex values with numbers in range")
-        if min(ranges.kd_min.min(), ranges.ks_min.min()) < 0 or max(ranges.kd_max.max(), ranges.ks_max.max()) > 1:
+        # (1e-6: vertex attributes evaluated at the corners by position carry float32 barycentric rounding)
+        if min(ranges.kd_min.min(), ranges.ks_min.min()) < -1e-6 or max(ranges.kd_max.max(), ranges.ks_max.max()) > 1 + 1e-6:
             raise UserError(where, f"{label}: a kd or ks texture has values outside [0, 1]",
                             "rescale the texture into [0, 1]")
         if np.any(ranges.sum_max > 1 + 1e-6):
