@@ -71,7 +71,7 @@ def test01_alpha_map_round_trip(session, tmp_path):
     si = dr.zeros(mi.SurfaceInteraction3f, s * s)
     si.uv = mi.Point2f(((i + 0.5) / s).ravel().astype(np.float32), ((j + 0.5) / s).ravel().astype(np.float32))
     got = np.asarray(bsdf.alpha.eval_1(si)).reshape(s, s)
-    assert np.abs(got / m.alpha_map[..., 0] - 1.0).max() < 1e-6       # float32 storage: measured 6e-8
+    assert np.abs(got / m.alpha_map[..., 0] - 1.0).max() < 1e-6       # float32 storage: measured 5.9e-8
     # The PLY: one vertex_alpha per vertex of the subdivided box, evaluated through the phong BSDF at them.
     bsdf, shape = _bsdf_of(scene, "box")
     assert shape.vertex_count() == mb.alpha_map.shape[0]
@@ -82,7 +82,19 @@ def test01_alpha_map_round_trip(session, tmp_path):
     si.prim_index = mi.UInt32(corner.astype(np.uint32))
     si.p = shape.vertex_position(mi.UInt32(faces.reshape(-1)))
     got = np.asarray(bsdf.alpha.eval_1(si))
-    assert np.abs(got / mb.alpha_map[faces.reshape(-1), 0] - 1.0).max() < 1e-4     # measured 1.3e-6
+    assert np.abs(got / mb.alpha_map[faces.reshape(-1), 0] - 1.0).max() < 1e-4     # measured 1.5e-5
+    # ... and the written scene renders in matedit as the session renders the same maps (the reload check).
+    session.set_map(wall, m)
+    session.set_map(box, mb)
+    after = session.render()
+    session.reset()
+    again = EditSession(out / "scene.xml", EditSettings(caches=0), res=(64, 64))
+    gb = session.gbuffer
+    same = gb.resolve(mi.Float(np.asarray(gb.points.object_id) == np.asarray(again.gbuffer.points.object_id))) == 1
+    diff = np.abs(again.render() - after).max(axis=2)
+    assert (~same).sum() < 20                                          # corner-edge ties (test04): measured 8
+    assert diff[same].max() < 1e-4                                     # measured 1.5e-7
+    assert np.abs(session.render() - after).max() > 1e-3               # the exponent maps are seen
 
 
 def _brute_force(positions, faces, sub: Subdivision, prim, b):
@@ -123,7 +135,7 @@ def test02_subdivision_lookup_exact():
     values = rng.normal(size=(sub.mesh.positions.shape[0], 4))        # any per-vertex map
     mine = np.einsum("lk,lkc->lc", w, values[idx])
     theirs = np.einsum("lk,lkc->lc", ref_w, values[ref_idx])
-    assert np.abs(mine - theirs).max() < 1e-9                          # measured 2e-15
+    assert np.abs(mine - theirs).max() < 1e-9                          # measured 9.6e-15
     p = np.einsum("lk,lkc->lc", np.stack([1 - b.sum(1), b[:, 0], b[:, 1]], 1), positions[faces[prim]])
     assert np.abs(np.einsum("lk,lkc->lc", w, sub.mesh.positions[idx]) - p).max() < 1e-12
     assert w.min() >= 0.0 and np.allclose(w.sum(1), 1.0)
@@ -168,14 +180,14 @@ def test03_box_holds_a_dot():
     radius = 2.5 * pixel                                               # a 5-px dot
     before = session.render()
     m, inside = _dot_map(session, box, centre, radius)
-    assert inside.sum() > 20                                           # measured 107 sub-vertices in the dot
+    assert inside.sum() > 20                                           # measured 215 sub-vertices in the dot
     session.set_map(box, m)
     after = session.render()
     changed = np.abs(after - before).max(axis=2) > 1e-3
     dist = np.linalg.norm(p_img - centre, axis=2)
     texel = session.surfaces.surface(box).extent / 128
     assert changed[dist < 0.5 * radius].all()                          # the dot shows
-    assert dist[changed].max() < radius + 3 * texel                    # ... and only there: measured r + 1.1 h
+    assert dist[changed].max() < radius + 3 * texel                    # ... and only there: measured r + 0.92 h
     # On the mesh's own 24 vertices the same dot would not exist: none lies in it.
     v = mi.TensorXf(session.scene_data.shapes[box].vertex_positions_buffer()).numpy().reshape(-1, 3)
     assert not (np.linalg.norm(v - centre, axis=1) < radius).any()
@@ -202,10 +214,10 @@ def test04_box_written_renders_the_same(tmp_path):
     again = EditSession(out / "scene.xml", EditSettings(caches=0), res=(64, 64))
     diff = np.abs(again.render() - after).max(axis=2)
     # Samples whose hit changed object: a ray through the room's corner edge (ceiling / right wall), whose
-    # tie breaks another way in the rebuilt BVH, not the maps (measured: 10 of 65,536 samples, 8 pixels).
+    # tie breaks another way in the rebuilt BVH, not the maps (measured: 8 pixels of 4,096).
     same = gb.resolve(mi.Float(np.asarray(gb.points.object_id) == np.asarray(again.gbuffer.points.object_id))) == 1
-    assert (~same).sum() < 20
-    assert diff[same].max() < 1e-4                                     # measured 1.9e-6
+    assert (~same).sum() < 20                                          # measured 8
+    assert diff[same].max() < 1e-4                                     # measured 1.8e-7
     assert diff[session.object_id_image() == box].max() < 1e-4
     # The exponent map is shaded: a broad lobe (alpha 2) instead of 300 in the dot changes the pixels there.
     m2 = m.copy()
@@ -214,7 +226,7 @@ def test04_box_written_renders_the_same(tmp_path):
     other = session.render()
     changed = np.abs(other - after).max(axis=2) > 1e-4
     dist = np.linalg.norm(p_img - centre, axis=2)
-    assert changed.any() and dist[changed].max() < 0.15 + 0.1         # measured 0.16
+    assert changed.any() and dist[changed].max() < 0.15 + 0.1         # measured 0.152
 
 
 def test05_alpha_blend_follows_the_weight(session, monkeypatch):
@@ -251,7 +263,7 @@ def test06_paint_weight_halves_the_change():
     full = solve_pixels(f, target, display(target), alphas=(), modes=("diffuse",))
     half = solve_pixels(f, target, display(target), alphas=(), modes=("diffuse",), weight=np.full(P, 0.5))
     assert np.abs(full.kd - kd_true).max() < 1e-9
-    assert np.abs((half.kd - kd0) - 0.5 * (full.kd - kd0)).max() < 1e-9     # measured 1e-16
+    assert np.abs((half.kd - kd0) - 0.5 * (full.kd - kd0)).max() < 1e-9     # measured 8.3e-17
     assert np.abs(half.target - 0.5 * (target + f.radiance_now)).max() < 1e-12
     # The specular option likewise.
     ks_true = rng.uniform(0.0, 0.5, (P, 3))
