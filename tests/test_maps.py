@@ -16,6 +16,8 @@
   edit keeps the exponent map.
 - test06: the paint's weight: 0.5 halves the solved change of a pixel on the linear model (closed form),
   for the diffuse and the specular option.
+- test07: with PRC, the exponent map reaches every point set the renderer shades (G-buffer, hit records, the
+  bounce iteration's copy) through the material table's resolve, changes the render, and reset restores it.
 """
 from __future__ import annotations
 
@@ -274,3 +276,38 @@ def test06_paint_weight_halves_the_change():
     # Weight 1 is the paint itself.
     one = solve_pixels(f, target, display(target), alphas=(), modes=("specular",), weight=np.ones(P))
     assert np.array_equal(one.ks, full.ks)
+
+
+def test07_alpha_reaches_every_point_set():
+    """With PRC, the exponent map is written into the G-buffer samples and the lumitexels' hit records
+    (the bounce iteration's copy too), read through the material table's resolve, and reset restores them."""
+    session = EditSession(CORNELL, EditSettings(caches=300, map_size=16), res=(32, 32))
+    floor = session.names.index("floor")
+    m = session.current_map(floor)
+    s = session.surfaces.surface(floor)
+    m.alpha_map = np.where((s.position[:, 0] < 0.0)[:, None], 3.0, 40.0).reshape(m.alpha_map.shape)
+    before = session.render()
+    session.set_map(floor, m)
+    table = session.scene_data.materials
+    sets = session.surfaces._sets
+    assert len(sets) >= 2                                               # G-buffer and hit records
+    for k, ps in enumerate(sets):
+        lanes, idx = session.surfaces.lanes(floor, k)
+        alpha = np.asarray(dr.gather(mi.Float, table.resolve(ps.points)[2], idx))
+        x = np.asarray(dr.gather(mi.Point3f, ps.points.p, idx))[0]
+        far = np.abs(x) > 2.0 / 16                                      # a texel away from the seam
+        want = np.where(x < 0.0, 3.0, 40.0)
+        assert np.abs(alpha - want)[far].max() < 1e-3, k                # bilinear texels: exact off the seam
+    lum = session.renderer.lumitexels()
+    sl = lum._slots.points
+    slot_alpha = np.asarray(sl.alpha)
+    rec = np.asarray(lum.pairs.order, dtype=np.int64)
+    assert np.array_equal(slot_alpha, np.asarray(lum.bounce_records.points.alpha)[rec])
+    after = session.render()
+    assert np.abs(after - before).max() > 1e-3
+    session.reset()
+    for ps in sets:
+        assert np.array_equal(np.asarray(ps.points.alpha), np.asarray(ps.alpha0))
+    # The PRC bounce iteration restarts warm from the edited state and stops at its tolerance, as after
+    # undoing a kd edit (measured 8.9e-4 for the floor's kd halved): not exact, far below the edit's change.
+    assert np.abs(session.render() - before).max() < 0.1 * np.abs(after - before).max()   # change: measured 0.055
