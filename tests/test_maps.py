@@ -9,6 +9,7 @@
 - test03: the Cornell ``box`` (12 triangles) holds a dot: a dot-sized change of its map changes, in a
   128 x 128 render, only pixels within a few map texels of the dot (on the mesh's own vertices it would not
   show at all).
+- test03b: the default bitmap holds a 5-px dot of a 256 x 256 render on the back wall likewise.
 - test04: the edited box (kd, ks and alpha maps on the subdivided mesh) written by the scene writer loads in
   Mitsuba and renders in matedit as the session rendered it (the reload check of ``matedit edit``); and the
   exponent map is what shading uses (the highlight moves with a local alpha change).
@@ -161,11 +162,12 @@ def test02b_dense_mesh_not_subdivided():
 
 
 def _dot_map(session, obj, centre, radius):
-    """The box's map with kd turned red inside a ball around ``centre``."""
+    """Object ``obj``'s map with kd turned red inside a ball around ``centre`` (and the map points inside)."""
     m = session.current_map(obj)
     s = session.surfaces.surface(obj)
     inside = np.linalg.norm(s.position - centre, axis=1) < radius
-    m.kd = np.where(inside[:, None], np.array([0.7, 0.05, 0.05]), m.kd)
+    kd = np.where(inside[:, None], np.array([0.7, 0.05, 0.05]), m.kd.reshape(-1, 3))
+    m.kd = np.minimum(kd, 1.0 - m.ks.reshape(-1, 3)).reshape(m.kd.shape)
     return m, inside
 
 
@@ -193,6 +195,28 @@ def test03_box_holds_a_dot():
     # On the mesh's own 24 vertices the same dot would not exist: none lies in it.
     v = mi.TensorXf(session.scene_data.shapes[box].vertex_positions_buffer()).numpy().reshape(-1, 3)
     assert not (np.linalg.norm(v - centre, axis=1) < radius).any()
+
+
+def test03b_bitmap_holds_a_5px_dot():
+    """The default bitmap (128 texels a side) holds a 5-px dot of a 256 x 256 render on the back wall, the
+    wall seen most squarely (its pixels are the smallest on any wall)."""
+    session = EditSession(CORNELL, EditSettings(caches=0), res=(256, 256))
+    wall = session.names.index("back_wall")
+    gb = session.gbuffer
+    p_img = gb.resolve(gb.points.p)
+    centre = p_img[100, 128]
+    assert session.object_id_image()[100, 128] == wall
+    pixel = float(np.linalg.norm(p_img[100, 129] - centre))            # measured 0.87 texel
+    radius = 2.5 * pixel
+    texel = 2.0 / 128
+    before = session.render()
+    m, inside = _dot_map(session, wall, centre, radius)
+    assert inside.sum() >= 12                                          # measured 16 texels in the dot
+    session.set_map(wall, m)
+    changed = np.abs(session.render() - before).max(axis=2) > 1e-3
+    dist = np.linalg.norm(p_img - centre, axis=2)
+    assert changed[dist < 0.5 * radius].all()
+    assert dist[changed].max() < radius + 1.5 * texel                  # bilinear: measured r + 0.97 texel
 
 
 def test04_box_written_renders_the_same(tmp_path):
