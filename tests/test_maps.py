@@ -17,6 +17,8 @@
   edit keeps the exponent map.
 - test06: the paint's weight: 0.5 halves the solved change of a pixel on the linear model (closed form),
   for the diffuse and the specular option.
+- test08 (slow): the edited box's written scene path-traced by Mitsuba (direct light) shows the dot as the
+  approx preview does.
 - test07: with PRC, the exponent map reaches every point set the renderer shades (G-buffer, hit records, the
   bounce iteration's copy) through the material table's resolve, changes the render, and reset restores it.
 """
@@ -39,6 +41,7 @@ from edit.session import EditSession
 from edit.settings import EditSettings, Similarity
 from edit.solve import PixelFactors, solve_pixels
 from matedit.core.color import display
+from reference.render import ReferenceSettings, render_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell.xml"
@@ -335,3 +338,41 @@ def test07_alpha_reaches_every_point_set():
     # The PRC bounce iteration restarts warm from the edited state and stops at its tolerance, as after
     # undoing a kd edit (measured 8.9e-4 for the floor's kd halved): not exact, far below the edit's change.
     assert np.abs(session.render() - before).max() < 0.1 * np.abs(after - before).max()   # change: measured 0.055
+
+
+@pytest.mark.slow
+def test08_box_written_renders_in_mitsuba(tmp_path):
+    """The edited box (a red, glossy, sharp dot on the subdivided mesh) path-traced by Mitsuba (direct light,
+    64 spp) shows the dot the session previewed: over the box's pixels Mitsuba and the approx preview agree,
+    and in the dot Mitsuba changes as the preview does."""
+    res = 64
+    session = EditSession(CORNELL, EditSettings(caches=0, map_size=48), res=(res, res))
+    box = session.names.index("box")
+    gb = session.gbuffer
+    p_img = gb.resolve(gb.points.p)
+    ids = session.object_id_image()
+    ys, xs = np.nonzero(ids == box)
+    centre = p_img[ys[len(ys) // 2], xs[len(xs) // 2]]
+    before = gb.resolve(session.base.direct_radiance())
+    m, inside = _dot_map(session, box, centre, 0.12)
+    m.ks = np.where(inside[:, None], 0.2, m.ks)
+    m.alpha_map = np.where(inside[:, None], 3.0, m.alpha_map)
+    m.kd = np.minimum(m.kd, 1.0 - m.ks)
+    session.set_map(box, m)
+    after = gb.resolve(session.base.direct_radiance())
+    out = tmp_path / "ed"
+    out.mkdir()
+    write_edited_scene(session.description, {"box": m}, {"box": session.scene_data.shapes[box]}, out)
+    settings = ReferenceSettings(spp=64, seed=3)
+    ref_after = render_reference(reference.load_scene(out / "scene.xml", res=(res, res)), "direct", settings,
+                                 progress=False).image
+    ref_before = render_reference(reference.load_scene(CORNELL, res=(res, res)), "direct", settings,
+                                  progress=False).image
+    on_box = (ids == box) & (gb.resolve(gb.points.valid) == 1)
+    dot = on_box & (np.linalg.norm(p_img - centre, axis=2) < 0.08)
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    rel = np.abs(ref_after @ lum - after @ lum) / np.maximum(after @ lum, 1e-3)
+    change_ref = (ref_after - ref_before)[dot].mean(axis=0)
+    change_approx = (after - before)[dot].mean(axis=0)
+    assert np.median(rel[on_box]) < 0.05                               # measured 0.0022
+    assert np.abs(change_ref - change_approx).max() < 0.1 * np.abs(change_approx).max()   # measured 0.001
