@@ -417,7 +417,9 @@ class SurfaceMaps:
             if w is None:                      # no weight from the propagation: the points the change reaches
                 w = (np.abs(dkd).max(axis=1) + np.abs(dks).max(axis=1)) > 0.0
             w = np.where(s.valid, np.clip(np.asarray(w, dtype=np.float64).reshape(-1), 0.0, 1.0), 0.0)[:, None]
-            a = np.exp((1.0 - w) * np.log(a) + w * np.log(float(alpha)))
+            blend = np.exp((1.0 - w) * np.log(a) + w * np.log(float(alpha)))
+            # exactly the old value where untouched and the new one where fully reached (no exp/log rounding)
+            a = np.where(w <= 0.0, a, np.where(w >= 1.0, float(alpha), blend))
         shape = base.kd.shape
         return ObjectMap(base.kind, kd.reshape(shape), ks.reshape(shape), a.reshape(shape[:-1] + (1,)),
                          base.mesh), info
