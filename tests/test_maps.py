@@ -19,6 +19,7 @@
   for the diffuse and the specular option.
 - test08 (slow): the edited box's written scene path-traced by Mitsuba (direct light) shows the dot as the
   approx preview does.
+- test09: the solve's current specular term uses each sample's own exponent (direct and PRC glossy light).
 - test07: with PRC, the exponent map reaches every point set the renderer shades (G-buffer, hit records, the
   bounce iteration's copy) through the material table's resolve, changes the render, and reset restores it.
 """
@@ -39,7 +40,7 @@ from edit.results import ObjectMap
 from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
 from edit.settings import EditSettings, Similarity
-from edit.solve import PixelFactors, solve_pixels
+from edit.solve import PixelFactors, pixel_factors, solve_pixels
 from matedit.core.color import display
 from reference.render import ReferenceSettings, render_reference
 
@@ -376,3 +377,29 @@ def test08_box_written_renders_in_mitsuba(tmp_path):
     change_approx = (after - before)[dot].mean(axis=0)
     assert np.median(rel[on_box]) < 0.05                               # measured 0.0022
     assert np.abs(change_ref - change_approx).max() < 0.1 * np.abs(change_approx).max()   # measured 0.001
+
+
+def test09_current_specular_uses_each_points_alpha():
+    """pixel_factors' current specular term ``S_p(alpha_0)`` uses each sample's own exponent (its map's): on a
+    uniform map it equals ``S`` at that exponent, direct and PRC glossy light alike; after a local exponent
+    change it follows the change pixel by pixel."""
+    session = EditSession(CORNELL, EditSettings(caches=300, map_size=16), res=(32, 32))
+    wall = session.names.index("back_wall")
+    mask = session.object_id_image() == wall
+    f = pixel_factors(session, wall, mask, [80.0, 320.0])            # the back wall's alpha is 80
+    assert np.abs(f.specular_current - f.specular[80.0]).max() < 1e-5 * np.abs(f.specular[80.0]).max()  # measured 0
+    assert np.allclose(f.alpha_current, 80.0)
+    m = session.current_map(wall)
+    s = session.surfaces.surface(wall)
+    left = (s.position[:, 0] < 0.0).reshape(m.alpha_map.shape[:-1])
+    m.alpha_map[left] = 320.0
+    session.set_map(wall, m)
+    session.render()
+    f = pixel_factors(session, wall, mask, [80.0, 320.0])
+    x = f.position[:, 0]
+    far_l, far_r = x < -0.2, x > 0.2                                  # away from the bilinear seam
+    scale = np.abs(f.specular[320.0]).max()
+    # (S(320) and S(80) differ there by up to 3.6e-2 of the scale: the check can tell them apart)
+    assert np.abs(f.specular_current - f.specular[320.0])[far_l].max() < 1e-5 * scale                # measured 5e-15
+    assert np.abs(f.specular_current - f.specular[80.0])[far_r].max() < 1e-5 * np.abs(f.specular[80.0]).max()  # 9e-10
+    assert np.allclose(f.alpha_current[far_l], 320.0, rtol=1e-5)
