@@ -97,7 +97,8 @@ class DirectPlan:
         with session.timed("solve"):
             sol = solve_pixels(f, paint.target.reshape(-1, 3)[f.pixels], paint.srgb.reshape(-1, 3)[f.pixels],
                                alphas=alphas, exposure=session.edit_settings.exposure,
-                               joint_margin=session.edit_settings.joint_margin)
+                               joint_margin=session.edit_settings.joint_margin,
+                               weight=paint.weight.reshape(-1)[f.pixels])
         return cls(obj=obj, mask=mask, factors=f, solution=sol, similarity=similarity)
 
     @property
@@ -118,7 +119,7 @@ class DirectPlan:
         else:
             # Newton step on the rendered residual: L = kd D + ks S + O is linear in the edited parameters.
             cur = previous.reshape(-1, 3)[f.pixels]
-            resid = paint.target.reshape(-1, 3)[f.pixels] - cur
+            resid = sol.target - cur                      # the solve's target: the paint blended by its weight
             if sol.option == "joint":
                 s = f.specular[sol.alpha]
                 self.kd, self.ks, _ = joint_solve(f.diffuse, s, self.kd * f.diffuse + self.ks * s + resid,

@@ -612,7 +612,7 @@ class SurfaceMaps:
 
     def restore(self, obj: int) -> None:
         """Undo object ``obj``'s map alone (the stroke log's undo, :mod:`edit.editor`): its lanes of every
-        point set take their unedited values again (the other objects' maps stay), the records' bounce copy
+        point set take their unedited ``kd``, ``ks`` and ``alpha`` again (the other objects' maps stay), the records' bounce copy
         follows, and the renderer drops the object's material override. Nothing to do for an unedited
         object."""
         if obj not in self.maps:
@@ -623,14 +623,14 @@ class SurfaceMaps:
                 continue
             points = ps.points
             width = dr.width(points.p)
-            for name, original in (("kd", ps.kd0), ("ks", ps.ks0)):
-                arr = getattr(points, name)
+            for name, original in (("kd", ps.kd0), ("ks", ps.ks0), ("alpha", ps.alpha0)):
+                arr, kind = getattr(points, name), type(original)
                 if dr.width(arr) != width:                  # a constant (width 1): widen before writing lanes
-                    arr = arr + dr.zeros(mi.Color3f, width)
-                value = original if dr.width(original) == 1 else dr.gather(mi.Color3f, original, idx)
+                    arr = arr + dr.zeros(kind, width)
+                value = original if dr.width(original) == 1 else dr.gather(kind, original, idx)
                 dr.scatter(arr, value, idx)
                 setattr(points, name, arr)
-            dr.eval(points.kd, points.ks)
+            dr.eval(points.kd, points.ks, points.alpha)
         self._refresh_records(obj)
         del self.maps[obj]
         self.renderer.reset_material(obj)

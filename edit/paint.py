@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from approx.scene_data import INVALID_OBJECT
-from matedit.core.color import display_inverse, parse_hex_color
+from matedit.core.color import display, display_inverse, parse_hex_color
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_png
 
@@ -95,6 +95,17 @@ class Paint:
     @property
     def pixel_count(self) -> int:
         return int(self.mask.sum())
+
+    def shown(self, before: np.ndarray) -> np.ndarray:
+        """The display colour the paint shows laid over the render ``before`` (HxWx3 linear radiance) with its
+        weight as opacity, in linear radiance (premultiplied: ``w T + (1 - w) L``, what the solve aims at,
+        :mod:`edit.solve`), then displayed: ``srgb`` where the weight is 1 and outside the mask."""
+        w = self.weight[..., None]
+        soft = self.mask & (self.weight < 1.0)
+        if not soft.any():
+            return self.srgb
+        blend = display(np.clip(w * self.target + (1.0 - w) * np.nan_to_num(before), 0.0, None), exposure=self.exposure)
+        return np.where(soft[..., None], blend, self.srgb)
 
 
 def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 1.0, strokes: int = 0,

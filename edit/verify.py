@@ -3,7 +3,9 @@
 :func:`verify_edit` path-traces the edited scene (``reference.render_reference``, stage ``full``, through
 our ``phong`` plugin) at the edit's resolution and returns the image and the metrics DESIGN.md section 6
 asks for:
-``painted``            ΔE2000 of the Mitsuba re-render against the paint colour, in the painted pixels that
+``painted``            ΔE2000 of the Mitsuba re-render against the paint colour (where the paint is soft, weight
+                       below 1, the colour it shows over the approx render before the edit:
+                       :meth:`edit.paint.Paint.shown`, what the solve aims at), in the painted pixels that
                        lie on a surface (median, mean, 90th percentile)
 ``approx_vs_mitsuba``  ΔE2000 of the approx after-render against the re-render: median over the covered
                        image and over the paint; the standard metrics (:func:`matedit.core.metrics.compare`)
@@ -92,7 +94,8 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
     covered = np.ones(paint.mask.shape, bool) if coverage is None else coverage > 0
     scored = paint.mask & covered
     disp = display(image, exposure=exposure)
-    de_paint = np.where(scored, delta_e2000(disp, np.where(paint.mask[..., None], paint.srgb, disp)), 0.0)
+    wanted = paint.shown(approx_before)          # where the paint is soft (weight < 1): the paint over the render
+    de_paint = np.where(scored, delta_e2000(disp, np.where(paint.mask[..., None], wanted, disp)), 0.0)
     de_approx = delta_e_map(approx_after, image, exposure=exposure)
     halves = delta_e_map(result.half_a, result.half_b, exposure=exposure)
     outside = ~paint.mask & covered
@@ -123,10 +126,10 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
                       "timings": result.timings, "nonfinite": int(result.nonfinite)},
     }
     maps = {"delta_e_paint": de_paint, "delta_e_approx": de_approx, "change_approx": map_a}
-    de_paint_approx = delta_e2000(display(np.nan_to_num(approx_before[scored]), exposure=exposure), paint.srgb[scored])
+    de_paint_approx = delta_e2000(display(np.nan_to_num(approx_before[scored]), exposure=exposure), wanted[scored])
     metrics["painted_approx"] = {"before": _stats(de_paint_approx),
                                  "after": _stats(delta_e2000(display(np.nan_to_num(approx_after[scored]),
-                                                                     exposure=exposure), paint.srgb[scored]))}
+                                                                     exposure=exposure), wanted[scored]))}
     if reference_before is not None:
         reference_before = np.nan_to_num(np.asarray(reference_before, dtype=np.float32))
         change_m, map_m = change_stats(reference_before, image, outside, exposure=exposure)
@@ -134,7 +137,7 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
         metrics["outside_paint"]["mitsuba"] = change_m
         maps["change_mitsuba"] = map_m
         de_before = np.where(scored, delta_e2000(display(reference_before, exposure=exposure),
-                                                 np.where(paint.mask[..., None], paint.srgb, disp)), 0.0)
+                                                 np.where(paint.mask[..., None], wanted, disp)), 0.0)
         metrics["painted_before"] = _stats(de_before[scored])
         if scored.any():
             metrics["painted_moved"] = {
