@@ -163,51 +163,56 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
         return np.zeros((q, 3)), np.zeros((q, 3)), {"sigma_position": None, "reach": s.reach,
                                                     "weight": np.zeros(q)}
     k = min(s.neighbours, samples.count)
+    normal, brdf = np.broadcast_to(normal, (q, 3)), np.broadcast_to(brdf, (q, brdf.shape[-1]))
     local = s.reach == "local"
     outline = samples.outline if local else None
     key = (hash(samples.position.tobytes()), hash(position.tobytes()), k, s.sigma_position, s.position_scale, extent,
-           None if outline is None else hash(outline.tobytes()))
+           None if outline is None else hash(outline.tobytes()), s.core, s.feather)
     if cache is not None and key in cache:
-        idx, sigma_p, dist, spacing = cache[key]
+        idx, sigma_p, dist, core, feather, active = cache[key]
     else:
         sigma_p = s.sigma_position
         if sigma_p is None:
             sigma_p = max(s.position_scale * median_spacing(samples.position), 1e-3 * extent, 1e-6)
-        # One k-d tree query (single-threaded: thread start-up costs more than it saves at map sizes).
-        _, idx = cKDTree(samples.position).query(position, k=k)
-        idx = np.asarray(idx, dtype=np.int64).reshape(q, k)
-        dist = spacing = None
+        dist = core = feather = None
+        active = np.arange(q)
         if local:                                  # distance to the stroke (all its points, not a subset)
             dist = np.asarray(cKDTree(outline).query(position, k=1)[0], dtype=np.float64).reshape(q)
             spacing = median_spacing(outline) if s.core is None or s.feather is None else 0.0
+            core = s.core if s.core is not None else spacing / np.sqrt(2.0)
+            feather = s.feather if s.feather is not None else DEFAULT_FEATHER * spacing
+            active = np.flatnonzero(dist <= core + feather)     # f = 0 beyond: nothing to blend there
+        # One k-d tree query (single-threaded: thread start-up costs more than it saves at map sizes).
+        _, idx = cKDTree(samples.position).query(position[active], k=k)
+        idx = np.asarray(idx, dtype=np.int64).reshape(active.size, k)
         if cache is not None:
             cache.clear()                          # one entry: the edit in progress
-            cache[key] = (idx, sigma_p, dist, spacing)
-    # One gather of everything a blend reads per neighbour, in float32: (Q, k, 21).
+            cache[key] = (idx, sigma_p, dist, core, feather, active)
+    info = {"reach": s.reach, "sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
+            "sigma_brdf": s.sigma_brdf, "neighbours": k}
+    # One gather of everything a blend reads per neighbour, in float32: (A, k, 21), A the points it reaches.
     packed = np.concatenate([samples.position, samples.normal, samples.brdf, samples.delta_kd, samples.delta_ks],
                             axis=1).astype(np.float32)[idx]
-    dp = position.astype(np.float32)[:, None, :] - packed[..., 0:3]
+    dp = position[active].astype(np.float32)[:, None, :] - packed[..., 0:3]
     log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / np.float32(sigma_p ** 2)
-    db = brdf.astype(np.float32)[:, None, :] - packed[..., 6:12]
+    db = brdf[active].astype(np.float32)[:, None, :] - packed[..., 6:12]
     log_alike = -np.einsum("qkc,qkc->qk", db, db) / np.float32(s.sigma_brdf ** 2)
     if s.reach != "material":                      # a material changes on every face: no normal term
-        cos_n = np.einsum("qc,qkc->qk", normal.astype(np.float32), packed[..., 3:6])
+        cos_n = np.einsum("qc,qkc->qk", normal[active].astype(np.float32), packed[..., 3:6])
         log_alike = -(1.0 - cos_n) / np.float32(s.sigma_normal) + log_alike
     log_w = log_pos + log_alike
     w = np.exp(log_w - log_w.max(axis=1, keepdims=True))                    # stable softmax
     gate = np.exp(log_alike.max(axis=1))
     w *= (gate / w.sum(axis=1))[:, None]                                    # ... times the gate g
-    info = {"reach": s.reach, "sigma_position": float(sigma_p), "sigma_normal": s.sigma_normal,
-            "sigma_brdf": s.sigma_brdf, "neighbours": k}
-    weight = gate.astype(np.float64)
+    weight = np.zeros(q)
+    weight[active] = gate
     if local:
-        core = s.core if s.core is not None else spacing / np.sqrt(2.0)
-        feather = s.feather if s.feather is not None else DEFAULT_FEATHER * spacing
-        f = falloff(dist, core, feather)
+        f = falloff(dist[active], core, feather)
         w *= f.astype(np.float32)[:, None]
-        weight = weight * f
+        weight[active] *= f
         info.update(feather=float(feather), core=float(core))
-    delta = np.einsum("qk,qkc->qc", w, packed[..., 12:18]).astype(np.float64)
+    delta = np.zeros((q, 6))
+    delta[active] = np.einsum("qk,qkc->qc", w, packed[..., 12:18])
     delta_kd, delta_ks = delta[:, :3], delta[:, 3:]
     info["weight"] = np.clip(weight, 0.0, 1.0)
     return delta_kd, delta_ks, info
