@@ -31,12 +31,21 @@ The fall-off ``f`` decides *how far* it goes, by the stroke's **reach** (:data:`
   changes what it covers, with a soft edge;
 - ``object``: ``f = 1``, the painted object wherever its normal and original BRDF match the stroke's (the
   report's Figure 2, where one stroke turns a whole wall red);
-- ``material``: ``f = 1`` and no normal term (``N = 0``): a material changes on every face; the BRDF gate
-  stays. Other objects whose original BRDF matches the stroke's take the change too
+- ``material``: no normal term (``N = 0``): a material changes on every face; the BRDF gate stays. Every
+  surface of the material takes one change, the stroke's typical one ``t`` (:meth:`EditSamples.typical`,
+  the per-channel median), except on the stroke and its feather, where the stroke's own per-pixel change is
+  kept so that the paint is shown there:
+      delta(p) = f(p) [blend above] + (1 - f(p)) g_t(p) t,   g_t(p) = exp(-|b(p) - b_t|^2 / sigma_b^2)
+  with ``f`` the ``local`` fall-off. Other objects whose original BRDF matches the stroke's
   (:meth:`edit.session.EditSession.material_objects`: their BRDF in the scene file matches within
-  :data:`edit.settings.MATERIAL_TOLERANCE`), as the blend of one sample, the stroke's typical change
-  (:meth:`EditSamples.typical`): they lie apart from the stroke, where following its nearest samples would
-  pick an arbitrary part of it.
+  :data:`edit.settings.MATERIAL_TOLERANCE`) lie apart from the stroke (``f = 0``): they take ``t``, as the
+  painted object does away from the stroke, so two surfaces of one material lit alike look alike.
+  ``object`` reach instead follows the stroke's samples everywhere (nearest ones, widening with the
+  distance, below): a whole-object recolour that keeps the stroke's spatial variation.
+
+Away from the samples the position term widens: its ``sigma_p^2`` is at least ``(ADAPTIVE_WIDTH d_1)^2``,
+``d_1`` the distance to the nearest sample, so a point far from the stroke blends its neighbours evenly
+instead of copying the nearest one (which would tile a large surface with the cells of single samples).
 
 ``weight(p) = g(p) f(p)`` in ``[0, 1]`` is how much of the change ``p`` takes (what blends a parameter that
 is chosen, not interpolated, such as the Phong exponent of a map). The parameters and their defaults are
@@ -119,6 +128,10 @@ def median_spacing(points: np.ndarray) -> float:
     return float(np.median(d[:, 1]))
 
 
+#: Away from the samples, the position term's width is at least this times the distance to the nearest one.
+ADAPTIVE_WIDTH = 0.5
+
+
 def falloff(distance: np.ndarray, core: float, feather: float) -> np.ndarray:
     """``f = 1 - S(clip((d - c) / F, 0, 1))``, ``S(t) = 3 t^2 - 2 t^3``; ``F = 0``: ``d <= c`` (module
     docstring, ``local`` reach)."""
@@ -176,6 +189,9 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
             sigma_p = max(s.position_scale * median_spacing(samples.position), 1e-3 * extent, 1e-6)
         dist = core = feather = None
         active = np.arange(q)
+        if s.reach == "material" and s.feather is not None and s.core is not None:
+            dist = np.asarray(cKDTree(samples.outline).query(position, k=1)[0], dtype=np.float64).reshape(q)
+            core, feather = s.core, s.feather
         if local:                                  # distance to the stroke (all its points, not a subset)
             dist = np.asarray(cKDTree(outline).query(position, k=1)[0], dtype=np.float64).reshape(q)
             spacing = median_spacing(outline) if s.core is None or s.feather is None else 0.0
@@ -194,7 +210,12 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
     packed = np.concatenate([samples.position, samples.normal, samples.brdf, samples.delta_kd, samples.delta_ks],
                             axis=1).astype(np.float32)[idx]
     dp = position[active].astype(np.float32)[:, None, :] - packed[..., 0:3]
-    log_pos = -np.einsum("qkc,qkc->qk", dp, dp) / np.float32(sigma_p ** 2)
+    d2 = np.einsum("qkc,qkc->qk", dp, dp)
+    # Adaptive width: a point at distance d from the nearest sample blends its neighbours over at least d / 2,
+    # so away from the stroke the change is a smooth average of the stroke's, not the nearest sample's
+    # (which would tile a large surface with the cells of single noisy samples).
+    width2 = np.maximum(np.float32(sigma_p ** 2), np.float32(ADAPTIVE_WIDTH ** 2) * d2.min(axis=1, keepdims=True))
+    log_pos = -d2 / width2
     db = brdf[active].astype(np.float32)[:, None, :] - packed[..., 6:12]
     log_alike = -np.einsum("qkc,qkc->qk", db, db) / np.float32(s.sigma_brdf ** 2)
     if s.reach != "material":                      # a material changes on every face: no normal term
@@ -213,6 +234,17 @@ def interpolate(samples: EditSamples, position: np.ndarray, normal: np.ndarray, 
         info.update(feather=float(feather), core=float(core))
     delta = np.zeros((q, 6))
     delta[active] = np.einsum("qk,qkc->qc", w, packed[..., 12:18])
+    if s.reach == "material" and dist is not None and samples.count > 1:
+        # The stroke's own change near it, the material's one change (the samples' typical) elsewhere: every
+        # surface of the material, the painted one included, then shows the same BRDF away from the stroke.
+        t = samples.typical()
+        db_t = brdf.astype(np.float32) - t.brdf.astype(np.float32)
+        gate_t = np.exp(-np.einsum("qc,qc->q", db_t, db_t) / np.float32(s.sigma_brdf ** 2)).astype(np.float64)
+        f = falloff(dist, core, feather)
+        change_t = np.concatenate([t.delta_kd, t.delta_ks], axis=1)
+        delta = f[:, None] * delta + ((1.0 - f) * gate_t)[:, None] * change_t
+        weight = f * weight + (1.0 - f) * gate_t
+        info.update(feather=float(feather), core=float(core))
     delta_kd, delta_ks = delta[:, :3], delta[:, 3:]
     info["weight"] = np.clip(weight, 0.0, 1.0)
     return delta_kd, delta_ks, info

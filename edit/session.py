@@ -223,7 +223,8 @@ class EditSession:
     def stroke_similarity(self, mask: np.ndarray, reach: str | None = None,
                           feather: float | None = None) -> Similarity:
         """The similarity of one stroke: the settings' (``EditSettings.similarity``) with the stroke's reach
-        (default ``EditSettings.reach``) and, for ``local``, its feather (pixels; default
+        (default ``EditSettings.reach``) and, for ``local`` and ``material`` (where the stroke's own change
+        gives way to the material's one), its feather (pixels; default
         ``EditSettings.feather``) in world units at the stroke ``mask`` (HxW bool), from the pixel's size on
         the surface ``dx``, ``dy`` there (:meth:`pixel_footprint`; formula :mod:`edit.propagate`):
         ``F = feather * min(dx, dy)`` and the core ``c = sqrt(dx^2 + dy^2) / 2``. The core is half the
@@ -241,9 +242,9 @@ class EditSession:
         feather = es.feather if feather is None else feather
         need_reach(reach)
         need_feather(feather)
-        if reach != "local":
+        if reach == "object":
             return dataclasses.replace(es.similarity, reach=reach)
-        dx, dy = self.pixel_footprint(mask)
+        dx, dy = self.pixel_footprint(mask)        # local: the fall-off; material: where the stroke's own change ends
         return dataclasses.replace(es.similarity, reach=reach, feather=float(feather) * min(dx, dy),
                                    core=0.5 * float(np.hypot(dx, dy))).validate()
 

@@ -282,10 +282,16 @@ def run(args) -> int:
         # ... and render in matedit as the session rendered it: the fast path's direct light of the written
         # scene (maps read back from disk) against the session's own.
         reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
-        diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance()))
+        diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance())).max(axis=-1)
+        # A mesh written subdivided (edit.maps) gets a new ray-tracing structure: a ray grazing an edge of the
+        # room may land on the neighbouring surface. Those pixels are counted apart, not compared.
+        same = reloaded.object_id_image() == session.object_id_image()
         edit_meta["reload_check"] = {
-            "what": "approx direct light of the written scene vs the session's, median/max |difference|",
-            "median_abs": float(np.median(diff)), "max_abs": float(np.max(diff))}
+            "what": "approx direct light of the written scene vs the session's, median/max |difference| over the "
+                    "pixels that see the same object in both",
+            "median_abs": float(np.median(diff[same])) if same.any() else 0.0,
+            "max_abs": float(np.max(diff[same])) if same.any() else 0.0,
+            "pixels_other_object": int((~same).sum())}
         del reloaded
         for name, img in (("before", before), ("after", after)):
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
