@@ -18,6 +18,9 @@ for (:data:`CASES`), and measures:
   vertical centre line (the scene is mirror-symmetric, so those pixels are lit as the painted ones) against
   the paint, and the change on the objects whose BRDF differs.
 
+A case may ask for more Mitsuba samples than ``--spp`` where the re-render's own noise in the paint (the
+median ΔE2000 between its two halves, in the JSON) would otherwise hide the edit.
+
 Usage::
 
     .venv/bin/python scripts/bench_edit_targets.py -o docs/benchmarks/edit_targets.json [--cases fig2,dot]
@@ -33,7 +36,7 @@ import json
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -60,20 +63,22 @@ class Case:
     mode: str = "direct"
     reach: str = "local"
     checks: tuple = ()
-    extra: tuple = field(default_factory=tuple)
+    spp: int | None = None      # Mitsuba spp when the default leaves the paint's pixels too noisy to judge
 
 
 CASES = (
     Case("fig2", "cornell.xml", "cornell_left_wall_red.json", reach="object"),
     Case("reflection_indirect", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="indirect"),
     Case("reflection_auto", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="auto"),
-    Case("floor_dot", "cornell.xml", "cornell_floor_soft_dot.png", checks=("local",)),
+    # The glossy floor's Mitsuba noise at 256 spp (median ΔE2000 of the halves about 4 in the dot) hides the
+    # edit: 1024 spp.
+    Case("floor_dot", "cornell.xml", "cornell_floor_soft_dot.png", checks=("local",), spp=1024),
     Case("blue_disk", "cornell.xml", "cornell_back_wall_blue_disk.json", checks=("local",)),
     Case("box_dot", "cornell.xml", "cornell_box_dot.json", checks=("local",)),
     Case("bunny_body", "bunny.xml", "bunny_body_teal.json", reach="object"),
     Case("bunny_back_wall", "bunny.xml", "bunny_back_wall_orange.json", checks=("local",)),
     Case("translucent_wall", "translucent.xml", "translucent_right_wall_green.json", reach="object"),
-    Case("twins_material", "twins.xml", "twins_left_sphere_material.json", reach="material", checks=("material",)),
+    Case("twins_material", "twins.xml", "twins_left_sphere_material.png", reach="material", checks=("material",)),
 )
 
 
@@ -137,12 +142,13 @@ def run_case(case: Case, args, work: Path) -> dict:
     out = work / case.name
     scene, paint_path = ROOT / "scenes" / case.scene, PAINT / case.paint
     cmd = [sys.executable, "-m", "matedit", "edit", str(scene), "--paint", str(paint_path), "--mode", case.mode,
-           "--reach", case.reach, "--caches", str(args.caches), "--verify", "--verify-spp", str(args.spp),
+           "--reach", case.reach, "--caches", str(args.caches), "--verify", "--verify-spp", str(case.spp or args.spp),
            "--res", args.res, "--seed", str(args.seed), "-o", str(out), "--overwrite"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
     wall = time.perf_counter() - t0
     res = {"case": case.name, "scene": case.scene, "paint": case.paint, "mode": case.mode, "reach": case.reach,
+           "spp": case.spp or args.spp,
            "command": " ".join(["matedit"] + cmd[3:]), "wall_s": wall, "exit": proc.returncode}
     if proc.returncode != 0:
         res["stderr"] = proc.stderr[-4000:]

@@ -18,6 +18,8 @@ reproduces it. Recognised files (by their structure, not their name):
 - ``scripts/bench_translucent.py``: the translucent stage's accuracy against volpath, the PRC ``full``
   frame's, translucent timings, warm edits with and without the object, sweeps;
 - ``scripts/bench_edit.py``: editor latency, paint to preview, editor and renderer parts;
+- ``scripts/bench_edit_targets.py``: every bundled edit against its Mitsuba re-render (paint, local and
+  material reach);
 - ``matedit bench``: cold start, compile time, warm re-render per setting, direct re-shade, reference.
 
 A file with only some sections gets the tables of those it has; a JSON file of another structure is listed
@@ -475,6 +477,65 @@ def _bench_edit_command(d: dict, out: str) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------
+# scripts/bench_edit_targets.py
+# --------------------------------------------------------------------------------------------------------
+
+def _is_edit_targets(d: dict) -> bool:
+    return isinstance(d.get("cases"), list) and isinstance(d.get("settings"), dict) and "provenance" in d
+
+
+def _edit_targets(d: dict) -> Section:
+    s = Section()
+    a = d.get("settings") or {}
+    s.notes.append(f"every edit through `matedit edit --verify` at {a.get('res')}, {num(a.get('caches'))} caches, "
+                   f"Mitsuba {num(a.get('spp'))} spp, seed {a.get('seed')}; ΔE2000 on display sRGB")
+    t = Table("Paint against the Mitsuba re-render (targets: median ≤ 2 for reachable colours; approx vs Mitsuba ≤ 3)",
+              ["case", "scene", "paint", "mode", "reach", "Mitsuba vs paint", "before", "approx vs Mitsuba (paint)",
+               "approx vs Mitsuba (image)", "noise (halves, paint)", "warnings"])
+    local = Table("Local reach: the painted object's pixels farther than 3 stroke radii from the stroke with ΔE2000 > 3 "
+                  "between the renders of the input and the edited scene (target: none beyond light transport)",
+                  ["case", "object", "radius (px)", "far pixels", "changed (Mitsuba)", "changed (approx)",
+                   "median change (Mitsuba)", "p99 change (Mitsuba)"])
+    material = Table("Material reach: the twin under the mirrored stroke against the paint (target ≤ 2), and the "
+                     "objects of other BRDFs", ["case", "painted", "twin", "twin pixels", "twin vs paint",
+                                                "twin before", "others: largest median change",
+                                                "others: largest fraction > 3"])
+    for c in d.get("cases") or []:
+        if c.get("exit") != 0:
+            t.rows.append([c.get("case"), c.get("scene"), c.get("paint"), c.get("mode"), c.get("reach"),
+                           "failed", "", "", "", "", ""])
+            continue
+        t.rows.append([c.get("case"), c.get("scene"), c.get("paint"), c.get("mode"), c.get("reach"),
+                       num(c.get("mitsuba_vs_paint_median")), num(c.get("mitsuba_before_vs_paint_median")),
+                       num(c.get("approx_vs_mitsuba_median_paint")), num(c.get("approx_vs_mitsuba_median_image")),
+                       num(c.get("noise_halves_median_paint")), num(len(c.get("warnings") or []))])
+        lc = c.get("local")
+        if isinstance(lc, dict):
+            m, ap = lc.get("mitsuba") or {}, lc.get("approx") or {}
+            local.rows.append([c.get("case"), lc.get("object"), num(lc.get("stroke_radius_px")),
+                               num(lc.get("far_pixels")), num(m.get("changed_far_pixels")),
+                               num(ap.get("changed_far_pixels")), num(m.get("change_far_median")),
+                               num(m.get("change_far_p99"))])
+        mc = c.get("material")
+        if isinstance(mc, dict):
+            others = (mc.get("others") or {}).values()
+            material.rows.append([c.get("case"), mc.get("painted"), mc.get("twin"), num(mc.get("twin_pixels")),
+                                  num(mc.get("twin_delta_e_median")), num(mc.get("twin_delta_e_median_before")),
+                                  num(max((o.get("change_median", 0.0) for o in others), default=None)),
+                                  num(max((o.get("fraction_above_3", 0.0) for o in (mc.get("others") or {}).values()),
+                                          default=None))])
+    s.tables += [t] + [x for x in (local, material) if x.rows]
+    return s
+
+
+def _edit_targets_command(d: dict, out: str) -> str:
+    a = d.get("settings") or {}
+    cases = ",".join(c.get("case", "") for c in d.get("cases") or [])
+    return (f"{_env(d.get('provenance'))}{PY} scripts/bench_edit_targets.py --cases {cases} --res {a.get('res')} "
+            f"--spp {a.get('spp')} --caches {a.get('caches')} --seed {a.get('seed')} -o {out}")
+
+
+# --------------------------------------------------------------------------------------------------------
 # matedit bench
 # --------------------------------------------------------------------------------------------------------
 
@@ -543,6 +604,7 @@ KINDS = (
     Kind("scripts/bench_direct.py", _is_bench_direct, _bench_direct, _bench_direct_command, "machine"),
     Kind("scripts/bench_reference.py", _is_bench_reference, _bench_reference, _bench_reference_command, "machine"),
     Kind("scripts/bench_edit.py", _is_bench_edit, _bench_edit, _bench_edit_command, "provenance"),
+    Kind("scripts/bench_edit_targets.py", _is_edit_targets, _edit_targets, _edit_targets_command, "provenance"),
     Kind("matedit bench", _is_matedit_bench, _matedit_bench, _matedit_bench_command, "machine"),
     Kind("scripts/bench_translucent.py", _is_bench_translucent, _bench_translucent, _bench_translucent_command,
          "machine"),

@@ -2,6 +2,7 @@
 """Regenerate the bundled PNG paints of ``scenes/paint/``, deterministically.
 
     .venv/bin/python scripts/make_paints.py [--out DIR] [--check]
+    .venv/bin/python scripts/make_paints.py --recolour [--out DIR]
 
 Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image editors save a layer):
 
@@ -17,7 +18,17 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
     centred dab is symmetric, and its centre (x = 4 mod 8, y = 8 mod 16) keeps a painted pixel when the
     report resamples the paint (nearest neighbour) to 128, 64, 32 or 16 pixels.
 
-Everything here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
+``twins_left_sphere_material.png`` (``--recolour`` only)
+    256x256, for ``scenes/twins.xml``: a recolour of a patch of the left twin sphere, off its highlight -- the
+    pixels within 6 px of the segment (64, 186)-(74, 176) -- as an image editor's *multiply* layer in linear
+    light paints it: the approx render's radiance (``full``, 12,000 caches, seed 0) times
+    :data:`TWIN_RECOLOUR` per channel, displayed; alpha 1 there, 0 elsewhere. A flat colour over a curved,
+    shaded patch asks for a different BRDF at every pixel, which no one material can give both spheres; a
+    recolour that keeps the shading is what a material change shows, so a ``material`` stroke of it can be
+    checked on the other twin (``scripts/bench_edit_targets.py``). It depends on the renderer, so ``--check``
+    leaves it out; it is regenerated on purpose only.
+
+Everything else here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
 script writes the same pixels. ``--check`` only compares the paint already in ``--out`` with a freshly
 generated one (exit 1 if they differ).
 """
@@ -29,14 +40,20 @@ from pathlib import Path
 
 import numpy as np
 
+import reference
+from edit.paint import rasterize_strokes
+from edit.session import EditSession
 from edit.settings import EditSettings
-from matedit.core.color import parse_hex_color
+from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_png, write_png_uint8
 
 ROOT = Path(__file__).resolve().parents[1]
 
 #: The floor dab's colour (display sRGB).
 FLOOR_DOT_COLOR = "#5a7a4a"
+#: The twin sphere's recolour: linear radiance factor per channel (kd 0.55, 0.30, 0.20 -> about 0.28, 0.36,
+#: 0.32 on the diffuse lobe, which kd + ks <= 1 admits with the sphere's ks 0.3).
+TWIN_RECOLOUR = (0.5, 1.2, 1.6)
 
 
 def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, feather: float,
@@ -58,6 +75,25 @@ def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, fe
     return out
 
 
+def recolour(scene: Path, strokes: list, factor, res: int = 256, caches: int = 12000) -> np.ndarray:
+    """An RGBA uint8 paint: the approx ``full`` render of ``scene`` times ``factor`` (linear, per channel),
+    displayed, where the ``strokes`` (stroke-JSON polylines) paint; transparent elsewhere."""
+    session = EditSession(scene, res=(res, res), caches=caches, seed=0)
+    mask, _ = rasterize_strokes([{**st, "color": "#000000"} for st in strokes], res, res)
+    shown = to_uint8(display(session.render() * np.asarray(factor, dtype=np.float64)))
+    out = np.zeros((res, res, 4), dtype=np.uint8)
+    out[mask, :3] = shown[mask]
+    out[mask, 3] = 255
+    return out
+
+
+def recolours() -> dict[str, np.ndarray]:
+    """The renderer-made paints (``--recolour``; the module docstring describes each)."""
+    return {"twins_left_sphere_material.png": recolour(ROOT / "scenes" / "twins.xml",
+                                                       [{"points": [[64, 186], [74, 176]], "radius": 6}],
+                                                       TWIN_RECOLOUR)}
+
+
 def paints() -> dict[str, np.ndarray]:
     """Every bundled PNG paint by file name (the module docstring describes each)."""
     return {"cornell_floor_soft_dot.png": soft_dot(256, 256, (132, 232), radius=5.0, feather=6.0,
@@ -68,9 +104,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=ROOT / "scenes" / "paint", help="folder of the paints")
     ap.add_argument("--check", action="store_true", help="compare the paints in --out with fresh ones only")
+    ap.add_argument("--recolour", action="store_true",
+                    help="write the paints made from a render instead (renderer-dependent; not checked)")
     args = ap.parse_args(argv)
     bad = 0
-    for name, img in paints().items():
+    if args.recolour:
+        reference.use_variant()
+    for name, img in (recolours() if args.recolour and not args.check else paints()).items():
         path = args.out / name
         if args.check:
             same = path.is_file() and np.array_equal(np.rint(read_png(path) * 255.0).astype(np.uint8), img)

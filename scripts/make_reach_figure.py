@@ -9,7 +9,7 @@ reach, the paint drawn over the before-render at full opacity:
 - ``reach_floor.png``: the bundled soft dot on the glossy floor of ``scenes/cornell.xml``
   (``scenes/paint/cornell_floor_soft_dot.png``) with reach ``local`` (default feather 4 px) and ``object``;
 - ``reach_twins.png``: the bundled stroke on the left sphere of ``scenes/twins.xml``
-  (``scenes/paint/twins_left_sphere_material.json``) with reach ``local``, ``object`` and ``material``.
+  (``scenes/paint/twins_left_sphere_material.png``) with reach ``local``, ``object`` and ``material``.
 
 Deterministic (seed 0); each picture has a JSON sidecar with the settings, timings and commit.
 """
@@ -33,7 +33,7 @@ from matedit.core.provenance import provenance
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = {
     "reach_floor": ("cornell.xml", "cornell_floor_soft_dot.png", ("local", "object")),
-    "reach_twins": ("twins.xml", "twins_left_sphere_material.json", ("local", "object", "material")),
+    "reach_twins": ("twins.xml", "twins_left_sphere_material.png", ("local", "object", "material")),
 }
 
 
