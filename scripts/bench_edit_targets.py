@@ -70,13 +70,13 @@ CASES = (
     Case("fig2", "cornell.xml", "cornell_left_wall_red.json", reach="object"),
     Case("reflection_indirect", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="indirect"),
     Case("reflection_auto", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="auto"),
-    # The glossy floor's Mitsuba noise at 256 spp (median ΔE2000 of the halves about 4 in the dot) hides the
-    # edit: 1024 spp.
+    # Glossy surfaces: Mitsuba's noise at 256 spp (the halves' median ΔE2000 in the paint about 3 to 4) hides
+    # the edit there: 1024 spp.
     Case("floor_dot", "cornell.xml", "cornell_floor_soft_dot.png", checks=("local",), spp=1024),
     Case("blue_disk", "cornell.xml", "cornell_back_wall_blue_disk.json", checks=("local",)),
     Case("box_dot", "cornell.xml", "cornell_box_dot.json", checks=("local",)),
-    Case("bunny_body", "bunny.xml", "bunny_body_teal.json", reach="object"),
-    Case("bunny_back_wall", "bunny.xml", "bunny_back_wall_orange.json", checks=("local",)),
+    Case("bunny_body", "bunny.xml", "bunny_body_teal.json", reach="object", spp=1024),
+    Case("bunny_back_wall", "bunny.xml", "bunny_back_wall_orange.json", checks=("local",), spp=1024),
     Case("translucent_wall", "translucent.xml", "translucent_right_wall_green.json", reach="object"),
     Case("twins_material", "twins.xml", "twins_left_sphere_material.png", reach="material", checks=("material",)),
 )
