@@ -14,6 +14,7 @@ import mitsuba as mi
 import numpy as np
 
 from approx.paraboloid import paraboloid_grid
+from approx.preconvolve import upsample_operator
 from approx.scene_data import INVALID_OBJECT
 
 __all__ = ["HitRecordView"]
@@ -55,20 +56,42 @@ class HitRecordView:
     def radiance(self, records: np.ndarray) -> np.ndarray:
         """Radiance the records send now (lumitexel value: direct + iterated indirect), (U, 3) float64.
 
-        ``records`` are record lanes ``c T + t``: texel ``paraboloid_grid(N).traced[t]`` of cache ``c``.
+        ``records`` are record lanes ``c T + t``: texel ``paraboloid_grid(N).traced[t]`` of cache ``c``. The
+        value of :meth:`approx.lumitexel.Lumitexels.maps` at those texels only: the direct term gathered, the
+        iterated term (at ``bounce_size``) resampled with the rows of the same upsampling operator
+        (:func:`approx.preconvolve.upsample_operator`), so no full atlas is assembled.
         """
         lum = self.renderer.lumitexels()
         state = self.renderer.lumitexel_state()
         grid = paraboloid_grid(lum.size)
+        records = np.asarray(records, dtype=np.int64)
         traced, texels = grid.traced_count, lum.size * lum.size
         cache, t = records // traced, records % traced
         texel = grid.traced[t]
-        full = lum.maps(state)
-        out = []
+        m = lum.bounce_size
+        if m == lum.size:
+            rows, cols, weights = np.arange(records.size), texel, np.ones(records.size)
+        else:
+            op = self._upsample(m, lum.size)
+            first, count = op.row_start[texel], np.diff(op.row_start)[texel]
+            rows = np.repeat(np.arange(records.size), count)
+            tap = np.repeat(first - np.concatenate([[0], np.cumsum(count)[:-1]]), count) + np.arange(count.sum())
+            cols, weights = op.col[tap], op.weight[tap]
+        out = np.zeros((records.size, 3))
         for k in range(3):
-            index = mi.UInt32(((3 * cache + k) * texels + texel).astype(np.uint32))
-            out.append(np.asarray(dr.gather(mi.Float, full, index)))
-        return np.stack(out, axis=1).astype(np.float64)
+            direct = dr.gather(mi.Float, state.direct, mi.UInt32(((3 * cache + k) * texels + texel).astype(np.uint32)))
+            ind = dr.gather(mi.Float, state.indirect, mi.UInt32(((3 * cache[rows] + k) * (m * m) + cols).astype(np.uint32)))
+            dr.eval(direct, ind)
+            out[:, k] = np.asarray(direct, dtype=np.float64) + np.bincount(
+                rows, weights=np.asarray(ind, dtype=np.float64) * weights, minlength=records.size)
+        return out
+
+    def _upsample(self, in_size: int, out_size: int):
+        """The lumitexels' upsampling operator from the bounce resolution (kept: the sizes are fixed)."""
+        key = (in_size, out_size)
+        if getattr(self, "_up_key", None) != key:
+            self._up_key, self._up = key, upsample_operator(in_size, out_size)
+        return self._up
 
     def refresh_bounce(self, lanes: np.ndarray | None = None) -> None:
         """Tell the lumitexels that the BRDF of some bounce records (lanes of :attr:`bounce_points`; default
