@@ -117,14 +117,14 @@ DARK_RANGE = 0.05
 REGION_CELLS = 12
 
 #: Active-set passes of step 1 at most.
-MAX_PASSES = 20
+MAX_PASSES = 50
 
 #: The indirect edit's automatic ``sigma_p`` is this many times the direct edit's (twice the neighbours).
 INDIRECT_SMOOTHING = 4.0
 
 #: Painted samples the transport uses at most per receiver (a seeded subset beyond): its cost grows with
 #: them; ``scripts/bench_edit.py --mode indirect`` measures cost and residual.
-MAX_RECEIVER_SAMPLES = 512
+MAX_RECEIVER_SAMPLES = 256
 
 
 def spread_change(a: np.ndarray, delta: np.ndarray, lower: np.ndarray, upper: np.ndarray, *,
@@ -376,8 +376,8 @@ class IndirectPlan:
         on_src = np.isin(rec_obj, chosen)                                  # (R, T)
         rows = np.nonzero(on_src)[0]
         uniq, inv = _unique_lanes(tr.records[on_src], session.records.objects().size)
-        a = tr.a[on_src].astype(np.float64)                                # (K, 3)
-        col = np.sqrt(np.bincount(inv, weights=np.einsum("kc,kc->k", a, a), minlength=uniq.size))
+        a = tr.a[on_src]                                                   # (K, 3) float32
+        col = np.sqrt(np.bincount(inv, weights=np.einsum("kc,kc->k", a, a, dtype=np.float64), minlength=uniq.size))
         obj_of = session.records.objects()[uniq]
         plan = cls(receiver=receiver, mask=mask, sources=[], lanes=tr.lanes, pixels=tr.pixels,
                    pair_sample=tr.row_lane[rows], pair_record=inv.reshape(-1), pair_weight=a, records=uniq,
@@ -610,7 +610,8 @@ def _unique_lanes(lanes: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray
     used = np.zeros(count, dtype=bool)
     used[lanes] = True
     uniq = np.flatnonzero(used)
-    rank = np.cumsum(used, dtype=np.int64) - 1
+    rank = np.empty(count, dtype=np.int64)             # only the used entries are read
+    rank[uniq] = np.arange(uniq.size)
     return uniq, rank[lanes]
 
 

@@ -57,14 +57,15 @@ def test01_spread_change_matches_lsq_linear(shape):
     m = a * np.sqrt(prior)[None, :]
     lam = RIDGE * np.einsum("sg,sg->g", m, m).max()
     closed = np.linalg.solve(a.T @ a + lam * np.diag(1.0 / prior), a.T @ delta)
-    assert np.abs(x - closed).max() < 1e-8 * max(1.0, np.abs(closed).max())   # measured ~1e-13
+    assert np.abs(x - closed).max() < 1e-8 * max(1.0, np.abs(closed).max())   # measured 5e-13
     # Active bounds: several unknowns end on a bound; same minimiser as scipy's bounded solver.
-    lower, upper = np.full(g, -0.5), np.full(g, 0.4)
+    lower, upper = np.full(g, -0.8), np.full(g, 0.8)
     x = spread_change(a, delta, lower, upper, prior=prior)
     ref = _reference_solve(a, delta, lower, upper, prior)
-    assert np.sum((np.abs(ref - lower) < 1e-9) | (np.abs(ref - upper) < 1e-9)) >= 2
+    on_bound = np.sum((np.abs(ref - lower) < 1e-9) | (np.abs(ref - upper) < 1e-9))
+    assert 2 <= on_bound <= g - 2                                     # measured 10 of 12, 29 of 40
     assert np.all(x >= lower - 1e-12) and np.all(x <= upper + 1e-12)
-    assert np.abs(x - ref).max() < 1e-6                               # measured ~1e-12
+    assert np.abs(x - ref).max() < 1e-6                               # measured 2e-15
 
 
 def test02_record_radiance_equals_atlas():
@@ -81,7 +82,7 @@ def test02_record_radiance_equals_atlas():
     cache, t = records // grid.traced_count, records % grid.traced_count
     want = atlas[cache, :, grid.traced[t]]
     assert lum.bounce_size < lum.size                                  # the resampled path is exercised
-    assert np.abs(got - want).max() <= 1e-5 * max(1.0, np.abs(want).max())   # float32 sums in another order
+    assert np.abs(got - want).max() <= 1e-5 * max(1.0, np.abs(want).max())   # measured 1.7e-7 (of 4.1)
 
 
 @pytest.mark.slow
@@ -123,9 +124,9 @@ def test03_glossy_sources_solved_together():
     many, de_many = edit(None)
     main = many.edits[0]
     names = [s["name"] for s in main.info["sources"]]
-    assert {"sphere", "floor"} <= set(names)                            # measured
+    assert {"sphere", "floor"} <= set(names)                            # measured: sphere, floor
     de_before = float(np.median(delta_e2000(display(before[mask]), paint.srgb[mask])))
-    assert de_many < de_one < de_before                                 # measured
+    assert de_many < de_one < de_before                                 # measured 0.52 < 0.92 < 7.0
     # The receiver keeps its BRDF: no map, G-buffer samples untouched.
     assert bw not in session.maps
     on_bw = gb_ids == bw
@@ -133,6 +134,6 @@ def test03_glossy_sources_solved_together():
     assert np.array_equal(np.asarray(session.gbuffer.points.ks)[:, on_bw], gb_ks0[:, on_bw])
     # The glossy sphere changed its specular lobe (the paint asks for a gold reflection: its blue ks falls).
     sph = next(s for s in main.info["sources"] if s["name"] == "sphere")
-    assert sph["option"] in ("specular", "joint")
+    assert sph["option"] in ("specular", "joint")                      # measured joint, alpha 20
     ks = session.maps[sphere].ks.reshape(-1, 3).mean(axis=0)
-    assert ks[2] < 0.6 - 0.1                                            # measured
+    assert ks[2] < 0.6 - 0.1                                            # measured 0.46
