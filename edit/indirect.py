@@ -66,6 +66,11 @@ One plan per painted receiver edits several sources: :meth:`IndirectPlan.apply_a
 :class:`edit.results.ObjectEdit` per source; :meth:`IndirectPlan.apply` applies them all and returns the main
 one (the source with the largest share of the receiver's lobe weights), with every source listed in its
 ``info["sources"]``. ``scripts/bench_edit.py --mode indirect`` measures the cost.
+
+Known simplifications: the linear model holds each source's records' own indirect light fixed apart from the
+albedo split above, so a source lit mostly by another source's light (the ceiling by the walls) is modelled
+as if its light stayed; the refinement rounds see the difference. Step 1 treats the channels apart (the
+bounds and the solve are per channel); the option of a source is chosen once, in round 0.
 """
 from __future__ import annotations
 
@@ -390,8 +395,9 @@ class IndirectPlan:
             w = col[index]
             plan.region[index] = n_regions + _regions(plan._static["position"][index])
             n_regions = int(plan.region.max()) + 1 if index.size else n_regions
-            plan.sources.append(_Source(obj=o, share=float(share[o]), index=index,
-                                        confident=w > MIN_CONFIDENCE * max(float(w.max(initial=0.0)), 1e-30)))
+            confident = w > MIN_CONFIDENCE * max(float(w.max(initial=0.0)), 1e-30)
+            if confident.any():
+                plan.sources.append(_Source(obj=o, share=float(share[o]), index=index, confident=confident))
         plan.n_regions = n_regions
         return plan
 
