@@ -109,7 +109,7 @@ MIN_SOURCE_SHARE = 0.02
 MIN_SOURCE_CHANGE = 0.05
 
 #: ``lambda`` of step 1 as a fraction of the largest squared column norm of ``M`` (module docstring).
-RIDGE = 1e-3
+RIDGE = 1e-4
 
 #: Records a source's option (diffuse, specular@alpha, joint@alpha) is chosen on at most (its best seen).
 OPTION_RECORDS = 1024
