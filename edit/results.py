@@ -75,7 +75,7 @@ class ObjectEdit:
     """What an edit did to one object (for sidecars, warnings and the scene writer).
 
     ``option`` is the solve's (:data:`edit.solve.OPTIONS`: ``diffuse``, ``specular`` or ``joint``, which
-    parameters of the map changed); the indirect edit's sources are ``diffuse``.
+    parameters of the map changed), for the indirect edit's sources too (each solved like a direct edit).
     """
     object_id: int
     name: str

@@ -483,20 +483,25 @@ class EditSession:
             quick = not full_preview and rnd == refine
             # The quick preview splats the pyramid of the state before this round's change (rendered: cached).
             pyramid = self.indirect_handles()[0] if quick and self.has_indirect else None
-            edits = [plan.apply(self, paint, previous) for plan in plans]
+            # An indirect plan edits every source that lights its paint: one ObjectEdit each, main source first.
+            groups = [plan.apply_all(self, paint, previous) if isinstance(plan, IndirectPlan)
+                      else [plan.apply(self, paint, previous)] for plan in plans]
             after = self.quick_render(pyramid) if quick else self.render()
             previous = after
+        edits = [e for group in groups for e in group]
         with self.timed("metrics"):
             de = np.full((h, w), np.nan)
-            de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=es.exposure), paint.srgb[paint.mask])
+            de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=es.exposure),
+                                         paint.shown(before)[paint.mask])
             painted = {self.names[obj]: float(np.median(de[mask])) for obj, mask in per_object.items()}
-            for e, plan in zip(edits, plans):
-                if isinstance(plan, DirectPlan):
-                    unreachable = np.zeros(h * w, dtype=bool)
-                    unreachable[plan.unreachable_pixels()] = True
-                    e.info["residual_delta_e_median_unreachable"] = (
-                        float(np.median(de.reshape(-1)[unreachable])) if unreachable.any() else 0.0)
-                e.info["residual_delta_e_median"] = float(np.median(de[plan.mask]))
+            for group, plan in zip(groups, plans):
+                for e in group:
+                    if isinstance(plan, DirectPlan):
+                        unreachable = np.zeros(h * w, dtype=bool)
+                        unreachable[plan.unreachable_pixels()] = True
+                        e.info["residual_delta_e_median_unreachable"] = (
+                            float(np.median(de.reshape(-1)[unreachable])) if unreachable.any() else 0.0)
+                    e.info["residual_delta_e_median"] = float(np.median(de[plan.mask]))
         timings["edit_s"] = time.perf_counter() - t_edit
         timings["total_s"] = time.perf_counter() - t0
         steps = self.clock()

@@ -68,8 +68,10 @@ class Case:
 
 CASES = (
     Case("fig2", "cornell.xml", "cornell_left_wall_red.json", reach="object"),
-    Case("reflection_indirect", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="indirect"),
-    Case("reflection_auto", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="auto"),
+    Case("reflection_indirect", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="indirect", spp=1024),
+    Case("reflection_auto", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="auto", spp=1024),
+    Case("glossy_source_indirect", "cornell.xml", "cornell_sphere_floor_reflection_gold.json", mode="indirect",
+         spp=1024),
     # Glossy surfaces: Mitsuba's noise at 256 spp (the halves' median ΔE2000 in the paint about 3 to 4) hides
     # the edit there: 1024 spp.
     Case("floor_dot", "cornell.xml", "cornell_floor_soft_dot.png", checks=("local",), spp=1024),
