@@ -37,7 +37,7 @@ import numpy as np
 import reference
 from edit.paint import paint_from_arrays, rasterize_strokes
 from edit.session import EditSession
-from edit.settings import EditSettings
+from edit.settings import REACHES, EditSettings
 from matedit.core.imageio import write_json
 from matedit.core.provenance import provenance
 from matedit.core.timing import KernelCounter
@@ -55,14 +55,14 @@ def _strokes(path: Path, res: int) -> list:
             for s in json.loads(path.read_text())]
 
 
-def _run(session, paint, *, mode: str, refine: int, full: bool, reset: bool) -> dict:
+def _run(session, paint, *, mode: str, reach: str, refine: int, full: bool, reset: bool) -> dict:
     """One timed edit (after a reset and a re-render, not timed, when ``reset``)."""
     if reset:
         session.reset()
     session.render()
     with KernelCounter() as kernels, warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        r = session.apply_paint(paint, mode=mode, refine=refine, full_preview=full)
+        r = session.apply_paint(paint, mode=mode, reach=reach, refine=refine, full_preview=full)
     stages = session.renderer.timings()
     return {"preview": "full" if full else "quick", "edit_s": r.timings["edit_s"],
             "renderer_s": r.timings["renderer_s"], "editor_s": r.timings["editor_s"],
@@ -80,6 +80,8 @@ def main() -> int:
     ap.add_argument("--caches", type=int, default=d.caches, help="PRC caches (0 = direct light only)")
     ap.add_argument("--mode", choices=tuple(PAINTS), default=d.mode,
                     help="edit: the left wall painted red (direct) or its reflection in the back wall (indirect)")
+    ap.add_argument("--reach", choices=REACHES, default="object",
+                    help="reach of the stroke (object: the Figure 2 whole-wall edit of the record)")
     ap.add_argument("--refine", type=int, default=0, help="refinement rounds per edit (0: the interactive path)")
     ap.add_argument("--repeats", type=int, default=3, help="timed edits per preview kind")
     ap.add_argument("--from-reset", action="store_true", help="time every edit from the unedited scene")
@@ -93,14 +95,16 @@ def main() -> int:
         session = EditSession(ROOT / "scenes/cornell.xml", EditSettings(caches=args.caches, seed=args.seed),
                               res=(args.res, args.res))
         session.render()
-    out = {"scene": "scenes/cornell.xml", "paint": str(PAINTS[args.mode].relative_to(ROOT)), "mode": args.mode,
+    out = {"scene": "scenes/cornell.xml", "paint": str(PAINTS[args.mode].relative_to(ROOT)),
+           "mode": args.mode, "reach": args.reach,
            "res": args.res, "caches": args.caches, "refine": args.refine, "repeats": args.repeats,
            "from_reset": args.from_reset,
            "seed": args.seed, "cold_s": time.perf_counter() - t, "cold_kernels_compiled": cold_kernels.compiled,
            "target_s": 0.5}
     # Warm-up: the first edits compile the editor's and the re-render's kernels (reported, not timed): from
     # the unedited scene (map writes copy) and on top of an edit (map writes in place), both previews.
-    warm = [_run(session, paint_from_arrays(mask, srgb), mode=args.mode, refine=args.refine, full=f, reset=r)
+    warm = [_run(session, paint_from_arrays(mask, srgb), mode=args.mode, reach=args.reach, refine=args.refine, full=f,
+                 reset=r)
             for r in (True, False) for f in (False, True)]
     out["warmup"] = [{k: w[k] for k in ("preview", "edit_s", "kernels_compiled")} for w in warm]
     out["load_average_1min"] = os.getloadavg()[0]           # the machine is shared: say how busy it was
@@ -108,7 +112,8 @@ def main() -> int:
     for k in range(args.repeats):
         paint = paint_from_arrays(mask, np.clip(srgb + 0.01 * (k + 1) * mask[..., None], 0.0, 1.0))
         for full in (False, True):
-            runs.append(_run(session, paint, mode=args.mode, refine=args.refine, full=full, reset=args.from_reset))
+            runs.append(_run(session, paint, mode=args.mode, reach=args.reach, refine=args.refine, full=full,
+                             reset=args.from_reset))
     out["runs"] = runs
     for kind in ("quick", "full"):
         sel = [r for r in runs if r["preview"] == kind]

@@ -470,7 +470,8 @@ def _bench_edit(d: dict) -> Section:
 
 def _bench_edit_command(d: dict, out: str) -> str:
     parts = [f"{_env(d.get('provenance'))}{PY} scripts/bench_edit.py --mode {d.get('mode')} --res {d.get('res')}",
-             f"--caches {d.get('caches')} --refine {d.get('refine')} --repeats {d.get('repeats')} --seed {d.get('seed')}"]
+             f"--caches {d.get('caches')} --reach {d.get('reach', 'object')} --refine {d.get('refine')} "
+             f"--repeats {d.get('repeats')} --seed {d.get('seed')}"]
     if d.get("from_reset"):
         parts.append("--from-reset")
     return " ".join(parts + [f"-o {out}"])
