@@ -489,9 +489,10 @@ def _edit_targets(d: dict) -> Section:
     s = Section()
     a = d.get("settings") or {}
     s.notes.append(f"every edit through `matedit edit --verify` at {a.get('res')}, {num(a.get('caches'))} caches, "
-                   f"Mitsuba {num(a.get('spp'))} spp, seed {a.get('seed')}; ΔE2000 on display sRGB")
+                   f"Mitsuba {num(a.get('spp'))} spp unless the case says more, seed {a.get('seed')}; ΔE2000 on display sRGB")
     t = Table("Paint against the Mitsuba re-render (targets: median ≤ 2 for reachable colours; approx vs Mitsuba ≤ 3)",
-              ["case", "scene", "paint", "mode", "reach", "Mitsuba vs paint", "before", "approx vs Mitsuba (paint)",
+              ["case", "scene", "paint", "mode", "reach", "Mitsuba spp", "Mitsuba vs paint", "before",
+               "approx vs Mitsuba (paint)",
                "approx vs Mitsuba (image)", "noise (halves, paint)", "warnings"])
     local = Table("Local reach: the painted object's pixels farther than 3 stroke radii from the stroke with ΔE2000 > 3 "
                   "between the renders of the input and the edited scene (target: none beyond light transport)",
@@ -504,10 +505,10 @@ def _edit_targets(d: dict) -> Section:
     for c in d.get("cases") or []:
         if c.get("exit") != 0:
             t.rows.append([c.get("case"), c.get("scene"), c.get("paint"), c.get("mode"), c.get("reach"),
-                           "failed", "", "", "", "", ""])
+                           num(c.get("spp")), "failed", "", "", "", "", ""])
             continue
         t.rows.append([c.get("case"), c.get("scene"), c.get("paint"), c.get("mode"), c.get("reach"),
-                       num(c.get("mitsuba_vs_paint_median")), num(c.get("mitsuba_before_vs_paint_median")),
+                       num(c.get("spp")), num(c.get("mitsuba_vs_paint_median")), num(c.get("mitsuba_before_vs_paint_median")),
                        num(c.get("approx_vs_mitsuba_median_paint")), num(c.get("approx_vs_mitsuba_median_image")),
                        num(c.get("noise_halves_median_paint")), num(len(c.get("warnings") or []))])
         lc = c.get("local")

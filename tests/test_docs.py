@@ -71,6 +71,25 @@ def _matedit_bench() -> dict:
             "total_s": 100.0}
 
 
+def _edit_targets() -> dict:
+    """What scripts/bench_edit_targets.py writes."""
+    case = {"case": "floor_dot", "scene": "cornell.xml", "paint": "cornell_floor_soft_dot.png", "mode": "direct",
+            "reach": "local", "spp": 1024, "command": "matedit edit ...", "wall_s": 300.0, "exit": 0, "warnings": [],
+            "mitsuba_vs_paint_median": 1.82, "mitsuba_before_vs_paint_median": 16.8,
+            "approx_vs_mitsuba_median_paint": 1.62, "approx_vs_mitsuba_median_image": 0.8,
+            "noise_halves_median_paint": 1.9,
+            "local": {"object": "floor", "stroke_radius_px": 5.08, "far_pixels": 7011,
+                      "mitsuba": {"changed_far_pixels": 0, "change_far_median": 0.0034, "change_far_p99": 0.447},
+                      "approx": {"changed_far_pixels": 0}}}
+    twins = {**case, "case": "twins_material", "reach": "material", "local": None,
+             "material": {"painted": "twin_left", "twin": "twin_right", "twin_pixels": 230,
+                          "twin_delta_e_median": 1.86, "twin_delta_e_median_before": 20.6,
+                          "others": {"box": {"pixels": 10, "change_median": 5.33, "fraction_above_3": 0.948}}}}
+    return {"settings": {"cases": "floor_dot,twins_material", "res": "256x256", "spp": 256, "caches": 12000,
+                         "seed": 0, "work": "out/edit_targets", "output": "x.json"},
+            "provenance": PROVENANCE, "cases": [case, twins]}
+
+
 def _bench_translucent_timing_only() -> dict:
     """What scripts/bench_translucent.py writes with ``--parts timing``."""
     return {"machine": PROVENANCE, "scene": "scenes/translucent.xml", "res": 512, "parts": ["timing"],
@@ -96,7 +115,7 @@ def _section(page: str, name: str) -> str:
 
 def test01_tables_hold_the_numbers_and_provenance(tmp_path):
     files = {"bench_prc.json": _bench_prc(), "bench_edit.json": _bench_edit(), "matedit_bench.json": _matedit_bench(),
-             "bench_translucent.json": _bench_translucent_timing_only()}
+             "bench_translucent.json": _bench_translucent_timing_only(), "edit_targets.json": _edit_targets()}
     for name, data in files.items():
         (tmp_path / name).write_text(json.dumps(data))
     out = tmp_path / "benchmarks.md"
@@ -129,6 +148,11 @@ def test01_tables_hold_the_numbers_and_provenance(tmp_path):
     tr = _section(page, "bench_translucent.json")
     assert "--parts timing" in tr and "--samples 20000" in tr
     assert "| 19,876 | 3.21 | 0.0789 | 0.0456 | 0.151 |" in tr
+    targets = _section(page, "edit_targets.json")
+    assert "scripts/bench_edit_targets.py --cases floor_dot,twins_material --res 256x256 --spp 256" in targets
+    assert "| floor_dot | cornell.xml | cornell_floor_soft_dot.png | direct | local | 1,024 | 1.82 | 16.8 | 1.62 |" in targets
+    assert "| floor_dot | floor | 5.08 | 7,011 | 0 | 0 | 0.0034 | 0.447 |" in targets
+    assert "| twins_material | twin_left | twin_right | 230 | 1.86 | 20.6 | 5.33 | 0.948 |" in targets
     assert "Skipped files" not in page
 
 
