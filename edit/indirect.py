@@ -105,10 +105,11 @@ MIN_CONFIDENCE = 1e-2
 #: barely reach the paint, and each source edited costs a map propagation.
 MIN_SOURCE_SHARE = 0.02
 
-#: Sources that take less than this fraction of the change step 1 sends the paint are left out (round 0): a
-#: minor source (the white ceiling seen at the edge of a glossy reflection of a wall) would otherwise take a
-#: visible tint over all of its surface for a small gain in the paint; the main source carries the change.
-MIN_SOURCE_CHANGE = 0.15
+#: Sources that take less than this fraction of the change step 1 sends the paint are left out (round 0). Low,
+#: as the method has it (every surface lighting the paint takes its part): a minor source then takes a faint
+#: tint over all of its surface (the ceiling seen at the edge of the back wall's reflection of the left wall);
+#: ``--source`` restricts an edit to one source.
+MIN_SOURCE_CHANGE = 0.05
 
 #: ``lambda`` of step 1 as a fraction of the largest squared column norm of ``M`` (module docstring).
 RIDGE = 1e-4
