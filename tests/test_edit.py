@@ -163,7 +163,10 @@ def test04_indirect_edit_back_wall_reflection(tmp_path):
     gb_kd0 = np.asarray(session.gbuffer.points.kd).copy()
     with pytest.warns(UserWarning, match="not reachable"):      # green has to go to 0 on part of the wall
         result = session.apply_paint(paint, mode="indirect", refine=1)
-    assert [(e.name, e.mode, e.receivers) for e in result.edits] == [("left_wall", "indirect", ["back_wall"])]
+    # One edit per source, the main one (the left wall) first; every one indirect, for the painted back wall.
+    assert (result.edits[0].name, result.edits[0].mode, result.edits[0].receivers) == ("left_wall", "indirect",
+                                                                                     ["back_wall"])
+    assert all(e.mode == "indirect" and e.receivers == ["back_wall"] and e.name != "back_wall" for e in result.edits)
     # The back wall's BRDF is untouched: no map, and its G-buffer samples keep their kd.
     assert lw in session.maps and bw not in session.maps       # the main source is edited (others may be too)
     on_bw = np.asarray(session.gbuffer.points.object_id) == bw
@@ -284,7 +287,10 @@ def test07_cli_end_to_end(tmp_path, capsys, monkeypatch, mode, paint_file):
             "verify.exr", "verify.png", "verify_before.exr", "metrics.json", "delta_e_paint.png",
             "change_mitsuba.png", "change_approx.png"} <= names
     meta = json.loads((out / "edit.json").read_text())
-    assert [e["name"] for e in meta["edits"]] == ["left_wall"]
+    # Direct: the painted wall. Indirect: the left wall is the main source (first); minor sources (the ceiling)
+    # may take a part; the painted back wall keeps its BRDF.
+    names = [e["name"] for e in meta["edits"]]
+    assert names[0] == "left_wall" and (names == ["left_wall"] if mode == "direct" else "back_wall" not in names)
     # The sidecar records the settings the edit ran with (EditSettings.asdict()).
     assert {k: meta[k] for k in EditSettings().asdict()} == EditSettings(
         mode=mode, caches=800, refine=1, map_size=16, verify_spp=16).asdict()
