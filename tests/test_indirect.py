@@ -126,8 +126,7 @@ def test03_glossy_sources_solved_together():
     one, de_one = edit("sphere")
     assert [e.name for e in one.edits] == ["sphere"] and set(session.maps) == {sphere}
     many, de_many = edit(None)
-    main = many.edits[0]
-    names = [s["name"] for s in main.info["sources"]]
+    names = [e.name for e in many.edits]                                # one edit per source
     assert {"sphere", "floor"} <= set(names)                            # measured: sphere, floor
     de_before = float(np.median(delta_e2000(display(before[mask]), paint.srgb[mask])))
     assert de_many < de_one < de_before                                 # measured 1.06 < 1.52 < 7.0
@@ -137,7 +136,7 @@ def test03_glossy_sources_solved_together():
     assert np.array_equal(np.asarray(session.gbuffer.points.kd)[:, on_bw], gb_kd0[:, on_bw])
     assert np.array_equal(np.asarray(session.gbuffer.points.ks)[:, on_bw], gb_ks0[:, on_bw])
     # The glossy sphere changed its specular lobe (the paint asks for a gold reflection: its blue ks falls).
-    sph = next(s for s in main.info["sources"] if s["name"] == "sphere")
-    assert sph["option"] in ("specular", "joint")                      # measured joint, alpha 20
+    sph = next(e for e in many.edits if e.name == "sphere")
+    assert sph.option in ("specular", "joint")                      # measured joint, alpha 20
     ks = session.maps[sphere].ks.reshape(-1, 3).mean(axis=0)
     assert ks[2] < 0.6 - 0.1                                            # measured 0.457
