@@ -189,6 +189,9 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", default="out/edit_targets", help="folder for each edit's output")
     ap.add_argument("-o", "--output", default="out/edit_targets.json")
+    ap.add_argument("--update", action="store_true",
+                    help="keep the cases of an existing --output that this run does not redo (each case records "
+                         "the commit and machine it ran on)")
     args = ap.parse_args()
     reference.use_variant()
     chosen = [c for c in CASES if args.cases == "all" or c.name in args.cases.split(",")]
@@ -198,11 +201,19 @@ def main() -> int:
         return 2
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
+    kept = []
+    if args.update and Path(args.output).is_file():
+        redo = {c.name for c in chosen}
+        kept = [c for c in json.loads(Path(args.output).read_text()).get("cases", []) if c.get("case") not in redo]
+    order = {c.name: i for i, c in enumerate(CASES)}
+    prov = provenance()
     results = []
     for i, case in enumerate(chosen):
         print(f"[{i + 1}/{len(chosen)}] {case.name}: {case.scene} {case.paint} ({case.mode}, {case.reach})", flush=True)
-        results.append(run_case(case, args, work))
-        write_json(args.output, {"settings": vars(args), "provenance": provenance(), "cases": results})
+        results.append({**run_case(case, args, work), "provenance": prov})
+        cases = sorted(kept + results, key=lambda c: order.get(c.get("case"), len(order)))
+        write_json(args.output, {"settings": {**vars(args), "cases": ",".join(c["case"] for c in cases)},
+                                 "provenance": prov, "cases": cases})
     print(f"wrote {args.output}")
     return 0 if all(r["exit"] == 0 for r in results) else 1
 
