@@ -490,6 +490,11 @@ def _edit_targets(d: dict) -> Section:
     a = d.get("settings") or {}
     s.notes.append(f"every edit through `matedit edit --verify` at {a.get('res')}, {num(a.get('caches'))} caches, "
                    f"Mitsuba {num(a.get('spp'))} spp unless the case says more, seed {a.get('seed')}; ΔE2000 on display sRGB")
+    commits: dict = {}
+    for c in d.get("cases") or []:
+        commits.setdefault(str((c.get("provenance") or {}).get("git_commit", "?"))[:10], []).append(str(c.get("case")))
+    if len(commits) > 1:                                  # cases re-run with --update
+        s.notes.append("cases ran at commits " + "; ".join(f"{k}: {', '.join(v)}" for k, v in commits.items()))
     t = Table("Paint against the Mitsuba re-render (targets: median ≤ 2 for reachable colours; approx vs Mitsuba ≤ 3)",
               ["case", "scene", "paint", "mode", "reach", "Mitsuba spp", "Mitsuba vs paint", "before",
                "approx vs Mitsuba (paint)",
