@@ -70,7 +70,7 @@ CASES = (
     Case("fig2", "cornell.xml", "cornell_left_wall_red.json", reach="object"),
     Case("reflection_indirect", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="indirect", spp=1024),
     Case("reflection_auto", "cornell.xml", "cornell_back_wall_reflection_red.json", mode="auto", spp=1024),
-    Case("glossy_source_indirect", "cornell.xml", "cornell_sphere_floor_reflection_gold.json", mode="indirect",
+    Case("glossy_source_indirect", "cornell.xml", "cornell_sphere_floor_reflection_gold.png", mode="indirect",
          spp=1024),
     # Glossy surfaces: Mitsuba's noise at 256 spp (the halves' median ΔE2000 in the paint about 3 to 4) hides
     # the edit there: 1024 spp.

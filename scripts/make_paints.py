@@ -28,6 +28,14 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
     checked on the other twin (``scripts/bench_edit_targets.py``). It depends on the renderer, so ``--check``
     leaves it out; it is regenerated on purpose only.
 
+``cornell_sphere_floor_reflection_gold.png`` (``--recolour`` only)
+    256x256, for ``scenes/cornell.xml``: the glossy-source indirect edit. Three thin strokes on the bottom of
+    the mirror-like sphere, where it reflects the glossy floor (the floor holds about 98 % of the sphere's lobe
+    weights there), each pixel painted the colour it shows in the approx render (``full``, 12,000 caches, seed
+    0) of the scene with the floor's ``ks`` gold, :data:`GOLD_FLOOR_KS`: a paint an indirect edit of the floor
+    can reach exactly, pixel by pixel (the reflection darkens and warms down the sphere, so one colour per
+    stroke would not be), with ``--mode indirect``. Renderer-dependent too.
+
 Everything else here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
 script writes the same pixels. ``--check`` only compares the paint already in ``--out`` with a freshly
 generated one (exit 1 if they differ).
@@ -54,6 +62,10 @@ FLOOR_DOT_COLOR = "#5a7a4a"
 #: The twin sphere's recolour: linear radiance factor per channel (kd 0.55, 0.30, 0.20 -> about 0.28, 0.36,
 #: 0.32 on the diffuse lobe, which kd + ks <= 1 admits with the sphere's ks 0.3).
 TWIN_RECOLOUR = (0.5, 1.2, 1.6)
+#: The floor's specular colour in the render the glossy-source paint is taken from.
+GOLD_FLOOR_KS = (0.5, 0.25, 0.06)
+#: The glossy-source paint's strokes (pixel coordinates at 256x256): thin lines across the sphere's bottom.
+SPHERE_BOTTOM_STROKES = [{"points": [[81, 213.5 + 3 * i], [95, 213.5 + 3 * i]], "radius": 1.5} for i in range(3)]
 
 
 def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, feather: float,
@@ -75,10 +87,14 @@ def soft_dot(width: int, height: int, centre: tuple[int, int], radius: float, fe
     return out
 
 
-def recolour(scene: Path, strokes: list, factor, res: int = 256, caches: int = 12000) -> np.ndarray:
-    """An RGBA uint8 paint: the approx ``full`` render of ``scene`` times ``factor`` (linear, per channel),
-    displayed, where the ``strokes`` (stroke-JSON polylines) paint; transparent elsewhere."""
+def recolour(scene: Path, strokes: list, factor=(1.0, 1.0, 1.0), res: int = 256, caches: int = 12000,
+             materials: dict | None = None) -> np.ndarray:
+    """An RGBA uint8 paint: the approx ``full`` render of ``scene`` -- with the objects of ``materials``
+    (``{name: {"ks": ...}}``) given those parameters -- times ``factor`` (linear, per channel), displayed,
+    where the ``strokes`` (stroke-JSON polylines) paint; transparent elsewhere."""
     session = EditSession(scene, res=(res, res), caches=caches, seed=0)
+    for name, params in (materials or {}).items():
+        session.renderer.set_material(session.names.index(name), **params)
     mask, _ = rasterize_strokes([{**st, "color": "#000000"} for st in strokes], res, res)
     shown = to_uint8(display(session.render() * np.asarray(factor, dtype=np.float64)))
     out = np.zeros((res, res, 4), dtype=np.uint8)
@@ -91,7 +107,9 @@ def recolours() -> dict[str, np.ndarray]:
     """The renderer-made paints (``--recolour``; the module docstring describes each)."""
     return {"twins_left_sphere_material.png": recolour(ROOT / "scenes" / "twins.xml",
                                                        [{"points": [[64, 186], [74, 176]], "radius": 6}],
-                                                       TWIN_RECOLOUR)}
+                                                       TWIN_RECOLOUR),
+            "cornell_sphere_floor_reflection_gold.png": recolour(ROOT / "scenes" / "cornell.xml", SPHERE_BOTTOM_STROKES,
+                                                                 materials={"floor": {"ks": GOLD_FLOOR_KS}})}
 
 
 def paints() -> dict[str, np.ndarray]:

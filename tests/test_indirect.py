@@ -5,7 +5,7 @@
   inactive, in the primal (fewer unknowns than samples) and the dual form (more).
 - test02: the hit records' radiance read at a few texels (``edit.records.HitRecordView.radiance``) equals
   the full lumitexel atlas (``approx.lumitexel.Lumitexels.maps``) there.
-- test03: the glossy-source paint (scenes/paint/cornell_sphere_floor_reflection_gold.json): the edit over every
+- test03: the glossy-source paint (scenes/paint/cornell_sphere_floor_reflection_gold.png): the edit over every
   source lowers the approx residual in the paint below the one-source edit's (``source="sphere"``), keeps
   the receiver's BRDF, and gives the glossy sphere a ``ks`` change (96 px, 3,000 caches; slow).
 """
