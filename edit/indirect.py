@@ -164,8 +164,10 @@ def spread_change(a: np.ndarray, delta: np.ndarray, lower: np.ndarray, upper: np
     Notes
     -----
     With ``z = x / sqrt(p)`` the problem is a ridge regression on ``M = A diag(sqrt p)``. Each pass solves
-    the free unknowns for the residual left by the fixed ones, in the primal (``G_F x G_F``) or the dual
-    (``S x S``) form, whichever is smaller; unknowns leaving their bounds are fixed there, fixed ones whose
+    the free unknowns for the residual left by the fixed ones, in the primal (``G_F x G_F``) form when the
+    free unknowns are fewer than the samples and the fixed ones, else in the dual (``S x S``) form, whose
+    matrix is that of all unknowns less the fixed ones' outer products: it is inverted once and each pass
+    solves only a system the size of the fixed set (Woodbury); unknowns leaving their bounds are fixed there, fixed ones whose
     gradient points into the interval are released, until the set is stable (the KKT conditions).
     """
     n_s, n_g = a.shape
@@ -177,14 +179,25 @@ def spread_change(a: np.ndarray, delta: np.ndarray, lower: np.ndarray, upper: np
     lo, hi = np.minimum(lower, 0.0) / sp, np.maximum(upper, 0.0) / sp          # bounds of z
     z = np.zeros(n_g)
     fixed = np.zeros(n_g, dtype=bool)
+    k_inv = None                                   # (M M^T + lambda I)^-1, factored once for every pass
     for _ in range(max_passes):
         free = ~fixed
+        n_fix = int(fixed.sum())
         resid = delta - m[:, fixed] @ z[fixed]
-        mf = m[:, free]
-        if mf.shape[1] <= n_s:
+        if n_g - n_fix <= n_s and (n_g <= n_s or n_g - n_fix <= n_fix):
+            mf = m[:, free]
             zf = np.linalg.solve(mf.T @ mf + lam * np.eye(mf.shape[1]), mf.T @ resid)
         else:
-            zf = mf.T @ np.linalg.solve(mf @ mf.T + lam * np.eye(n_s), resid)
+            # The dual form, M_F M_F^T + lambda I = K - M_D M_D^T (D: the fixed unknowns), by the Woodbury
+            # identity on K = M M^T + lambda I: one S x S inverse per call, a |D| x |D| solve per pass.
+            if k_inv is None:
+                k_inv = np.linalg.inv(m @ m.T + lam * np.eye(n_s))
+            y = k_inv @ resid
+            if n_fix:
+                md = m[:, fixed]
+                kd = k_inv @ md
+                y = y + kd @ np.linalg.solve(np.eye(n_fix) - md.T @ kd, md.T @ y)
+            zf = m[:, free].T @ y
         z_new = z.copy()
         z_new[free] = zf
         grad = m.T @ (m @ z_new - delta) + lam * z_new
