@@ -218,28 +218,14 @@ class _Transport:
     """Pairs ``(painted sample, cache, texel)`` of a receiver's indirect light (NumPy; module docstring).
 
     ``lanes``, ``pixels`` (S,): the painted samples' G-buffer lanes and their pixels; ``row_lane`` (R,):
-    each (sample, cache) pair's sample (index into ``lanes``); ``records`` (R, T): the hit record each
-    pair's texel sees. The lobe weights ``w_sc a_t(s, c)`` are kept factored, ``c_diffuse W^1 + c_specular
-    W^alpha`` (per pair ``w_sc kd_s`` and ``w_sc ks_s (alpha+2)/(alpha+1) (n.wo)``, (R, 3); per pair and texel
-    ``w1``, ``wa``, (R, T)): :meth:`weights` forms them only for the texels the plan keeps.
+    each (sample, cache) pair's sample (index into ``lanes``); ``a`` (R, T, 3): the lobe weights
+    ``w_sc a_t(s, c)``; ``records`` (R, T): the hit record each pair's texel sees.
     """
     lanes: np.ndarray
     pixels: np.ndarray
     row_lane: np.ndarray
-    c_diffuse: np.ndarray
-    c_specular: np.ndarray
-    w1: np.ndarray
-    wa: np.ndarray
+    a: np.ndarray
     records: np.ndarray
-
-    def weights(self, rows: np.ndarray, texels: np.ndarray) -> np.ndarray:
-        """The lobe weights ``w_sc a_t(s, c)`` of the (pair, texel) entries ``(rows, texels)``, (K, 3) float32."""
-        return (self.c_diffuse[rows] * self.w1[rows, texels][:, None]
-                + self.c_specular[rows] * self.wa[rows, texels][:, None])
-
-    def weight_luminance(self) -> np.ndarray:
-        """The luminance of every lobe weight, (R, T) (linear in the weights: from the factors)."""
-        return (luminance(self.c_diffuse)[:, None] * self.w1 + luminance(self.c_specular)[:, None] * self.wa)
 
 
 def _transport(session, receiver: int, mask: np.ndarray) -> _Transport:
@@ -282,10 +268,10 @@ def _transport(session, receiver: int, mask: np.ndarray) -> _Transport:
     w1 = np.clip(n_l.astype(f32) @ d32.T, 0.0, None) * (om32 / f32(np.pi))
     wa = np.clip(r_l.astype(f32) @ d32.T, 0.0, None) ** f32(alpha) * (om32 * f32((alpha + 1.0) / (2.0 * np.pi)))
     k_spec = (alpha + 2.0) / (alpha + 1.0) * cos_o
+    a = (weight[:, None] * kd).astype(f32)[:, None, :] * w1[..., None] \
+        + (weight[:, None] * ks * k_spec[:, None]).astype(f32)[:, None, :] * wa[..., None]      # (R, T, 3)
     records = (cache[:, None] * grid.traced_count + np.arange(grid.traced_count)[None, :]).astype(np.int64)
-    return _Transport(lanes=lanes, pixels=pixels, row_lane=row_lane, c_diffuse=(weight[:, None] * kd).astype(f32),
-                      c_specular=(weight[:, None] * ks * k_spec[:, None]).astype(f32), w1=w1, wa=wa,
-                      records=records)
+    return _Transport(lanes=lanes, pixels=pixels, row_lane=row_lane, a=a, records=records)
 
 
 @dataclass
@@ -384,7 +370,7 @@ class IndirectPlan:
         tr = _transport(session, receiver, mask)
         rec_obj = session.records.objects()[tr.records]
         hit = rec_obj >= 0                                                 # escaped rays light nothing
-        contrib = np.where(hit, tr.weight_luminance(), 0.0)
+        contrib = np.where(hit, luminance(tr.a), 0.0)
         totals = np.bincount(np.where(hit, rec_obj, 0).reshape(-1), weights=contrib.reshape(-1),
                              minlength=len(names))
         totals[receiver] = 0.0
@@ -409,9 +395,9 @@ class IndirectPlan:
             if not chosen:
                 chosen = [int(order[0])]
         on_src = np.isin(rec_obj, chosen)                                  # (R, T)
-        rows, texels = np.nonzero(on_src)
+        rows = np.nonzero(on_src)[0]
         uniq, inv = _unique_lanes(tr.records[on_src], session.records.objects().size)
-        a = tr.weights(rows, texels)                                       # (K, 3) float32
+        a = tr.a[on_src]                                                   # (K, 3) float32
         col = np.sqrt(np.bincount(inv, weights=np.einsum("kc,kc->k", a, a, dtype=np.float64), minlength=uniq.size))
         obj_of = session.records.objects()[uniq]
         plan = cls(receiver=receiver, mask=mask, sources=[], lanes=tr.lanes, pixels=tr.pixels,
