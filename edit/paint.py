@@ -45,7 +45,7 @@ from matedit.core.imageio import read_png
 
 from .settings import EditSettings
 
-__all__ = ["Paint", "BASE_TOLERANCE", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
+__all__ = ["Paint", "BASE_TOLERANCE", "over", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
            "paint_from_strokes", "paint_on_base", "painted_objects"]
 
 #: Paint on the flattened render (``--base``): a pixel is painted where some channel differs from the base by
@@ -104,8 +104,17 @@ class Paint:
         soft = self.mask & (self.weight < 1.0)
         if not soft.any():
             return self.srgb
-        blend = display(np.clip(w * self.target + (1.0 - w) * np.nan_to_num(before), 0.0, None), exposure=self.exposure)
+        blend = display(np.clip(over(self.target, np.nan_to_num(before), self.weight), 0.0, None),
+                        exposure=self.exposure)
         return np.where(soft[..., None], blend, self.srgb)
+
+
+def over(target: np.ndarray, current: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Paint of opacity ``weight`` laid over the render: ``w T + (1 - w) L`` in linear radiance (premultiplied),
+    per pixel; ``target``, ``current`` (..., 3), ``weight`` (...). The one home of the blend the solve aims at
+    (:func:`edit.solve.solve_pixels`) and :meth:`Paint.shown` displays."""
+    w = np.clip(np.asarray(weight, dtype=np.float64), 0.0, 1.0)[..., None]
+    return w * target + (1.0 - w) * current
 
 
 def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 1.0, strokes: int = 0,

@@ -73,6 +73,7 @@ from matedit.core.metrics import delta_e2000
 from reference.phong import phong_lobes, reflect
 
 from .maps import as_rows
+from .paint import over
 from .settings import EditSettings
 
 __all__ = ["PixelFactors", "PixelSolution", "pixel_factors", "solve_pixels", "joint_solve", "sub_pairs",
@@ -363,9 +364,9 @@ def solve_pixels(f: PixelFactors, target: np.ndarray, paint_srgb: np.ndarray, *,
     PixelSolution
     """
     if weight is not None:
-        w = np.clip(np.asarray(weight, dtype=np.float64).reshape(-1), 0.0, 1.0)[:, None]
-        target = w * target + (1.0 - w) * f.radiance_now
-        soft = w[:, 0] < 1.0
+        w = np.clip(np.asarray(weight, dtype=np.float64).reshape(-1), 0.0, 1.0)
+        target = over(target, f.radiance_now, w)
+        soft = w < 1.0
         paint_srgb = np.where(soft[:, None], display(np.clip(target, 0.0, None), exposure=exposure), paint_srgb)
     single: list[PixelSolution] = []        # A and B
     joint: list[PixelSolution] = []         # C

@@ -104,7 +104,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="local reach: width of the fall-off around the stroke, in pixels (>= 0); a log "
                         "stroke's own feather wins")
     p.add_argument("--source", default=None, metavar="OBJECT",
-                   help="indirect mode: the object to edit (default: the one lighting the paint most)")
+                   help="indirect mode: the one object to edit (default: every surface lighting the paint, each "
+                        "taking its part)")
     p.add_argument("--res", default=None, metavar="WxH", help="render resolution (default: the scene's)")
     p.add_argument("--caches", type=int_at_least("--caches", 0), default=d.caches,
                    help="PRC radiance caches for the indirect light; 0 = direct light only")
