@@ -71,7 +71,7 @@ class Stroke:
     feather : float or None
         ``local`` reach: the fall-off width in pixels; None: the session's default.
     source : str or None
-        Indirect mode: the object to edit; None: the one lighting the paint most.
+        Indirect mode: the one object to edit; None: every surface lighting the paint.
     alpha_threshold : float or None
         RGBA paint image: alpha at or above which a pixel is painted; None: the loader's default.
     base : Path or None
