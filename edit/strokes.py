@@ -53,7 +53,7 @@ from .settings import MODES, REACHES, EditSettings
 __all__ = ["Stroke", "Undo", "StrokeLog", "is_log", "load_log", "union_paint"]
 
 #: The fields of a stroke item of a log (``paint`` required).
-STROKE_FIELDS = ("paint", "mode", "reach", "feather", "source", "alpha_threshold", "base")
+STROKE_FIELDS = ("paint", "mode", "reach", "feather", "source", "alpha_threshold", "base", "id")
 
 _EXAMPLE = '{"strokes": [{"paint": "dot.png", "mode": "direct", "reach": "local"}, {"undo": 1}]}'
 
@@ -76,6 +76,8 @@ class Stroke:
         RGBA paint image: alpha at or above which a pixel is painted; None: the loader's default.
     base : Path or None
         The render an image paint was painted on (:func:`edit.paint.paint_on_base`).
+    id : str or None
+        A label of the stroke's own (the studio's stroke id), kept through the log; the solve ignores it.
     where : str
         How messages name the stroke (``log.json: strokes[2]``).
     """
@@ -87,6 +89,7 @@ class Stroke:
     alpha_threshold: float | None = None
     base: Path | None = None
     where: str = "stroke"
+    id: str | None = None
 
     def __post_init__(self):
         w = self.where
@@ -107,6 +110,8 @@ class Stroke:
                             "give the alpha at or above which a paint image's pixel is painted, e.g. 0.5")
         if self.source is not None and not isinstance(self.source, (str, int)):
             raise UserError(f"{w}.source", f"{self.source!r} is not an object name", "give the shape's id")
+        if self.id is not None and not isinstance(self.id, str):
+            raise UserError(f"{w}.id", f"{self.id!r} is not a string", "give the stroke's label as a string, or drop 'id'")
         if self.base is not None and not (isinstance(self.paint, Path) and self.paint.suffix.lower() != ".json"):
             raise UserError(f"{w}.base", "'base' is for a paint image painted on that render; this stroke's "
                             "paint is a stroke list, which gives its colours itself", "drop 'base'")
@@ -232,7 +237,7 @@ class StrokeLog:
             entries.append(Stroke(paint=paint, mode=item.get("mode"), reach=item.get("reach"),
                                   feather=item.get("feather"), source=item.get("source"),
                                   alpha_threshold=item.get("alpha_threshold"),
-                                  base=None if base is None else root / base, where=where))
+                                  base=None if base is None else root / base, where=where, id=item.get("id")))
         return cls(tuple(entries), source=source)
 
     @classmethod

@@ -17,6 +17,7 @@ import reference
 from approx.pipeline import ApproxRenderer
 from approx.prc import PRCRenderer
 from approx.settings import PRCSettings
+from edit.settings import EditSettings
 from matedit.core import stages
 from matedit.core.errors import UserError
 from matedit.core.provenance import provenance
@@ -25,16 +26,18 @@ from reference.scene import parse_resolution, scene_hash
 
 from . import bench, edit_command, report
 from .compare import compare_stage, output_names
-from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from,
+from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from, nonneg_int,
                       positive_float, positive_int)
 from .outputs import check_outputs, output_paths, write_image_outputs
+from .studio.server import serve as serve_studio
+from .studio.state import StudioConfig
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="matedit", formatter_class=HelpFormatter,
         description="Paint-driven Phong material editing: a fast Dr.Jit renderer checked against Mitsuba 3.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare,edit,report,bench}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{render,compare,edit,studio,report,bench}")
 
     r = sub.add_parser("render", formatter_class=HelpFormatter,
                        help="render one stage of a scene (EXR + PNG preview + JSON sidecar)",
@@ -77,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(run=cmd_compare)
 
     edit_command.add_parser(sub)
+    _add_studio_parser(sub)
     report.add_parser(sub)
     bench.add_parser(sub)
     return p
@@ -182,6 +186,51 @@ def cmd_compare(args) -> int:
         line += f", relMSE away from shadow edges {m['away_from_shadow_edges']['relmse']:.2e}"
     print(line)
     return 0
+
+
+# --- studio --------------------------------------------------------------------------------------------
+def _add_studio_parser(sub) -> None:
+    s = sub.add_parser("studio", formatter_class=HelpFormatter,
+                       help="paint on the rendering in a browser and see the edit, live (a local web server)",
+                       description="Open a scene for painting in the browser: a local web server (127.0.0.1, a "
+                                   "random token in the URL) with the warm editor behind it. Strokes autosave "
+                                   "to OUTDIR/strokes.json (replay: matedit edit SCENE --paint "
+                                   "OUTDIR/strokes.json); the page's save writes OUTDIR as matedit edit does. "
+                                   "See docs/studio.md.")
+    s.add_argument("scene", metavar="SCENE", help="scene XML file (e.g. scenes/cornell.xml)")
+    s.add_argument("--port", type=nonneg_int("--port"), default=StudioConfig.port,
+                   help="TCP port (0: a free one)")
+    s.add_argument("--host", default=StudioConfig.host,
+                   help="address to listen on (a non-loopback one lets other machines in; with the token only)")
+    s.add_argument("--res", default=None, metavar="WxH", help="render size, e.g. 256x256 (default: the scene's)")
+    s.add_argument("--caches", type=nonneg_int("--caches"), default=EditSettings.caches, metavar="N",
+                   help="radiance caches of the preview (0: direct light only, no indirect mode)")
+    s.add_argument("-o", "--output", default=None, metavar="OUTDIR",
+                   help="session folder (default: out/studio_SCENE); must be empty or new")
+    s.add_argument("--resume", default=None, metavar="OUTDIR",
+                   help="continue the session in OUTDIR (its strokes replayed; its resolution, caches and seed)")
+    s.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed of every random choice")
+    s.add_argument("--exposure", type=positive_float("--exposure"), default=1.0,
+                   help="display exposure the page starts with")
+    s.add_argument("--variant", default=None, help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
+    s.add_argument("--token", default=None,
+                   help="access token (default: $MATEDIT_STUDIO_TOKEN, else a random one printed in the URL)")
+    s.add_argument("--no-browser-hint", action="store_true",
+                   help="do not print the URL with the token (use --token or $MATEDIT_STUDIO_TOKEN then)")
+    s.set_defaults(run=cmd_studio)
+
+
+def cmd_studio(args) -> int:
+    scene = Path(args.scene)
+    res = parse_resolution(args.res) if args.res else None
+    if args.resume and args.output and Path(args.output).resolve() != Path(args.resume).resolve():
+        raise UserError(f"-o {args.output}", f"differs from --resume {args.resume}",
+                        "give the session folder once, with --resume OUTDIR")
+    outdir = Path(args.resume or args.output or StudioConfig.default_outdir(scene))
+    config = StudioConfig(scene=scene, outdir=outdir, res=res, caches=args.caches, seed=args.seed,
+                          exposure=args.exposure, resume=args.resume is not None, variant=args.variant,
+                          host=args.host, port=args.port, token=args.token).validate()
+    return serve_studio(config, show_hint=not args.no_browser_hint)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:

@@ -29,38 +29,34 @@ renderer starts. Writes, into ``OUTDIR``:
                     (the difference images of what changed, inside and outside the paint)
 ==================  ==================================================================================
 
-Everything is written into a staging folder beside ``OUTDIR`` and moved in only when all of it succeeded;
+Everything is written into a staging folder beside ``OUTDIR`` and moved in only when all of it succeeded
+(:func:`matedit.app.edit_outputs.write_edit_outputs`, which the studio's save shares);
 the input scene is never touched. A non-empty ``OUTDIR`` is refused without ``--overwrite``.
 """
 from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import sys
-import tempfile
 import time
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 import reference
 from edit.editor import Editor
 from edit.paint import BASE_TOLERANCE, load_paint
-from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
 from edit.settings import MODES, REACHES, EditSettings, Similarity
 from edit.strokes import Undo, StrokeLog, load_log, union_paint
 from edit.verify import verify_edit
-from matedit.core.color import display
 from matedit.core.errors import UserError
 from matedit.core.imageio import write_exr, write_json, write_png, write_png_uint8
-from matedit.core.metrics import delta_e2000, error_map_image
+from matedit.core.metrics import error_map_image
 from matedit.core.provenance import provenance
 from reference.cache import cached_reference
 from reference.scene import parse_resolution
 
+from .edit_outputs import painted_delta_e, write_edit_outputs
 from .options import HelpFormatter, int_at_least, positive_float
 
 __all__ = ["add_parser", "run"]
@@ -168,16 +164,6 @@ def _load_log(paint_path: Path, w_h, settings: EditSettings, base) -> StrokeLog:
     return log
 
 
-def _painted_delta_e(after, paint, session, exposure: float) -> dict:
-    """Median ΔE2000 of ``after`` against ``paint`` in each object's painted pixels (what
-    :meth:`edit.session.EditSession.apply_paint` reports for one stroke, for a whole log)."""
-    ids = session.object_id_image()
-    de = np.full(paint.shape, np.nan)
-    de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=exposure), paint.srgb[paint.mask])
-    return {session.names[o]: float(np.median(de[paint.mask & (ids == o)]))
-            for o in np.unique(ids[paint.mask]) if o < len(session.names)}
-
-
 def _summed(timings: list[dict]) -> dict:
     """Per-stroke timings added up, key by key (``steps_s`` step by step)."""
     out: dict = {}
@@ -259,87 +245,61 @@ def run(args) -> int:
     kept = editor.history                              # the strokes that remain, and their log entries
     final_entries = [i for i, e in enumerate(log.entries) if any(e is r for r in remaining)]
     gb = session.gbuffer
-    coverage = gb.resolve(gb.points.valid)
     edit_meta = {
         "scene": str(scene_path), "paint": paint.source, "paint_base": args.base, "paint_pixels": paint.pixel_count,
         "resolution": list(w_h), **settings.asdict(), "source": args.source,
         "edits": [e.__dict__ for h in kept for e in h.result.edits],
         "warnings": [n for h in kept for n in h.result.warnings],
         "approx_painted_delta_e_median": (results[0].painted_delta_e if log.single_paint else
-                                          _painted_delta_e(after, paint, session, settings.exposure)),
+                                          painted_delta_e(after, paint, session, settings.exposure)),
         "timings": results[0].timings if log.single_paint else _summed([r.timings for r in results]),
         "strokes": entries,
         "final": {"entries": final_entries, "edited_objects": [session.names[o] for o in session.maps],
                   "maps": {session.names[o]: {"kind": m.kind, "alpha": m.alpha} for o, m in session.maps.items()}},
         "renderer_timings": session.renderer.timings(), "provenance": provenance(variant),
     }
-    outdir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=outdir.parent))
-    try:
-        maps = {session.names[o]: m for o, m in session.maps.items()}
-        shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
-        write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir)
-        reference.load_scene(staging / "scene.xml", res=w_h)              # it must load back (validated)
-        # ... and render in matedit as the session rendered it: the fast path's direct light of the written
-        # scene (maps read back from disk) against the session's own.
-        reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
-        diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance())).max(axis=-1)
-        # A mesh written subdivided (edit.maps) gets a new ray-tracing structure: a ray grazing an edge of the
-        # room may land on the neighbouring surface. Those pixels are counted apart, not compared.
-        same = reloaded.object_id_image() == session.object_id_image()
-        edit_meta["reload_check"] = {
-            "what": "approx direct light of the written scene vs the session's, median/max |difference| over the "
-                    "pixels that see the same object in both",
-            "median_abs": float(np.median(diff[same])) if same.any() else 0.0,
-            "max_abs": float(np.max(diff[same])) if same.any() else 0.0,
-            "pixels_other_object": int((~same).sum())}
-        del reloaded
-        for name, img in (("before", before), ("after", after)):
-            write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})
-            write_png(staging / f"{name}.png", img, exposure=settings.exposure)
-        if args.verify:
-            print(f"  verifying with Mitsuba ({settings.verify_spp} spp) ...", flush=True)
-            ref_before = None
-            if args.verify_before:
-                ref_before = cached_reference(scene_path, "full", res=w_h, spp=settings.verify_spp, seed=settings.seed,
-                                              variant=variant, progress=False).image
-                write_exr(staging / "verify_before.exr", ref_before)
-                write_png(staging / "verify_before.png", ref_before, exposure=settings.exposure)
-            image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, before, after, res=w_h,
-                                                spp=settings.verify_spp, seed=settings.seed, exposure=settings.exposure,
-                                                coverage=coverage, reference_before=ref_before,
-                                                object_ids=session.object_id_image(), edited=list(session.maps))
-            write_exr(staging / "verify.exr", image)
-            write_png(staging / "verify.png", image, exposure=settings.exposure)
-            vmax = {}
-            for key, m in dmaps.items():
-                vmax[key] = 10.0
-                write_png_uint8(staging / f"{key}.png", error_map_image(m, vmax=10.0))
-            metrics["images"] = {k: f"{k}.png (ΔE2000, colour map 0..{v:g})" for k, v in vmax.items()}
-            metrics["provenance"] = provenance(variant)
-            write_json(staging / "metrics.json", metrics)
-            p = metrics["painted"]
-            moved = metrics.get("painted_moved")
-            noise = metrics["noise_floor"]["delta_e_halves_median_paint"]
-            print(f"  Mitsuba re-render vs paint: median ΔE2000 {p.get('median', float('nan')):.2f}"
-                  + (f" (input scene {moved['median_before']:.2f})" if moved else "")
-                  + f", noise of the halves {noise or 0:.2f}; approx vs Mitsuba: median ΔE2000 "
-                  f"{metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
-                  f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint)", flush=True)
-            out_m = metrics["outside_paint"].get("mitsuba", metrics["outside_paint"]["approx"])
-            reg = out_m["regions"]
-            print(f"  change outside the paint ({'Mitsuba' if 'mitsuba' in metrics['outside_paint'] else 'approx'}, "
-                  f"ΔE2000 before -> after): on the edited surfaces {100 * reg['on_edited']['fraction_above_2']:.0f}% "
-                  f"of pixels > 2 (median {reg['on_edited']['median']:.1f}), elsewhere "
-                  f"{100 * reg['elsewhere']['fraction_above_2']:.0f}% > 2 (median {reg['elsewhere']['median']:.1f}: "
-                  "reflections and colour bleeding)", flush=True)
-        edit_meta["total_s"] = time.perf_counter() - t0
-        write_json(staging / "edit.json", edit_meta)
-        outdir.mkdir(parents=True, exist_ok=True)
-        for f in sorted(staging.iterdir()):
-            os.replace(f, outdir / f.name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    coverage = gb.resolve(gb.points.valid)
+
+    def verify(staging: Path) -> None:
+        """``--verify``: the Mitsuba re-render and its metrics, into the staging folder."""
+        print(f"  verifying with Mitsuba ({settings.verify_spp} spp) ...", flush=True)
+        ref_before = None
+        if args.verify_before:
+            ref_before = cached_reference(scene_path, "full", res=w_h, spp=settings.verify_spp, seed=settings.seed,
+                                          variant=variant, progress=False).image
+            write_exr(staging / "verify_before.exr", ref_before)
+            write_png(staging / "verify_before.png", ref_before, exposure=settings.exposure)
+        image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, before, after, res=w_h,
+                                            spp=settings.verify_spp, seed=settings.seed, exposure=settings.exposure,
+                                            coverage=coverage, reference_before=ref_before,
+                                            object_ids=session.object_id_image(), edited=list(session.maps))
+        write_exr(staging / "verify.exr", image)
+        write_png(staging / "verify.png", image, exposure=settings.exposure)
+        vmax = {}
+        for key, m in dmaps.items():
+            vmax[key] = 10.0
+            write_png_uint8(staging / f"{key}.png", error_map_image(m, vmax=10.0))
+        metrics["images"] = {k: f"{k}.png (ΔE2000, colour map 0..{v:g})" for k, v in vmax.items()}
+        metrics["provenance"] = provenance(variant)
+        write_json(staging / "metrics.json", metrics)
+        p = metrics["painted"]
+        moved = metrics.get("painted_moved")
+        noise = metrics["noise_floor"]["delta_e_halves_median_paint"]
+        print(f"  Mitsuba re-render vs paint: median ΔE2000 {p.get('median', float('nan')):.2f}"
+              + (f" (input scene {moved['median_before']:.2f})" if moved else "")
+              + f", noise of the halves {noise or 0:.2f}; approx vs Mitsuba: median ΔE2000 "
+              f"{metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
+              f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint)", flush=True)
+        out_m = metrics["outside_paint"].get("mitsuba", metrics["outside_paint"]["approx"])
+        reg = out_m["regions"]
+        print(f"  change outside the paint ({'Mitsuba' if 'mitsuba' in metrics['outside_paint'] else 'approx'}, "
+              f"ΔE2000 before -> after): on the edited surfaces {100 * reg['on_edited']['fraction_above_2']:.0f}% "
+              f"of pixels > 2 (median {reg['on_edited']['median']:.1f}), elsewhere "
+              f"{100 * reg['elsewhere']['fraction_above_2']:.0f}% > 2 (median {reg['elsewhere']['median']:.1f}: "
+              "reflections and colour bleeding)", flush=True)
+
+    write_edit_outputs(outdir, session, before, after, edit_meta, extra=verify if args.verify else None,
+                       started=t0)
     print(f"matedit edit: results in {outdir}/")
     print(f"  edited scene     {outdir / 'scene.xml'} (maps beside it; the input {scene_path} is unchanged)")
     print(f"  approx renders   {outdir / 'before.png'}, {outdir / 'after.png'} (+ .exr)")
