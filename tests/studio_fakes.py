@@ -10,6 +10,7 @@ that long (a slow solve, for queueing); the colour :data:`FAIL_COLOR` makes a st
 """
 from __future__ import annotations
 
+import asyncio
 import threading
 import time
 from pathlib import Path
@@ -168,3 +169,37 @@ class FakeState:
         self.saves += 1
         return ["after.exr", "edit.json", "strokes.json"]
 
+
+
+class FakeVerifyJob:
+    """:class:`matedit.app.studio.verify.VerifyJob`'s interface without Mitsuba: ``passes`` frames of the
+    ``after`` image (``spp`` rising to the target), ``delay_s`` apart, then ``done``; ``fail_after`` passes it
+    raises (the verify process died). ``jobs`` collects every job made (tests inspect them)."""
+
+    jobs: list = []
+    passes = 3
+    delay_s = 0.05
+    fail_after: int | None = None
+
+    def __init__(self, inputs: dict, *, spp: int, seed: int, workdir: Path, variant=None):
+        self.inputs, self.spp, self.seed, self.workdir = inputs, spp, seed, Path(workdir)
+        self.cancelled = False
+        FakeVerifyJob.jobs.append(self)
+
+    async def run(self, emit) -> None:
+        v = self.inputs["version"]
+        await emit({"type": "verify", "status": "started", "version": v, "spp": 0, "target_spp": self.spp}, None)
+        after = np.asarray(self.inputs["after"], np.float32)
+        for k in range(1, self.passes + 1):
+            await asyncio.sleep(self.delay_s)
+            if self.cancelled:
+                return
+            if self.fail_after is not None and k > self.fail_after:
+                raise RuntimeError("the verify worker exited with status -9")
+            await emit({"type": "verify_frame", "version": v, "spp": self.spp * k // self.passes,
+                        "target_spp": self.spp}, {"rgb": after, "delta_e": np.zeros(after.shape[:2], np.float32)})
+        await emit({"type": "verify", "status": "done", "version": v, "spp": self.spp, "target_spp": self.spp,
+                    "metrics": {"painted_delta_e_median": 0.0}}, None)
+
+    def cancel(self) -> None:
+        self.cancelled = True
