@@ -14,7 +14,11 @@ Three kinds of input, all at the render resolution ``W x H``, each read by one l
 - a **stroke list** (JSON): ``[{"points": [[x, y], ...], "radius": px, "color": "#rrggbb"}, ...]`` in pixel
   coordinates (origin at the top-left corner of the image, pixel ``(i, j)`` has its centre at
   ``(i + 0.5, j + 0.5)``). A pixel is painted by a stroke when its centre lies within ``radius`` of the
-  stroke's polyline (a single point paints a disk); later strokes paint over earlier ones; weight 1;
+  stroke's polyline (a single point paints a disk); later strokes paint over earlier ones; weight 1. Two
+  optional brush keys, which the studio writes: ``hardness`` in [0, 1] (default 1: a hard edge; lower: the
+  opacity falls off smoothly from ``hardness * radius`` to 0 at ``radius``, and the pixels of the fall-off
+  are painted with that weight, down to :data:`MIN_BRUSH_WEIGHT`), and ``exposure`` (the display exposure the
+  colour was chosen under; default the paint's);
 - **paint on the flattened render** (any PNG with ``--base RENDER.png``, :func:`paint_on_base`): the user
   painted over a copy of the render (``OUTDIR/before.png`` of ``matedit edit``, or the PNG beside
   ``matedit render --method approx ... -o X.exr``). A pixel is painted where the paint differs from the base
@@ -118,9 +122,11 @@ def over(target: np.ndarray, current: np.ndarray, weight: np.ndarray) -> np.ndar
 
 
 def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 1.0, strokes: int = 0,
-                      weight=None) -> Paint:
+                      weight=None, target=None) -> Paint:
     """A :class:`Paint` from a mask and display colours (checks them; empty mask is an error); ``weight``
-    (HxW, default 1) is kept on the painted pixels, 0 elsewhere."""
+    (HxW, default 1) is kept on the painted pixels, 0 elsewhere; ``target`` (HxWx3 linear radiance, default
+    ``display_inverse(srgb, exposure)``): a target the display colours show clipped (a colour chosen under
+    another exposure, :func:`paint_from_strokes`)."""
     mask = np.asarray(mask, dtype=bool)
     srgb = np.asarray(srgb, dtype=np.float64)
     if srgb.shape != mask.shape + (3,):
@@ -131,7 +137,8 @@ def paint_from_arrays(mask, srgb, *, source: str = "<array>", exposure: float = 
                         "paint at least one pixel (alpha at or above the threshold in an RGBA image, or a "
                         "stroke inside the image)")
     srgb = np.where(mask[..., None], np.clip(np.nan_to_num(srgb, nan=0.0), 0.0, 1.0), 0.0)
-    target = np.where(mask[..., None], display_inverse(srgb, exposure=exposure), 0.0)
+    target = np.where(mask[..., None], display_inverse(srgb, exposure=exposure) if target is None else
+                      np.clip(np.nan_to_num(np.asarray(target, dtype=np.float64), nan=0.0), 0.0, None), 0.0)
     weight = np.ones(mask.shape) if weight is None else np.asarray(weight, dtype=np.float64)
     if weight.shape != mask.shape:
         raise UserError(source, f"paint weights have shape {weight.shape}, expected {mask.shape}",
@@ -151,13 +158,82 @@ def _segment_distance(px, py, a, b):
     return np.hypot(px - (a[0] + t * d[0]), py - (a[1] + t * d[1]))
 
 
+#: Stroke-JSON keys: the required ones and the optional brush keys (module docstring).
+STROKE_KEYS = ("points", "radius", "color")
+BRUSH_KEYS = ("hardness", "exposure")
+
+#: A soft brush's fall-off ends where its opacity drops below one 8-bit level: fainter pixels are not painted.
+MIN_BRUSH_WEIGHT = 1.0 / 255.0
+
+
+def _stroke_coverage(strokes, width: int, height: int, where: str):
+    """Per stroke of a stroke list, validated: ``(hit, weight, colour, exposure)`` -- the pixels it paints
+    (HxW bool), its opacity there (HxW), its display sRGB colour and the exposure it was chosen under (None:
+    the paint's). ``weight`` is 1 within ``hardness * radius`` of the polyline and falls off smoothly to 0 at
+    ``radius`` (``1 - smoothstep``); a hard brush (``hardness`` 1, the default) has weight 1 on every pixel it
+    paints."""
+    if not isinstance(strokes, list) or not strokes:
+        raise UserError(where, "the stroke file must hold a non-empty JSON list of strokes",
+                        'write [{"points": [[x, y], ...], "radius": 8, "color": "#cc2010"}]')
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64) + 0.5
+    for k, stroke in enumerate(strokes):   # strokes are few; each one is rasterised vectorised
+        label = f"{where}: stroke {k}"
+        if not isinstance(stroke, dict) or not set(STROKE_KEYS) <= set(stroke):
+            raise UserError(label, "a stroke needs the keys 'points', 'radius' and 'color'",
+                            'write {"points": [[x, y], ...], "radius": 8, "color": "#cc2010"}')
+        unknown = set(stroke) - set(STROKE_KEYS) - set(BRUSH_KEYS)
+        if unknown:
+            raise UserError(label, f"unknown key(s) {sorted(unknown)}",
+                            f"use only {', '.join(repr(k) for k in STROKE_KEYS + BRUSH_KEYS)}")
+        try:
+            pts = np.asarray(stroke["points"], dtype=np.float64)
+        except (TypeError, ValueError):
+            pts = np.zeros((0,))
+        if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+            raise UserError(label, "'points' must be a non-empty list of [x, y] pixel coordinates",
+                            "write e.g. \"points\": [[40, 120], [60, 130]]")
+        radius = stroke["radius"]
+        if not _finite_number(radius) or radius <= 0:
+            raise UserError(label, f"'radius' = {radius!r} is not a number > 0", "give the brush radius in pixels, e.g. 8")
+        hardness = stroke.get("hardness", 1.0)
+        if not _finite_number(hardness) or not 0.0 <= hardness <= 1.0:
+            raise UserError(f"{label}.hardness", f"{hardness!r} is not a number in [0, 1]",
+                            "give the brush hardness: 1 = a hard edge, 0 = opacity falling off from the centre")
+        exposure = stroke.get("exposure")
+        if exposure is not None and (not _finite_number(exposure) or exposure <= 0):
+            raise UserError(f"{label}.exposure", f"{exposure!r} is not a number > 0",
+                            "give the display exposure the colour was chosen under, e.g. 1")
+        colour = np.asarray(parse_hex_color(stroke["color"], where=label), dtype=np.float64)
+        dist = np.full((height, width), np.inf)
+        segments = list(zip(pts[:-1], pts[1:])) or [(pts[0], pts[0])]
+        for a, b in segments:              # segments of one stroke: a handful
+            dist = np.minimum(dist, _segment_distance(xs, ys, a, b))
+        r = float(radius)
+        if hardness >= 1.0:
+            weight = (dist <= r).astype(np.float64)
+        else:
+            inner = hardness * r
+            t = np.clip((dist - inner) / (r - inner), 0.0, 1.0)
+            weight = np.where(dist <= r, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
+        hit = weight >= (1.0 if hardness >= 1.0 else MIN_BRUSH_WEIGHT)
+        yield hit, np.where(hit, weight, 0.0), colour, (None if exposure is None else float(exposure))
+
+
+def _finite_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
+
 def rasterize_strokes(strokes, width: int, height: int, *, where: str = "strokes") -> tuple[np.ndarray, np.ndarray]:
-    """Rasterise a stroke list into a mask and display colours (see the module docstring).
+    """Rasterise a stroke list into a mask and display colours (see the module docstring): each pixel takes
+    the colour of the last stroke that paints it (the brush keys ``hardness``/``exposure`` are read by
+    :func:`paint_from_strokes`, which composites soft strokes; here a soft stroke paints where its opacity is
+    at least :data:`MIN_BRUSH_WEIGHT`).
 
     Parameters
     ----------
     strokes : list of dict
-        ``{"points": [[x, y], ...], "radius": float > 0, "color": "#rrggbb"}``.
+        ``{"points": [[x, y], ...], "radius": float > 0, "color": "#rrggbb"}`` (optionally ``hardness``,
+        ``exposure``).
     width, height : int
         Image size.
     where : str
@@ -173,36 +249,9 @@ def rasterize_strokes(strokes, width: int, height: int, *, where: str = "strokes
     UserError
         For a list that does not follow the schema (naming the stroke and the field).
     """
-    if not isinstance(strokes, list) or not strokes:
-        raise UserError(where, "the stroke file must hold a non-empty JSON list of strokes",
-                        'write [{"points": [[x, y], ...], "radius": 8, "color": "#cc2010"}]')
     mask = np.zeros((height, width), dtype=bool)
     srgb = np.zeros((height, width, 3), dtype=np.float64)
-    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64) + 0.5
-    for k, stroke in enumerate(strokes):   # strokes are few; each one is rasterised vectorised
-        label = f"{where}: stroke {k}"
-        if not isinstance(stroke, dict) or not {"points", "radius", "color"} <= set(stroke):
-            raise UserError(label, "a stroke needs the keys 'points', 'radius' and 'color'",
-                            'write {"points": [[x, y], ...], "radius": 8, "color": "#cc2010"}')
-        unknown = set(stroke) - {"points", "radius", "color"}
-        if unknown:
-            raise UserError(label, f"unknown key(s) {sorted(unknown)}", "use only 'points', 'radius' and 'color'")
-        try:
-            pts = np.asarray(stroke["points"], dtype=np.float64)
-        except (TypeError, ValueError):
-            pts = np.zeros((0,))
-        if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
-            raise UserError(label, "'points' must be a non-empty list of [x, y] pixel coordinates",
-                            "write e.g. \"points\": [[40, 120], [60, 130]]")
-        radius = stroke["radius"]
-        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not np.isfinite(radius) or radius <= 0:
-            raise UserError(label, f"'radius' = {radius!r} is not a number > 0", "give the brush radius in pixels, e.g. 8")
-        colour = np.asarray(parse_hex_color(stroke["color"], where=label), dtype=np.float64)
-        dist = np.full((height, width), np.inf)
-        segments = list(zip(pts[:-1], pts[1:])) or [(pts[0], pts[0])]
-        for a, b in segments:              # segments of one stroke: a handful
-            dist = np.minimum(dist, _segment_distance(xs, ys, a, b))
-        hit = dist <= float(radius)
+    for hit, _, colour, _ in _stroke_coverage(strokes, width, height, where):
         mask |= hit
         srgb[hit] = colour
     return mask, srgb
@@ -288,6 +337,12 @@ def paint_from_strokes(strokes, width: int, height: int, *, source: str = "<stro
     """A :class:`Paint` from a stroke list as a stroke JSON file holds it (a list, or ``{"strokes": [...]}``;
     module docstring), rasterised at ``width x height``; ``source`` names it in messages.
 
+    The strokes are composited in linear radiance, later over earlier, each with its opacity (premultiplied
+    *over*: ``A <- w + (1 - w) A``, ``P <- w T + (1 - w) P``, the target ``P / A``): a hard stroke replaces
+    what it covers, a soft one blends over it, and the paint's weight is ``A``. A stroke's colour is display
+    sRGB under its own ``exposure`` (the studio's view exposure when it was painted) or, without one, under
+    the paint's ``exposure``; its target radiance is ``display_inverse(colour, exposure)``.
+
     Raises
     ------
     UserError
@@ -295,11 +350,20 @@ def paint_from_strokes(strokes, width: int, height: int, *, source: str = "<stro
     """
     if isinstance(strokes, dict) and "strokes" in strokes:
         strokes = strokes["strokes"]
-    mask, srgb = rasterize_strokes(strokes, width, height, where=source)
+    premult = np.zeros((height, width, 3))
+    weight = np.zeros((height, width))
+    for hit, w, colour, e in _stroke_coverage(strokes, width, height, source):
+        target = display_inverse(colour, exposure=exposure if e is None else e)
+        w = w[..., None]
+        premult = w * target + (1.0 - w) * premult
+        weight = w[..., 0] + (1.0 - w[..., 0]) * weight
+    mask = weight > 0.0
     if not mask.any():
         raise UserError(source, "no stroke reaches a pixel of the image (empty mask)",
                         f"give stroke points inside the {width}x{height} image")
-    return paint_from_arrays(mask, srgb, source=source, exposure=exposure, strokes=len(strokes))
+    target = np.where(mask[..., None], premult / np.maximum(weight, 1e-12)[..., None], 0.0)
+    return paint_from_arrays(mask, display(target, exposure=exposure), source=source, exposure=exposure,
+                             strokes=len(strokes), weight=weight, target=target)
 
 
 def _strokes_paint(path: Path, width: int, height: int, exposure: float) -> Paint:

@@ -75,13 +75,23 @@ class EditSession:
     prc : approx.settings.PRCSettings, optional
         The indirect light's settings; overrides ``caches`` (default: ``PRCSettings(caches, seed)`` when
         ``caches > 0``).
+    progress : callable, optional
+        ``progress(step, event, seconds)`` during the cold start: ``("load", "start", 0)`` before the scene
+        loads, then each of the renderer's timed steps as it starts and ends (``gbuffer``, ``shadow_maps``,
+        ``light_samples``, ``placement``, ``trace_lumitexels``, ``splat_pairs``, ...;
+        :attr:`matedit.core.timing.StageTimer.listeners`), and ``("ready", "end", cold_s)``. It stays attached
+        to the renderer's timer only during the cold start.
     **fields
         Fields of ``edit_settings`` to replace: ``EditSession(path, caches=0)`` is
         ``EditSession(path, EditSettings(caches=0))``.
     """
 
+    #: The renderer's timed steps of a cold start, in order (what ``progress`` reports; a scene without caches
+    #: or without translucent objects skips some).
+    COLD_STEPS = ("gbuffer", "shadow_maps", "light_samples", "placement", "trace_lumitexels", "splat_pairs")
+
     def __init__(self, scene_path, edit_settings: EditSettings | None = None, *, res=None, settings=None,
-                 prc: PRCSettings | None = None, **fields):
+                 prc: PRCSettings | None = None, progress=None, **fields):
         if mi.variant() is None:
             reference.use_variant()
         t0 = time.perf_counter()
@@ -92,6 +102,8 @@ class EditSession:
             prc = PRCSettings(caches=es.caches, seed=es.seed)
         self.edit_settings: EditSettings = es.validate()   # the editor's settings (caches: the renderer's)
         self.scene_path = Path(scene_path)                 # the scene file (never modified)
+        if progress is not None:
+            progress("load", "start", 0.0)
         self.scene = reference.load_scene(self.scene_path, res=res)      # the loaded, validated scene
         self.description = describe_scene(self.scene_path)               # its XML tree (the scene writer's input)
         self.prc = prc                                     # PRC settings; None: direct light only
@@ -105,16 +117,25 @@ class EditSession:
         self._ids_image = None                             # each pixel's majority object (cached)
         self._position_image = None                        # each pixel's mean position on it (cached)
         self._clock: dict[str, float] = {}                 # seconds per step since the last clock reset
-        if prc is not None:
-            self.renderer.cold_start()
-        else:
-            self.base.light_samples()
+        timer = self.base.timer
+        if progress is not None:
+            timer.listeners.append(progress)
+        try:
+            if prc is not None:
+                self.renderer.cold_start()
+            else:
+                self.base.light_samples()
+        finally:
+            if progress is not None:
+                timer.listeners.remove(progress)
         self.records = HitRecordView(self.renderer) if prc is not None else None   # lumitexel hit records
         shape_types = {n.get("id"): n.get("type") for n in self.description.root.iter()
                        if n.tag == "shape" and n.get("id")}
         self.surfaces = SurfaceMaps(self.scene, self.scene_data, shape_types, self.renderer,   # the maps
                                     self.gbuffer.points, self.records, es.map_size)
         self.timings = {"cold_s": time.perf_counter() - t0}   # cold start (load, first render)
+        if progress is not None:
+            progress("ready", "end", self.timings["cold_s"])
 
     # -- what plans and solvers read -----------------------------------------------------------------
 

@@ -174,3 +174,37 @@ def test07_bundled_soft_dot(tmp_path, capsys):
     halo = (bundled[..., 3] > 0) & ~paint.mask
     assert paint.pixel_count == 81 and halo.sum() > paint.pixel_count            # a faint ring, not paint
     assert json.loads((ROOT / "scenes" / "paint" / "modes.json").read_text())["cornell_floor_soft_dot.png"] == "direct"
+
+
+def test08_soft_brush_and_exposure_keys():
+    """The studio's brush keys: ``hardness`` gives the closed-form smoothstep fall-off as the weight,
+    ``exposure`` the colour's own exposure; a soft stroke composites over a hard one (premultiplied over)."""
+    from edit.paint import MIN_BRUSH_WEIGHT, paint_from_strokes
+    r, h = 6.0, 0.5
+    p = paint_from_strokes([{"points": [[16, 16]], "radius": r, "hardness": h, "color": "#804020"}], 32, 32)
+    ys, xs = np.mgrid[0:32, 0:32] + 0.5
+    d = np.hypot(xs - 16, ys - 16)
+    t = np.clip((d - h * r) / (r - h * r), 0, 1)
+    w = np.where(d <= r, 1 - t * t * (3 - 2 * t), 0.0)
+    expected_mask = w >= MIN_BRUSH_WEIGHT
+    assert np.array_equal(p.mask, expected_mask)
+    assert np.allclose(p.weight, np.where(expected_mask, w, 0.0), atol=1e-12)
+    assert p.weight[16, 16] == 1.0 and 0.0 < p.weight[16, 21] < 1.0     # centre hard, rim soft
+    colour = display_inverse(np.array([0x80, 0x40, 0x20]) / 255.0)
+    assert np.allclose(p.target[p.mask], colour, atol=1e-12)
+    # exposure: the colour chosen under exposure 2 asks for half the radiance
+    q = paint_from_strokes([{"points": [[16, 16]], "radius": 3, "color": "#804020", "exposure": 2.0}], 32, 32)
+    assert np.allclose(q.target[q.mask], colour / 2.0, atol=1e-12)
+    # a soft stroke over a hard one: A = w + (1 - w), P = w T2 + (1 - w) T1 on the overlap
+    s = paint_from_strokes([{"points": [[10, 16], [22, 16]], "radius": 4, "color": "#ff0000"},
+                            {"points": [[16, 16]], "radius": r, "hardness": 0.0, "color": "#0000ff"}], 32, 32)
+    t0 = np.clip(d / r, 0, 1)
+    w2 = np.where(d <= r, 1 - t0 * t0 * (3 - 2 * t0), 0.0)
+    red, blue = display_inverse(np.array([1.0, 0, 0])), display_inverse(np.array([0, 0, 1.0]))
+    px = (16, 18)                                   # on the red band and inside the blue disk
+    assert np.allclose(s.target[px], w2[px] * blue + (1 - w2[px]) * red, atol=1e-12)
+    assert s.weight[px] == pytest.approx(1.0)
+    for bad, field in (({"hardness": 1.5}, "hardness"), ({"hardness": "soft"}, "hardness"),
+                       ({"exposure": 0}, "exposure"), ({"exposure": float("nan")}, "exposure")):
+        with pytest.raises(UserError, match=field):
+            paint_from_strokes([{"points": [[4, 4]], "radius": 2, "color": "#ff0000", **bad}], 8, 8)

@@ -1,4 +1,5 @@
 """matedit.core.timing: kernel counters nest, and each leaves the stack by identity."""
+import time
 import drjit as dr
 import mitsuba as mi
 
@@ -30,3 +31,16 @@ def test02_stage_timer_nests():
     s = t.summary()
     assert set(s) == {"outer", "inner", "inner2"} and s["outer"]["last_s"] >= s["inner"]["last_s"]
     assert _ACTIVE == []
+
+
+def test_stage_timer_listeners_see_each_stage_start_and_end():
+    """The cold-start progress hook: a listener hears every stage's start, then its end with the wall time
+    the timer records (what the studio's progress bar shows)."""
+    timer = StageTimer()
+    events = []
+    timer.listeners.append(lambda *e: events.append(e))
+    for stage in ("a", "b"):
+        with timer(stage):
+            time.sleep(0.01)
+    assert [(s, e) for s, e, _ in events] == [("a", "start"), ("a", "end"), ("b", "start"), ("b", "end")]
+    assert events[1][2] == timer.records["a"]["last_s"] and events[1][2] >= 0.01     # measured ~0.010

@@ -110,14 +110,22 @@ class StageTimer:
         "last_compile_s", "last_kernels", "runs"}`` (``*_compiled``: kernels not in the in-memory cache,
         see :func:`count_compiled`; ``last_kernels``: kernels launched). ``last_*`` is the latest run; after the first run it is a warm run
         when ``last_compiled`` is 0.
+    listeners : list of callable
+        ``listener(stage, event, seconds)`` is called as each timed stage starts (``event`` ``"start"``,
+        ``seconds`` 0) and ends (``"end"``, its wall time): how a long cold start shows its progress (the
+        studio's progress bar, :class:`edit.session.EditSession`'s ``progress``). A listener must be quick and
+        must not raise.
     """
 
     def __init__(self):
         self.records: dict[str, dict] = {}
+        self.listeners: list = []
 
     @contextmanager
     def __call__(self, stage: str):
         """Time the body; it must force its results (``dr.eval``); the timer syncs the device."""
+        for listener in self.listeners:
+            listener(stage, "start", 0.0)
         with KernelCounter() as kernels:
             dr.sync_thread()
             t0 = time.perf_counter()
@@ -126,6 +134,8 @@ class StageTimer:
                 dr.sync_thread()
             finally:
                 elapsed = time.perf_counter() - t0
+        for listener in self.listeners:
+            listener(stage, "end", elapsed)
         compiled, compile_s, _, launched = count_compiled(kernels.entries)
         rec = self.records.setdefault(stage, {"runs": 0})
         if rec["runs"] == 0:
