@@ -155,7 +155,7 @@ class Editor:
         return Stroke(paint=paint, mode=stroke.mode, reach=stroke.reach, feather=stroke.feather,
                       source=stroke.source, where=stroke.where)
 
-    def apply(self, stroke) -> EditResult:
+    def apply(self, stroke, *, full_preview: bool = True) -> EditResult:
         """Solve one stroke on top of the strokes before it and render the preview.
 
         Parameters
@@ -163,6 +163,12 @@ class Editor:
         stroke : Stroke, Paint, str or Path
             Its ``mode``, ``reach``, ``feather`` and ``source`` (None: the session's defaults, and the
             editor's ``source``) go to :meth:`edit.session.EditSession.apply_paint`.
+        full_preview : bool
+            True (default): the preview is the full render; False: the session's quick preview (new direct
+            light plus the indirect light of the state before the stroke, re-shaded with the new BRDF,
+            :meth:`edit.session.EditSession.quick_render`), what an interactive tool shows first. The
+            maps are the same either way; :meth:`render` gives the full image afterwards (and the next
+            stroke's snapshot renders it if nobody asked).
 
         Returns
         -------
@@ -174,14 +180,14 @@ class Editor:
         UserError
             As :meth:`load` and :meth:`edit.session.EditSession.apply_paint`; the state is then as before.
         """
-        return self._apply(self.load(stroke))
+        return self._apply(self.load(stroke), full_preview=full_preview)
 
-    def _apply(self, stroke: Stroke) -> EditResult:
+    def _apply(self, stroke: Stroke, *, full_preview: bool = True) -> EditResult:
         before = self._snapshot(render=self.exact_undo > 0)
         s = stroke.settings(self.session.edit_settings, self.source)
         try:
             result = self.session.apply_paint(stroke.paint, mode=s["mode"], reach=s["reach"], feather=s["feather"],
-                                              source=s["source"])
+                                              source=s["source"], full_preview=full_preview)
         except BaseException:
             self._restore(before)
             raise
