@@ -30,12 +30,31 @@ from reference.render import ReferenceSettings, render_reference
 
 from .settings import EditSettings
 
-__all__ = ["verify_edit", "delta_e_map", "change_stats"]
+__all__ = ["verify_edit", "delta_e_map", "paint_delta_e", "change_stats"]
 
 
 def delta_e_map(a, b, *, exposure: float = 1.0) -> np.ndarray:
     """ΔE2000 between two radiance images (HxW)."""
     return delta_e2000(display(np.nan_to_num(a), exposure=exposure), display(np.nan_to_num(b), exposure=exposure))
+
+
+def paint_delta_e(image, paint, approx_before, *, exposure: float = 1.0, covered=None) -> np.ndarray:
+    """ΔE2000 of a render against the paint: the one map of how far an image is from what was painted.
+
+    ``image`` (HxWx3 radiance, e.g. a Mitsuba re-render) is displayed under ``exposure`` and compared with
+    what the paint shows laid over ``approx_before`` (the approx render before the paint,
+    :meth:`edit.paint.Paint.shown`: the paint colour where its weight is 1, the blend the solve aims at where
+    it is soft), in the painted pixels that are ``covered`` (HxW bool, e.g. on a surface; default all). 0
+    elsewhere. :func:`verify_edit` and the studio's verify stream both read it.
+
+    Returns
+    -------
+    numpy.ndarray (H, W)
+    """
+    scored = paint.mask if covered is None else paint.mask & np.asarray(covered, dtype=bool)
+    disp = display(np.nan_to_num(image), exposure=exposure)
+    wanted = paint.shown(approx_before)
+    return np.where(scored, delta_e2000(disp, np.where(paint.mask[..., None], wanted, disp)), 0.0)
 
 
 def _stats(v: np.ndarray) -> dict:
@@ -93,9 +112,8 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
     image = np.nan_to_num(result.image).astype(np.float32)
     covered = np.ones(paint.mask.shape, bool) if coverage is None else coverage > 0
     scored = paint.mask & covered
-    disp = display(image, exposure=exposure)
     wanted = paint.shown(approx_before)          # where the paint is soft (weight < 1): the paint over the render
-    de_paint = np.where(scored, delta_e2000(disp, np.where(paint.mask[..., None], wanted, disp)), 0.0)
+    de_paint = paint_delta_e(image, paint, approx_before, exposure=exposure, covered=covered)
     de_approx = delta_e_map(approx_after, image, exposure=exposure)
     halves = delta_e_map(result.half_a, result.half_b, exposure=exposure)
     outside = ~paint.mask & covered
@@ -136,8 +154,7 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
         change_m["regions"] = by_region(map_m)
         metrics["outside_paint"]["mitsuba"] = change_m
         maps["change_mitsuba"] = map_m
-        de_before = np.where(scored, delta_e2000(display(reference_before, exposure=exposure),
-                                                 np.where(paint.mask[..., None], wanted, disp)), 0.0)
+        de_before = paint_delta_e(reference_before, paint, approx_before, exposure=exposure, covered=covered)
         metrics["painted_before"] = _stats(de_before[scored])
         if scored.any():
             metrics["painted_moved"] = {

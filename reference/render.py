@@ -270,7 +270,7 @@ def _pass_layout(settings: ReferenceSettings) -> list[int]:
 
 
 def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
-                            progress: bool = True) -> dict[str, ReferenceResult]:
+                            progress: bool = True, on_pass=None) -> dict[str, ReferenceResult]:
     """Render reference images of several stages from one set of progressive passes.
 
     Parameters
@@ -283,6 +283,14 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         Default ``ReferenceSettings()``.
     progress : bool
         Show a tqdm progress bar on stderr (default True).
+    on_pass : callable, optional
+        Called after each pass as ``on_pass(index, spp_done, target_spp, images)``: the pass index (from 0),
+        the samples per pixel rendered so far, ``settings.spp``, and ``images`` (stage -> HxWx3 float32, the
+        running estimate: the mean of the passes so far, computed as the result's ``image`` is, so the last
+        call's image equals it). A progressive display or a verify stream reads it. Returning ``False``
+        stops the render after this pass (after the second when asked at the first: the result needs both
+        halves); the result then holds the samples rendered. Any other return value (``None`` too) goes
+        on. Not given: no running estimate is formed.
 
     Returns
     -------
@@ -312,6 +320,7 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     pass_times: list[float] = []
     pass_spps: list[int] = []
     warm_compiles = 0
+    stop = False                                        # on_pass asked to stop
     film = scene.sensors()[0].film()
     sampler = scene.sensors()[0].sampler()
     width, height = (int(v) for v in film.crop_size())
@@ -353,6 +362,12 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
                 acc = sums[s][half]
                 sums[s][half] = img.astype(np.float64) * spp if acc is None else acc + img * spp
             bar.update(spp)
+            if on_pass is not None:
+                done = sum(half_spp)
+                running = {s: _mean(sums[s], done) for s in stages}
+                stop = on_pass(index, done, settings.spp, running) is False or stop
+                if stop and index >= 1:
+                    break
             if (settings.target_noise_relmse is not None and half == 1
                     and all(_noise(sums[s], half_spp) < settings.target_noise_relmse for s in stages)):
                 break
@@ -381,13 +396,19 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     for s in stages:
         a = (sums[s][0] / half_spp[0]).astype(np.float32)
         b = (sums[s][1] / half_spp[1]).astype(np.float32)
-        image = ((sums[s][0] + sums[s][1]) / spp_done).astype(np.float32)
+        image = _mean(sums[s], spp_done)
         results[s] = ReferenceResult(
             stage=s, image=image, half_a=a, half_b=b,
             noise_relmse=noise_relmse(a, b, image, spp_a=half_spp[0], spp_b=half_spp[1]),
             spp=spp_done, half_spp=(half_spp[0], half_spp[1]), passes=passes, nonfinite=nonfinite[s],
             method=plan.method, variant=mi.variant(), timings=dict(timings), settings=dict(settings_dict))
     return results
+
+
+def _mean(sums_pair, spp_done: int) -> np.ndarray:
+    """The mean of the passes so far from the halves' sums (the second may not exist yet), float32."""
+    total = sums_pair[0] if sums_pair[1] is None else sums_pair[0] + sums_pair[1]
+    return (total / spp_done).astype(np.float32)
 
 
 def _noise(sums_pair, half_spp) -> float:
