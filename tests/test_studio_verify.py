@@ -13,7 +13,9 @@
 - test05: a scene that is missing or does not load: ``failed`` with the UserError's where/problem/fix.
 - test06: the parent process dies without a word: the worker ends by itself and removes its files.
 - test07: a real edit (EditSession at 32x32, one stroke, written with edit.scene_writer): the stream's
-  final image equals ``render_reference`` of the written scene, and its ΔE map equals ``verify_edit``'s.
+  final image equals ``verify_edit``'s re-render at the same spp/seed, its ΔE map and medians too.
+- test08: ``emit`` raising (the socket went) and the task running ``run()`` cancelled: the exception
+  propagates and the worker is gone.
 """
 from __future__ import annotations
 
@@ -168,13 +170,12 @@ def test02_stream_matches_in_process_render(variant, tmp_path):
     m = done["metrics"]
     assert done["stale"] is True and done["spp"] == 24 and m["spp"] == 24 and m["passes"] == 3
     assert m["mitsuba_vs_paint_median"] == pytest.approx(float(np.median(frames[-1][1]["delta_e"][scored])), rel=1e-6)
-    approx = delta_e2000(display(inputs["after"]), display(rgb))
-    assert m["approx_vs_mitsuba_median"] == pytest.approx(float(np.median(approx[inputs["object_ids"] != INVALID_OBJECT])),
-                                                          rel=1e-5)
+    approx = delta_e2000(display(inputs["after"]), display(rgb))[inputs["object_ids"] != INVALID_OBJECT]
+    assert m["approx_vs_mitsuba_median"] == pytest.approx(float(np.median(approx)), rel=1e-5)
     assert all(np.isfinite(v) for v in m.values() if isinstance(v, float))
     json.dumps(done, allow_nan=False)
     assert job.returncode == 0 and _gone(job.pid)
-    assert not workdir.exists()                   # made by the job, emptied and removed
+    assert list(workdir.iterdir()) == []          # the job's own folder in it removed
 
 
 def test03_cancel_mid_render(variant, tmp_path):
@@ -202,7 +203,7 @@ def test04_killed_worker_is_failed(variant, tmp_path):
     assert end["status"] == "failed" and "SIGKILL" in end["message"] and RESTART_FIX in end["message"]
     assert end["fix"] == RESTART_FIX and end["spp"] == 4
     assert job.returncode == -signal.SIGKILL and _gone(job.pid)
-    assert not (tmp_path / "v").exists()
+    assert list((tmp_path / "v").iterdir()) == []
 
 
 def test05_bad_scene_is_failed(variant, tmp_path):
@@ -245,7 +246,7 @@ def test06_worker_ends_with_its_parent(variant, tmp_path):
     while not _gone(pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert _gone(pid)
-    assert not list(workdir.glob("*frame*"))
+    assert list(workdir.iterdir()) == []          # its folder (made by the worker) removed with its files
 
 
 @pytest.mark.filterwarnings("ignore:object .*the paint is not reachable")
@@ -271,4 +272,35 @@ def test07_real_edit_stream_equals_verify_edit(variant, tmp_path):
     assert np.allclose(de, maps["delta_e_paint"], atol=1e-4)
     m = collect.messages[-1][0]["metrics"]
     assert m["mitsuba_vs_paint_median"] == pytest.approx(metrics["painted"]["median"], rel=1e-5)
-    assert m["approx_vs_mitsuba_median"] == pytest.approx(metrics["approx_vs_mitsuba"]["delta_e_median_image"], rel=1e-5)
+    assert m["approx_vs_mitsuba_median"] == pytest.approx(metrics["approx_vs_mitsuba"]["delta_e_median_image"],
+                                                          rel=1e-5)
+
+
+def test08_worker_never_outlives_run(variant, tmp_path):
+    class Gone(Exception):
+        pass
+
+    async def failing(header, arrays):
+        if header["type"] == "verify_frame":
+            raise Gone
+    job = VerifyJob(_synthetic_inputs(), spp=1 << 16, seed=0, pass_spp=4, workdir=tmp_path / "a", variant=variant)
+    with pytest.raises(Gone):
+        asyncio.run(job.run(failing))
+    assert job.pid is not None and _gone(job.pid) and list((tmp_path / "a").iterdir()) == []
+
+    async def cancel_task():
+        job = VerifyJob(_synthetic_inputs(), spp=1 << 16, seed=0, pass_spp=4, workdir=tmp_path / "b",
+                        variant=variant)
+        first = asyncio.Event()
+
+        async def emit(header, arrays):
+            if header["type"] == "verify_frame":
+                first.set()
+        task = asyncio.create_task(job.run(emit))
+        await first.wait()
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
+        return job
+    job = asyncio.run(cancel_task())
+    assert _gone(job.pid) and job.returncode == -signal.SIGKILL and list((tmp_path / "b").iterdir()) == []

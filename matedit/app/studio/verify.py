@@ -27,6 +27,8 @@ import asyncio
 import collections
 import json
 import os
+import secrets
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -68,8 +70,9 @@ class VerifyJob:
     seed : int
         Its seed.
     workdir : Path
-        Folder for the worker's frame files (created; the job removes its files, and the folder if it made
-        it and it is empty, when it ends).
+        Folder for the worker's files (created if missing): each job writes into a private folder inside it
+        (``verify-*``), removed when the job ends, so jobs may share ``workdir`` (a cancelled one and the
+        next).
     variant : str, optional
         Mitsuba variant of the worker (``$MATEDIT_VARIANT`` is set to it); default: this process's
         ``$MATEDIT_VARIANT``, else ``llvm_ad_rgb``.
@@ -129,7 +132,7 @@ class VerifyJob:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._kill_timer: asyncio.TimerHandle | None = None
         self._stderr = collections.deque(maxlen=40)
-        self._made_workdir = False
+        self._folder: Path | None = None     # the job's own folder inside workdir
 
     # --- the server's side ------------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -163,8 +166,8 @@ class VerifyJob:
             if self._cancelled:
                 return await self._end(emit, "cancelled", base, 0, message="verify cancelled before it started")
             try:
-                self._made_workdir = not self.workdir.exists()
                 self.workdir.mkdir(parents=True, exist_ok=True)
+                self._folder = self.workdir / f"verify-{os.getpid()}-{secrets.token_hex(6)}"   # the worker makes it
                 self._proc = await asyncio.create_subprocess_exec(
                     *self._command(), stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
                     stderr=asyncio.subprocess.PIPE, env=self._env(), start_new_session=True, limit=_LINE_LIMIT)
@@ -213,7 +216,7 @@ class VerifyJob:
     def _command(self) -> list[str]:
         w, h = self.res
         cmd = [sys.executable, "-m", verify_worker.__name__, "--scene", str(self.scene), "--res", f"{w}x{h}",
-               "--spp", str(self.spp), "--seed", str(self.seed), "--workdir", str(self.workdir),
+               "--spp", str(self.spp), "--seed", str(self.seed), "--workdir", str(self._folder),
                "--parent-pid", str(os.getpid()), "--watch-stdin"]
         if self.pass_spp is not None:
             cmd += ["--pass-spp", str(self.pass_spp)]
@@ -223,7 +226,8 @@ class VerifyJob:
 
     def _env(self) -> dict:
         env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([str(_ROOT)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+        path = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        env["PYTHONPATH"] = os.pathsep.join([str(_ROOT), *path])
         if self.variant:
             env["MATEDIT_VARIANT"] = self.variant
         return env
@@ -251,15 +255,8 @@ class VerifyJob:
             self.returncode = await asyncio.shield(proc.wait())
         if self._kill_timer is not None:
             self._kill_timer.cancel()
-        for path in self.workdir.glob("frame_*.npy"):
-            path.unlink(missing_ok=True)
-        for path in self.workdir.glob(".frame_*.tmp.npy"):
-            path.unlink(missing_ok=True)
-        if self._made_workdir:
-            try:
-                self.workdir.rmdir()
-            except OSError:
-                pass
+        if self._folder is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)
 
     async def _drain_stderr(self, stream) -> None:
         while line := await stream.readline():
@@ -303,7 +300,7 @@ class VerifyJob:
         """Read (and remove) one frame file of the worker: the image and its ΔE2000 map against the paint."""
         if not isinstance(name, str):
             return None
-        path = self.workdir / Path(name).name          # only the worker's own folder is read
+        path = self._folder / Path(name).name          # only the job's own folder is read
         try:
             rgb = np.load(path, allow_pickle=False)
         except (FileNotFoundError, ValueError, EOFError):

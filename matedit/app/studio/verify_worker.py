@@ -17,11 +17,11 @@ file or none) and prints one JSON line on stdout:
 The reader owns the frame files once announced (it deletes them). stdout carries nothing else: whatever
 Mitsuba or Python print goes to stderr.
 
-The process ends by itself, removing every file it wrote, when its parent goes: stdin reaches end of file
-(``--watch-stdin``: the parent holds the pipe's other end) or its parent process id changes
-(``--parent-pid``); and on SIGTERM, SIGINT or SIGHUP, at once, even in the middle of a pass (a thread reads
-the signal from the interpreter's wakeup pipe: the render itself runs in native code that does not return
-to Python until the pass ends).
+The process ends by itself, removing every file it wrote (and the workdir if it created it), when its parent
+goes: stdin reaches end of file (``--watch-stdin``: the parent holds the pipe's other end) or its parent
+process id changes (``--parent-pid``); and on SIGTERM, SIGINT or SIGHUP, at once, even in the middle of a
+pass (a thread reads the signal from the interpreter's wakeup pipe: the render itself runs in native code
+that does not return to Python until the pass ends).
 """
 from __future__ import annotations
 
@@ -63,6 +63,7 @@ class _Worker:
 
     def __init__(self, workdir: Path, events):
         self.workdir = workdir
+        self.made_workdir = False           # the worker created it: it removes it too
         self.events = events
         self.written: list[Path] = []
         self.lock = threading.Lock()        # held while a frame is written, and by the way out
@@ -87,6 +88,11 @@ class _Worker:
             _unlink(path)
         for path in self.workdir.glob(".frame_*.tmp.npy"):
             _unlink(path)
+        if self.made_workdir:
+            try:
+                self.workdir.rmdir()
+            except OSError:
+                pass
         os._exit(status)
 
 
@@ -189,6 +195,7 @@ def main(argv=None) -> int:
     _watch_parent(worker, args.parent_pid, args.watch_stdin)
     try:
         try:
+            worker.made_workdir = not workdir.exists()
             workdir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise UserError(str(workdir), f"cannot create the verify folder ({exc.strerror})",
