@@ -56,6 +56,7 @@ __all__ = [
     "render_reference_stages",
     "noise_relmse",
     "pass_seed",
+    "growing_passes",
 ]
 
 #: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
@@ -262,15 +263,45 @@ def _plan(scene, stages, settings: ReferenceSettings) -> _Plan:
     return _Plan("volpath", integrators, {s: fns[s] for s in stages})
 
 
+def growing_passes(spp: int, first_spp: int, pass_spp: int) -> list[int]:
+    """Samples per pixel of each pass of a progressive display: small passes first, so that a first image
+    comes soon, growing to ``pass_spp`` (which launches fewer kernels).
+
+    Two passes of ``first_spp``, two of twice that, ... up to ``pass_spp`` (capped at ``spp // 2``), then
+    ``pass_spp`` each, the remainder last. Sizes come in pairs, so the even and the odd passes (the two
+    halves of a result) hold about the same samples. Sums to ``spp``; at least two passes (``spp >= 2``).
+    ``first_spp == pass_spp`` is the default layout of :func:`render_reference_stages`.
+    """
+    cap = max(1, min(int(pass_spp), int(spp) // 2))
+    size = max(1, min(int(first_spp), cap))
+    layout: list[int] = []
+    left = int(spp)
+    while left > 0:
+        layout.append(min(size, left))
+        left -= layout[-1]
+        if len(layout) % 2 == 0 and size < cap:
+            size = min(2 * size, cap)
+    return layout
+
+
 def _pass_layout(settings: ReferenceSettings) -> list[int]:
     """Samples per pixel of each pass: ``pass_spp`` each, the remainder last, at least two passes."""
-    per = max(1, min(settings.pass_spp, settings.spp // 2))
-    n_full, rest = divmod(settings.spp, per)
-    return [per] * n_full + ([rest] if rest else [])
+    return growing_passes(settings.spp, settings.pass_spp, settings.pass_spp)
+
+
+def _check_passes(passes, settings: ReferenceSettings) -> list[int]:
+    layout = list(passes)
+    ok = (len(layout) >= 2 and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in layout)
+          and sum(layout) == settings.spp)
+    if not ok:
+        raise UserError(f"passes={layout[:8]}{'...' if len(layout) > 8 else ''}",
+                        f"the passes must be two or more whole numbers >= 1 that add up to spp={settings.spp}",
+                        "give e.g. reference.render.growing_passes(spp, 4, 16), or leave passes out")
+    return layout
 
 
 def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
-                            progress: bool = True, on_pass=None) -> dict[str, ReferenceResult]:
+                            progress: bool = True, on_pass=None, passes=None) -> dict[str, ReferenceResult]:
     """Render reference images of several stages from one set of progressive passes.
 
     Parameters
@@ -291,6 +322,10 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         stops the render after this pass (after the second when asked at the first: the result needs both
         halves); the result then holds the samples rendered. Any other return value (``None`` too) goes
         on. Not given: no running estimate is formed.
+    passes : sequence of int, optional
+        Samples per pixel of each pass, adding up to ``settings.spp`` (e.g. :func:`growing_passes`);
+        default ``pass_spp`` each. Pass ``i`` uses :func:`pass_seed` ``(seed, i)`` whatever its size, so
+        the same layout, spp and seed give the same image.
 
     Returns
     -------
@@ -312,7 +347,7 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
             raise UserError(f"--stage {s}", "there is no reference for this stage",
                             f"use one of {', '.join(STAGES)}")
     plan = _plan(scene, stages, settings)
-    layout = _pass_layout(settings)
+    layout = _pass_layout(settings) if passes is None else _check_passes(passes, settings)
 
     sums = {s: [None, None] for s in stages}          # per half: sum over passes of spp * image
     half_spp = [0, 0]
@@ -331,8 +366,8 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         for index, spp in enumerate(layout):
             elapsed = time.perf_counter() - t_start
             if settings.time_budget_s is not None and index >= 2:
-                typical = float(np.mean(pass_times[1:])) if len(pass_times) > 1 else pass_times[0]
-                if elapsed + typical * spp / layout[0] > settings.time_budget_s:
+                per_sample = float(np.mean([t / n for t, n in zip(pass_times[1:], layout[1:index])]))
+                if elapsed + per_sample * spp > settings.time_budget_s:
                     break
             t0 = time.perf_counter()
             seed = pass_seed(settings.seed, index)

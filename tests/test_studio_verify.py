@@ -2,7 +2,8 @@
 
 - test01: ``render_reference_stages(on_pass=...)``: one call per pass with the running estimate (the mean of
   the passes so far, recomputed here from single-pass renders), the last equal to the result; returning
-  False stops early (after the second pass when asked at the first) and the result holds the spp rendered.
+  False stops early (after the second pass when asked at the first) and the result holds the spp rendered;
+  ``passes=growing_passes(...)`` renders those passes (each a render at its pass seed); bad passes refused.
 - test02: a VerifyJob on scenes/cornell.xml (32x32) with a synthetic paint (hard and soft pixels, some
   pixels marked background): ``started``, frames with increasing spp, the last frame equal to an in-process
   ``render_reference`` at the same spp/seed/passes, its ΔE2000 map equal to an independent computation in
@@ -13,7 +14,8 @@
 - test05: a scene that is missing or does not load: ``failed`` with the UserError's where/problem/fix.
 - test06: the parent process dies without a word: the worker ends by itself and removes its files.
 - test07: a real edit (EditSession at 32x32, one stroke, written with edit.scene_writer): the stream's
-  final image equals ``verify_edit``'s re-render at the same spp/seed, its ΔE map and medians too.
+  final image equals ``verify_edit``'s re-render at the same spp/seed (with ``first_pass_spp = pass_spp``: the
+  CLI's passes), its ΔE map and medians too.
 - test08: ``emit`` raising (the socket went) and the task running ``run()`` cancelled: the exception
   propagates and the worker is gone.
 """
@@ -42,8 +44,9 @@ from edit.settings import EditSettings
 from edit.verify import verify_edit
 from matedit.app.studio.verify import RESTART_FIX, VerifyJob
 from matedit.core.color import display, display_inverse
+from matedit.core.errors import UserError
 from matedit.core.metrics import delta_e2000
-from reference.render import ReferenceSettings, pass_seed, render_reference, render_reference_stages
+from reference.render import ReferenceSettings, growing_passes, pass_seed, render_reference_stages
 
 ROOT = Path(__file__).resolve().parents[1]
 CORNELL = ROOT / "scenes" / "cornell.xml"
@@ -130,6 +133,20 @@ def test01_on_pass_running_estimate_and_stop(variant):
         assert r.passes == n_passes and r.spp == 4 * n_passes and calls == list(range(n_passes))
         assert np.array_equal(r.image, seen[n_passes - 1][3]["full"])     # the running estimate at that pass
         assert np.isfinite(r.noise_relmse) and r.half_spp == (4 * ((n_passes + 1) // 2), 4 * (n_passes // 2))
+    # Growing passes: 2, 2, 4, 4, 4 (16 spp) -- each pass the integrator at its own seed and size.
+    layout = growing_passes(16, 2, 4)
+    assert layout == [2, 2, 4, 4, 4] and growing_passes(16, 4, 4) == [4, 4, 4, 4]
+    assert growing_passes(5, 4, 16) == [2, 2, 1]                      # capped at spp // 2: two passes at least
+    seen = []
+    r = render_reference_stages(scene, ["full"], settings, progress=False, passes=layout,
+                                on_pass=lambda i, n, t, imgs: seen.append(n))["full"]
+    assert seen == [2, 4, 8, 12, 16] and r.spp == 16 and r.half_spp == (10, 6)
+    own = [np.array(integrator.render(scene, seed=pass_seed(5, i), spp=n), dtype=np.float64)[..., :3] * n
+           for i, n in enumerate(layout)]
+    assert np.allclose(r.image, np.sum(own, axis=0) / 16, rtol=1e-5, atol=1e-6)
+    for bad in ([16], [8, 4], [8, 0, 8], [8.0, 8.0]):
+        with pytest.raises(UserError, match="add up to spp=16"):
+            render_reference_stages(scene, ["full"], settings, progress=False, passes=bad)
 
 
 def test02_stream_matches_in_process_render(variant, tmp_path):
@@ -142,16 +159,17 @@ def test02_stream_matches_in_process_render(variant, tmp_path):
     started = collect.messages[0][0]
     assert started == {"type": "verify", "status": "started", "version": 7, "spp": 0, "target_spp": 24, "stale": False}
     frames = collect.frames
-    assert [h["spp"] for h, _ in frames] == [8, 16, 24]
-    assert [h["stale"] for h, _ in frames] == [False, True, True]     # set (by the server) after the first frame
+    assert [h["spp"] for h, _ in frames] == [4, 8, 16, 24]             # passes of 4, 4, 8, 8 spp
+    assert [h["stale"] for h, _ in frames] == [False, True, True, True]     # set (by the server) after the first frame
     assert all(h["version"] == 7 and h["target_spp"] == 24 for h, _ in frames)
     # The final image is the in-process render at the same settings, exactly (same passes, same seeds).
-    expected = render_reference(reference.load_scene(CORNELL, res=(RES, RES)), "full",
-                                ReferenceSettings(spp=24, pass_spp=8, seed=3), progress=False).image
+    expected = render_reference_stages(reference.load_scene(CORNELL, res=(RES, RES)), ["full"],
+                                       ReferenceSettings(spp=24, pass_spp=8, seed=3), progress=False,
+                                       passes=growing_passes(24, 4, 8))["full"].image
     rgb = frames[-1][1]["rgb"]
     assert rgb.dtype == np.float32 and rgb.shape == (RES, RES, 3)
     assert np.array_equal(rgb, expected)
-    # Earlier frames are noisier estimates of the same image (8 spp vs 24: a few percent apart on average).
+    # Earlier frames are noisier estimates of the same image (4 spp vs 24).
     assert 0 < np.mean(np.abs(frames[0][1]["rgb"] - rgb)) / np.mean(rgb) < 0.5   # measured 0.12
     # ΔE map: independently, display(rgb) against the paint colour (hard) / the paint over `before` (soft).
     paint = inputs["paint"]
@@ -168,7 +186,7 @@ def test02_stream_matches_in_process_render(variant, tmp_path):
         assert de[scored].min() > 1.0              # the paint is far from cornell's walls: measured 9.6
     done = collect.messages[-1][0]
     m = done["metrics"]
-    assert done["stale"] is True and done["spp"] == 24 and m["spp"] == 24 and m["passes"] == 3
+    assert done["stale"] is True and done["spp"] == 24 and m["spp"] == 24 and m["passes"] == 4
     assert m["mitsuba_vs_paint_median"] == pytest.approx(float(np.median(frames[-1][1]["delta_e"][scored])), rel=1e-6)
     approx = delta_e2000(display(inputs["after"]), display(rgb))[inputs["object_ids"] != INVALID_OBJECT]
     assert m["approx_vs_mitsuba_median"] == pytest.approx(float(np.median(approx)), rel=1e-5)
@@ -263,10 +281,11 @@ def test07_real_edit_stream_equals_verify_edit(variant, tmp_path):
     inputs = {"scene": out / "scene.xml", "paint": paint, "before": before, "after": result.after, "version": 1,
               "res": (RES, RES), "exposure": 1.0, "object_ids": ids, "edited": list(session.maps)}
     collect = _Collect()
-    job = VerifyJob(inputs, spp=16, seed=2, workdir=tmp_path / "v", variant=variant)
+    # The passes of matedit edit --verify (16 spp each).
+    job = VerifyJob(inputs, spp=32, seed=2, first_pass_spp=16, workdir=tmp_path / "v", variant=variant)
     assert _run(job, collect) == "done"
     rgb, de = collect.frames[-1][1]["rgb"], collect.frames[-1][1]["delta_e"]
-    image, metrics, maps = verify_edit(out / "scene.xml", paint, before, result.after, res=(RES, RES), spp=16, seed=2,
+    image, metrics, maps = verify_edit(out / "scene.xml", paint, before, result.after, res=(RES, RES), spp=32, seed=2,
                                        coverage=(ids != INVALID_OBJECT).astype(np.float32))
     assert np.array_equal(rgb, image)
     assert np.allclose(de, maps["delta_e_paint"], atol=1e-4)

@@ -4,8 +4,10 @@
 on the server's event loop, and cancelling it is ending a process), reads its pass lines and frame files,
 and hands each pass to the server as a ``verify_frame`` (docs/studio.md): the image so far and its ΔE2000
 map against the paint (:func:`edit.verify.paint_delta_e`, the map ``matedit edit --verify`` writes), computed
-off the event loop. The render uses the passes of ``matedit edit --verify`` (``ReferenceSettings`` with the
-same ``spp`` and ``seed``), so its final image is the CLI's re-render of the same scene.
+off the event loop. The passes grow (4 samples per pixel, doubling every two passes up to
+``ReferenceSettings.pass_spp``), so that the first image comes soon; with ``first_pass_spp = pass_spp`` they
+are the passes of ``matedit edit --verify``, and the final image is the CLI's re-render at the same ``spp``
+and ``seed``.
 
 Messages, in order (``emit(header, arrays)``):
 
@@ -77,7 +79,10 @@ class VerifyJob:
         Mitsuba variant of the worker (``$MATEDIT_VARIANT`` is set to it); default: this process's
         ``$MATEDIT_VARIANT``, else ``llvm_ad_rgb``.
     pass_spp : int, optional
-        Samples per pixel of one pass (default: ``ReferenceSettings``'s, as ``matedit edit --verify``).
+        Samples per pixel of a pass once the passes have grown (default: ``ReferenceSettings.pass_spp``).
+    first_pass_spp : int, optional
+        Samples per pixel of the first two passes (default ``verify_worker.FIRST_PASS_SPP``); equal to
+        ``pass_spp``: the passes of ``matedit edit --verify``.
 
     Attributes
     ----------
@@ -95,11 +100,12 @@ class VerifyJob:
     kill_after_s = 3.0
 
     def __init__(self, inputs: dict, *, spp: int, seed: int, workdir: Path, variant: str | None = None,
-                 pass_spp: int | None = None):
+                 pass_spp: int | None = None, first_pass_spp: int | None = None):
         need_int(spp, "verify spp", 2, 1 << 20, "use e.g. 256 samples per pixel")
         need_int(seed, "verify seed", 0, (1 << 32) - 1, "use a whole number >= 0")
-        if pass_spp is not None:
-            need_int(pass_spp, "verify pass_spp", 1, 1 << 20, "use e.g. 16 samples per pixel per pass")
+        for name, v in (("pass_spp", pass_spp), ("first_pass_spp", first_pass_spp)):
+            if v is not None:
+                need_int(v, f"verify {name}", 1, 1 << 20, "use e.g. 4 to 16 samples per pixel per pass")
         missing = [k for k in ("scene", "paint", "before", "after", "version", "res", "exposure") if k not in inputs]
         need(not missing, "verify", f"the verify inputs lack {', '.join(missing)}",
              "give what StudioState.verify_inputs returns")
@@ -120,7 +126,7 @@ class VerifyJob:
         edited = list(inputs.get("edited") or ())
         self.on_edited = (np.isin(np.asarray(ids), np.asarray(edited, dtype=np.int64)) & self.covered
                           if ids is not None and edited else None)
-        self.spp, self.seed, self.pass_spp = int(spp), int(seed), pass_spp
+        self.spp, self.seed, self.pass_spp, self.first_pass_spp = int(spp), int(seed), pass_spp, first_pass_spp
         self.workdir = Path(workdir)
         self.variant = variant
         self.stale = False
@@ -220,6 +226,8 @@ class VerifyJob:
                "--parent-pid", str(os.getpid()), "--watch-stdin"]
         if self.pass_spp is not None:
             cmd += ["--pass-spp", str(self.pass_spp)]
+        if self.first_pass_spp is not None:
+            cmd += ["--first-pass-spp", str(self.first_pass_spp)]
         if self.variant:
             cmd += ["--variant", self.variant]
         return cmd

@@ -3,8 +3,10 @@
 The studio's server (:class:`matedit.app.studio.verify.VerifyJob`) starts it so that a path-traced render of
 the edited scene never runs on the server's event loop or holds its interpreter, and so that cancelling it is
 ending a process. It loads the scene (``reference.load_scene`` at ``--res``), renders the ``full`` stage with
-:func:`reference.render.render_reference_stages` (``--spp``, ``--seed``, ``--pass-spp``: the passes of
-``matedit edit --verify``, so the last image equals its re-render at the same settings), and after each pass
+:func:`reference.render.render_reference_stages` (``--spp``, ``--seed``) in passes that grow
+(:func:`reference.render.growing_passes`: ``--first-pass-spp`` doubling up to ``--pass-spp``, so that a first
+image comes soon; with both equal, the passes of ``matedit edit --verify``, whose re-render at the same
+settings the last image then equals), and after each pass
 writes the running estimate to ``WORKDIR/frame_NNNN.npy`` (HxWx3 float32, atomically: a reader sees a whole
 file or none) and prints one JSON line on stdout:
 
@@ -41,13 +43,15 @@ import reference
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write
 from matedit.core.settings import need, need_int
-from reference.render import ReferenceSettings, render_reference_stages
+from reference.render import ReferenceSettings, growing_passes, render_reference_stages
 from reference.scene import parse_resolution
 
-__all__ = ["main", "FRAME_PATTERN", "EXIT_USER_ERROR", "EXIT_ORPHANED"]
+__all__ = ["main", "FRAME_PATTERN", "FIRST_PASS_SPP", "EXIT_USER_ERROR", "EXIT_ORPHANED"]
 
 #: Frame files the worker writes in its workdir (``str.format`` with the pass index).
 FRAME_PATTERN = "frame_{:04d}.npy"
+#: Samples per pixel of the first two passes (``--first-pass-spp``): a first image soon.
+FIRST_PASS_SPP = 4
 #: Exit status after a UserError (as the ``matedit`` CLI).
 EXIT_USER_ERROR = 2
 #: Exit status when the parent went away.
@@ -149,7 +153,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--res", required=True, metavar="WxH", help="film size (the edit's)")
     p.add_argument("--spp", type=int, required=True, help="samples per pixel in all")
     p.add_argument("--seed", type=int, default=0, help="seed of the render")
-    p.add_argument("--pass-spp", type=int, default=ReferenceSettings.pass_spp, help="samples per pixel per pass")
+    p.add_argument("--pass-spp", type=int, default=ReferenceSettings.pass_spp,
+                   help="samples per pixel of a pass, once the passes have grown")
+    p.add_argument("--first-pass-spp", type=int, default=FIRST_PASS_SPP,
+                   help="samples per pixel of the first two passes (doubling every two passes up to --pass-spp; "
+                        "equal to --pass-spp: the passes of matedit edit --verify)")
     p.add_argument("--workdir", required=True, help="folder for the frame files (created if missing)")
     p.add_argument("--variant", default=None, help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
     p.add_argument("--parent-pid", type=int, default=None, help="end when the parent process id changes from this")
@@ -160,6 +168,7 @@ def parser() -> argparse.ArgumentParser:
 def _render(args, worker: _Worker) -> None:
     need_int(args.spp, "spp", 2, 1 << 20, "use e.g. 256 samples per pixel")
     need_int(args.pass_spp, "pass_spp", 1, 1 << 20, "use e.g. 16 samples per pixel per pass")
+    need_int(args.first_pass_spp, "first_pass_spp", 1, 1 << 20, "use e.g. 4 samples per pixel")
     need_int(args.seed, "seed", 0, (1 << 32) - 1, "use a whole number >= 0")
     res = parse_resolution(args.res)
     scene_path = Path(args.scene)
@@ -176,7 +185,9 @@ def _render(args, worker: _Worker) -> None:
         worker.emit({"event": "pass", "index": index, "spp": int(spp_done), "target_spp": int(target_spp),
                      "file": str(path), "elapsed_s": time.perf_counter() - worker.t0})
 
-    result = render_reference_stages(scene, ["full"], settings, progress=False, on_pass=on_pass)["full"]
+    passes = growing_passes(args.spp, args.first_pass_spp, args.pass_spp)
+    result = render_reference_stages(scene, ["full"], settings, progress=False, on_pass=on_pass,
+                                     passes=passes)["full"]
     worker.emit({"event": "done", "spp": int(result.spp), "target_spp": int(args.spp), "passes": int(result.passes),
                  "file": str(last["file"]), "noise_relmse": float(result.noise_relmse),
                  "nonfinite": int(result.nonfinite), "variant": variant, "timings": _finite(result.timings),
