@@ -192,6 +192,7 @@ def test02_stream_matches_in_process_render(variant, tmp_path):
     assert m["approx_vs_mitsuba_median"] == pytest.approx(float(np.median(approx)), rel=1e-5)
     assert all(np.isfinite(v) for v in m.values() if isinstance(v, float))
     json.dumps(done, allow_nan=False)
+    assert np.array_equal(job.image, rgb) and np.array_equal(job.delta_e, frames[-1][1]["delta_e"]) and job.metrics == m
     assert job.returncode == 0 and _gone(job.pid)
     assert list(workdir.iterdir()) == []          # the job's own folder in it removed
 

@@ -94,6 +94,8 @@ class VerifyJob:
         The worker's process id once started (also its process group).
     returncode : int or None
         The worker's exit status once it ended (negative: the signal that killed it).
+    image, delta_e, metrics : ndarray (H, W, 3), ndarray (H, W), dict, or None
+        After ``done``: the final image, its ΔE2000 map against the paint and the metrics (e.g. for a save).
     """
 
     #: Seconds between SIGTERM and SIGKILL on :meth:`cancel`.
@@ -133,6 +135,7 @@ class VerifyJob:
         self.status = "new"
         self.pid: int | None = None
         self.returncode: int | None = None
+        self.image = self.delta_e = self.metrics = None
         self._cancelled = False
         self._proc: asyncio.subprocess.Process | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -190,11 +193,11 @@ class VerifyJob:
                 event = _event(line)
                 if event is None:
                     self._stderr.append(line.decode("utf-8", "replace"))
-                elif event["event"] == "pass" and not self._cancelled:
+                elif event["event"] == "pass" and not self._cancelled and isinstance(event.get("spp"), int):
                     frame = await asyncio.to_thread(self._frame, event.get("file"))
-                    if frame is None:
-                        continue                 # the worker was stopped meanwhile and took its file back
-                    spp_done, last = int(event["spp"]), frame
+                    if frame is None or self._cancelled:
+                        continue                 # the worker was stopped meanwhile (and took its file back)
+                    spp_done, last = event["spp"], frame
                     await emit({"type": "verify_frame", **base, "spp": spp_done, "stale": self.stale},
                                {"rgb": frame[0], "delta_e": frame[1]})
                 elif event["event"] == "done":
@@ -215,8 +218,9 @@ class VerifyJob:
         if done is None or last is None or self.returncode != 0:
             err = UserError("verify", self._death(spp_done), RESTART_FIX)
             return await self._end(emit, "failed", base, spp_done, error=err)
-        metrics = await asyncio.to_thread(self._metrics, last, done)
-        return await self._end(emit, "done", base, spp_done, metrics=metrics)
+        self.metrics = await asyncio.to_thread(self._metrics, last, done)
+        self.image, self.delta_e = last
+        return await self._end(emit, "done", base, spp_done, metrics=self.metrics)
 
     # --- the process ------------------------------------------------------------------------------------
     def _command(self) -> list[str]:

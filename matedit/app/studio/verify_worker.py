@@ -70,7 +70,9 @@ class _Worker:
         self.made_workdir = False           # the worker created it: it removes it too
         self.events = events
         self.written: list[Path] = []
-        self.lock = threading.Lock()        # held while a frame is written, and by the way out
+        # Held while a frame is written, and by the way out; re-entrant: a signal's Python handler runs on the
+        # main thread, possibly inside a frame's write (the half-written file is then removed by name).
+        self.lock = threading.RLock()
         self.t0 = time.perf_counter()
 
     def emit(self, event: dict) -> None:
