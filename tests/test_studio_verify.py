@@ -43,7 +43,7 @@ from edit.session import EditSession
 from edit.settings import EditSettings
 from edit.verify import verify_edit
 from matedit.app.studio.verify import RESTART_FIX, VerifyJob
-from matedit.core.color import display, display_inverse
+from matedit.core.color import display
 from matedit.core.errors import UserError
 from matedit.core.metrics import delta_e2000
 from reference.render import ReferenceSettings, growing_passes, pass_seed, render_reference_stages
@@ -174,7 +174,7 @@ def test02_stream_matches_in_process_render(variant, tmp_path):
     # ΔE map: independently, display(rgb) against the paint colour (hard) / the paint over `before` (soft).
     paint = inputs["paint"]
     w = paint.weight[..., None]
-    shown = np.where(w < 1, display(w * display_inverse(paint.srgb) + (1 - w) * inputs["before"]), paint.srgb)
+    shown = np.where(w < 1, display(w * paint.target + (1 - w) * inputs["before"]), paint.srgb)
     scored = paint.mask & (inputs["object_ids"] != INVALID_OBJECT)
     for h, arrays in frames:
         de = arrays["delta_e"]
