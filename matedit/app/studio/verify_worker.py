@@ -35,6 +35,7 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -76,8 +77,11 @@ class _Worker:
         self.t0 = time.perf_counter()
 
     def emit(self, event: dict) -> None:
-        self.events.write(json.dumps(event, allow_nan=False) + "\n")
-        self.events.flush()
+        try:
+            self.events.write(json.dumps(event, allow_nan=False) + "\n")
+            self.events.flush()
+        except (BrokenPipeError, ValueError):   # the reader is gone (the pipe broke, or the file is closed)
+            self.stop(EXIT_ORPHANED)
 
     def write_frame(self, index: int, image: np.ndarray) -> Path:
         path = self.workdir / FRAME_PATTERN.format(index)
@@ -99,6 +103,10 @@ class _Worker:
                 self.workdir.rmdir()
             except OSError:
                 pass
+        try:
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
         os._exit(status)
 
 
@@ -216,9 +224,12 @@ def main(argv=None) -> int:
         _render(args, worker)
     except UserError as exc:
         worker.emit({"event": "error", "where": exc.where, "problem": exc.problem, "fix": exc.fix})
-        events.close()
-        return EXIT_USER_ERROR
-    events.close()
+        worker.stop(EXIT_USER_ERROR)
+    except BaseException:                   # a bug: its traceback for the parent's message, no file left behind
+        traceback.print_exc()
+        sys.stderr.flush()
+        worker.stop(1)
+    events.flush()
     return 0
 
 
