@@ -49,11 +49,7 @@ from matedit.core.errors import UserError
 from .protocol import (SOLVE_TYPES, WRITER_TYPES, MessageError, error_message, pack_frame, parse_client_message,
                        text_message)
 from .state import StudioConfig, StudioState
-
-try:                                   # engineer V's module (issue 13); the wiring below needs only its interface
-    from .verify import VerifyJob
-except ImportError:                    # not merged yet: verify answers with an error
-    VerifyJob = None
+from .verify import VerifyJob
 
 __all__ = ["make_app", "serve", "Hub", "TOKEN_COOKIE", "TOKEN_ENV", "WS_MAX_BYTES", "STATIC_DIR"]
 
@@ -119,9 +115,9 @@ class Hub:
     config : StudioConfig
     state_factory : callable
         ``state_factory(config, progress=...)``: a :class:`StudioState` or a stand-in with its interface.
-    verify_factory : callable or None
+    verify_factory : callable
         ``verify_factory(inputs, spp=, seed=, workdir=, variant=)``: a
-        :class:`matedit.app.studio.verify.VerifyJob` or a stand-in; None: verify is refused.
+        :class:`matedit.app.studio.verify.VerifyJob` or a stand-in.
     """
 
     def __init__(self, config: StudioConfig, state_factory, verify_factory):
@@ -334,9 +330,6 @@ class Hub:
                 self.waiting += 1
                 self.jobs.put(("action", msg))
             elif kind == "verify":
-                if self.verify_factory is None:
-                    raise UserError("message.verify", "this build of the studio has no verify module",
-                                    "verify with 'matedit edit --verify' on the saved OUTDIR's strokes.json")
                 if self.verify_task is not None:
                     self._cancel_verify("a new verify replaced it")
                 self.verify_serial += 1
@@ -371,8 +364,7 @@ class Hub:
                 return
             h = {**header}
             h.setdefault("version", version)
-            if h.get("type") == "verify_frame":
-                h["stale"] = self.verify_stale
+            h["stale"] = self.verify_stale
             self.broadcast(pack_frame(h, arrays) if arrays else text_message(h.pop("type"), **h))
         try:
             await job.run(emit)
@@ -389,6 +381,8 @@ class Hub:
     def _mark_verify_stale(self) -> None:
         if self.verify_task is not None and not self.verify_stale:
             self.verify_stale = True
+            if hasattr(self.verify_job, "stale"):
+                self.verify_job.stale = True
             self.broadcast(text_message("verify", status="stale", version=self.verify_version,
                                         message="the edit changed since this verify started"))
 
@@ -457,13 +451,13 @@ def make_app(config: StudioConfig, *, state_factory=None, verify_factory=None, t
     state_factory : callable, optional
         Makes the state on the solve thread (default :class:`~matedit.app.studio.state.StudioState`).
     verify_factory : callable, optional
-        Makes a verify job (default :class:`matedit.app.studio.verify.VerifyJob`, when it is there).
+        Makes a verify job (default :class:`matedit.app.studio.verify.VerifyJob`).
     token : str, optional
         The access token (default ``config.token``, else ``$MATEDIT_STUDIO_TOKEN``, else a random one); the
         app's ``state.token``.
     """
     token = token or config.token or os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(32)
-    hub = Hub(config, state_factory or StudioState, verify_factory if verify_factory is not None else VerifyJob)
+    hub = Hub(config, state_factory or StudioState, verify_factory or VerifyJob)
 
     def refused(request: Request):
         bad = _access(config, token, request.headers, request.query_params, request.cookies)

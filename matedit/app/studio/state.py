@@ -22,7 +22,6 @@ is dropped from the log with a warning.
 from __future__ import annotations
 
 import collections
-import inspect
 import threading
 import time
 import warnings
@@ -377,26 +376,21 @@ class StudioState:
     # -- cold start and resume -----------------------------------------------------------------------
 
     def _cold_start(self, res) -> EditSession:
-        """The session, with progress: the session's own steps where it reports them, else coarse ones."""
-        cfg, t0 = self.config, self._t0
-        report = self._progress
+        """The session, reporting the cold start's steps (:attr:`edit.session.EditSession.COLD_STEPS`) as they
+        start and end: ``done`` counts the steps ended, ``total`` the steps a cold start has (load, the
+        renderer's, ready); a scene without caches skips some, so ``ready`` may come early."""
+        cfg, t0, report = self.config, self._t0, self._progress
+        total = len(EditSession.COLD_STEPS) + 2
+        done = [0]
+
+        def step(name, event, seconds):
+            if event == "end":
+                done[0] = total if name == "ready" else min(done[0] + 1, total - 1)
+            report("cold", name, done[0], total, time.perf_counter() - t0)
         if res is None:
-            report("cold", "load", 0, 3, time.perf_counter() - t0)
             film = reference.load_scene(cfg.scene).sensors()[0].film().crop_size()
             res = (int(film[0]), int(film[1]))
-        if "progress" in inspect.signature(EditSession).parameters:
-            count = [0]
-
-            def step(name, event, seconds):
-                if event == "end":
-                    count[0] += 1
-                report("cold", name, count[0], 0, time.perf_counter() - t0)
-            session = EditSession(cfg.scene, self.edit_settings, res=res, progress=step)
-        else:
-            report("cold", "cold start", 1, 3, time.perf_counter() - t0)
-            session = EditSession(cfg.scene, self.edit_settings, res=res)
-        report("cold", "render", 2, 3, time.perf_counter() - t0)
-        return session
+        return EditSession(cfg.scene, self.edit_settings, res=res, progress=step)
 
     def _replay(self, data) -> list[dict]:
         """Re-apply a resumed log's actions (module docstring); returns the entries applied."""
