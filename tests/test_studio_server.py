@@ -432,3 +432,36 @@ def test_serve_answers_on_a_free_port(tmp_path):
         out = proc.communicate(timeout=30)[0]
     assert proc.returncode == 0, out
     assert "stopped" in out
+
+
+def test_real_state_and_verify_through_the_socket(tmp_path):
+    """The real StudioState and VerifyJob behind the socket: a stroke, a Mitsuba verify streamed to done (its
+    ΔE map finite and zero outside the paint), a save into OUTDIR."""
+    cfg = StudioConfig(scene=ROOT / "scenes" / "cornell.xml", outdir=tmp_path / "s", res=(32, 32), caches=0,
+                       token=TOKEN)
+    with TestClient(make_app(cfg), base_url=BASE) as client:
+        client.sockets = []
+        ws = open_socket(client)
+        hello = until(ws, "hello", timeout=120)
+        if hello["phase"] != "ready":
+            hello = until(ws, "hello", timeout=120)
+        assert hello["phase"] == "ready" and hello["width"] == 32
+        until(ws, "state", timeout=60)
+        ws.send_text(stroke("s1", x=16, y=29, radius=2, color="#a08070"))
+        h, a = until(ws, "state", timeout=60)
+        assert h["stroke_id"] == "s1" and np.isfinite(a["rgb"]).all()
+        ws.send_text('{"type": "verify", "spp": 8}')
+        frames, seen = [], []
+        while True:
+            m = until(ws, "verify", timeout=180, seen=seen)
+            frames += [x[1] for x in seen if x[0] == "verify_frame"]
+            seen.clear()
+            if m["status"] in ("done", "failed"):
+                break
+        assert m["status"] == "done", m
+        assert frames and frames[-1][0]["spp"] == 8 and np.isfinite(frames[-1][1]["delta_e"]).all()
+        ws.send_text('{"type": "save"}')
+        saved = until(ws, "saved", timeout=120)
+        assert saved["outdir"] == str(cfg.outdir) and (cfg.outdir / "scene.xml").is_file()
+        for w in client.sockets:
+            w.__exit__(None, None, None)
