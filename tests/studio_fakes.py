@@ -40,14 +40,15 @@ def gradient(width: int, height: int) -> np.ndarray:
 
 
 class FakeState:
-    """:class:`~matedit.app.studio.state.StudioState`'s interface on a gradient image (module docstring).
+    """:class:`~matedit.app.studio.state.StudioState`'s interface on a gradient image (module docstring);
+    ``quick=True``: strokes are announced as a quick preview and :meth:`refine` follows (the same image).
 
     ``config.scene`` need not exist. ``started`` is set when a solve begins (tests wait on it) and ``threads``
     collects the thread names the state's methods ran on.
     """
 
     def __init__(self, config: StudioConfig, *, progress=None, size=(32, 24), delay_s: float = 0.0,
-                 cold_s: float = 0.0):
+                 cold_s: float = 0.0, quick: bool = False):
         self.config = config
         self.width, self.height = size
         self.names = ["floor", "wall"]
@@ -55,6 +56,8 @@ class FakeState:
         self.edit_settings = EditSettings(caches=0, seed=config.seed, exposure=config.exposure)
         self.version = 0
         self.delay_s = delay_s
+        self.quick = quick                      # strokes come as a quick preview, then refine() (same image)
+        self._pending_refine = False
         self.started = threading.Event()
         self.threads: set[str] = {threading.current_thread().name}
         if progress is not None:
@@ -107,8 +110,17 @@ class FakeState:
             raise
         self.version += 1
         self.log.done(entry, self._items, self._redo)
+        self._pending_refine = self.quick and kind in ("stroke", "redo")
         return self._change(kind, sid, timings={"solve_s": time.perf_counter() - t0,
-                                                "total_s": time.perf_counter() - t0})
+                                                "total_s": time.perf_counter() - t0},
+                            preview="quick" if self._pending_refine else "full")
+
+    def refine(self) -> Change | None:
+        if not self._pending_refine:
+            return None
+        self._pending_refine = False
+        self.version += 1
+        return self._change("refine", self._items[-1]["id"] if self._items else None)
 
     def _paint(self, item: dict) -> np.ndarray:
         brush = item["paint"][0]

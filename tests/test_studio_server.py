@@ -465,3 +465,18 @@ def test_real_state_and_verify_through_the_socket(tmp_path):
         assert saved["outdir"] == str(cfg.outdir) and (cfg.outdir / "scene.xml").is_file()
         for w in client.sockets:
             w.__exit__(None, None, None)
+
+
+def test_quick_preview_is_followed_by_refine_when_idle(studio):
+    client, _, _ = studio(quick=True)
+    ws, *_ = connect(client)
+    ws.send_text(stroke("s1"))
+    h, a = until(ws, "state")
+    assert h["reason"] == "stroke" and h["preview"] == "quick" and h["version"] == 1
+    h2, a2 = until(ws, "state")
+    assert h2["reason"] == "refine" and h2["preview"] == "full" and h2["version"] == 2 and h2["stroke_id"] == "s1"
+    assert h2["history"] == h["history"]
+    ws.send_text('{"type": "undo"}')
+    h3, _ = until(ws, "state")
+    assert h3["reason"] == "undo" and h3["version"] == 3
+    ws.close()

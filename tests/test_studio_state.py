@@ -201,3 +201,25 @@ def test_cli_refuses_bad_inputs_before_serving(tmp_path, capsys):
             err = capsys.readouterr().err
             assert text.rstrip("; ") in err and err.count("\n") == 1, err
     assert "--port 0" in err
+
+
+def test_with_caches_quick_preview_then_refine_and_exact_undo(tmp_path):
+    """With radiance caches a stroke is shown by the quick preview, refine() renders the full image of the same
+    maps, and undo returns the image before the stroke bit for bit."""
+    st = StudioState(StudioConfig(scene=SCENE, outdir=tmp_path / "s", res=RES, caches=400))
+    assert st.has_indirect
+    before = st.before().copy()
+    c = act(st, msg(id="s1", color=colour_near(before, 34, 58, (1.0, 0.55, 0.55))))
+    assert c.preview == "quick" and c.version == 1
+    r = st.refine()
+    assert r.reason == "refine" and r.preview == "full" and r.version == 2 and r.stroke_id == "s1"
+    assert r.history == c.history and st.refine() is None
+    diff = np.abs(r.image - c.image)
+    assert 0 < diff.max() < 0.05  # measured max 0.0018: the quick preview's indirect light is the old one
+    ind = act(st, msg(id="s2", points=[[20.0, 40.0]], mode="indirect",
+                      color=colour_near(before, 20, 40, (1.0, 0.8, 0.8))))
+    assert ind.edits and all(e["mode"] == "indirect" for e in ind.edits)
+    st.refine()
+    u = act(st, {"type": "undo"})
+    assert np.array_equal(u.image, r.image)                      # the full image after s1, bit for bit
+    assert np.array_equal(act(st, {"type": "reset"}).image, before)

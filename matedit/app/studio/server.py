@@ -212,6 +212,14 @@ class Hub:
                     "see the terminal (MATEDIT_DEBUG=1 for details); the edit is as before this action"))
                 continue
             self._post(self._on_done, kind, payload, result)
+            if kind == "action" and self.jobs.empty() and hasattr(state, "refine"):
+                try:                                     # the full render after a quick preview, when idle
+                    refined = state.refine()
+                except Exception:                        # noqa: BLE001 -- the quick image stays; say so
+                    traceback.print_exc()
+                    refined = None
+                if refined is not None:
+                    self._post(self._on_done, "refine", None, refined)
 
     @staticmethod
     def _state_frame(change, *, queued: int) -> bytes:
@@ -250,6 +258,9 @@ class Hub:
         if kind == "action":
             self.waiting -= 1
             self.strokes = len(result.history)
+            self.last = self._state_frame(result, queued=self.waiting)
+            self.broadcast(self.last)
+        elif kind == "refine":
             self.last = self._state_frame(result, queued=self.waiting)
             self.broadcast(self.last)
         elif kind == "verify":

@@ -165,12 +165,13 @@ class Change:
     edits: list[dict] = field(default_factory=list)
     delta_e: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
+    preview: str = "full"
 
     def header(self) -> dict:
         """The frame's fields (without the image)."""
         return {"version": self.version, "reason": self.reason, "stroke_id": self.stroke_id,
                 "history": self.history, "redo": self.redo, "warnings": self.warnings, "edits": self.edits,
-                "delta_e": self.delta_e, "timings": self.timings}
+                "delta_e": self.delta_e, "timings": self.timings, "preview": self.preview}
 
 
 def stroke_item(msg: dict, *, exposure: float) -> dict:
@@ -358,6 +359,7 @@ class StudioState:
         self.version = 0
         self._before = self.editor.render().astype(np.float32)
         self._image = self._before
+        self._quick = False                   # the image is a stroke's quick preview (refine() renders it full)
         self._items: list[dict] = []          # the applied strokes' log items, aligned with editor.history
         self._redo: list[dict] = []           # items redo can re-apply (top last)
         self.warnings: list[str] = []         # the replay's (a logged stroke it refused)
@@ -413,9 +415,7 @@ class StudioState:
                     self._undo(n)
                 else:
                     redo = bool(self._redo) and self._redo[-1] == e
-                    with warnings.catch_warnings():
-                        warnings.simplefilter("ignore")
-                        self.editor.apply(_stroke_of(e))
+                    self._stroke(e)
                     if redo:
                         self._redo.pop()
                     else:
@@ -479,21 +479,48 @@ class StudioState:
         except BaseException:                 # refused (UserError) or failed: out of the log, state as before
             self.log.refused(self._items, self._redo)
             raise
-        self._image = self.editor.render().astype(np.float32)
+        after = fields.pop("after", None)
+        self._quick = after is not None
+        self._image = (after if self._quick else self.editor.render()).astype(np.float32)
         self.version += 1
         self.log.done(entry, self._items, self._redo)
         fields.setdefault("timings", {})["total_s"] = time.perf_counter() - t0
-        return self._change(kind, stroke_id, **fields)
+        return self._change(kind, stroke_id, preview="quick" if self._quick else "full", **fields)
+
+    def refine(self) -> Change | None:
+        """After a stroke shown with the quick preview (:meth:`edit.editor.Editor.apply` with
+        ``full_preview=False``: the same maps, the indirect light of the state before the stroke re-shaded),
+        the full render of the same edit, as a change of its own (reason ``refine``); None when the image is
+        already the full one. The server calls it when no other action waits."""
+        if not self._quick:
+            return None
+        t0 = time.perf_counter()
+        self._image = self.editor.render().astype(np.float32)
+        self._quick = False
+        self.version += 1
+        last = self._items[-1].get("id") if self._items else None
+        return self._change("refine", last, timings={"render_s": time.perf_counter() - t0,
+                                                      "total_s": time.perf_counter() - t0})
+
+    def _stroke(self, item: dict):
+        """Solve a stroke; with radiance caches shown first by the quick preview (:meth:`refine` follows). The
+        result's own images are dropped (the studio keeps the image it shows; undo the editor's snapshots), so
+        a long session holds no image per stroke."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            result = self.editor.apply(_stroke_of(item), full_preview=not self.has_indirect)
+        after = result.after if self.has_indirect else None
+        result.before = result.after = None
+        return result, after
 
     def _solve(self, kind, msg, entry):
-        """Do one action on the editor; returns (Change fields, stroke id, the log entry it turned out to be)."""
+        """Do one action on the editor; returns (Change fields, stroke id, the log entry it turned out to be);
+        the fields of a stroke shown by the quick preview carry its image as ``after``."""
         if kind == "stroke":
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                result = self.editor.apply(_stroke_of(entry))
+            result, after = self._stroke(entry)
             self._items.append(entry)
             self._redo.clear()
-            return self._result_fields(result), msg["id"], entry
+            return {**self._result_fields(result), "after": after}, msg["id"], entry
         if kind == "undo":
             if not self._items:
                 raise UserError("undo", "there is no stroke to undo", "paint a stroke first")
@@ -503,12 +530,10 @@ class StudioState:
             if not self._redo:
                 raise UserError("redo", "there is no undone stroke to redo", "undo a stroke first")
             item = self._redo[-1]
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                result = self.editor.apply(_stroke_of(item))
+            result, after = self._stroke(item)
             self._redo.pop()
             self._items.append(item)
-            return self._result_fields(result), item.get("id"), item
+            return {**self._result_fields(result), "after": after}, item.get("id"), item
         n = len(self._items)                                     # reset
         if n:
             self._undo(n, reset=True)
@@ -537,6 +562,10 @@ class StudioState:
             raise UserError("studio", "there is no stroke in the edit", "paint a stroke first")
         return self.editor.paint()
 
+    def _full(self) -> np.ndarray:
+        """The full render of the edit now (the image shown, unless that is a quick preview)."""
+        return self.editor.render().astype(np.float32) if self._quick else self._image
+
     def verify_inputs(self, folder: Path) -> dict:
         """Write the edited scene into ``folder`` and return what a verify job needs (docs/studio.md).
 
@@ -552,7 +581,7 @@ class StudioState:
         maps = {s.names[o]: m for o, m in s.maps.items()}
         shapes = {s.names[o]: s.scene_data.shapes[o] for o in s.maps}
         scene = write_edited_scene(s.description, maps, shapes, folder)
-        return {"scene": Path(scene), "paint": paint, "before": self._before, "after": self._image,
+        return {"scene": Path(scene), "paint": paint, "before": self._before, "after": self._full(),
                 "version": self.version, "res": (self.width, self.height), "exposure": self.edit_settings.exposure,
                 "object_ids": s.object_id_image(), "edited": list(s.maps)}
 
@@ -567,7 +596,7 @@ class StudioState:
         """
         paint = self._paint()
         s, es = self.session, self.edit_settings
-        after = self._image
+        after = self._full()
         kept = self.editor.history
         meta = {
             "scene": str(self.config.scene), "paint": str(self.outdir / LOG_FILE), "paint_base": None,
