@@ -104,6 +104,8 @@ def connect(client):
     """A socket past its greeting: (ws, hello, before rgb, initial state header, its rgb)."""
     ws = open_socket(client)
     hello = until(ws, "hello")
+    while hello["phase"] == "cold":                 # connected during the cold start: the ready hello follows
+        hello = until(ws, "hello")
     _, before = until(ws, "before")
     head, arrays = until(ws, "state")
     return ws, hello, before["rgb"], head, arrays["rgb"]
@@ -479,4 +481,20 @@ def test_quick_preview_is_followed_by_refine_when_idle(studio):
     ws.send_text('{"type": "undo"}')
     h3, _ = until(ws, "state")
     assert h3["reason"] == "undo" and h3["version"] == 3
+    ws.close()
+
+
+def test_cold_start_progress_then_ready(studio):
+    client, _, _ = studio(cold_s=1.5)
+    assert client.get(f"/api/status?token={TOKEN}").json()["phase"] == "cold"
+    ws = open_socket(client)
+    hello = until(ws, "hello")
+    assert hello["phase"] == "cold" and hello["role"] == "writer" and "width" not in hello
+    ws.send_text(stroke("early"))                               # refused until ready, not logged
+    seen = []
+    assert until(ws, "error", seen=seen)["stroke_id"] == "early"
+    ready = until(ws, "hello", seen=seen)
+    steps = [m["step"] for t, m in seen if t == "progress"]
+    assert ready["phase"] == "ready" and ready["width"] == 32 and steps and steps[-1] in ("cold start", "render")
+    assert until(ws, "state")[0]["version"] == 0
     ws.close()

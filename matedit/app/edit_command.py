@@ -56,7 +56,7 @@ from matedit.core.provenance import provenance
 from reference.cache import cached_reference
 from reference.scene import parse_resolution
 
-from .edit_outputs import painted_delta_e, write_edit_outputs
+from .edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
 from .options import HelpFormatter, int_at_least, positive_float
 
 __all__ = ["add_parser", "run"]
@@ -164,20 +164,6 @@ def _load_log(paint_path: Path, w_h, settings: EditSettings, base) -> StrokeLog:
     return log
 
 
-def _summed(timings: list[dict]) -> dict:
-    """Per-stroke timings added up, key by key (``steps_s`` step by step)."""
-    out: dict = {}
-    for t in timings:
-        for k, v in t.items():
-            if isinstance(v, dict):
-                out.setdefault(k, {})
-                for kk, vv in v.items():
-                    out[k][kk] = out[k].get(kk, 0.0) + vv
-            else:
-                out[k] = out.get(k, 0.0) + v
-    return out
-
-
 def run(args) -> int:
     """Run ``matedit edit`` with parsed arguments; returns the exit status (UserError propagates)."""
     scene_path = Path(args.scene)
@@ -252,7 +238,7 @@ def run(args) -> int:
         "warnings": [n for h in kept for n in h.result.warnings],
         "approx_painted_delta_e_median": (results[0].painted_delta_e if log.single_paint else
                                           painted_delta_e(after, paint, session, settings.exposure)),
-        "timings": results[0].timings if log.single_paint else _summed([r.timings for r in results]),
+        "timings": results[0].timings if log.single_paint else summed_timings([r.timings for r in results]),
         "strokes": entries,
         "final": {"entries": final_entries, "edited_objects": [session.names[o] for o in session.maps],
                   "maps": {session.names[o]: {"kind": m.kind, "alpha": m.alpha} for o, m in session.maps.items()}},

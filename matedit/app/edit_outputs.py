@@ -24,7 +24,7 @@ from matedit.core.color import display
 from matedit.core.imageio import write_exr, write_json, write_png
 from matedit.core.metrics import delta_e2000
 
-__all__ = ["write_edit_outputs", "painted_delta_e"]
+__all__ = ["write_edit_outputs", "painted_delta_e", "summed_timings"]
 
 
 def painted_delta_e(after, paint, session, exposure: float) -> dict:
@@ -35,6 +35,20 @@ def painted_delta_e(after, paint, session, exposure: float) -> dict:
     de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=exposure), paint.srgb[paint.mask])
     return {session.names[o]: float(np.median(de[paint.mask & (ids == o)]))
             for o in np.unique(ids[paint.mask]) if o < len(session.names)}
+
+
+def summed_timings(timings: list[dict]) -> dict:
+    """Per-stroke timings added up, key by key (``steps_s`` step by step): an edit's ``timings``."""
+    out: dict = {}
+    for t in timings:
+        for k, v in t.items():
+            if isinstance(v, dict):
+                out.setdefault(k, {})
+                for kk, vv in v.items():
+                    out[k][kk] = out[k].get(kk, 0.0) + vv
+            else:
+                out[k] = out.get(k, 0.0) + v
+    return out
 
 
 def write_edit_outputs(outdir, session: EditSession, before: np.ndarray, after: np.ndarray, edit_meta: dict, *,

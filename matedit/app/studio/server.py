@@ -155,7 +155,7 @@ class Hub:
             self._cancel_verify("the server stopped")
         self.jobs.put(_STOP)
         if self.thread is not None:
-            await asyncio.to_thread(self.thread.join, 30.0)
+            await asyncio.to_thread(self.thread.join, 10.0)      # a daemon: a long solve does not hold the exit
         for c in list(self.clients):
             c.send(_STOP)
 
@@ -353,6 +353,11 @@ class Hub:
                 self.jobs.put(("save", {}))
         except UserError as exc:
             c.send(error_message(exc, stroke_id=sid))
+        except OSError as exc:                            # the log could not be written: the action is refused
+            c.send(error_message(UserError(str(Path(self.config.outdir) / "strokes.json"),
+                                           f"cannot write the stroke log ({exc.strerror or exc})",
+                                           "free disk space or fix the folder's permissions, then paint again"),
+                                 stroke_id=sid))
 
     # -- verify --------------------------------------------------------------------------------------
 
@@ -430,10 +435,15 @@ def _split_host(host: str) -> str:
     return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
+def _wildcard(host: str) -> bool:
+    """``--host`` listens on every address (then any ``Host`` is this machine's; the token still guards)."""
+    return host.strip("[]") in ("0.0.0.0", "::", "")
+
+
 def _access(config: StudioConfig, token: str, headers, query, cookies) -> tuple[int, str] | None:
     """None when a request may pass; else (HTTP status, why) -- the token, the Host, the Origin."""
     host = headers.get("host", "")
-    if _split_host(host) not in _host_names(config):
+    if not _wildcard(config.host) and _split_host(host) not in _host_names(config):
         return 403, f"the Host {host!r} is not this studio's address"
     origin = headers.get("origin")
     if origin is not None and origin.lower() != f"http://{host.lower()}":
@@ -601,7 +611,7 @@ def serve(config: StudioConfig, *, show_hint: bool = True, state_factory=None) -
     port = sock.getsockname()[1]
     app = make_app(config, state_factory=state_factory)
     token = app.state.token
-    shown = config.host if ":" not in config.host else f"[{config.host}]"
+    shown = "127.0.0.1" if _wildcard(config.host) else config.host if ":" not in config.host else f"[{config.host}]"
     if not _is_loopback(config.host):
         print(f"matedit studio: warning: listening on {config.host}, not a loopback address: anyone who can "
               "reach this machine and has the token can paint; prefer the default --host 127.0.0.1",

@@ -22,6 +22,7 @@ is dropped from the log with a warning.
 from __future__ import annotations
 
 import collections
+import json
 import threading
 import time
 import warnings
@@ -37,13 +38,13 @@ from edit.session import EditSession
 from edit.settings import MODES, REACHES, EditSettings
 from edit.strokes import Stroke
 from matedit.core.errors import UserError
-from matedit.core.imageio import read_json, write_json
+from matedit.core.imageio import atomic_write, json_safe, read_json, write_json
 from matedit.core.provenance import provenance
 from matedit.core.settings import need, need_finite, need_int
 
-from ..edit_outputs import painted_delta_e, write_edit_outputs
+from ..edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
 
-__all__ = ["StudioConfig", "Change", "StudioState", "ActionLog", "stroke_item", "replay_model", "history_item",
+__all__ = ["StudioConfig", "Change", "StudioState", "ActionLog", "stroke_item", "replay_model", "history_item", "write_log",
            "STUDIO_FILE", "LOG_FILE"]
 
 #: The session's settings in ``OUTDIR``.
@@ -193,6 +194,13 @@ def stroke_item(msg: dict, *, exposure: float) -> dict:
     return item
 
 
+def write_log(path: Path, entries: list[dict]) -> None:
+    """Write a stroke log (:mod:`edit.strokes` format) atomically, one entry a line."""
+    text = '{"strokes": [\n' + ",\n".join(json.dumps(json_safe(e), allow_nan=False) for e in entries) + "\n]}\n"
+    with atomic_write(path) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+
 def replay_model(entries, stack=None, redo=None) -> tuple[list[dict], list[dict]]:
     """The strokes in effect and the redo stack (top last) after log ``entries`` (module docstring), from
     ``stack`` and ``redo`` (default: empty); items only, nothing solved."""
@@ -267,7 +275,8 @@ class ActionLog:
             return len(self._pending)
 
     def write(self) -> None:
-        write_json(self.path, {"strokes": self._entries()})
+        """The file, atomically: one entry a line (a long session's log stays small and quick to write)."""
+        write_log(self.path, self._entries())
 
     def accept(self, msg: dict) -> None:
         """Log an action (``stroke``, ``undo``, ``redo``, ``reset``; a parsed message); thread-safe.
@@ -296,9 +305,13 @@ class ActionLog:
             else:
                 raise ValueError(f"accept: {kind!r} is not an action of the log")
             self._pending.append([kind, entry])
+            try:
+                self.write()
+            except BaseException:
+                self._pending.pop()                      # not in the file: not accepted
+                raise
             if entry is not None:
                 self._model = replay_model([entry], stack, redo)
-            self.write()
 
     def head(self, kind: str) -> dict | None:
         """The oldest waiting action's entry (it must be a ``kind``)."""
@@ -605,6 +618,7 @@ class StudioState:
             "edits": [e.__dict__ for h in kept for e in h.result.edits],
             "warnings": [n for h in kept for n in h.result.warnings],
             "approx_painted_delta_e_median": painted_delta_e(after, paint, s, es.exposure),
+            "timings": summed_timings([h.result.timings for h in kept]),
             "strokes": [{"entry": i, **({"undo": e["undo"]} if "undo" in e else
                                         {"id": e.get("id"), "paint": _label(e), **_stroke_of(e).settings(es)})}
                         for i, e in enumerate(self.log.applied)],
@@ -613,9 +627,9 @@ class StudioState:
             "renderer_timings": s.renderer.timings(), "provenance": provenance(self.variant),
             "studio": {"version": self.version, "redo": len(self._redo)},
         }
-        log = {"strokes": self.log.entries()}
+        log = self.log.entries()
 
         def extra(staging: Path) -> None:
-            write_json(staging / LOG_FILE, log)
+            write_log(staging / LOG_FILE, log)
         return write_edit_outputs(self.outdir, s, self._before, after, meta, extra=extra)
 
