@@ -120,6 +120,7 @@
     verify: { status: null, version: null, spp: 0, target: 0, stale: false, message: "", metrics: null,
       rgb: null, de: null, rgbBytes: null, deBytes: null, running: false },
     saved: null,
+    progress: null, progressCount: 0, progressBeforeImage: null, firstImageMs: null,
     drawing: null,                          // the stroke being drawn: {points, pointerId}
     picking: false, cursor: null,           // cursor: {x, y} in render px
   };
@@ -145,6 +146,11 @@
   expose("zoom", () => S.zoom);
   expose("saved", () => (S.saved ? { ...S.saved } : null));
   expose("latencies", () => S.latencies.map((l) => ({ ...l })));
+  expose("timings", () => (S.timings ? { ...S.timings } : null));
+  expose("lastProgress", () => (S.progress ? { ...S.progress } : null));
+  expose("progressCount", () => S.progressCount);
+  expose("progressBeforeImage", () => S.progressBeforeImage);   // progress messages seen before the first image
+  expose("firstImageMs", () => S.firstImageMs);                 // performance.now() when it was drawn
   Object.freeze(hook);
   Object.defineProperty(window, "studio", { value: hook, writable: false, configurable: false });
 
@@ -538,6 +544,8 @@
     switch (m.type) {
       case "hello": return onHello(m);
       case "progress":
+        S.progress = { phase: m.phase, step: m.step, done: m.done, total: m.total, elapsed_s: m.elapsed_s };
+        S.progressCount += 1;
         S.phase = m.phase === "resume" ? "resume" : "cold";
         if (S.current === null || m.phase === "resume") showProgress(m);
         renderStatus();
@@ -685,6 +693,7 @@
       else if (p.oldSocket && S.serverQueued === 0) S.pending.delete(id);   // lost with the old connection
     }
     drawRender();
+    if (S.firstImageMs === null) { S.firstImageMs = performance.now(); S.progressBeforeImage = S.progressCount; }
     if (mine) {
       S.latencies.push({ id: h.stroke_id, ms: performance.now() - mine.upAt, version: h.version });
       if (S.errorShown && S.lastError && S.lastError.stroke_id !== h.stroke_id) clearError();

@@ -1,0 +1,532 @@
+"""The studio page in a real browser: headless Chromium driven by Selenium (Debian's chromium-driver).
+
+The server runs in this process (uvicorn on a thread, on a socket bound to port 0 before the app is made, so
+the app knows its own origin). Most tests hold the numpy-only ``tests.studio_fakes.FakeState`` (fast, with a
+known image); the slow test holds the real ``StudioState`` on ``scenes/cornell.xml`` at 64x64 and checks
+that the page's strokes, undo and Save give what ``matedit edit --paint strokes.json`` gives.
+
+What the page shows is checked against an independent computation: the canvas bytes (``getImageData`` of
+the render canvas, which holds the render at 1:1 whatever the zoom) against
+``to_uint8(display(image, exposure))`` computed here in Python from the image the state holds. A 2d canvas
+round-trips ``putImageData`` bytes exactly in Chromium (no colour management of ImageData), which
+``test_canvas_round_trips_bytes`` checks first so a failure elsewhere cannot be blamed on the browser.
+"""
+from __future__ import annotations
+
+import asyncio
+import base64
+import functools
+import secrets
+import shutil
+import socket
+import tempfile
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+import uvicorn
+from selenium import webdriver
+from selenium.common.exceptions import JavascriptException
+from selenium.webdriver.chrome.service import Service
+from selenium.webdriver.common.action_chains import ActionChains
+from selenium.webdriver.common.by import By
+
+import reference
+from matedit.app.cli import main as cli_main
+from matedit.app.studio.server import make_app
+from matedit.app.studio.state import StudioConfig
+from matedit.core.color import display, parse_hex_color, to_uint8
+from matedit.core.imageio import read_exr_channels, read_json
+from tests.studio_fakes import FakeState
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMEDRIVER = Path("/usr/bin/chromedriver")
+
+pytestmark = pytest.mark.skipif(
+    not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
+    reason=f"needs Debian's chromium and chromium-driver ({CHROMIUM}, {CHROMEDRIVER}): apt-get install chromium "
+           "chromium-driver (scripts/setup does)")
+
+CHROME_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               "--window-size=1400,1000", "--force-device-scale-factor=1")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The server and the browser
+# ---------------------------------------------------------------------------------------------------------
+class Studio:
+    """A studio server running on a thread of this process; ``url`` carries the token."""
+
+    def __init__(self, config: StudioConfig, state_factory=None):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", 0))
+        self.port = self.sock.getsockname()[1]
+        self.token = config.token
+        self.config = config
+        config.port = self.port
+        self.states = []                     # the state objects the app made (the fake's image is read there)
+
+        def factory(*args, **kwargs):
+            state = (state_factory or _real_state)(*args, **kwargs)
+            self.states.append(state)
+            return state
+
+        self.app = make_app(config, state_factory=factory)
+        self.server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="on",
+                                                    ws_max_size=1 << 21))
+        self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve(sockets=[self.sock])),
+                                       daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 30
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError("the studio server did not start")
+            time.sleep(0.02)
+
+    @property
+    def base(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def url(self) -> str:
+        return f"{self.base}/?token={self.token}"
+
+    @property
+    def state(self):
+        return self.states[-1]
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=30)
+        self.sock.close()
+
+
+def _real_state(*args, **kwargs):
+    from matedit.app.studio.state import StudioState   # the real one: matedit's whole stack
+    return StudioState(*args, **kwargs)
+
+
+@contextmanager
+def studio(tmp_path: Path, state_factory=None, **config):
+    cfg = StudioConfig(scene=config.pop("scene", ROOT / "scenes/cornell.xml"),
+                       outdir=config.pop("outdir", tmp_path / "studio_out"),
+                       token=secrets.token_urlsafe(16), **config)
+    s = Studio(cfg, state_factory)
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    options = webdriver.ChromeOptions()
+    options.binary_location = str(CHROMIUM)
+    for a in CHROME_ARGS:
+        options.add_argument(a)
+    profile = tempfile.mkdtemp(prefix="matedit-chromium-")
+    options.add_argument(f"--user-data-dir={profile}")
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
+    driver.set_script_timeout(30)
+    try:
+        yield driver
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+@pytest.fixture()
+def page(browser):
+    """The browser with one tab, cookies cleared (each test's server has its own token)."""
+    while len(browser.window_handles) > 1:
+        browser.switch_to.window(browser.window_handles[-1])
+        browser.close()
+    browser.switch_to.window(browser.window_handles[0])
+    browser.get("about:blank")
+    browser.delete_all_cookies()
+    yield browser
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE" and "favicon" not in e["message"]
+              and "WebSocket" not in e["message"]]
+    assert not errors, f"the page logged errors: {errors}"
+
+
+def hook(driver, name: str):
+    return driver.execute_script(f"return window.studio ? window.studio.{name} : undefined;")
+
+
+def wait_for(driver, condition: str, timeout: float = 30.0, what: str | None = None):
+    """Poll the JS expression ``condition`` (over ``s = window.studio``) until truthy; return its value."""
+    deadline = time.monotonic() + timeout
+    js = f"const s = window.studio; if (!s) return null; return ({condition});"
+    while True:
+        try:
+            value = driver.execute_script(js)
+        except JavascriptException:
+            value = None
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            snapshot = driver.execute_script("return window.studio ? JSON.stringify(window.studio) : null;")
+            raise AssertionError(f"timed out after {timeout} s waiting for {what or condition}; studio = {snapshot}")
+        time.sleep(0.05)
+
+
+def open_studio(driver, s: Studio, timeout: float = 30.0):
+    driver.get(s.url)
+    wait_for(driver, "s.ready && s.version >= 0", timeout, "the first image")
+
+
+_READ_CANVAS = """
+const c = document.getElementById('render');
+const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+let out = '';
+for (let i = 0; i < d.length; i += 0x8000) out += String.fromCharCode.apply(null, d.subarray(i, i + 0x8000));
+return [c.width, c.height, btoa(out)];
+"""
+
+
+def canvas_rgb(driver) -> np.ndarray:
+    """The render canvas's pixels (H, W, 3) uint8, as the page drew them."""
+    w, h, b64 = driver.execute_script(_READ_CANVAS)
+    return np.frombuffer(base64.b64decode(b64), dtype=np.uint8).reshape(h, w, 4)[..., :3].copy()
+
+
+def expected_bytes(image: np.ndarray, exposure: float) -> np.ndarray:
+    """What the page must show for a linear image: matedit's own display transform, quantised."""
+    return to_uint8(display(np.asarray(image, dtype=np.float32), exposure=exposure))
+
+
+def draw(driver, points, *, zoom: int = 1) -> None:
+    """A real pointer stroke through ``points`` (render pixels) on the page's overlay canvas.
+
+    Selenium's offsets are CSS pixels from the element's centre; a render pixel is ``zoom`` CSS pixels.
+    """
+    el = driver.find_element(By.ID, "overlay")
+    rect = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];", el)
+    cx, cy = rect[0] / 2, rect[1] / 2
+
+    def offset(p):
+        return int(round(p[0] * zoom - cx)), int(round(p[1] * zoom - cy))
+
+    chain = ActionChains(driver, duration=10)
+    x0, y0 = offset(points[0])
+    chain.move_to_element_with_offset(el, x0, y0).click_and_hold()
+    prev = (x0, y0)
+    for p in points[1:]:
+        q = offset(p)
+        chain.move_by_offset(q[0] - prev[0], q[1] - prev[1])
+        prev = q
+    chain.release().perform()
+
+
+def set_input(driver, element_id: str, value) -> None:
+    """Type ``value`` into a number/text field as a user would (select all, type, Enter)."""
+    el = driver.find_element(By.ID, element_id)
+    el.click()
+    el.send_keys("\ue009a")          # Ctrl+A
+    el.send_keys(str(value))
+    el.send_keys("\ue007")           # Enter: the change event
+
+
+def set_brush(driver, *, color: str, radius: float, hardness: float = 1.0) -> None:
+    set_input(driver, "brush-hex", color)
+    set_input(driver, "brush-size", radius)
+    set_input(driver, "brush-hardness", hardness)
+    assert driver.execute_script("return document.getElementById('brush-color').value;") == color.lower()
+
+
+def disc_mask(shape, points, radius) -> np.ndarray:
+    """Pixels whose centres lie within ``radius`` of the polyline (the stroke's footprint)."""
+    h, w = shape
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    pts = np.asarray(points, dtype=float)
+    d = np.full((h, w), np.inf)
+    for a, b in zip(pts[:-1], pts[1:]) if len(pts) > 1 else [(pts[0], pts[0])]:
+        ab = b - a
+        t = np.clip(((xs - a[0]) * ab[0] + (ys - a[1]) * ab[1]) / max(float(ab @ ab), 1e-12), 0, 1)
+        d = np.minimum(d, np.hypot(xs - a[0] - t * ab[0], ys - a[1] - t * ab[1]))
+    return d <= radius
+
+
+def colour_distance(img: np.ndarray, mask: np.ndarray, hex_color: str) -> float:
+    """Mean distance (0-255 units) of the masked pixels to the display colour ``hex_color``."""
+    target = np.asarray(parse_hex_color(hex_color)) * 255.0
+    return float(np.linalg.norm(img[mask].astype(float) - target, axis=-1).mean())
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The browser itself
+# ---------------------------------------------------------------------------------------------------------
+def test_canvas_round_trips_bytes(page):
+    """putImageData then getImageData gives back the same bytes (no colour management on a 2d canvas)."""
+    page.get("data:text/html,<canvas id=c width=64 height=64></canvas>")
+    same = page.execute_script("""
+        const c = document.getElementById('c').getContext('2d');
+        const im = c.createImageData(64, 64);
+        for (let i = 0; i < im.data.length; i++) im.data[i] = (i % 4 === 3) ? 255 : (i * 97) % 256;
+        c.putImageData(im, 0, 0);
+        const back = c.getImageData(0, 0, 64, 64).data;
+        for (let i = 0; i < back.length; i++) if (back[i] !== im.data[i]) return false;
+        return true;""")
+    assert same
+
+
+# ---------------------------------------------------------------------------------------------------------
+# With the fake state (fast)
+# ---------------------------------------------------------------------------------------------------------
+def test_token_required(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        page.get(s.base + "/")
+        text = page.find_element(By.TAG_NAME, "body").text.lower()
+        assert "token" in text                           # the 403 page says how to get the URL
+        assert page.execute_script("return typeof window.studio;") == "undefined"
+        page.get(f"{s.base}/?token=wrong{s.token}")
+        assert page.execute_script("return typeof window.studio;") == "undefined"
+
+
+def test_progress_then_first_image(page, tmp_path):
+    with studio(tmp_path, functools.partial(FakeState, cold_delay=0.5)) as s:
+        page.get(s.url)
+        wait_for(page, "s.ready", 30, "the first image")
+        assert hook(page, "progressBeforeImage") >= 1     # the cold start's steps were shown before the image
+        last = hook(page, "lastProgress")
+        assert last["phase"] == "cold" and last["step"]
+        assert page.find_element(By.ID, "progress").get_attribute("hidden") is not None   # overlay gone
+        # The first image is the state's, through matedit's display transform, byte for byte.
+        exposure = hook(page, "exposure")
+        assert np.array_equal(canvas_rgb(page), expected_bytes(s.state.current().image, exposure))
+
+
+def test_stroke_undo_exact(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        first = canvas_rgb(page)
+        h, w = first.shape[:2]
+        colour, radius = "#1060e0", 5.0
+        set_brush(page, color=colour, radius=radius)
+        pts = [(w * 0.3, h * 0.4), (w * 0.45, h * 0.5), (w * 0.6, h * 0.55)]
+        v0 = hook(page, "version")
+        draw(page, pts)
+        wait_for(page, f"s.version > {v0} && s.queued === 0", 30, "the stroke's state")
+        after = canvas_rgb(page)
+        mask = disc_mask((h, w), pts, radius - 1.0)
+        before_d, after_d = colour_distance(first, mask, colour), colour_distance(after, mask, colour)
+        assert after_d < 0.5 * before_d              # moved toward the paint colour
+        assert hook(page, "historyLength") == 1
+        # The canvas shows the state's image exactly.
+        assert np.array_equal(after, expected_bytes(s.state.current().image, hook(page, "exposure")))
+        # Undo (the button): the first image, byte for byte; redo brings the stroke back; Ctrl+Z undoes again.
+        v1 = hook(page, "version")
+        page.find_element(By.ID, "undo").click()
+        wait_for(page, f"s.version > {v1} && s.historyLength === 0", 30, "undo")
+        assert np.array_equal(canvas_rgb(page), first)
+        assert page.find_element(By.ID, "undo").get_attribute("disabled") is not None
+        v2 = hook(page, "version")
+        page.find_element(By.ID, "redo").click()
+        wait_for(page, f"s.version > {v2} && s.historyLength === 1", 30, "redo")
+        assert np.array_equal(canvas_rgb(page), after)
+        v3 = hook(page, "version")
+        page.find_element(By.TAG_NAME, "body").click()
+        ActionChains(page).key_down("\ue009").send_keys("z").key_up("\ue009").perform()
+        wait_for(page, f"s.version > {v3} && s.historyLength === 0", 30, "Ctrl+Z")
+        assert np.array_equal(canvas_rgb(page), first)
+
+
+def test_zoom_maps_pointer_to_render_pixels(page, tmp_path):
+    """At 3x zoom a stroke lands on the render pixels under the pointer (coordinates divided by the zoom)."""
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        first = canvas_rgb(page)
+        h, w = first.shape[:2]
+        page.find_element(By.TAG_NAME, "body").send_keys("3")
+        assert hook(page, "zoom") == 3
+        css_w = page.execute_script("return document.getElementById('render').getBoundingClientRect().width;")
+        assert css_w == 3 * w
+        colour, radius = "#20c040", 3.0
+        set_brush(page, color=colour, radius=radius)
+        centre = (w * 0.7, h * 0.3)
+        v0 = hook(page, "version")
+        draw(page, [centre], zoom=3)
+        wait_for(page, f"s.version > {v0}", 30, "the stroke")
+        after = canvas_rgb(page)
+        changed = np.any(after != first, axis=-1)
+        ys, xs = np.nonzero(changed)
+        assert changed.any()
+        # The changed pixels sit around the pointer's render pixel (not 3x further out).
+        assert abs(xs.mean() + 0.5 - centre[0]) < 1.5 and abs(ys.mean() + 0.5 - centre[1]) < 1.5
+
+
+def test_exposure_is_display(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        image = s.state.current().image
+        for exposure in (2.5, 0.37, 1.0):
+            set_input(page, "exposure", exposure)
+            wait_for(page, f"Math.abs(s.exposure - {exposure}) < 1e-12", 10, f"exposure {exposure}")
+            shown = canvas_rgb(page)
+            want = expected_bytes(image, exposure)
+            assert np.array_equal(shown, want), f"exposure {exposure}: {np.count_nonzero(shown != want)} bytes differ"
+        # The keyboard: '+' is a third of a stop up.
+        page.find_element(By.TAG_NAME, "body").send_keys("+")
+        e = hook(page, "exposure")
+        assert e == pytest.approx(2 ** (1 / 3), rel=1e-3)
+        assert np.array_equal(canvas_rgb(page), expected_bytes(image, e))
+
+
+def test_strokes_queue_during_a_slow_solve(page, tmp_path):
+    with studio(tmp_path, functools.partial(FakeState, delay=1.0)) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        set_brush(page, color="#e0a020", radius=3.0)
+        v0 = hook(page, "version")
+        for k in range(3):
+            draw(page, [(w * (0.2 + 0.25 * k), h * 0.5)])
+        # Three strokes out, the first still solving: the page shows them pending (queued, on the overlay).
+        assert hook(page, "queued") >= 2
+        overlay_alpha = page.execute_script("""
+            const o = document.getElementById('overlay'); const d = o.getContext('2d').getImageData(0, 0, o.width, o.height).data;
+            let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;""")
+        assert overlay_alpha > 0
+        wait_for(page, "s.historyLength === 3 && s.queued === 0", 60, "all three strokes")
+        landed = hook(page, "history")
+        serials = [int(i.rsplit("-", 1)[1]) for i in landed]
+        assert serials == sorted(serials) and len(set(serials)) == 3    # in the order drawn
+        assert hook(page, "version") >= v0 + 3
+
+
+def test_failing_stroke_shows_error_and_page_keeps_working(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        set_brush(page, color=FakeState.FAIL_COLOR, radius=3.0)
+        draw(page, [(w * 0.5, h * 0.5)])
+        err = wait_for(page, "s.lastError", 30, "the error")
+        assert err["problem"] and err["fix"] and err["where"]
+        box = page.find_element(By.ID, "error-box")
+        assert box.is_displayed() and err["problem"] in box.text
+        assert hook(page, "historyLength") == 0 and hook(page, "queued") == 0
+        # The page keeps working: a good stroke lands.
+        set_brush(page, color="#3080ff", radius=3.0)
+        v = hook(page, "version")
+        draw(page, [(w * 0.3, h * 0.3)])
+        wait_for(page, f"s.version > {v} && s.historyLength === 1", 30, "the next stroke")
+
+
+def test_warnings_shown_next_to_the_canvas(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        set_brush(page, color=FakeState.WARN_COLOR, radius=3.0)
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v}", 30, "the stroke")
+        warnings = hook(page, "lastWarnings")
+        assert warnings
+        box = page.find_element(By.ID, "warnings")
+        assert box.is_displayed() and warnings[0] in box.text
+
+
+def test_second_tab_is_a_viewer(page, tmp_path):
+    with studio(tmp_path, FakeState) as s:
+        open_studio(page, s)
+        writer = page.current_window_handle
+        assert hook(page, "role") == "writer"
+        page.switch_to.new_window("tab")
+        viewer = page.current_window_handle
+        page.get(s.url)
+        wait_for(page, "s.role === 'viewer' && s.version >= 0", 30, "the viewer's first image")
+        banner = page.find_element(By.ID, "banner")
+        assert banner.is_displayed() and "another tab" in banner.text
+        for control in ("undo", "save", "verify"):
+            assert page.find_element(By.ID, control).get_attribute("disabled") is not None
+        assert page.execute_script("return document.getElementById('brush-controls').disabled;")
+        # The writer paints; the viewer sees the same state.
+        page.switch_to.window(writer)
+        h, w = canvas_rgb(page).shape[:2]
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v}", 30, "the writer's stroke")
+        painted = canvas_rgb(page)
+        page.switch_to.window(viewer)
+        wait_for(page, f"s.version > {v}", 30, "the viewer's update")
+        assert np.array_equal(canvas_rgb(page), painted)
+        # The writer's tab closes: the viewer becomes the writer.
+        page.switch_to.window(writer)
+        page.close()
+        page.switch_to.window(viewer)
+        wait_for(page, "s.role === 'writer'", 30, "promotion")
+        assert page.execute_script("return document.getElementById('brush-controls').disabled;") is False
+        assert page.find_element(By.ID, "save").get_attribute("disabled") is None
+
+
+# ---------------------------------------------------------------------------------------------------------
+# With the real StudioState: the studio and `matedit edit --paint` are one editor
+# ---------------------------------------------------------------------------------------------------------
+def _map_files(folder: Path) -> dict[str, Path]:
+    """The edited maps beside ``scene.xml`` (the EXR textures and PLY shapes ``write_edited_scene`` writes)."""
+    skip = {"before.exr", "after.exr", "verify.exr", "verify_before.exr"}
+    return {p.name: p for p in sorted(folder.iterdir()) if p.suffix in (".exr", ".ply") and p.name not in skip}
+
+
+def _ply_arrays(path: Path) -> dict[str, np.ndarray]:
+    import mitsuba as mi
+    mesh = mi.load_dict({"type": "ply", "filename": str(path)})
+    return {k: np.asarray(v) for k, v in mi.traverse(mesh).items()
+            if k.startswith(("vertex_", "face_")) and hasattr(v, "__len__")}
+
+
+@pytest.mark.slow
+def test_real_state_stroke_undo_save_replay(page, tmp_path, variant):
+    outdir = tmp_path / "studio_out"
+    with studio(tmp_path, None, outdir=outdir, res=(64, 64), caches=0) as s:
+        open_studio(page, s, timeout=600)
+        first = canvas_rgb(page)
+        assert first.shape[:2] == (64, 64)
+        colour, radius = "#b02818", 2.5
+        set_brush(page, color=colour, radius=radius)
+        pts = [(7.5, 25.0), (10.0, 40.0)]              # the left wall (scenes/paint/cornell_left_wall_red.json / 4)
+        v0 = hook(page, "version")
+        draw(page, pts, zoom=1)
+        wait_for(page, f"s.version > {v0} && s.queued === 0", 300, "the solve")
+        assert hook(page, "lastError") is None
+        after = canvas_rgb(page)
+        mask = disc_mask((64, 64), pts, radius - 1.0)
+        d0, d1 = colour_distance(first, mask, colour), colour_distance(after, mask, colour)
+        assert d1 < 0.6 * d0                          # toward the paint colour (measured: see the report)
+        v1 = hook(page, "version")
+        page.find_element(By.ID, "undo").click()
+        wait_for(page, f"s.version > {v1}", 300, "undo")
+        assert np.array_equal(canvas_rgb(page), first)  # the exact first image
+        v2 = hook(page, "version")
+        page.find_element(By.ID, "redo").click()
+        wait_for(page, f"s.version > {v2} && s.historyLength === 1", 300, "redo")
+        page.find_element(By.ID, "save").click()
+        saved = wait_for(page, "s.saved", 300, "the saved message")
+        assert Path(saved["outdir"]).resolve() == outdir.resolve()
+        assert page.find_element(By.ID, "saved").is_displayed()
+    for name in ("scene.xml", "strokes.json", "edit.json", "before.exr", "after.exr"):
+        assert (outdir / name).is_file(), name
+    reference.load_scene(outdir / "scene.xml")         # Mitsuba loads the saved scene
+    replay = tmp_path / "replay"
+    rc = cli_main(["edit", str(ROOT / "scenes/cornell.xml"), "--res", "64x64", "--caches", "0",
+                   "--paint", str(outdir / "strokes.json"), "-o", str(replay)])
+    assert rc == 0
+    ours, theirs = _map_files(outdir), _map_files(replay)
+    assert ours and ours.keys() == theirs.keys()
+    for name, path in ours.items():
+        if path.suffix == ".exr":
+            a, b = read_exr_channels(path), read_exr_channels(theirs[name])
+        else:
+            a, b = _ply_arrays(path), _ply_arrays(theirs[name])
+        assert a.keys() == b.keys()
+        for k in a:
+            assert np.max(np.abs(np.asarray(a[k]) - np.asarray(b[k]))) <= 1e-6, f"{name}:{k}"
+    ours_final, theirs_final = read_json(outdir / "edit.json")["final"], read_json(replay / "edit.json")["final"]
+    assert ours_final["edited_objects"] == theirs_final["edited_objects"]
