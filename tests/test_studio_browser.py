@@ -37,10 +37,10 @@ from selenium.webdriver.common.by import By
 import reference
 from matedit.app.cli import main as cli_main
 from matedit.app.studio.server import make_app
-from matedit.app.studio.state import StudioConfig
+from matedit.app.studio.state import StudioConfig, StudioState
 from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_exr_channels, read_json
-from tests.studio_fakes import FakeState
+from tests.studio_fakes import FAIL_COLOR, FakeState
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -62,14 +62,11 @@ CHROME_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev
 class Studio:
     """A studio server running on a thread of this process; ``url`` carries the token."""
 
-    def __init__(self, config: StudioConfig, state_factory=None):
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.port = self.sock.getsockname()[1]
+    def __init__(self, config: StudioConfig, sock: socket.socket, state_factory=None):
+        self.sock = sock
+        self.port = sock.getsockname()[1]
         self.token = config.token
         self.config = config
-        config.port = self.port
         self.states = []                     # the state objects the app made (the fake's image is read there)
 
         def factory(*args, **kwargs):
@@ -108,16 +105,34 @@ class Studio:
 
 
 def _real_state(*args, **kwargs):
-    from matedit.app.studio.state import StudioState   # the real one: matedit's whole stack
     return StudioState(*args, **kwargs)
+
+
+#: The fake at a size with room for a few strokes.
+Fake = functools.partial(FakeState, size=(64, 48))
+#: A stroke of this colour comes back with a warning (the page must show it where the user looks).
+WARN_COLOR = "#00ff00"
+WARNING = "unreachable colour: residual ΔE2000 7.5 (the fake's warning)"
+
+
+class WarningFake(FakeState):
+    """The fake, whose strokes of :data:`WARN_COLOR` carry a warning as the real solve's do."""
+
+    def apply(self, msg):
+        change = super().apply(msg)
+        if msg.get("type") == "stroke" and msg.get("color") == WARN_COLOR:
+            change.warnings = [WARNING]
+        return change
 
 
 @contextmanager
 def studio(tmp_path: Path, state_factory=None, **config):
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))                 # bound first: the app is made knowing its port
     cfg = StudioConfig(scene=config.pop("scene", ROOT / "scenes/cornell.xml"),
-                       outdir=config.pop("outdir", tmp_path / "studio_out"),
-                       token=secrets.token_urlsafe(16), **config)
-    s = Studio(cfg, state_factory)
+                       outdir=config.pop("outdir", tmp_path / "studio_out"), port=sock.getsockname()[1],
+                       token=secrets.token_urlsafe(16), **config).validate()
+    s = Studio(cfg, sock, state_factory)
     try:
         yield s
     finally:
@@ -235,6 +250,19 @@ def set_input(driver, element_id: str, value) -> None:
     el.send_keys("\ue007")           # Enter: the change event
 
 
+def press(driver, key: str, *, ctrl: bool = False, shift: bool = False) -> None:
+    """A key press on the page itself (no field focused), as the page's shortcuts expect."""
+    driver.execute_script("if (document.activeElement) document.activeElement.blur();")
+    chain = ActionChains(driver)
+    mods = [m for m, on in (("\ue009", ctrl), ("\ue008", shift)) if on]
+    for m in mods:
+        chain.key_down(m)
+    chain.send_keys(key)
+    for m in reversed(mods):
+        chain.key_up(m)
+    chain.perform()
+
+
 def set_brush(driver, *, color: str, radius: float, hardness: float = 1.0) -> None:
     set_input(driver, "brush-hex", color)
     set_input(driver, "brush-size", radius)
@@ -282,17 +310,19 @@ def test_canvas_round_trips_bytes(page):
 # With the fake state (fast)
 # ---------------------------------------------------------------------------------------------------------
 def test_token_required(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         page.get(s.base + "/")
         text = page.find_element(By.TAG_NAME, "body").text.lower()
         assert "token" in text                           # the 403 page says how to get the URL
         assert page.execute_script("return typeof window.studio;") == "undefined"
         page.get(f"{s.base}/?token=wrong{s.token}")
         assert page.execute_script("return typeof window.studio;") == "undefined"
+        logged = page.get_log("browser")                 # the refusals, as the browser saw them
+        assert any("403" in e["message"] or "401" in e["message"] for e in logged)
 
 
 def test_progress_then_first_image(page, tmp_path):
-    with studio(tmp_path, functools.partial(FakeState, cold_delay=0.5)) as s:
+    with studio(tmp_path, functools.partial(Fake, cold_s=0.6)) as s:
         page.get(s.url)
         wait_for(page, "s.ready", 30, "the first image")
         assert hook(page, "progressBeforeImage") >= 1     # the cold start's steps were shown before the image
@@ -305,7 +335,7 @@ def test_progress_then_first_image(page, tmp_path):
 
 
 def test_stroke_undo_exact(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         open_studio(page, s)
         first = canvas_rgb(page)
         h, w = first.shape[:2]
@@ -333,19 +363,18 @@ def test_stroke_undo_exact(page, tmp_path):
         wait_for(page, f"s.version > {v2} && s.historyLength === 1", 30, "redo")
         assert np.array_equal(canvas_rgb(page), after)
         v3 = hook(page, "version")
-        page.find_element(By.TAG_NAME, "body").click()
-        ActionChains(page).key_down("\ue009").send_keys("z").key_up("\ue009").perform()
+        press(page, "z", ctrl=True)
         wait_for(page, f"s.version > {v3} && s.historyLength === 0", 30, "Ctrl+Z")
         assert np.array_equal(canvas_rgb(page), first)
 
 
 def test_zoom_maps_pointer_to_render_pixels(page, tmp_path):
     """At 3x zoom a stroke lands on the render pixels under the pointer (coordinates divided by the zoom)."""
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         open_studio(page, s)
         first = canvas_rgb(page)
         h, w = first.shape[:2]
-        page.find_element(By.TAG_NAME, "body").send_keys("3")
+        press(page, "3")
         assert hook(page, "zoom") == 3
         css_w = page.execute_script("return document.getElementById('render').getBoundingClientRect().width;")
         assert css_w == 3 * w
@@ -364,7 +393,7 @@ def test_zoom_maps_pointer_to_render_pixels(page, tmp_path):
 
 
 def test_exposure_is_display(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         open_studio(page, s)
         image = s.state.current().image
         for exposure in (2.5, 0.37, 1.0):
@@ -374,14 +403,14 @@ def test_exposure_is_display(page, tmp_path):
             want = expected_bytes(image, exposure)
             assert np.array_equal(shown, want), f"exposure {exposure}: {np.count_nonzero(shown != want)} bytes differ"
         # The keyboard: '+' is a third of a stop up.
-        page.find_element(By.TAG_NAME, "body").send_keys("+")
+        press(page, "+")
         e = hook(page, "exposure")
         assert e == pytest.approx(2 ** (1 / 3), rel=1e-3)
         assert np.array_equal(canvas_rgb(page), expected_bytes(image, e))
 
 
 def test_strokes_queue_during_a_slow_solve(page, tmp_path):
-    with studio(tmp_path, functools.partial(FakeState, delay=1.0)) as s:
+    with studio(tmp_path, functools.partial(Fake, delay_s=1.0)) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
         set_brush(page, color="#e0a020", radius=3.0)
@@ -402,10 +431,10 @@ def test_strokes_queue_during_a_slow_solve(page, tmp_path):
 
 
 def test_failing_stroke_shows_error_and_page_keeps_working(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
-        set_brush(page, color=FakeState.FAIL_COLOR, radius=3.0)
+        set_brush(page, color=FAIL_COLOR, radius=3.0)
         draw(page, [(w * 0.5, h * 0.5)])
         err = wait_for(page, "s.lastError", 30, "the error")
         assert err["problem"] and err["fix"] and err["where"]
@@ -420,21 +449,29 @@ def test_failing_stroke_shows_error_and_page_keeps_working(page, tmp_path):
 
 
 def test_warnings_shown_next_to_the_canvas(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, functools.partial(WarningFake, size=(64, 48))) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
-        set_brush(page, color=FakeState.WARN_COLOR, radius=3.0)
+        set_brush(page, color=WARN_COLOR, radius=3.0)
         v = hook(page, "version")
         draw(page, [(w * 0.5, h * 0.5)])
         wait_for(page, f"s.version > {v}", 30, "the stroke")
-        warnings = hook(page, "lastWarnings")
-        assert warnings
+        assert hook(page, "lastWarnings") == [WARNING]
         box = page.find_element(By.ID, "warnings")
-        assert box.is_displayed() and warnings[0] in box.text
+        assert box.is_displayed() and WARNING in box.text
+        # Beside the canvas: its box starts within a few pixels of the render's right edge, at its top.
+        canvas_box = page.find_element(By.ID, "render").rect
+        assert abs(box.rect["x"] - (canvas_box["x"] + canvas_box["width"])) < 40
+        # The next stroke without a warning clears it.
+        set_brush(page, color="#3050a0", radius=3.0)
+        v = hook(page, "version")
+        draw(page, [(w * 0.3, h * 0.3)])
+        wait_for(page, f"s.version > {v}", 30, "the next stroke")
+        assert hook(page, "lastWarnings") == [] and not box.is_displayed()
 
 
 def test_second_tab_is_a_viewer(page, tmp_path):
-    with studio(tmp_path, FakeState) as s:
+    with studio(tmp_path, Fake) as s:
         open_studio(page, s)
         writer = page.current_window_handle
         assert hook(page, "role") == "writer"

@@ -438,10 +438,11 @@
   function showProgress(m) {
     el.progress.hidden = false;
     const done = Number(m.done) || 0, total = Number(m.total) || 0;
-    el.progressFill.style.width = total > 0 ? `${Math.min(100, (100 * done) / total)}%` : "0";
+    el.progressFill.style.width = total > 0 ? `${Math.min(100, (100 * done) / total)}%` : "";
+    el.progressFill.parentElement.classList.toggle("indeterminate", !(total > 0));
     el.progress.setAttribute("aria-valuenow", total > 0 ? String(done / total) : "0");
     const what = m.phase === "resume" ? "resuming" : "cold start";
-    el.progressText.textContent = `${what}: ${m.step} (${done}/${total}) · ${fmt(m.elapsed_s, 1)} s`;
+    el.progressText.textContent = `${what}: ${m.step}${total > 0 ? ` (${done}/${total})` : ""} · ${fmt(m.elapsed_s, 1)} s`;
     el.progress.querySelector(".progress-title").textContent =
       m.phase === "resume" ? "Replaying the saved strokes…" : "Starting the editor…";
   }
@@ -587,29 +588,41 @@
   }
 
   function onHello(m) {
-    S.hello = m;
+    // While the editor starts, the server knows only the scene and OUTDIR; the full hello (size, objects,
+    // defaults) comes when it is ready, before the first image.
     S.helloSerial += 1;
     for (const p of S.pending.values()) p.oldSocket = true;   // may or may not have reached the server
     S.role = m.role; S.phase = m.phase;
     S.roleMessage = m.role === "viewer" ? (m.message || "another tab is painting this session; this one watches") : "";
     setBanner(S.role === "viewer" ? S.roleMessage : "");
-    el.scene.textContent = `${m.scene} · ${m.width}×${m.height} · ${m.caches} caches`;
-    document.title = `matedit studio — ${m.scene}`;
-    resize(m.width, m.height);
-    // The source list: the scene's objects.
-    const keep = el.source.value;
-    el.source.replaceChildren(new Option("(automatic)", ""), ...(m.objects || []).map((o) => new Option(o, o)));
-    el.source.value = (m.objects || []).includes(keep) ? keep : "";
-    const d = m.defaults || {};
-    if (S.firstHello) {                     // the user's own choices survive a reconnect
-      S.firstHello = false;
-      if (d.mode) { const r = document.querySelector(`input[name="mode"][value="${d.mode}"]`); if (r) r.checked = true; }
-      if (d.reach) { const r = document.querySelector(`input[name="reach"][value="${d.reach}"]`); if (r) r.checked = true; }
-      if (typeof d.feather === "number") el.feather.placeholder = `default ${d.feather}`;
-      if (typeof d.verify_spp === "number") el.verifySpp.value = String(d.verify_spp);
-      if (typeof d.exposure === "number" && d.exposure > 0) setExposure(d.exposure);
+    const full = Number.isInteger(m.width) && Number.isInteger(m.height) && m.width > 0 && m.height > 0;
+    if (full) {
+      S.hello = m;
+      el.scene.textContent = `${m.scene} · ${m.width}×${m.height} · ${m.caches} caches`;
+      resize(m.width, m.height);
+      const keep = el.source.value;
+      el.source.replaceChildren(new Option("(automatic)", ""), ...(m.objects || []).map((o) => new Option(o, o)));
+      el.source.value = (m.objects || []).includes(keep) ? keep : "";
+      const d = m.defaults || {};
+      if (S.firstHello) {                   // the user's own choices survive a reconnect
+        S.firstHello = false;
+        if (d.mode) { const r = document.querySelector(`input[name="mode"][value="${d.mode}"]`); if (r) r.checked = true; }
+        if (d.reach) { const r = document.querySelector(`input[name="reach"][value="${d.reach}"]`); if (r) r.checked = true; }
+        if (typeof d.feather === "number") el.feather.placeholder = `default ${d.feather}`;
+        if (typeof d.verify_spp === "number") el.verifySpp.value = String(d.verify_spp);
+        if (typeof d.exposure === "number" && d.exposure > 0) setExposure(d.exposure);
+      }
+    } else if (m.scene) {
+      el.scene.textContent = String(m.scene);
     }
-    if (m.phase === "cold" && S.current === null) showProgress({ phase: "cold", step: "waiting", done: 0, total: 0 });
+    if (m.scene) document.title = `matedit studio — ${m.scene}`;
+    if (m.phase === "failed") {
+      el.progress.hidden = false;
+      el.progress.querySelector(".progress-title").textContent = "The editor could not start";
+      el.progressText.textContent = "see the message beside the render; fix it and restart matedit studio";
+    } else if (m.phase === "cold" && S.current === null) {
+      showProgress(S.progress || { phase: "cold", step: "waiting for the editor", done: 0, total: 0 });
+    }
     renderAll();
   }
 
@@ -644,6 +657,7 @@
 
   function onBinary({ header, arrays }) {
     const h = header;
+    if (!frame && arrays.rgb && arrays.rgb.shape.length === 3) resize(arrays.rgb.shape[1], arrays.rgb.shape[0]);
     if (h.type === "state") return onState(h, checkShape(arrays.rgb, [S.H, S.W, 3], "state"));
     if (h.type === "before") {
       S.before = checkShape(arrays.rgb, [S.H, S.W, 3], "before");
