@@ -17,7 +17,9 @@ Starts ``matedit studio SCENE --port 0`` (the real editor) in a subprocess and d
   indirect light, ``--caches 0``);
 - ``memory``: ``--hold`` strokes in a row (default 50, direct) on the same session; the server process's
   resident memory (``VmRSS`` of ``/proc/PID/status``) after each stroke, against the warm footprint (after the
-  first stroke of the session, when the kernels exist) + 10 %.
+  first stroke of the session, when the kernels exist) + 10 %; also the growth within the hold alone
+  (against its own first stroke), which separates a leak from the bounded stack of renderer states the
+  editor keeps for exact undo (it fills over the first strokes of a session).
 
 Targets (issue 13): direct median <= 0.5 s, p95 <= 0.8 s at 256x256 with 12,000 caches; indirect: aim
 <= 1.5 s; memory <= warm + 10 %. The JSON (``--out``, default ``docs/benchmarks/studio.json``) names the
@@ -251,6 +253,7 @@ def main() -> int:
                           " last: s.lastProgress, timings: s.timings})")
         status = server.status() or {}
         cold = {"to_first_image_s": (first["origin"] + first["ms"]) / 1000.0 - server.launched_epoch,
+                "server_last_progress_elapsed_s": (first["last"] or {}).get("elapsed_s"),
                 "page_load_to_first_image_s": first["ms"] / 1000.0,
                 "server_cold_s": (first["timings"] or {}).get("cold_s", status.get("cold_s")),
                 "progress_messages_before_image": first["progress"], "last_progress": first["last"],
@@ -284,6 +287,7 @@ def main() -> int:
 
         warm_kib = rss[0]["VmRSS"]                   # after the session's first stroke: kernels compiled
         hold_max = max((h["rss_kib"]["VmRSS"] for h in hold), default=warm_kib)
+        hold_first = hold[0]["rss_kib"]["VmRSS"] if hold else warm_kib
         all_max = max(r["VmRSS"] for r in rss)
         lat = lambda rs: [r["latency_s"] for r in rs]                      # noqa: E731
         srv = lambda rs, key: [(r["server"] or {}).get(key) for r in rs if (r["server"] or {}).get(key) is not None]  # noqa: E731
@@ -307,6 +311,8 @@ def main() -> int:
             "memory": {"warm_rss_mib": warm_kib / 1024, "hold_max_rss_mib": hold_max / 1024,
                        "all_max_rss_mib": all_max / 1024, "limit_mib": 1.1 * warm_kib / 1024,
                        "hold_growth": hold_max / warm_kib - 1.0,
+                       "hold_first_rss_mib": hold_first / 1024,
+                       "growth_within_hold": hold_max / hold_first - 1.0,
                        "meets": hold_max <= 1.1 * warm_kib, "peak_hwm_mib": rss[-1]["VmHWM"] / 1024,
                        "after_each_stroke": rss},
             "strokes": {"warmup": warm, "direct": direct, "indirect": indirect, "hold": hold},
@@ -332,7 +338,7 @@ def main() -> int:
               f"  {'met' if i['meets_aim'] else 'not met'}  ({i['n']} strokes)")
     print(f"  {'memory, warm -> max over the hold':34s} {m['warm_rss_mib']:8.0f} -> {m['hold_max_rss_mib']:.0f} MiB"
           f" ({100 * m['hold_growth']:+.1f} %)   limit +10 %  {'met' if m['meets'] else 'NOT met'}"
-          f"  ({args.hold} strokes)")
+          f"  ({args.hold} strokes; within the hold {100 * m['growth_within_hold']:+.1f} %)")
     print(f"  wrote {args.out}")
     return 0
 

@@ -536,7 +536,7 @@ def test_real_state_stroke_undo_save_replay(page, tmp_path, variant):
         after = canvas_rgb(page)
         mask = disc_mask((64, 64), pts, radius - 1.0)
         d0, d1 = colour_distance(first, mask, colour), colour_distance(after, mask, colour)
-        assert d1 < 0.6 * d0                          # toward the paint colour (measured: see the report)
+        assert d1 < 0.6 * d0                          # toward the paint colour; measured d1/d0 = 0.41
         v1 = hook(page, "version")
         page.find_element(By.ID, "undo").click()
         wait_for(page, f"s.version > {v1}", 300, "undo")
