@@ -62,7 +62,7 @@ CHROME_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev
 class Studio:
     """A studio server running on a thread of this process; ``url`` carries the token."""
 
-    def __init__(self, config: StudioConfig, sock: socket.socket, state_factory=None):
+    def __init__(self, config: StudioConfig, sock: socket.socket, state_factory=None, verify_factory=None):
         self.sock = sock
         self.port = sock.getsockname()[1]
         self.token = config.token
@@ -74,7 +74,7 @@ class Studio:
             self.states.append(state)
             return state
 
-        self.app = make_app(config, state_factory=factory)
+        self.app = make_app(config, state_factory=factory, verify_factory=verify_factory)
         self.server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="on",
                                                     ws_max_size=1 << 21))
         self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve(sockets=[self.sock])),
@@ -126,13 +126,15 @@ class WarningFake(FakeState):
 
 
 @contextmanager
-def studio(tmp_path: Path, state_factory=None, **config):
+def studio(tmp_path: Path, state_factory=None, *, verify_factory=None, port: int = 0, token: str | None = None,
+           **config):
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    sock.bind(("127.0.0.1", 0))                 # bound first: the app is made knowing its port
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind(("127.0.0.1", port))              # bound first: the app is made knowing its port
     cfg = StudioConfig(scene=config.pop("scene", ROOT / "scenes/cornell.xml"),
                        outdir=config.pop("outdir", tmp_path / "studio_out"), port=sock.getsockname()[1],
-                       token=secrets.token_urlsafe(16), **config).validate()
-    s = Studio(cfg, sock, state_factory)
+                       token=token or secrets.token_urlsafe(16), **config).validate()
+    s = Studio(cfg, sock, state_factory, verify_factory)
     try:
         yield s
     finally:
@@ -287,6 +289,42 @@ def colour_distance(img: np.ndarray, mask: np.ndarray, hex_color: str) -> float:
     """Mean distance (0-255 units) of the masked pixels to the display colour ``hex_color``."""
     target = np.asarray(parse_hex_color(hex_color)) * 255.0
     return float(np.linalg.norm(img[mask].astype(float) - target, axis=-1).mean())
+
+
+def mitsuba_of(after: np.ndarray) -> np.ndarray:
+    """The fake verify's "Mitsuba" image: the approx one, a little darker, so the wipe shows where it is."""
+    return (0.8 * np.asarray(after, np.float32)).astype(np.float32)
+
+
+def delta_e_of(height: int, width: int) -> np.ndarray:
+    """The fake verify's ΔE map: 0 on the left edge rising to 12 on the right (past the colour bar's 10)."""
+    return np.broadcast_to(np.linspace(0.0, 12.0, width, dtype=np.float32), (height, width)).copy()
+
+
+class FakeVerify:
+    """A verify job without Mitsuba (the server's ``verify_factory`` interface): frames at 1/4, 2/4, ... of the
+    samples, ``pause`` seconds apart; 4096 spp asks for a slow one (50 frames), to be marked stale or cancelled.
+    """
+
+    def __init__(self, inputs, *, spp, seed, workdir, variant):
+        self.after, self.spp = inputs["after"], spp
+        self.frames, self.pause = (50, 0.2) if spp == 4096 else (4, 0.05)
+        self.cancelled = False
+
+    async def run(self, emit):
+        await emit({"type": "verify", "status": "started", "spp": 0, "target_spp": self.spp})
+        h, w = self.after.shape[:2]
+        for k in range(1, self.frames + 1):
+            await asyncio.sleep(self.pause)
+            if self.cancelled:
+                return
+            await emit({"type": "verify_frame", "spp": self.spp * k // self.frames, "target_spp": self.spp},
+                       {"rgb": mitsuba_of(self.after), "delta_e": delta_e_of(h, w)})
+        await emit({"type": "verify", "status": "done", "spp": self.spp, "target_spp": self.spp,
+                    "metrics": {"delta_e_mitsuba_vs_paint_median": 1.5, "delta_e_approx_vs_mitsuba_median": 0.7}})
+
+    def cancel(self):
+        self.cancelled = True
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -501,6 +539,95 @@ def test_second_tab_is_a_viewer(page, tmp_path):
         wait_for(page, "s.role === 'writer'", 30, "promotion")
         assert page.execute_script("return document.getElementById('brush-controls').disabled;") is False
         assert page.find_element(By.ID, "save").get_attribute("disabled") is None
+
+
+#: The ΔE map's colours at 0 and at >= 10: viridis' two ends (matplotlib's _viridis_data, first and last
+#: entries, times 255 and rounded).
+VIRIDIS_0, VIRIDIS_1 = (68, 1, 84), (253, 231, 37)
+
+
+def test_verify_wipe_delta_e_stale_cancel(page, tmp_path):
+    with studio(tmp_path, Fake, verify_factory=FakeVerify) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        set_brush(page, color="#d04010", radius=4.0)
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v}", 30, "the stroke")
+        after = s.state.current().image
+        e = hook(page, "exposure")
+        # A verify runs to the end: its progress, then the wipe (approx left, Mitsuba right, at the middle).
+        set_input(page, "verify-spp", 16)
+        page.find_element(By.ID, "verify").click()
+        wait_for(page, "s.verifyStatus === 'done'", 30, "the verify")
+        assert hook(page, "verifySpp") == 16 and hook(page, "verifyStale") is False
+        assert "16 / 16" in page.find_element(By.ID, "verify-spp-text").text
+        shown = canvas_rgb(page)
+        cut = round(0.5 * w)
+        assert np.array_equal(shown[:, :cut], expected_bytes(after, e)[:, :cut])
+        assert np.array_equal(shown[:, cut:], expected_bytes(mitsuba_of(after), e)[:, cut:])
+        # The ΔE map on the Mitsuba side, with its colour bar: 0 and >= 10 are the map's two ends.
+        page.find_element(By.ID, "verify-de").click()
+        assert page.find_element(By.ID, "colorbar-wrap").is_displayed()
+        shown = canvas_rgb(page)
+        de = delta_e_of(h, w)
+        assert np.all(shown[:, cut:][de[:, cut:] >= 10] == VIRIDIS_1)
+        page.execute_script("const r = document.getElementById('verify-wipe'); r.value = '0';"
+                            " r.dispatchEvent(new Event('input', {bubbles: true}));")
+        shown = canvas_rgb(page)
+        assert np.all(shown[de == 0] == VIRIDIS_0) and np.all(shown[de >= 10] == VIRIDIS_1)
+        lum = shown.astype(float) @ (0.2126, 0.7152, 0.0722)
+        assert np.all(np.diff(lum[0]) >= -1e-9)           # brighter with the error, left to right
+        page.find_element(By.ID, "verify-de").click()
+        page.find_element(By.ID, "verify-show").click()
+        assert np.array_equal(canvas_rgb(page), expected_bytes(after, e))   # off: the approx render again
+        # A slow verify: a stroke while it runs marks it stale (the badge); Cancel stops it.
+        set_input(page, "verify-spp", 4096)
+        page.find_element(By.ID, "verify").click()
+        wait_for(page, "s.verifyStatus === 'started' && s.verifySpp > 0", 30, "the slow verify's first frame")
+        v = hook(page, "version")
+        draw(page, [(w * 0.25, h * 0.25)])
+        wait_for(page, f"s.version > {v} && s.verifyStale", 30, "the stale mark")
+        assert page.find_element(By.ID, "verify-stale").is_displayed()
+        page.find_element(By.ID, "verify-cancel").click()
+        wait_for(page, "s.verifyStatus === 'cancelled'", 30, "the cancel")
+        assert page.find_element(By.ID, "verify-cancel").get_attribute("disabled") is not None
+
+
+def test_reconnects_after_the_server_restarts(page, tmp_path):
+    """The socket closes: a banner says so and the page retries; a server back on the same port is picked up."""
+    with studio(tmp_path, Fake, outdir=tmp_path / "one") as s:
+        open_studio(page, s)
+        port, token = s.port, s.token
+    wait_for(page, "!s.connected", 30, "the page to notice the closed socket")
+    banner = page.find_element(By.ID, "banner")
+    assert banner.is_displayed() and "reconnecting" in banner.text
+    assert page.find_element(By.ID, "undo").get_attribute("disabled") is not None
+    assert page.execute_script("return document.getElementById('brush-controls').disabled;")
+    with studio(tmp_path, Fake, outdir=tmp_path / "two", port=port, token=token) as s2:
+        wait_for(page, "s.connected && s.ready", 60, "the reconnect")
+        assert not banner.is_displayed()
+        h, w = canvas_rgb(page).shape[:2]
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v} && s.historyLength === 1", 30, "a stroke on the new server")
+        assert len(s2.state.log.entries()) == 1
+
+
+def test_save_shows_folder_and_files(page, tmp_path):
+    with studio(tmp_path, Fake) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v}", 30, "the stroke")
+        page.find_element(By.ID, "save").click()
+        saved = wait_for(page, "s.saved", 30, "the saved message")
+        assert Path(saved["outdir"]) == s.config.outdir and saved["files"]
+        text = page.find_element(By.ID, "saved").text
+        assert str(s.config.outdir) in text and all(f in text for f in saved["files"])
+        for f in saved["files"]:
+            assert (s.config.outdir / f).is_file()
 
 
 # ---------------------------------------------------------------------------------------------------------

@@ -48,7 +48,8 @@
     return dst;
   }
 
-  // The ΔE2000 map's colours: viridis (perceptually ordered, readable in grey), 256 entries over 0..DE_MAX.
+  // The ΔE2000 map's colours: viridis' five stops (perceptually ordered, readable in grey), linearly
+  // interpolated to 256 entries over 0..DE_MAX.
   const VIRIDIS = [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]];
   const DE_LUT = (() => {
     const lut = new Uint8Array(256 * 3);
