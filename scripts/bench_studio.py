@@ -211,6 +211,9 @@ class Page:
         self.wait(f"s.latencies.length > {n} && s.version > {v} && s.queued === 0", timeout, "the stroke's state")
         last = self.hook("({lat: s.latencies[s.latencies.length - 1], timings: s.timings, warnings: s.lastWarnings,"
                          " error: s.lastError, version: s.version, history: s.historyLength})")
+        sent = float(self.hook("Number(document.getElementById('brush-size').value)"))
+        if abs(sent - radius) > 1e-9:
+            raise RuntimeError(f"the page's brush is {sent} px, the benchmark asked for {radius} px")
         return {"latency_s": last["lat"]["ms"] / 1000.0, "server": last["timings"], "warnings": last["warnings"],
                 "version": last["version"], "history": last["history"], "spot": list(spot), "colour": colour}
 
@@ -273,6 +276,8 @@ def main() -> int:
                   f"  RSS {r['rss_kib']['VmRSS'] / 1024:.0f} MiB", flush=True)
             return r
 
+        page.field("brush-size", radius)
+        page.field("brush-hardness", 1)
         page.mode("direct")
         warm = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "warmup") for i in range(args.warmup)]
         direct = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "direct") for i in range(args.direct)]
