@@ -406,6 +406,64 @@ def test_stroke_undo_exact(page, tmp_path):
         assert np.array_equal(canvas_rgb(page), first)
 
 
+def test_before_after_eyedropper_reset_and_controls(page, tmp_path):
+    with studio(tmp_path, Fake) as s:
+        open_studio(page, s)
+        first = canvas_rgb(page)
+        h, w = first.shape[:2]
+        e = hook(page, "exposure")
+        # The fake has no indirect light: only direct mode can be chosen.
+        for mode, disabled in (("direct", False), ("indirect", True), ("auto", True)):
+            radio = page.find_element(By.CSS_SELECTOR, f'input[name="mode"][value="{mode}"]')
+            assert (radio.get_attribute("disabled") is not None) == disabled, mode
+        # The source list holds the scene's objects.
+        options = [o.get_attribute("value") for o in page.find_elements(By.CSS_SELECTOR, "#source option")]
+        assert options == ["", *s.state.names]
+        for k, colour in enumerate(("#c03020", "#2040c0")):
+            set_brush(page, color=colour, radius=4.0)
+            v = hook(page, "version")
+            draw(page, [(w * (0.3 + 0.4 * k), h * 0.5)])
+            wait_for(page, f"s.version > {v}", 30, f"stroke {k + 1}")
+        after = canvas_rgb(page)
+        items = page.find_elements(By.CSS_SELECTOR, "#history li")
+        assert len(items) == 2 and all(i.get_attribute("data-id") in hook(page, "history") for i in items)
+        # Before/after: the key b shows the image before any stroke, exactly; b again the current one.
+        press(page, "b")
+        assert np.array_equal(canvas_rgb(page), expected_bytes(s.state.before(), e))
+        assert page.find_element(By.ID, "showing-before").is_displayed()
+        page.find_element(By.ID, "before-after").click()
+        assert np.array_equal(canvas_rgb(page), after)
+        # The eyedropper (alt-click): the displayed colour of the render pixel under the pointer. At 2x zoom a
+        # render pixel is 2x2 CSS pixels, so the pointer (whole CSS pixels) sits inside the one meant.
+        press(page, "2")
+        el = page.find_element(By.ID, "overlay")
+
+        def at(x, y):
+            return int((x + 0.5) * 2 - w), int((y + 0.5) * 2 - h)      # from the overlay's centre, CSS px
+
+        x, y = int(w * 0.8), int(h * 0.2)
+        ActionChains(page, duration=10).key_down("\ue00a").move_to_element_with_offset(el, *at(x, y)).click() \
+            .key_up("\ue00a").perform()
+        want = "#" + "".join(f"{b:02x}" for b in after[y, x])
+        assert page.find_element(By.ID, "brush-hex").get_attribute("value") == want
+        # ... and with the key i, under another exposure.
+        set_input(page, "exposure", 1.7)
+        press(page, "i")
+        x, y = int(w * 0.1), int(h * 0.9)
+        ActionChains(page, duration=10).move_to_element_with_offset(el, *at(x, y)).click().perform()
+        want = "#" + "".join(f"{b:02x}" for b in expected_bytes(s.state.current().image, 1.7)[y, x])
+        assert page.find_element(By.ID, "brush-hex").get_attribute("value") == want
+        assert hook(page, "historyLength") == 2          # picking painted nothing
+        # Reset: every stroke undone, the first image exactly; redo is offered.
+        set_input(page, "exposure", e)
+        v = hook(page, "version")
+        page.find_element(By.ID, "reset").click()
+        wait_for(page, f"s.version > {v} && s.historyLength === 0", 30, "reset")
+        assert np.array_equal(canvas_rgb(page), first)
+        assert hook(page, "redoLength") == 2
+        assert page.find_element(By.ID, "redo").get_attribute("disabled") is None
+
+
 def test_zoom_maps_pointer_to_render_pixels(page, tmp_path):
     """At 3x zoom a stroke lands on the render pixels under the pointer (coordinates divided by the zoom)."""
     with studio(tmp_path, Fake) as s:
