@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import functools
+import re
 import secrets
 import shutil
 import socket
@@ -342,6 +343,21 @@ def test_canvas_round_trips_bytes(page):
         for (let i = 0; i < back.length; i++) if (back[i] !== im.data[i]) return false;
         return true;""")
     assert same
+
+
+STATIC = ROOT / "matedit/app/studio/static"
+
+
+def test_page_is_self_contained():
+    """No CDN, no external font or script: every URL the page names is its own (relative) or data:."""
+    html = (STATIC / "index.html").read_text(encoding="utf-8")
+    refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)["']""", html)
+    assert refs and all(not re.match(r"^[a-z]+:", r) or r.startswith("data:") for r in refs), refs
+    css = (STATIC / "studio.css").read_text(encoding="utf-8")
+    assert "@import" not in css and "url(" not in css and "@font-face" not in css
+    js = (STATIC / "studio.js").read_text(encoding="utf-8")
+    assert not re.search(r"https?://", js.replace("http://127.0.0.1", ""))
+    assert "import " not in re.sub(r"//.*", "", js)                      # no modules to fetch
 
 
 # ---------------------------------------------------------------------------------------------------------
