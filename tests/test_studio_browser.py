@@ -41,7 +41,7 @@ from matedit.app.studio.server import make_app
 from matedit.app.studio.state import StudioConfig, StudioState
 from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_exr_channels, read_json
-from tests.studio_fakes import FAIL_COLOR, FakeState
+from tests.studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -302,30 +302,28 @@ def delta_e_of(height: int, width: int) -> np.ndarray:
     return np.broadcast_to(np.linspace(0.0, 12.0, width, dtype=np.float32), (height, width)).copy()
 
 
-class FakeVerify:
-    """A verify job without Mitsuba (the server's ``verify_factory`` interface): frames at 1/4, 2/4, ... of the
-    samples, ``pause`` seconds apart; 4096 spp asks for a slow one (50 frames), to be marked stale or cancelled.
-    """
+class WipeVerify(FakeVerifyJob):
+    """The fake verify job, its "Mitsuba" image darker than the approx one and its ΔE map a ramp (so the page's
+    wipe and colour map can be told apart); 4096 spp asks for a slow one (50 passes), to be marked stale or
+    cancelled while it runs."""
 
-    def __init__(self, inputs, *, spp, seed, workdir, variant):
-        self.after, self.spp = inputs["after"], spp
-        self.frames, self.pause = (50, 0.2) if spp == 4096 else (4, 0.05)
-        self.cancelled = False
+    def __init__(self, inputs, **kwargs):
+        super().__init__(inputs, **kwargs)
+        if self.spp == 4096:
+            self.passes, self.delay_s = 50, 0.2
 
     async def run(self, emit):
-        await emit({"type": "verify", "status": "started", "spp": 0, "target_spp": self.spp})
-        h, w = self.after.shape[:2]
-        for k in range(1, self.frames + 1):
-            await asyncio.sleep(self.pause)
-            if self.cancelled:
-                return
-            await emit({"type": "verify_frame", "spp": self.spp * k // self.frames, "target_spp": self.spp},
-                       {"rgb": mitsuba_of(self.after), "delta_e": delta_e_of(h, w)})
-        await emit({"type": "verify", "status": "done", "spp": self.spp, "target_spp": self.spp,
-                    "metrics": {"delta_e_mitsuba_vs_paint_median": 1.5, "delta_e_approx_vs_mitsuba_median": 0.7}})
+        async def relabel(header, arrays=None):
+            if header.get("type") == "verify_frame":
+                h, w = arrays["delta_e"].shape
+                arrays = {"rgb": mitsuba_of(arrays["rgb"]), "delta_e": delta_e_of(h, w)}
+            await emit(header, arrays)
+        await super().run(relabel)
 
-    def cancel(self):
-        self.cancelled = True
+
+class DyingVerify(FakeVerifyJob):
+    """The fake verify job whose worker dies after its first pass."""
+    fail_after = 1
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -621,7 +619,7 @@ VIRIDIS_0, VIRIDIS_1 = (68, 1, 84), (253, 231, 37)
 
 
 def test_verify_wipe_delta_e_stale_cancel(page, tmp_path):
-    with studio(tmp_path, Fake, verify_factory=FakeVerify) as s:
+    with studio(tmp_path, Fake, verify_factory=WipeVerify) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
         set_brush(page, color="#d04010", radius=4.0)
@@ -666,6 +664,23 @@ def test_verify_wipe_delta_e_stale_cancel(page, tmp_path):
         page.find_element(By.ID, "verify-cancel").click()
         wait_for(page, "s.verifyStatus === 'cancelled'", 30, "the cancel")
         assert page.find_element(By.ID, "verify-cancel").get_attribute("disabled") is not None
+
+
+def test_verify_failure_is_shown(page, tmp_path):
+    with studio(tmp_path, Fake, verify_factory=DyingVerify) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version > {v}", 30, "the stroke")
+        page.find_element(By.ID, "verify").click()
+        wait_for(page, "s.verifyStatus === 'failed'", 30, "the failure")
+        message = page.find_element(By.ID, "verify-message")
+        assert message.is_displayed() and "failed" in message.text and "status -9" in message.text
+        # The page keeps working: another stroke lands.
+        v = hook(page, "version")
+        draw(page, [(w * 0.3, h * 0.3)])
+        wait_for(page, f"s.version > {v} && s.historyLength === 2", 30, "the next stroke")
 
 
 def test_reconnects_after_the_server_restarts(page, tmp_path):
