@@ -179,7 +179,7 @@
     verifyFill: $("verify-fill"), verifySppText: $("verify-spp-text"), verifyStale: $("verify-stale"),
     verifyMessage: $("verify-message"), verifyWipe: $("verify-wipe"), verifyShow: $("verify-show"),
     verifyDe: $("verify-de"), colorbarWrap: $("colorbar-wrap"), colorbar: $("colorbar"),
-    verifyMetrics: $("verify-metrics"),
+    verifyMetrics: $("verify-metrics"), stage: $("stage"),
   };
 
   // ---------------------------------------------------------------------------------------------------------
@@ -236,6 +236,7 @@
       out.set(base);
     }
     ctx.putImageData(frame, 0, 0);
+    el.stage.classList.remove("empty");
     el.showingBefore.hidden = !S.showBefore;
   }
 
