@@ -308,6 +308,8 @@ def main() -> int:
             "targets": TARGETS,
             "cold_start": cold,
             "direct": {**d_stats, "server_total": _stats(srv(direct, "total_s")),
+                       "page_overhead": _stats([r["latency_s"] - r["server"]["total_s"] for r in direct
+                                                if (r["server"] or {}).get("total_s") is not None]),
                        "server_solve": _stats(srv(direct, "solve_s")),
                        "meets_median": d_stats.get("median_s", np.inf) <= TARGETS["direct_median_s"],
                        "meets_p95": d_stats.get("p95_s", np.inf) <= TARGETS["direct_p95_s"]},

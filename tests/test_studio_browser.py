@@ -760,10 +760,19 @@ def test_real_state_stroke_undo_save_replay(page, tmp_path, variant):
         v2 = hook(page, "version")
         page.find_element(By.ID, "redo").click()
         wait_for(page, f"s.version > {v2} && s.historyLength === 1", 300, "redo")
+        redone = canvas_rgb(page)
         page.find_element(By.ID, "save").click()
         saved = wait_for(page, "s.saved", 300, "the saved message")
         assert Path(saved["outdir"]).resolve() == outdir.resolve()
         assert page.find_element(By.ID, "saved").is_displayed()
+        port, token = s.port, s.token
+    # The server stops; one started with --resume OUTDIR on the same address: the open page reconnects to the
+    # same edit (its stroke replayed from the autosaved log), nothing lost.
+    wait_for(page, "!s.connected", 30, "the page to notice the stop")
+    with studio(tmp_path, None, outdir=outdir, res=(64, 64), caches=0, resume=True, port=port, token=token):
+        wait_for(page, "s.connected && s.ready && s.historyLength === 1", 600, "the resumed session")
+        resumed = canvas_rgb(page)
+        assert np.abs(resumed.astype(int) - redone.astype(int)).max() <= 1     # measured 0
     for name in ("scene.xml", "strokes.json", "edit.json", "before.exr", "after.exr"):
         assert (outdir / name).is_file(), name
     reference.load_scene(outdir / "scene.xml")         # Mitsuba loads the saved scene
