@@ -11,7 +11,8 @@ Starts ``matedit studio SCENE --port 0`` (the real editor) in a subprocess and d
   compile), each a short drag on a different spot of a wall, the floor or the box, in direct mode with
   reach local and a colour of its own (a real new solve every time). Latency: ``performance.now()`` in the
   page from the stroke's ``pointerup`` to the canvas holding its state's image (the page's own
-  ``window.studio.latencies``), median and p95; the server's ``solve_s`` / ``total_s`` beside it;
+  ``window.studio.latencies``), median and p95; the server's ``solve_s`` / ``total_s`` beside it, and the
+  page's share (latency minus the server's ``total_s``: the frame's transfer, the display transform, the draw);
 - ``indirect``: ``--indirect`` strokes (default 5: each indirect solve is several times a direct one) on the
   back wall where the side walls' colour reaches it, in indirect mode (skipped when the session has no
   indirect light, ``--caches 0``);
