@@ -761,6 +761,21 @@ def test_real_state_stroke_undo_save_replay(page, tmp_path, variant):
         page.find_element(By.ID, "redo").click()
         wait_for(page, f"s.version > {v2} && s.historyLength === 1", 300, "redo")
         redone = canvas_rgb(page)
+        # Verify with Mitsuba (a separate process) while the edit is open: frames stream in, then done.
+        set_input(page, "verify-spp", 16)
+        page.find_element(By.ID, "verify").click()
+        wait_for(page, "s.verifyStatus === 'done' || s.verifyStatus === 'failed'", 600, "the Mitsuba verify")
+        assert hook(page, "verifyStatus") == "done", page.find_element(By.ID, "verify-message").text
+        assert hook(page, "verifySpp") == 16
+        assert page.find_element(By.ID, "verify-metrics").text
+        shown = canvas_rgb(page)                        # the wipe: approx left, Mitsuba right
+        cut = 32
+        assert np.array_equal(shown[:, :cut], redone[:, :cut])
+        # The approx render holds direct light only (caches 0); Mitsuba's paths add the indirect light: brighter.
+        gain = shown[:, cut:].astype(float).mean() - redone[:, cut:].astype(float).mean()
+        assert gain > 5                                 # measured 33.6 (0-255 units)
+        page.find_element(By.ID, "verify-show").click()
+        assert np.array_equal(canvas_rgb(page), redone)
         page.find_element(By.ID, "save").click()
         saved = wait_for(page, "s.saved", 300, "the saved message")
         assert Path(saved["outdir"]).resolve() == outdir.resolve()
