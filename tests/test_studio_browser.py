@@ -736,7 +736,7 @@ def _ply_arrays(path: Path) -> dict[str, np.ndarray]:
 
 
 @pytest.mark.slow
-def test_real_state_stroke_undo_save_replay(page, tmp_path, variant):
+def test_real_state_stroke_undo_verify_save_resume_replay(page, tmp_path, variant):
     outdir = tmp_path / "studio_out"
     with studio(tmp_path, None, outdir=outdir, res=(64, 64), caches=0) as s:
         open_studio(page, s, timeout=600)
