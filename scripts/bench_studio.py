@@ -6,7 +6,8 @@ Starts ``matedit studio SCENE --port 0`` (the real editor) in a subprocess and d
 
 - ``cold_start``: launching ``matedit studio`` to the page's first image (the page's first ``state``
   frame, ``performance.timeOrigin + firstImageMs`` in the browser's clock), the server's own cold-start time
-  (``cold_s``, when the server reports one) and the progress steps the page showed on the way;
+  (its ``cold_s`` where it reports one, else the elapsed time of its last progress step) and the progress
+  messages the page showed on the way;
 - ``direct``: ``--direct`` strokes (default 20, after ``--warmup`` strokes that are excluded: their kernels
   compile), each a short drag on a different spot of a wall, the floor or the box, in direct mode with
   reach local and a colour of its own (a real new solve every time). Latency: ``performance.now()`` in the
@@ -92,6 +93,13 @@ def _rss_kib(pid: int) -> dict[str, int]:
             if key in ("VmRSS", "VmHWM"):
                 out[key] = int(value.split()[0])
     return out
+
+
+def _finished(progress: dict | None) -> float | None:
+    """The server's elapsed seconds at its last cold-start step, when that step is the last (done == total)."""
+    if progress and progress.get("total") and progress.get("done") == progress.get("total"):
+        return progress.get("elapsed_s")
+    return None
 
 
 def _stats(values: list[float]) -> dict:
@@ -259,7 +267,7 @@ def main() -> int:
         cold = {"to_first_image_s": (first["origin"] + first["ms"]) / 1000.0 - server.launched_epoch,
                 "server_last_progress_elapsed_s": (first["last"] or {}).get("elapsed_s"),
                 "page_load_to_first_image_s": first["ms"] / 1000.0,
-                "server_cold_s": (first["timings"] or {}).get("cold_s", status.get("cold_s")),
+                "server_cold_s": (first["timings"] or {}).get("cold_s", status.get("cold_s", _finished(first["last"]))),
                 "progress_messages_before_image": first["progress"], "last_progress": first["last"],
                 "api_status": status}
         hello = page.hook("({hasIndirect: document.querySelector('input[name=\"mode\"][value=\"indirect\"]').disabled === false})")
