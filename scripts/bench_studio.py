@@ -346,7 +346,8 @@ def main() -> int:
     c, d, i, m = result["cold_start"], result["direct"], result["indirect"], result["memory"]
     print(f"\nmatedit studio, {width}x{height}, {args.caches} caches, on {result['machine'].get('device', '?')}")
     print(f"  {'cold start to first image':34s} {c['to_first_image_s']:8.2f} s   (server cold_s "
-          f"{c['server_cold_s'] if c['server_cold_s'] is not None else '-'}; {c['progress_messages_before_image']} progress messages shown)")
+          f"{'-' if c['server_cold_s'] is None else format(c['server_cold_s'], '.2f') + ' s'}; "
+          f"{c['progress_messages_before_image']} progress messages shown)")
     print(f"  {'direct, median / p95':34s} {d['median_s']:8.3f} / {d['p95_s']:.3f} s   target 0.5 / 0.8 s"
           f"  {'met' if d['meets_median'] and d['meets_p95'] else 'NOT met'}  ({d['n']} strokes)")
     if i.get("n"):
