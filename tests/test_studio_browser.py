@@ -2,8 +2,9 @@
 
 The server runs in this process (uvicorn on a thread, on a socket bound to port 0 before the app is made, so
 the app knows its own origin). Most tests hold the numpy-only ``tests.studio_fakes.FakeState`` (fast, with a
-known image); the slow test holds the real ``StudioState`` on ``scenes/cornell.xml`` at 64x64 and checks
-that the page's strokes, undo and Save give what ``matedit edit --paint strokes.json`` gives.
+known image) and, for verify, fakes built on ``FakeVerifyJob``; the slow test holds the real ``StudioState``
+on ``scenes/cornell.xml`` at 64x64 (stroke, exact undo, a Mitsuba verify, Save, a server stopped and resumed)
+and checks that the saved edit is what ``matedit edit --paint OUTDIR/strokes.json`` makes of it.
 
 What the page shows is checked against an independent computation: the canvas bytes (``getImageData`` of
 the render canvas, which holds the render at 1:1 whatever the zoom) against
