@@ -671,6 +671,12 @@ def test_verify_failure_is_shown(page, tmp_path):
     with studio(tmp_path, Fake, verify_factory=DyingVerify) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
+        # Nothing to verify yet: the refusal is shown, and the verify is not left waiting.
+        page.find_element(By.ID, "verify").click()
+        wait_for(page, "s.verifyStatus === 'refused'", 30, "the refusal")
+        assert "not started" in page.find_element(By.ID, "verify-message").text
+        assert page.find_element(By.ID, "error-box").is_displayed()
+        assert page.find_element(By.ID, "verify-cancel").get_attribute("disabled") is not None
         v = hook(page, "version")
         draw(page, [(w * 0.5, h * 0.5)])
         wait_for(page, f"s.version > {v}", 30, "the stroke")

@@ -562,6 +562,10 @@
         S.lastError = { where: m.where, problem: m.problem, fix: m.fix, stroke_id: m.stroke_id || null };
         showError(S.lastError);
         if (m.stroke_id && S.pending.delete(m.stroke_id)) drawOverlay();
+        if (!m.stroke_id && S.verify.status === "requested") {   // the verify asked for was refused
+          S.verify.status = "refused"; S.verify.running = false;
+          S.verify.message = `not started: ${m.problem}`;
+        }
         renderAll();
         return;
       }
