@@ -13,7 +13,10 @@ Starts ``matedit studio SCENE --port 0`` (the real editor) in a subprocess and d
   reach local and a colour of its own (a real new solve every time). Latency: ``performance.now()`` in the
   page from the stroke's ``pointerup`` to the canvas holding its state's image (the page's own
   ``window.studio.latencies``), median and p95; the server's ``solve_s`` / ``total_s`` beside it, and the
-  page's share (latency minus the server's ``total_s``: the frame's transfer, the display transform, the draw);
+  page's share (latency minus the server's ``total_s``: the frame's transfer, the display transform, the draw).
+  With radiance caches the first image of a stroke is the editor's quick preview (same maps, the indirect
+  light re-shaded) and the full render follows as a ``refine`` state: the Target is timed to the first image,
+  ``direct_full_render`` to the full one; each stroke waits for its full render before the next one;
 - ``indirect``: ``--indirect`` strokes (default 5: each indirect solve is several times a direct one) on the
   back wall where the side walls' colour reaches it, in indirect mode (skipped when the session has no
   indirect light, ``--caches 0``);
@@ -217,13 +220,19 @@ class Page:
         for a, b in zip(offsets[:-1], offsets[1:]):
             chain.move_by_offset(b[0] - a[0], b[1] - a[1])
         chain.release().perform()
-        self.wait(f"s.latencies.length > {n} && s.version > {v} && s.queued === 0", timeout, "the stroke's state")
+        # The stroke's first image (a quick preview with radiance caches), then its full render (the refine the
+        # server sends when nothing else waits): the next stroke starts on an idle server, as after a user's pause.
+        self.wait(f"s.latencies.length > {n} && s.version > {v} && s.queued === 0 && s.preview !== 'quick'",
+                  timeout, "the stroke's state")
         last = self.hook("({lat: s.latencies[s.latencies.length - 1], timings: s.timings, warnings: s.lastWarnings,"
                          " error: s.lastError, version: s.version, history: s.historyLength})")
         sent = float(self.hook("Number(document.getElementById('brush-size').value)"))
         if abs(sent - radius) > 1e-9:
             raise RuntimeError(f"the page's brush is {sent} px, the benchmark asked for {radius} px")
-        return {"latency_s": last["lat"]["ms"] / 1000.0, "server": last["timings"], "warnings": last["warnings"],
+        refine = last["lat"].get("refineMs")
+        return {"latency_s": last["lat"]["ms"] / 1000.0, "preview": last["lat"].get("preview"),
+                "full_render_latency_s": None if refine is None else refine / 1000.0,
+                "server": last["timings"], "warnings": last["warnings"],
                 "version": last["version"], "history": last["history"], "spot": list(spot), "colour": colour}
 
     def close(self) -> None:
@@ -304,6 +313,7 @@ def main() -> int:
         hold_first = hold[0]["rss_kib"]["VmRSS"] if hold else warm_kib
         all_max = max(r["VmRSS"] for r in rss)
         lat = lambda rs: [r["latency_s"] for r in rs]                      # noqa: E731
+        full = lambda rs: [r["full_render_latency_s"] for r in rs if r["full_render_latency_s"] is not None]  # noqa: E731
         srv = lambda rs, key: [(r["server"] or {}).get(key) for r in rs if (r["server"] or {}).get(key) is not None]  # noqa: E731
         d_stats, i_stats = _stats(lat(direct)), _stats(lat(indirect))
         result = {
@@ -322,7 +332,9 @@ def main() -> int:
                        "server_solve": _stats(srv(direct, "solve_s")),
                        "meets_median": d_stats.get("median_s", np.inf) <= TARGETS["direct_median_s"],
                        "meets_p95": d_stats.get("p95_s", np.inf) <= TARGETS["direct_p95_s"]},
+            "direct_full_render": _stats(full(direct)),
             "indirect": {**i_stats, "server_total": _stats(srv(indirect, "total_s")),
+                         "full_render": _stats(full(indirect)),
                          "meets_aim": i_stats.get("median_s", np.inf) <= TARGETS["indirect_median_s"] if indirect else None},
             "memory": {"warm_rss_mib": warm_kib / 1024, "hold_max_rss_mib": hold_max / 1024,
                        "all_max_rss_mib": all_max / 1024, "limit_mib": 1.1 * warm_kib / 1024,
@@ -350,6 +362,9 @@ def main() -> int:
           f"{c['progress_messages_before_image']} progress messages shown)")
     print(f"  {'direct, median / p95':34s} {d['median_s']:8.3f} / {d['p95_s']:.3f} s   target 0.5 / 0.8 s"
           f"  {'met' if d['meets_median'] and d['meets_p95'] else 'NOT met'}  ({d['n']} strokes)")
+    fr = result["direct_full_render"]
+    if fr.get("n"):
+        print(f"  {'direct, to the full render':34s} {fr['median_s']:8.3f} / {fr['p95_s']:.3f} s   (median / p95)")
     if i.get("n"):
         print(f"  {'indirect, median / p95':34s} {i['median_s']:8.3f} / {i['p95_s']:.3f} s   aim 1.5 s"
               f"  {'met' if i['meets_aim'] else 'not met'}  ({i['n']} strokes)")

@@ -581,6 +581,23 @@ def test_warnings_shown_next_to_the_canvas(page, tmp_path):
         assert hook(page, "lastWarnings") == [] and not box.is_displayed()
 
 
+def test_quick_preview_then_refine(page, tmp_path):
+    """With radiance caches a stroke shows its quick preview, then the full render: the stroke's warnings stay."""
+    with studio(tmp_path, functools.partial(WarningFake, size=(64, 48), quick=True)) as s:
+        open_studio(page, s)
+        h, w = canvas_rgb(page).shape[:2]
+        set_brush(page, color=WARN_COLOR, radius=3.0)
+        v = hook(page, "version")
+        draw(page, [(w * 0.5, h * 0.5)])
+        wait_for(page, f"s.version >= {v + 2} && s.preview === 'full'", 30, "the refine")
+        assert hook(page, "lastWarnings") == [WARNING]
+        assert page.find_element(By.ID, "warnings").is_displayed()
+        lat = hook(page, "latencies")[-1]
+        assert lat["preview"] == "quick" and lat["refineMs"] >= lat["ms"]
+        assert np.array_equal(canvas_rgb(page), expected_bytes(s.state.current().image, hook(page, "exposure")))
+        assert "full render" in page.find_element(By.ID, "status").text
+
+
 def test_second_tab_is_a_viewer(page, tmp_path):
     with studio(tmp_path, Fake) as s:
         open_studio(page, s)

@@ -120,7 +120,7 @@
     latencies: [],                          // [{id, ms}] pointerup -> canvas updated, this page's strokes
     verify: { status: null, version: null, spp: 0, target: 0, stale: false, message: "", metrics: null,
       rgb: null, de: null, rgbBytes: null, deBytes: null, running: false },
-    saved: null,
+    saved: null, preview: null, refineTimings: null,
     progress: null, progressCount: 0, progressBeforeImage: null, firstImageMs: null,
     drawing: null,                          // the stroke being drawn: {points, pointerId}
     picking: false, cursor: null,           // cursor: {x, y} in render px
@@ -148,6 +148,8 @@
   expose("saved", () => (S.saved ? { ...S.saved } : null));
   expose("latencies", () => S.latencies.map((l) => ({ ...l })));
   expose("timings", () => (S.timings ? { ...S.timings } : null));
+  expose("preview", () => S.preview);                            // "quick" until the stroke's refine lands
+  expose("refineTimings", () => (S.refineTimings ? { ...S.refineTimings } : null));
   expose("lastProgress", () => (S.progress ? { ...S.progress } : null));
   expose("progressCount", () => S.progressCount);
   expose("progressBeforeImage", () => S.progressBeforeImage);   // progress messages seen before the first image
@@ -370,8 +372,10 @@
     const parts = [];
     if (!S.connected) parts.push("not connected");
     else if (S.phase === "cold" || S.current === null) parts.push("starting");
-    if (S.timings && S.reason === "stroke") {
-      parts.push(`stroke solved in ${fmt(S.timings.solve_s)} s (total ${fmt(S.timings.total_s)} s)`);
+    if (S.timings && (S.reason === "stroke" || S.reason === "redo")) {
+      parts.push(`${S.reason} solved in ${fmt(S.timings.solve_s)} s (total ${fmt(S.timings.total_s)} s)`);
+      if (S.preview === "quick") parts.push("quick preview, rendering the full image…");
+      else if (S.refineTimings) parts.push(`full render ${fmt(S.refineTimings.total_s)} s`);
     } else if (S.reason) {
       parts.push(S.reason === "initial" ? "ready" : S.reason);
     }
@@ -696,14 +700,23 @@
     S.current = rgb;
     S.currentBytes = displayBytes(rgb, S.exposure, S.currentBytes && S.currentBytes.length === rgb.length / 3 * 4 ? S.currentBytes : null);
     S.version = h.version;
-    S.reason = h.reason;
     S.history = Array.isArray(h.history) ? h.history : [];
     S.redo = Number(h.redo) || 0;
     S.serverQueued = Number(h.queued) || 0;
-    S.warnings = Array.isArray(h.warnings) ? h.warnings.map(String) : [];
-    S.edits = Array.isArray(h.edits) ? h.edits : [];
-    S.deltaE = h.delta_e || null;
-    S.timings = h.timings || null;
+    if (h.reason === "refine") {
+      // The full render of the edit shown by a quick preview: same strokes, so the stroke's warnings, edits
+      // and solve times stay; only the image (and the render's time) is new.
+      S.preview = "full";
+      S.refineTimings = h.timings || null;
+    } else {
+      S.reason = h.reason;
+      S.preview = h.preview || "full";
+      S.refineTimings = null;
+      S.warnings = Array.isArray(h.warnings) ? h.warnings.map(String) : [];
+      S.edits = Array.isArray(h.edits) ? h.edits : [];
+      S.deltaE = h.delta_e || null;
+      S.timings = h.timings || null;
+    }
     S.phase = "ready";
     const landed = new Set(S.history.map((x) => x.id));
     let mine = null;
@@ -713,9 +726,14 @@
       else if (p.oldSocket && S.serverQueued === 0) S.pending.delete(id);   // lost with the old connection
     }
     drawRender();
+    if (h.reason === "refine") {
+      const last = S.latencies[S.latencies.length - 1];
+      if (last && last.id === h.stroke_id && last.refineMs === undefined) last.refineMs = performance.now() - last.upAt;
+    }
     if (S.firstImageMs === null) { S.firstImageMs = performance.now(); S.progressBeforeImage = S.progressCount; }
     if (mine) {
-      S.latencies.push({ id: h.stroke_id, ms: performance.now() - mine.upAt, version: h.version });
+      S.latencies.push({ id: h.stroke_id, ms: performance.now() - mine.upAt, version: h.version, upAt: mine.upAt,
+        preview: S.preview });
       if (S.errorShown && S.lastError && S.lastError.stroke_id !== h.stroke_id) clearError();
     }
     if (S.verify.version !== null && S.version > S.verify.version && S.verify.rgb !== null) S.verify.stale = true;
