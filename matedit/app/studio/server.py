@@ -158,6 +158,16 @@ class Hub:
             await asyncio.to_thread(self.thread.join, 10.0)      # a daemon: a long solve does not hold the exit
         for c in list(self.clients):
             c.send(_STOP)
+        shutil.rmtree(Path(self.config.outdir) / ".verify", ignore_errors=True)   # the verify jobs' scenes
+
+    def replay_hint(self) -> str | None:
+        """The ``matedit edit`` command that replays the session's log (None before the state is ready)."""
+        st = self.state
+        if st is None or not hasattr(st, "edit_settings"):
+            return None
+        es = st.edit_settings
+        return (f"matedit edit {self.config.scene} --paint {Path(self.config.outdir) / 'strokes.json'} "
+                f"--res {st.width}x{st.height} --caches {es.caches} --seed {es.seed}")
 
     def _post(self, fn, *args) -> None:
         """Run ``fn(*args)`` on the loop (from the solve thread)."""
@@ -632,4 +642,7 @@ def serve(config: StudioConfig, *, show_hint: bool = True, state_factory=None) -
         sock.close()
     print(f"matedit studio: stopped after {time.perf_counter() - t0:.0f} s; the strokes are in "
           f"{Path(config.outdir) / 'strokes.json'}", flush=True)
+    hint = app.state.hub.replay_hint()
+    if hint:
+        print(f"  continue: matedit studio {config.scene} --resume {config.outdir}\n  replay:   {hint}", flush=True)
     return 0
