@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
+from websockets.sync.client import connect as ws_connect
 
 from matedit.app.studio.protocol import (MAX_MESSAGE_BYTES, MessageError, pack_frame, parse_client_message,
                                          unpack_frame)
@@ -498,3 +499,57 @@ def test_cold_start_progress_then_ready(studio):
     assert ready["phase"] == "ready" and ready["width"] == 32 and steps and steps[-1] in ("cold start", "render")
     assert until(ws, "state")[0]["version"] == 0
     ws.close()
+
+
+def _start_server(args, cwd):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "matedit.app.cli", "studio", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, cwd=cwd)
+    line = proc.stdout.readline()
+    url = re.search(r"open http://127\.0\.0\.1:(\d+)/", line)
+    assert url, line
+    return proc, int(url.group(1))
+
+
+def _ws_messages(ws, until_type, timeout=60.0):
+    out = []
+    deadline = time.monotonic() + timeout
+    while True:
+        m = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+        head = json.loads(m) if isinstance(m, str) else unpack_frame(m)[0]
+        out.append(head)
+        if head["type"] == until_type and (until_type != "hello" or head["phase"] == "ready"):
+            return out
+
+
+def test_killed_mid_solve_then_resume_replays_every_accepted_stroke(tmp_path):
+    """SIGKILL the server while strokes wait to be solved; ``--resume`` replays every stroke it accepted."""
+    out = tmp_path / "s"
+    scene = str(ROOT / "scenes" / "cornell.xml")
+    proc, port = _start_server([scene, "--port", "0", "--res", "48x48", "--caches", "0", "-o", str(out),
+                                "--token", TOKEN], tmp_path)
+    ids = [f"k{i}" for i in range(4)]
+    try:
+        with ws_connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}", max_size=None) as ws:
+            _ws_messages(ws, "hello", timeout=120)
+            _ws_messages(ws, "state")
+            for i, sid in enumerate(ids):
+                ws.send(stroke(sid, x=8 + 9 * i, y=44, radius=2, color="#906050"))
+            queued = [m for m in _ws_messages(ws, "queued") if m["type"] == "queued"]
+            while len(queued) < len(ids) or queued[-1]["stroke_id"] != ids[-1]:
+                queued += [m for m in _ws_messages(ws, "queued") if m["type"] == "queued"]
+            proc.kill()                                  # every stroke is accepted (queued), most not solved
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    assert [e["id"] for e in json.loads((out / "strokes.json").read_text())["strokes"]] == ids
+    proc, port = _start_server([scene, "--port", "0", "--resume", str(out), "--token", TOKEN], tmp_path)
+    try:
+        with ws_connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}", max_size=None) as ws:
+            _ws_messages(ws, "hello", timeout=120)
+            state = [m for m in _ws_messages(ws, "state", timeout=120) if m["type"] == "state"][-1]
+        assert state["reason"] == "resume" and [h["id"] for h in state["history"]] == ids
+    finally:
+        proc.send_signal(2)
+        proc.communicate(timeout=30)
+    assert proc.returncode == 0
