@@ -138,7 +138,8 @@ def test_frame_round_trip_and_layout():
     ({"color": "red"}, "message.stroke.color"), ({"exposure": 0}, "message.stroke.exposure"),
     ({"mode": "sideways"}, "message.stroke.mode"), ({"reach": "far"}, "message.stroke.reach"),
     ({"feather": -1}, "message.stroke.feather"), ({"points": []}, "message.stroke.points"),
-    ({"points": [[1, float("nan")]]}, "message.stroke.points[0]"), ({"points": [[1, 2, 3]]}, "message.stroke.points[0]"),
+    ({"points": [[1, float("nan")]]}, "message.stroke.points[0]"),
+    ({"points": [[1, 2, 3]]}, "message.stroke.points[0]"),
     ({"id": ""}, "message.stroke.id"), ({"extra": 1}, "message.stroke"), ({"source": 3}, "message.stroke.source"),
 ])
 def test_parse_refuses_each_bad_field(change, where):

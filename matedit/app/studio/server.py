@@ -140,7 +140,10 @@ class Hub:
         self.verify_task: asyncio.Task | None = None
         self.verify_version: int | None = None
         self.verify_stale = False
-        self.verify_serial = 0
+        self.verify_stale_sent = False
+        self.verify_serial = 0                          # bumped by every verify request and cancel
+        self.verify_pending = False                     # a verify's inputs are being written
+        self.received = 0                               # actions accepted so far
         self.strokes = 0
 
     # -- the solve thread ----------------------------------------------------------------------------
@@ -222,7 +225,7 @@ class Hub:
                     "see the terminal (MATEDIT_DEBUG=1 for details); the edit is as before this action"))
                 continue
             self._post(self._on_done, kind, payload, result)
-            if kind == "action" and self.jobs.empty() and hasattr(state, "refine"):
+            if self.jobs.empty() and hasattr(state, "refine"):
                 try:                                     # the full render after a quick preview, when idle
                     refined = state.refine()
                 except Exception:                        # noqa: BLE001 -- the quick image stays; say so
@@ -261,6 +264,8 @@ class Hub:
     def _on_error(self, kind, payload, exc: UserError) -> None:
         if kind == "action":
             self.waiting -= 1
+        if kind == "verify" and payload["serial"] == self.verify_serial:
+            self.verify_pending = False
         sid = payload.get("id") if kind == "action" and payload.get("type") == "stroke" else None
         self.broadcast(error_message(exc, stroke_id=sid))
 
@@ -343,6 +348,7 @@ class Hub:
                                 "see the error shown; fix it and start the studio again")
             if kind in SOLVE_TYPES:
                 self.state.accept(msg)                    # in the log before it is solved
+                self.received += 1
                 if kind == "stroke":
                     c.send(text_message("queued", stroke_id=sid, position=self.waiting))
                     self._mark_verify_stale()
@@ -354,9 +360,11 @@ class Hub:
                 if self.verify_task is not None:
                     self._cancel_verify("a new verify replaced it")
                 self.verify_serial += 1
-                self.jobs.put(("verify", {"spp": msg["spp"], "serial": self.verify_serial}))
+                self.verify_pending = True
+                self.jobs.put(("verify", {"spp": msg["spp"], "serial": self.verify_serial,
+                                          "received": self.received}))
             elif kind == "verify_cancel":
-                if self.verify_task is None:
+                if self.verify_task is None and not self.verify_pending:
                     raise UserError("message.verify_cancel", "no verify is running", "start one with verify")
                 self._cancel_verify("cancelled")
             elif kind == "save":
@@ -374,6 +382,7 @@ class Hub:
     def _start_verify(self, inputs: dict, folder: Path, payload: dict) -> None:
         if payload["serial"] != self.verify_serial:       # replaced or cancelled while its inputs were written
             return
+        self.verify_pending = False
         spp = payload["spp"] or self.state.edit_settings.verify_spp
         try:
             job = self.verify_factory(inputs, spp=spp, seed=self.config.seed, workdir=folder,
@@ -381,7 +390,12 @@ class Hub:
         except UserError as exc:
             self.broadcast(error_message(exc))
             return
-        self.verify_job, self.verify_version, self.verify_stale = job, inputs["version"], False
+        # an action accepted after the request was solved after these inputs were taken: stale from the start
+        stale = self.received > payload["received"]
+        if stale and hasattr(job, "stale"):
+            job.stale = True
+        self.verify_job, self.verify_version, self.verify_stale, self.verify_stale_sent = (
+            job, inputs["version"], stale, False)
         self.verify_task = asyncio.ensure_future(self._run_verify(job, inputs["version"], spp))
 
     async def _run_verify(self, job, version: int, spp: int) -> None:
@@ -392,6 +406,8 @@ class Hub:
             h.setdefault("version", version)
             h["stale"] = self.verify_stale
             self.broadcast(pack_frame(h, arrays) if arrays else text_message(h.pop("type"), **h))
+            if h.get("status") == "started" and self.verify_stale and not self.verify_stale_sent:
+                self._announce_stale()
         try:
             await job.run(emit)
         except asyncio.CancelledError:
@@ -409,13 +425,20 @@ class Hub:
             self.verify_stale = True
             if hasattr(self.verify_job, "stale"):
                 self.verify_job.stale = True
-            self.broadcast(text_message("verify", status="stale", version=self.verify_version,
-                                        message="the edit changed since this verify started"))
+            self._announce_stale()
+
+    def _announce_stale(self) -> None:
+        self.verify_stale_sent = True
+        self.broadcast(text_message("verify", status="stale", version=self.verify_version, stale=True,
+                                    message="the edit changed since this verify started"))
 
     def _cancel_verify(self, why: str) -> None:
         job, version = self.verify_job, self.verify_version
         self.verify_serial += 1
         if job is None:
+            if self.verify_pending:                       # its inputs were still being written
+                self.verify_pending = False
+                self.broadcast(text_message("verify", status="cancelled", version=None, message=why))
             return
         job.cancel()
         if self.verify_task is not None:

@@ -44,8 +44,8 @@ from matedit.core.settings import need, need_finite, need_int
 
 from ..edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
 
-__all__ = ["StudioConfig", "Change", "StudioState", "ActionLog", "stroke_item", "replay_model", "history_item", "write_log",
-           "STUDIO_FILE", "LOG_FILE"]
+__all__ = ["StudioConfig", "Change", "StudioState", "ActionLog", "stroke_item", "replay_model", "history_item",
+           "write_log", "STUDIO_FILE", "LOG_FILE"]
 
 #: The session's settings in ``OUTDIR``.
 STUDIO_FILE = "studio.json"
