@@ -208,7 +208,8 @@ def _add_studio_parser(sub) -> None:
     s.add_argument("-o", "--output", default=None, metavar="OUTDIR",
                    help="session folder (default: out/studio_SCENE); must be empty or new")
     s.add_argument("--resume", default=None, metavar="OUTDIR",
-                   help="continue the session in OUTDIR (its strokes replayed; its resolution, caches and seed)")
+                   help="continue the session in OUTDIR (its strokes replayed; its resolution, caches, seed and "
+                        "exposure)")
     s.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed of every random choice")
     s.add_argument("--exposure", type=positive_float("--exposure"), default=1.0,
                    help="display exposure the page starts with")

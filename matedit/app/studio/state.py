@@ -178,13 +178,14 @@ class Change:
 def stroke_item(msg: dict, *, exposure: float) -> dict:
     """The log item (:mod:`edit.strokes`) of a parsed ``stroke`` message: its paint inline, its id.
 
-    ``hardness`` and ``exposure`` go into the paint only when they differ from the defaults (a hard brush;
-    ``exposure``, the session's), so a log of plain strokes stays in the plain stroke-JSON format.
+    ``hardness`` goes into the paint only when the brush is soft, ``exposure`` unless both it and the
+    session's ``exposure`` are 1 (the paint loaders' default, so that ``matedit edit --paint`` without
+    ``--exposure`` reads the colours as they were chosen); a log of plain strokes stays plain stroke JSON.
     """
     brush = {"points": msg["points"], "radius": msg["radius"], "color": msg["color"]}
     if msg["hardness"] != 1.0:
         brush["hardness"] = msg["hardness"]
-    if msg["exposure"] != exposure:
+    if msg["exposure"] != 1.0 or exposure != 1.0:
         brush["exposure"] = msg["exposure"]
     item = {"id": msg["id"], "paint": [brush], "mode": msg["mode"], "reach": msg["reach"]}
     if msg.get("feather") is not None:
@@ -361,9 +362,10 @@ class StudioState:
         saved = read_json(self.outdir / STUDIO_FILE) if config.resume else None
         caches = int(saved.get("caches", config.caches)) if saved else config.caches
         seed = int(saved.get("seed", config.seed)) if saved else config.seed
+        exposure = float(saved.get("exposure", config.exposure)) if saved else config.exposure
         res = tuple(saved["resolution"]) if saved else config.res
         self.variant = reference.use_variant(config.variant)
-        self.edit_settings = EditSettings(caches=caches, seed=seed, exposure=config.exposure).validate()
+        self.edit_settings = EditSettings(caches=caches, seed=seed, exposure=exposure).validate()
         self.session = self._cold_start(res)
         self.editor = Editor(self.session, exact_undo=config.exact_undo)
         self.width, self.height = self.editor.size
@@ -379,7 +381,7 @@ class StudioState:
         self.outdir.mkdir(parents=True, exist_ok=True)
         write_json(self.outdir / STUDIO_FILE, {
             "format": _STUDIO_FORMAT, "scene": str(config.scene), "resolution": [self.width, self.height],
-            "caches": caches, "seed": seed, "exposure": config.exposure})
+            "caches": caches, "seed": seed, "exposure": exposure})
         self._reason = "initial"
         applied = []
         if config.resume:
