@@ -226,14 +226,15 @@ def test_with_caches_quick_preview_then_refine_and_exact_undo(tmp_path):
 
 
 def test_log_exposure_makes_the_replay_independent_of_defaults(tmp_path, capsys):
-    """A colour chosen under exposure 2 in a session at exposure 2: the log says so, and ``matedit edit --paint``
-    without ``--exposure`` (default 1) replays the same maps."""
+    """A soft stroke whose colour was chosen under exposure 2 in a session at exposure 2: the log says so, and
+    ``matedit edit --paint`` without ``--exposure`` (default 1) replays the same maps."""
     out = tmp_path / "s"
     st = StudioState(StudioConfig(scene=SCENE, outdir=out, res=RES, caches=0, exposure=2.0))
     before = st.before()
-    act(st, msg(id="e1", exposure=2.0, color=colour_near(2.0 * before, 34, 58, (1.0, 0.6, 0.6))))
+    act(st, msg(id="e1", exposure=2.0, hardness=0.5, radius=4.0,
+                color=colour_near(2.0 * before, 34, 58, (1.0, 0.6, 0.6))))
     log = json.loads((out / "strokes.json").read_text())["strokes"]
-    assert log[0]["paint"][0]["exposure"] == 2.0
+    assert log[0]["paint"][0]["exposure"] == 2.0 and log[0]["paint"][0]["hardness"] == 0.5
     st.save()
     rc = main(["edit", str(SCENE), "--paint", str(out / "strokes.json"), "--res", "64x64", "--caches", "0",
                "-o", str(tmp_path / "r")])
