@@ -6,6 +6,7 @@ distance). The server's own code (token, origin, queue, roles, verify wiring, th
 """
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import re
@@ -24,6 +25,7 @@ from websockets.sync.client import connect as ws_connect
 
 from matedit.app.studio.protocol import (MAX_MESSAGE_BYTES, MessageError, pack_frame, parse_client_message,
                                          unpack_frame)
+from matedit.app.studio import server as studio_server
 from matedit.app.studio.server import make_app
 from matedit.app.studio.state import StudioConfig
 from studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob, gradient
@@ -554,3 +556,43 @@ def test_killed_mid_solve_then_resume_replays_every_accepted_stroke(tmp_path):
         proc.send_signal(2)
         proc.communicate(timeout=30)
     assert proc.returncode == 0
+
+
+def test_a_tab_that_does_not_read_gets_the_newest_state_not_every_frame(monkeypatch):
+    """A blocked socket: past the backlog limit the older queued state frames are dropped, text is kept, and
+    the frames it finally gets end with the newest state."""
+    monkeypatch.setattr(studio_server, "MAX_BACKLOG_BYTES", 5 * 4 * 64 * 64 * 3)
+    img = np.zeros((64, 64, 3), np.float32)
+
+    class BlockedSocket:
+        def __init__(self):
+            self.gate = asyncio.Event()
+            self.got = []
+
+        async def send_bytes(self, b):
+            await self.gate.wait()
+            self.got.append(unpack_frame(b)[0])
+
+        async def send_text(self, t):
+            await self.gate.wait()
+            self.got.append(json.loads(t))
+
+    async def scenario():
+        ws = BlockedSocket()
+        c = studio_server._Client(ws, 1)
+        c.sender = asyncio.create_task(c.run_sender())
+        for v in range(40):
+            c.send(pack_frame({"type": "state", "version": v}, {"rgb": img}))
+            if v % 10 == 0:
+                c.send(json.dumps({"type": "queued", "position": v}))
+        await asyncio.sleep(0.05)
+        held = c.backlog
+        ws.gate.set()
+        c.send(studio_server._STOP)
+        await asyncio.wait_for(c.sender, 10)
+        return ws.got, held, c.dropped
+    got, held, dropped = asyncio.run(scenario())
+    assert held <= studio_server.MAX_BACKLOG_BYTES + 4 * 64 * 64 * 3 + 200
+    versions = [m["version"] for m in got if m["type"] == "state"]
+    assert versions[-1] == 39 and versions == sorted(versions) and dropped == 40 - len(versions) > 0
+    assert [m["position"] for m in got if m["type"] == "queued"] == [0, 10, 20, 30]

@@ -22,8 +22,10 @@ as the server was told to be reached (DNS rebinding); an ``Origin`` other than t
 from __future__ import annotations
 
 import asyncio
+import collections
 import errno
 import ipaddress
+import json
 import mimetypes
 import os
 import queue
@@ -64,6 +66,10 @@ WS_MAX_BYTES = 4 << 20
 STATIC_DIR = Path(__file__).parent / "static"
 #: Close codes: no or a wrong token; a foreign origin.
 CLOSE_TOKEN, CLOSE_ORIGIN = 4401, 4403
+#: Bytes queued for one socket past which superseded images are dropped (:class:`_Client`).
+MAX_BACKLOG_BYTES = 64 << 20
+#: The binary frames a later one of the same type supersedes.
+_SUPERSEDED = ("state", "verify_frame")
 #: Host names that always reach a studio on this machine.
 _LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
 _STOP = object()
@@ -75,27 +81,60 @@ _FORBIDDEN_PAGE = """<!doctype html><meta charset="utf-8"><title>matedit studio<
 
 
 class _Client:
-    """One socket: its role and its send queue (drained by its own sender task, in order)."""
+    """One socket: its role and its send queue, drained in order by its own sender task.
+
+    A tab that does not read (a suspended background tab) must not make the server hold every frame for it:
+    past :data:`MAX_BACKLOG_BYTES` queued, the oldest queued images that a later one of the same type
+    supersedes (``state``: the whole visible state; ``verify_frame``: the render so far) are dropped, so the
+    tab gets the newest state when it reads again; text messages are never dropped."""
 
     def __init__(self, ws: WebSocket, number: int):
         self.ws = ws
         self.number = number
         self.role = "viewer"
-        self.outbox: asyncio.Queue = asyncio.Queue()
+        self.outbox: collections.deque = collections.deque()    # (type or None, message)
+        self.backlog = 0                                        # bytes of the queued messages
+        self.dropped = 0                                        # images dropped for a slow reader
+        self.wake = asyncio.Event()
         self.sender: asyncio.Task | None = None
         self.open = True
 
     def send(self, message) -> None:
-        """Queue a text (str) or binary (bytes) frame."""
-        if self.open:
-            self.outbox.put_nowait(message)
+        """Queue a text (str) or binary (bytes) frame (or :data:`_STOP`)."""
+        if not self.open and message is not _STOP:
+            return
+        kind = _frame_type(message) if isinstance(message, bytes) else None
+        self.outbox.append((kind, message))
+        self.backlog += len(message) if isinstance(message, (str, bytes)) else 0
+        if self.backlog > MAX_BACKLOG_BYTES:
+            self._shed()
+        self.wake.set()
+
+    def _shed(self) -> None:
+        """Drop superseded images, oldest first, until the backlog fits (module docstring)."""
+        newest = {}
+        for i, (kind, _) in enumerate(self.outbox):
+            if kind in _SUPERSEDED:
+                newest[kind] = i
+        keep = collections.deque()
+        for i, (kind, m) in enumerate(self.outbox):
+            if self.backlog > MAX_BACKLOG_BYTES and kind in _SUPERSEDED and i != newest[kind]:
+                self.backlog -= len(m)
+                self.dropped += 1
+                continue
+            keep.append((kind, m))
+        self.outbox = keep
 
     async def run_sender(self) -> None:
         try:
             while True:
-                m = await self.outbox.get()
+                while not self.outbox:
+                    self.wake.clear()
+                    await self.wake.wait()
+                _, m = self.outbox.popleft()
                 if m is _STOP:
                     return
+                self.backlog -= len(m)
                 if isinstance(m, bytes):
                     await self.ws.send_bytes(m)
                 else:
@@ -104,6 +143,15 @@ class _Client:
             self.open = False
         except Exception:                                # noqa: BLE001 -- a dead socket, whatever its error
             self.open = False
+
+
+def _frame_type(data: bytes) -> str | None:
+    """The ``type`` of a binary frame's header (:func:`~matedit.app.studio.protocol.pack_frame`)."""
+    n = int.from_bytes(data[:4], "little")
+    try:
+        return json.loads(data[4:4 + n]).get("type")
+    except (ValueError, AttributeError):
+        return None
 
 
 class Hub:
@@ -320,7 +368,7 @@ class Hub:
         c.open = False
         if c in self.clients:
             self.clients.remove(c)
-        c.outbox.put_nowait(_STOP)
+        c.send(_STOP)
         if c.role == "writer" and self.clients and not any(o.role == "writer" for o in self.clients):
             heir = self.clients[0]                        # the oldest viewer
             heir.role = "writer"
