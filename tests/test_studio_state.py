@@ -243,3 +243,18 @@ def test_log_exposure_makes_the_replay_independent_of_defaults(tmp_path, capsys)
     assert mine and mine.keys() == theirs.keys()
     for name in mine:
         assert np.abs(mine[name] - theirs[name]).max() <= 1e-6, name  # measured 0.0
+
+
+def test_a_second_save_removes_the_first_saves_stale_maps(tmp_path):
+    out = tmp_path / "s"
+    st = StudioState(StudioConfig(scene=SCENE, outdir=out, res=RES, caches=0))
+    before = st.before()
+    act(st, msg(id="a", color=colour_near(before, 34, 58, (1.0, 0.6, 0.6))))
+    act(st, msg(id="b", points=[[20.0, 40.0]], color=colour_near(before, 20, 40, (0.6, 0.6, 1.0))))
+    first = set(st.save())
+    act(st, {"type": "undo"})
+    second = set(st.save())
+    gone = first - second
+    assert gone and not any((out / g).exists() for g in gone)
+    assert all((out / n).is_file() for n in second) and (out / "studio.json").is_file()
+    reference.load_scene(out / "scene.xml", res=RES)

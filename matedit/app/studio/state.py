@@ -379,9 +379,10 @@ class StudioState:
         self._redo: list[dict] = []           # items redo can re-apply (top last)
         self.warnings: list[str] = []         # the replay's (a logged stroke it refused)
         self.outdir.mkdir(parents=True, exist_ok=True)
-        write_json(self.outdir / STUDIO_FILE, {
-            "format": _STUDIO_FORMAT, "scene": str(config.scene), "resolution": [self.width, self.height],
-            "caches": caches, "seed": seed, "exposure": exposure})
+        self._settings = {"format": _STUDIO_FORMAT, "scene": str(config.scene),
+                          "resolution": [self.width, self.height], "caches": caches, "seed": seed,
+                          "exposure": exposure, "saved": list(saved.get("saved", [])) if saved else []}
+        write_json(self.outdir / STUDIO_FILE, self._settings)
         self._reason = "initial"
         applied = []
         if config.resume:
@@ -602,7 +603,8 @@ class StudioState:
 
     def save(self) -> list[str]:
         """Write ``OUTDIR`` as ``matedit edit`` does (:func:`matedit.app.edit_outputs.write_edit_outputs`),
-        plus the stroke log; returns the names of the files written.
+        plus the stroke log; returns the names of the files written. Files an earlier save wrote that this
+        one does not (``studio.json`` lists them) are removed, so ``OUTDIR`` holds one edit.
 
         Raises
         ------
@@ -633,5 +635,12 @@ class StudioState:
 
         def extra(staging: Path) -> None:
             write_log(staging / LOG_FILE, log)
-        return write_edit_outputs(self.outdir, s, self._before, after, meta, extra=extra)
+        names = write_edit_outputs(self.outdir, s, self._before, after, meta, extra=extra)
+        # the files an earlier save wrote and this one does not (the map of an object no longer edited)
+        for old in set(self._settings["saved"]) - set(names) - {LOG_FILE, STUDIO_FILE}:
+            if "/" not in old and not old.startswith("."):
+                (self.outdir / old).unlink(missing_ok=True)
+        self._settings["saved"] = names
+        write_json(self.outdir / STUDIO_FILE, self._settings)
+        return names
 
