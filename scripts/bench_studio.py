@@ -289,8 +289,8 @@ def main() -> int:
             r.update(phase=phase, index=k, rss_kib=_rss_kib(pid))
             rss.append({"stroke": k, "phase": phase, **r["rss_kib"]})
             k += 1
-            full = "" if r["full_render_latency_s"] is None else f", full render {r['full_render_latency_s']:.3f} s"
-            print(f"  {phase:9s} stroke {k:3d}: {r['latency_s']:.3f} s in the page{full}"
+            tail = "" if r["full_render_latency_s"] is None else f", full render {r['full_render_latency_s']:.3f} s"
+            print(f"  {phase:9s} stroke {k:3d}: {r['latency_s']:.3f} s in the page{tail}"
                   f" (server total {(r['server'] or {}).get('total_s', float('nan')):.3f} s)"
                   f"  RSS {r['rss_kib']['VmRSS'] / 1024:.0f} MiB", flush=True)
             return r
