@@ -189,6 +189,11 @@
   // ---------------------------------------------------------------------------------------------------------
   function resize(W, H) {
     if (W === S.W && H === S.H && frame) return;
+    if (frame) {                                   // another size (a different session): drop the old images
+      S.current = S.before = S.currentBytes = S.beforeBytes = null;
+      Object.assign(S.verify, { rgb: null, de: null, rgbBytes: null, deBytes: null });
+      el.stage.classList.add("empty");
+    }
     S.W = W; S.H = H;
     canvas.width = W; canvas.height = H;
     frame = ctx.createImageData(W, H);
@@ -391,7 +396,7 @@
     el.verifyFill.style.width = v.target ? `${Math.min(100, (100 * v.spp) / v.target)}%` : "0";
     el.verifyStale.hidden = !v.stale;
     el.verifyMessage.textContent = v.message || "";
-    el.verifyMessage.className = `verify-message${v.status === "failed" ? " failed" : ""}`;
+    el.verifyMessage.className = `verify-message${v.status === "failed" || v.status === "refused" ? " failed" : ""}`;
     const have = v.rgb !== null;
     el.verifyWipe.disabled = !have; el.verifyShow.disabled = !have; el.verifyDe.disabled = !have;
     el.colorbarWrap.hidden = !(have && el.verifyDe.checked);
@@ -403,7 +408,6 @@
     const writer = S.connected && S.role === "writer";
     const live = writer && S.current !== null && S.phase !== "cold";
     for (const fs of document.querySelectorAll("fieldset.writer-only")) fs.disabled = !live;
-    for (const b of [el.undo, el.redo, el.reset]) b.disabled = true;
     el.undo.disabled = !live || S.history.length === 0;
     el.reset.disabled = !live || S.history.length === 0;
     el.redo.disabled = !live || S.redo === 0;
