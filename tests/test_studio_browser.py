@@ -521,7 +521,7 @@ def test_exposure_is_display(page, tmp_path):
 
 
 def test_strokes_queue_during_a_slow_solve(page, tmp_path):
-    with studio(tmp_path, functools.partial(Fake, delay_s=1.0)) as s:
+    with studio(tmp_path, functools.partial(Fake, delay_s=2.0)) as s:
         open_studio(page, s)
         h, w = canvas_rgb(page).shape[:2]
         set_brush(page, color="#e0a020", radius=3.0)
