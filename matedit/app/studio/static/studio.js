@@ -108,7 +108,7 @@
   const S = {
     W: 0, H: 0,
     hello: null, role: null, roleMessage: "", phase: null,
-    connected: false, firstHello: true, helloSerial: 0,
+    connected: false, firstHello: true, helloSerial: 0, awaitingState: true,
     version: -1, history: [], redo: 0, serverQueued: 0,
     warnings: [], edits: [], deltaE: null, timings: null, reason: null,
     lastError: null, errorShown: false,
@@ -558,7 +558,7 @@
         S.progress = { phase: m.phase, step: m.step, done: m.done, total: m.total, elapsed_s: m.elapsed_s };
         S.progressCount += 1;
         S.phase = m.phase === "resume" ? "resume" : "cold";
-        if (S.current === null || m.phase === "resume") showProgress(m);
+        if (S.awaitingState) showProgress(m);        // the editor (re)starting: over the last image shown
         renderStatus();
         return;
       case "queued": {
@@ -605,6 +605,7 @@
     // While the editor starts, the server knows only the scene and OUTDIR; the full hello (size, objects,
     // defaults) comes when it is ready, before the first image.
     S.helloSerial += 1;
+    S.awaitingState = true;
     for (const p of S.pending.values()) p.oldSocket = true;   // may or may not have reached the server
     S.role = m.role; S.phase = m.phase;
     S.roleMessage = m.role === "viewer" ? (m.message || "another tab is painting this session; this one watches") : "";
@@ -634,8 +635,8 @@
       el.progress.hidden = false;
       el.progress.querySelector(".progress-title").textContent = "The editor could not start";
       el.progressText.textContent = "see the message beside the render; fix it and restart matedit studio";
-    } else if (m.phase === "cold" && S.current === null) {
-      showProgress(S.progress || { phase: "cold", step: "waiting for the editor", done: 0, total: 0 });
+    } else if (m.phase === "cold") {
+      showProgress({ phase: "cold", step: "waiting for the editor", done: 0, total: 0 });
     }
     renderAll();
   }
@@ -722,6 +723,7 @@
       S.timings = h.timings || null;
     }
     S.phase = "ready";
+    S.awaitingState = false;
     const landed = new Set(S.history.map((x) => x.id));
     let mine = null;
     if (h.stroke_id && S.pending.has(h.stroke_id)) mine = S.pending.get(h.stroke_id);
