@@ -105,6 +105,19 @@ def _finished(progress: dict | None) -> float | None:
     return None
 
 
+def _lat(strokes: list[dict]) -> list[float]:
+    return [r["latency_s"] for r in strokes]
+
+
+def _full(strokes: list[dict]) -> list[float]:
+    return [r["full_render_latency_s"] for r in strokes if r["full_render_latency_s"] is not None]
+
+
+def _srv(strokes: list[dict], key: str) -> list[float]:
+    """The server's own ``timings[key]`` of each stroke that reports it."""
+    return [r["server"][key] for r in strokes if (r["server"] or {}).get(key) is not None]
+
+
 def _stats(values: list[float]) -> dict:
     a = np.asarray(values, dtype=float)
     if a.size == 0:
@@ -207,7 +220,8 @@ class Page:
         """One pointer stroke (a short drag at ``spot``); waits for its state; the page's numbers of it."""
         self.field("brush-hex", colour)
         el = self.driver.find_element(By.ID, "overlay")
-        w, h = self.driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];", el)
+        w, h = self.driver.execute_script(
+            "const r = arguments[0].getBoundingClientRect(); return [r.width, r.height];", el)
         zoom = w / width
         x, y = spot[0] * width, spot[1] * height
         span = 2.0 * radius
@@ -279,7 +293,7 @@ def main() -> int:
                 "server_cold_s": (first["timings"] or {}).get("cold_s", status.get("cold_s", _finished(first["last"]))),
                 "progress_messages_before_image": first["progress"], "last_progress": first["last"],
                 "api_status": status}
-        hello = page.hook("({hasIndirect: document.querySelector('input[name=\"mode\"][value=\"indirect\"]').disabled === false})")
+        has_indirect = page.hook("!document.querySelector('input[name=\"mode\"][value=\"indirect\"]').disabled")
         pid = server.proc.pid
         k = 0
 
@@ -301,7 +315,7 @@ def main() -> int:
         warm = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "warmup") for i in range(args.warmup)]
         direct = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "direct") for i in range(args.direct)]
         indirect = []
-        if hello["hasIndirect"] and args.indirect > 0:
+        if has_indirect and args.indirect > 0:
             page.mode("indirect")
             indirect = [one(INDIRECT_SPOTS[i % len(INDIRECT_SPOTS)], "indirect") for i in range(args.indirect)]
             page.mode("direct")
@@ -313,10 +327,7 @@ def main() -> int:
         hold_max = max((h["rss_kib"]["VmRSS"] for h in hold), default=warm_kib)
         hold_first = hold[0]["rss_kib"]["VmRSS"] if hold else warm_kib
         all_max = max(r["VmRSS"] for r in rss)
-        lat = lambda rs: [r["latency_s"] for r in rs]                      # noqa: E731
-        full = lambda rs: [r["full_render_latency_s"] for r in rs if r["full_render_latency_s"] is not None]  # noqa: E731
-        srv = lambda rs, key: [(r["server"] or {}).get(key) for r in rs if (r["server"] or {}).get(key) is not None]  # noqa: E731
-        d_stats, i_stats = _stats(lat(direct)), _stats(lat(indirect))
+        d_stats, i_stats = _stats(_lat(direct)), _stats(_lat(indirect))
         result = {
             "benchmark": "studio",
             "settings": {"scene": str(args.scene.relative_to(ROOT) if args.scene.is_relative_to(ROOT) else args.scene),
@@ -327,16 +338,16 @@ def main() -> int:
             "machine": provenance(os.environ.get("MATEDIT_VARIANT", reference.DEFAULT_VARIANT)),
             "targets": TARGETS,
             "cold_start": cold,
-            "direct": {**d_stats, "server_total": _stats(srv(direct, "total_s")),
+            "direct": {**d_stats, "server_total": _stats(_srv(direct, "total_s")),
                        "page_overhead": _stats([r["latency_s"] - r["server"]["total_s"] for r in direct
                                                 if (r["server"] or {}).get("total_s") is not None]),
-                       "server_solve": _stats(srv(direct, "solve_s")),
+                       "server_solve": _stats(_srv(direct, "solve_s")),
                        "meets_median": d_stats.get("median_s", np.inf) <= TARGETS["direct_median_s"],
                        "meets_p95": d_stats.get("p95_s", np.inf) <= TARGETS["direct_p95_s"]},
-            "direct_full_render": _stats(full(direct)),
-            "indirect": {**i_stats, "server_total": _stats(srv(indirect, "total_s")),
-                         "full_render": _stats(full(indirect)),
-                         "meets_aim": i_stats.get("median_s", np.inf) <= TARGETS["indirect_median_s"] if indirect else None},
+            "direct_full_render": _stats(_full(direct)),
+            "indirect": {**i_stats, "server_total": _stats(_srv(indirect, "total_s")),
+                         "full_render": _stats(_full(indirect)),
+                         "meets_aim": (i_stats["median_s"] <= TARGETS["indirect_median_s"]) if indirect else None},
             "memory": {"warm_rss_mib": warm_kib / 1024, "hold_max_rss_mib": hold_max / 1024,
                        "all_max_rss_mib": all_max / 1024, "limit_mib": 1.1 * warm_kib / 1024,
                        "hold_growth": hold_max / warm_kib - 1.0,

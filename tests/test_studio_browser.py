@@ -531,7 +531,8 @@ def test_strokes_queue_during_a_slow_solve(page, tmp_path):
         # Three strokes out, the first still solving: the page shows them pending (queued, on the overlay).
         assert hook(page, "queued") >= 2
         overlay_alpha = page.execute_script("""
-            const o = document.getElementById('overlay'); const d = o.getContext('2d').getImageData(0, 0, o.width, o.height).data;
+            const o = document.getElementById('overlay');
+            const d = o.getContext('2d').getImageData(0, 0, o.width, o.height).data;
             let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;""")
         assert overlay_alpha > 0
         wait_for(page, "s.historyLength === 3 && s.queued === 0", 60, "all three strokes")
