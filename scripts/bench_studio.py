@@ -318,6 +318,8 @@ def main() -> int:
         if has_indirect and args.indirect > 0:
             page.mode("indirect")
             indirect = [one(INDIRECT_SPOTS[i % len(INDIRECT_SPOTS)], "indirect") for i in range(args.indirect)]
+            notes.append(f"indirect mode: {args.indirect} strokes against direct's {args.direct} (each indirect "
+                         "solve costs several direct ones); their median/p95 are of so few strokes")
             page.mode("direct")
         else:
             notes.append("indirect phase skipped: the session has no indirect light (caches 0)")
