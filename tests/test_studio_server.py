@@ -6,6 +6,7 @@ distance). The server's own code (token, origin, queue, roles, verify wiring, th
 """
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import re
@@ -20,9 +21,11 @@ import numpy as np
 import pytest
 from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
+from websockets.sync.client import connect as ws_connect
 
 from matedit.app.studio.protocol import (MAX_MESSAGE_BYTES, MessageError, pack_frame, parse_client_message,
                                          unpack_frame)
+from matedit.app.studio import server as studio_server
 from matedit.app.studio.server import make_app
 from matedit.app.studio.state import StudioConfig
 from studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob, gradient
@@ -104,6 +107,8 @@ def connect(client):
     """A socket past its greeting: (ws, hello, before rgb, initial state header, its rgb)."""
     ws = open_socket(client)
     hello = until(ws, "hello")
+    while hello["phase"] == "cold":                 # connected during the cold start: the ready hello follows
+        hello = until(ws, "hello")
     _, before = until(ws, "before")
     head, arrays = until(ws, "state")
     return ws, hello, before["rgb"], head, arrays["rgb"]
@@ -135,7 +140,8 @@ def test_frame_round_trip_and_layout():
     ({"color": "red"}, "message.stroke.color"), ({"exposure": 0}, "message.stroke.exposure"),
     ({"mode": "sideways"}, "message.stroke.mode"), ({"reach": "far"}, "message.stroke.reach"),
     ({"feather": -1}, "message.stroke.feather"), ({"points": []}, "message.stroke.points"),
-    ({"points": [[1, float("nan")]]}, "message.stroke.points[0]"), ({"points": [[1, 2, 3]]}, "message.stroke.points[0]"),
+    ({"points": [[1, float("nan")]]}, "message.stroke.points[0]"),
+    ({"points": [[1, 2, 3]]}, "message.stroke.points[0]"),
     ({"id": ""}, "message.stroke.id"), ({"extra": 1}, "message.stroke"), ({"source": 3}, "message.stroke.source"),
 ])
 def test_parse_refuses_each_bad_field(change, where):
@@ -480,3 +486,113 @@ def test_quick_preview_is_followed_by_refine_when_idle(studio):
     h3, _ = until(ws, "state")
     assert h3["reason"] == "undo" and h3["version"] == 3
     ws.close()
+
+
+def test_cold_start_progress_then_ready(studio):
+    client, _, _ = studio(cold_s=1.5)
+    assert client.get(f"/api/status?token={TOKEN}").json()["phase"] == "cold"
+    ws = open_socket(client)
+    hello = until(ws, "hello")
+    assert hello["phase"] == "cold" and hello["role"] == "writer" and "width" not in hello
+    ws.send_text(stroke("early"))                               # refused until ready, not logged
+    seen = []
+    assert until(ws, "error", seen=seen)["stroke_id"] == "early"
+    ready = until(ws, "hello", seen=seen)
+    steps = [m["step"] for t, m in seen if t == "progress"]
+    assert ready["phase"] == "ready" and ready["width"] == 32 and steps and steps[-1] in ("cold start", "render")
+    assert until(ws, "state")[0]["version"] == 0
+    ws.close()
+
+
+def _start_server(args, cwd):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "matedit.app.cli", "studio", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env, cwd=cwd)
+    line = proc.stdout.readline()
+    url = re.search(r"open http://127\.0\.0\.1:(\d+)/", line)
+    assert url, line
+    return proc, int(url.group(1))
+
+
+def _ws_messages(ws, until_type, timeout=60.0):
+    out = []
+    deadline = time.monotonic() + timeout
+    while True:
+        m = ws.recv(timeout=max(0.1, deadline - time.monotonic()))
+        head = json.loads(m) if isinstance(m, str) else unpack_frame(m)[0]
+        out.append(head)
+        if head["type"] == until_type and (until_type != "hello" or head["phase"] == "ready"):
+            return out
+
+
+def test_killed_mid_solve_then_resume_replays_every_accepted_stroke(tmp_path):
+    """SIGKILL the server while strokes wait to be solved; ``--resume`` replays every stroke it accepted."""
+    out = tmp_path / "s"
+    scene = str(ROOT / "scenes" / "cornell.xml")
+    proc, port = _start_server([scene, "--port", "0", "--res", "48x48", "--caches", "0", "-o", str(out),
+                                "--token", TOKEN], tmp_path)
+    ids = [f"k{i}" for i in range(4)]
+    try:
+        with ws_connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}", max_size=None) as ws:
+            _ws_messages(ws, "hello", timeout=120)
+            _ws_messages(ws, "state")
+            for i, sid in enumerate(ids):
+                ws.send(stroke(sid, x=8 + 9 * i, y=44, radius=2, color="#906050"))
+            queued = [m for m in _ws_messages(ws, "queued") if m["type"] == "queued"]
+            while len(queued) < len(ids) or queued[-1]["stroke_id"] != ids[-1]:
+                queued += [m for m in _ws_messages(ws, "queued") if m["type"] == "queued"]
+            proc.kill()                                  # every stroke is accepted (queued), most not solved
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    assert [e["id"] for e in json.loads((out / "strokes.json").read_text())["strokes"]] == ids
+    proc, port = _start_server([scene, "--port", "0", "--resume", str(out), "--token", TOKEN], tmp_path)
+    try:
+        with ws_connect(f"ws://127.0.0.1:{port}/ws?token={TOKEN}", max_size=None) as ws:
+            _ws_messages(ws, "hello", timeout=120)
+            state = [m for m in _ws_messages(ws, "state", timeout=120) if m["type"] == "state"][-1]
+        assert state["reason"] == "resume" and [h["id"] for h in state["history"]] == ids
+    finally:
+        proc.send_signal(2)
+        proc.communicate(timeout=30)
+    assert proc.returncode == 0
+
+
+def test_a_tab_that_does_not_read_gets_the_newest_state_not_every_frame(monkeypatch):
+    """A blocked socket: past the backlog limit the older queued state frames are dropped, text is kept, and
+    the frames it finally gets end with the newest state."""
+    monkeypatch.setattr(studio_server, "MAX_BACKLOG_BYTES", 5 * 4 * 64 * 64 * 3)
+    img = np.zeros((64, 64, 3), np.float32)
+
+    class BlockedSocket:
+        def __init__(self):
+            self.gate = asyncio.Event()
+            self.got = []
+
+        async def send_bytes(self, b):
+            await self.gate.wait()
+            self.got.append(unpack_frame(b)[0])
+
+        async def send_text(self, t):
+            await self.gate.wait()
+            self.got.append(json.loads(t))
+
+    async def scenario():
+        ws = BlockedSocket()
+        c = studio_server._Client(ws, 1)
+        c.sender = asyncio.create_task(c.run_sender())
+        for v in range(40):
+            c.send(pack_frame({"type": "state", "version": v}, {"rgb": img}))
+            if v % 10 == 0:
+                c.send(json.dumps({"type": "queued", "position": v}))
+        await asyncio.sleep(0.05)
+        held = c.backlog
+        ws.gate.set()
+        c.send(studio_server._STOP)
+        await asyncio.wait_for(c.sender, 10)
+        return ws.got, held, c.dropped
+    got, held, dropped = asyncio.run(scenario())
+    assert held <= studio_server.MAX_BACKLOG_BYTES + 4 * 64 * 64 * 3 + 200
+    versions = [m["version"] for m in got if m["type"] == "state"]
+    assert versions[-1] == 39 and versions == sorted(versions) and dropped == 40 - len(versions) > 0
+    assert [m["position"] for m in got if m["type"] == "queued"] == [0, 10, 20, 30]

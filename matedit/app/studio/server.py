@@ -22,8 +22,10 @@ as the server was told to be reached (DNS rebinding); an ``Origin`` other than t
 from __future__ import annotations
 
 import asyncio
+import collections
 import errno
 import ipaddress
+import json
 import mimetypes
 import os
 import queue
@@ -64,6 +66,10 @@ WS_MAX_BYTES = 4 << 20
 STATIC_DIR = Path(__file__).parent / "static"
 #: Close codes: no or a wrong token; a foreign origin.
 CLOSE_TOKEN, CLOSE_ORIGIN = 4401, 4403
+#: Bytes queued for one socket past which superseded images are dropped (:class:`_Client`).
+MAX_BACKLOG_BYTES = 64 << 20
+#: The binary frames a later one of the same type supersedes.
+_SUPERSEDED = ("state", "verify_frame")
 #: Host names that always reach a studio on this machine.
 _LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
 _STOP = object()
@@ -75,27 +81,60 @@ _FORBIDDEN_PAGE = """<!doctype html><meta charset="utf-8"><title>matedit studio<
 
 
 class _Client:
-    """One socket: its role and its send queue (drained by its own sender task, in order)."""
+    """One socket: its role and its send queue, drained in order by its own sender task.
+
+    A tab that does not read (a suspended background tab) must not make the server hold every frame for it:
+    past :data:`MAX_BACKLOG_BYTES` queued, the oldest queued images that a later one of the same type
+    supersedes (``state``: the whole visible state; ``verify_frame``: the render so far) are dropped, so the
+    tab gets the newest state when it reads again; text messages are never dropped."""
 
     def __init__(self, ws: WebSocket, number: int):
         self.ws = ws
         self.number = number
         self.role = "viewer"
-        self.outbox: asyncio.Queue = asyncio.Queue()
+        self.outbox: collections.deque = collections.deque()    # (type or None, message)
+        self.backlog = 0                                        # bytes of the queued messages
+        self.dropped = 0                                        # images dropped for a slow reader
+        self.wake = asyncio.Event()
         self.sender: asyncio.Task | None = None
         self.open = True
 
     def send(self, message) -> None:
-        """Queue a text (str) or binary (bytes) frame."""
-        if self.open:
-            self.outbox.put_nowait(message)
+        """Queue a text (str) or binary (bytes) frame (or :data:`_STOP`)."""
+        if not self.open and message is not _STOP:
+            return
+        kind = _frame_type(message) if isinstance(message, bytes) else None
+        self.outbox.append((kind, message))
+        self.backlog += len(message) if isinstance(message, (str, bytes)) else 0
+        if self.backlog > MAX_BACKLOG_BYTES:
+            self._shed()
+        self.wake.set()
+
+    def _shed(self) -> None:
+        """Drop superseded images, oldest first, until the backlog fits (module docstring)."""
+        newest = {}
+        for i, (kind, _) in enumerate(self.outbox):
+            if kind in _SUPERSEDED:
+                newest[kind] = i
+        keep = collections.deque()
+        for i, (kind, m) in enumerate(self.outbox):
+            if self.backlog > MAX_BACKLOG_BYTES and kind in _SUPERSEDED and i != newest[kind]:
+                self.backlog -= len(m)
+                self.dropped += 1
+                continue
+            keep.append((kind, m))
+        self.outbox = keep
 
     async def run_sender(self) -> None:
         try:
             while True:
-                m = await self.outbox.get()
+                while not self.outbox:
+                    self.wake.clear()
+                    await self.wake.wait()
+                _, m = self.outbox.popleft()
                 if m is _STOP:
                     return
+                self.backlog -= len(m)
                 if isinstance(m, bytes):
                     await self.ws.send_bytes(m)
                 else:
@@ -104,6 +143,15 @@ class _Client:
             self.open = False
         except Exception:                                # noqa: BLE001 -- a dead socket, whatever its error
             self.open = False
+
+
+def _frame_type(data: bytes) -> str | None:
+    """The ``type`` of a binary frame's header (:func:`~matedit.app.studio.protocol.pack_frame`)."""
+    n = int.from_bytes(data[:4], "little")
+    try:
+        return json.loads(data[4:4 + n]).get("type")
+    except (ValueError, AttributeError):
+        return None
 
 
 class Hub:
@@ -140,7 +188,10 @@ class Hub:
         self.verify_task: asyncio.Task | None = None
         self.verify_version: int | None = None
         self.verify_stale = False
-        self.verify_serial = 0
+        self.verify_stale_sent = False
+        self.verify_serial = 0                          # bumped by every verify request and cancel
+        self.verify_pending = False                     # a verify's inputs are being written
+        self.received = 0                               # actions accepted so far
         self.strokes = 0
 
     # -- the solve thread ----------------------------------------------------------------------------
@@ -155,9 +206,19 @@ class Hub:
             self._cancel_verify("the server stopped")
         self.jobs.put(_STOP)
         if self.thread is not None:
-            await asyncio.to_thread(self.thread.join, 30.0)
+            await asyncio.to_thread(self.thread.join, 10.0)      # a daemon: a long solve does not hold the exit
         for c in list(self.clients):
             c.send(_STOP)
+        shutil.rmtree(Path(self.config.outdir) / ".verify", ignore_errors=True)   # the verify jobs' scenes
+
+    def replay_hint(self) -> str | None:
+        """The ``matedit edit`` command that replays the session's log (None before the state is ready)."""
+        st = self.state
+        if st is None or not hasattr(st, "edit_settings"):
+            return None
+        es = st.edit_settings
+        return (f"matedit edit {self.config.scene} --paint {Path(self.config.outdir) / 'strokes.json'} "
+                f"--res {st.width}x{st.height} --caches {es.caches} --seed {es.seed}")
 
     def _post(self, fn, *args) -> None:
         """Run ``fn(*args)`` on the loop (from the solve thread)."""
@@ -212,7 +273,7 @@ class Hub:
                     "see the terminal (MATEDIT_DEBUG=1 for details); the edit is as before this action"))
                 continue
             self._post(self._on_done, kind, payload, result)
-            if kind == "action" and self.jobs.empty() and hasattr(state, "refine"):
+            if self.jobs.empty() and hasattr(state, "refine"):
                 try:                                     # the full render after a quick preview, when idle
                     refined = state.refine()
                 except Exception:                        # noqa: BLE001 -- the quick image stays; say so
@@ -251,6 +312,8 @@ class Hub:
     def _on_error(self, kind, payload, exc: UserError) -> None:
         if kind == "action":
             self.waiting -= 1
+        if kind == "verify" and payload["serial"] == self.verify_serial:
+            self.verify_pending = False
         sid = payload.get("id") if kind == "action" and payload.get("type") == "stroke" else None
         self.broadcast(error_message(exc, stroke_id=sid))
 
@@ -305,7 +368,7 @@ class Hub:
         c.open = False
         if c in self.clients:
             self.clients.remove(c)
-        c.outbox.put_nowait(_STOP)
+        c.send(_STOP)
         if c.role == "writer" and self.clients and not any(o.role == "writer" for o in self.clients):
             heir = self.clients[0]                        # the oldest viewer
             heir.role = "writer"
@@ -333,6 +396,7 @@ class Hub:
                                 "see the error shown; fix it and start the studio again")
             if kind in SOLVE_TYPES:
                 self.state.accept(msg)                    # in the log before it is solved
+                self.received += 1
                 if kind == "stroke":
                     c.send(text_message("queued", stroke_id=sid, position=self.waiting))
                     self._mark_verify_stale()
@@ -344,21 +408,29 @@ class Hub:
                 if self.verify_task is not None:
                     self._cancel_verify("a new verify replaced it")
                 self.verify_serial += 1
-                self.jobs.put(("verify", {"spp": msg["spp"], "serial": self.verify_serial}))
+                self.verify_pending = True
+                self.jobs.put(("verify", {"spp": msg["spp"], "serial": self.verify_serial,
+                                          "received": self.received}))
             elif kind == "verify_cancel":
-                if self.verify_task is None:
+                if self.verify_task is None and not self.verify_pending:
                     raise UserError("message.verify_cancel", "no verify is running", "start one with verify")
                 self._cancel_verify("cancelled")
             elif kind == "save":
                 self.jobs.put(("save", {}))
         except UserError as exc:
             c.send(error_message(exc, stroke_id=sid))
+        except OSError as exc:                            # the log could not be written: the action is refused
+            c.send(error_message(UserError(str(Path(self.config.outdir) / "strokes.json"),
+                                           f"cannot write the stroke log ({exc.strerror or exc})",
+                                           "free disk space or fix the folder's permissions, then paint again"),
+                                 stroke_id=sid))
 
     # -- verify --------------------------------------------------------------------------------------
 
     def _start_verify(self, inputs: dict, folder: Path, payload: dict) -> None:
         if payload["serial"] != self.verify_serial:       # replaced or cancelled while its inputs were written
             return
+        self.verify_pending = False
         spp = payload["spp"] or self.state.edit_settings.verify_spp
         try:
             job = self.verify_factory(inputs, spp=spp, seed=self.config.seed, workdir=folder,
@@ -366,7 +438,12 @@ class Hub:
         except UserError as exc:
             self.broadcast(error_message(exc))
             return
-        self.verify_job, self.verify_version, self.verify_stale = job, inputs["version"], False
+        # an action accepted after the request was solved after these inputs were taken: stale from the start
+        stale = self.received > payload["received"]
+        if stale and hasattr(job, "stale"):
+            job.stale = True
+        self.verify_job, self.verify_version, self.verify_stale, self.verify_stale_sent = (
+            job, inputs["version"], stale, False)
         self.verify_task = asyncio.ensure_future(self._run_verify(job, inputs["version"], spp))
 
     async def _run_verify(self, job, version: int, spp: int) -> None:
@@ -377,6 +454,8 @@ class Hub:
             h.setdefault("version", version)
             h["stale"] = self.verify_stale
             self.broadcast(pack_frame(h, arrays) if arrays else text_message(h.pop("type"), **h))
+            if h.get("status") == "started" and self.verify_stale and not self.verify_stale_sent:
+                self._announce_stale()
         try:
             await job.run(emit)
         except asyncio.CancelledError:
@@ -394,13 +473,20 @@ class Hub:
             self.verify_stale = True
             if hasattr(self.verify_job, "stale"):
                 self.verify_job.stale = True
-            self.broadcast(text_message("verify", status="stale", version=self.verify_version,
-                                        message="the edit changed since this verify started"))
+            self._announce_stale()
+
+    def _announce_stale(self) -> None:
+        self.verify_stale_sent = True
+        self.broadcast(text_message("verify", status="stale", version=self.verify_version, stale=True,
+                                    message="the edit changed since this verify started"))
 
     def _cancel_verify(self, why: str) -> None:
         job, version = self.verify_job, self.verify_version
         self.verify_serial += 1
         if job is None:
+            if self.verify_pending:                       # its inputs were still being written
+                self.verify_pending = False
+                self.broadcast(text_message("verify", status="cancelled", version=None, message=why))
             return
         job.cancel()
         if self.verify_task is not None:
@@ -430,10 +516,15 @@ def _split_host(host: str) -> str:
     return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
+def _wildcard(host: str) -> bool:
+    """``--host`` listens on every address (then any ``Host`` is this machine's; the token still guards)."""
+    return host.strip("[]") in ("0.0.0.0", "::", "")
+
+
 def _access(config: StudioConfig, token: str, headers, query, cookies) -> tuple[int, str] | None:
     """None when a request may pass; else (HTTP status, why) -- the token, the Host, the Origin."""
     host = headers.get("host", "")
-    if _split_host(host) not in _host_names(config):
+    if not _wildcard(config.host) and _split_host(host) not in _host_names(config):
         return 403, f"the Host {host!r} is not this studio's address"
     origin = headers.get("origin")
     if origin is not None and origin.lower() != f"http://{host.lower()}":
@@ -601,7 +692,7 @@ def serve(config: StudioConfig, *, show_hint: bool = True, state_factory=None) -
     port = sock.getsockname()[1]
     app = make_app(config, state_factory=state_factory)
     token = app.state.token
-    shown = config.host if ":" not in config.host else f"[{config.host}]"
+    shown = "127.0.0.1" if _wildcard(config.host) else config.host if ":" not in config.host else f"[{config.host}]"
     if not _is_loopback(config.host):
         print(f"matedit studio: warning: listening on {config.host}, not a loopback address: anyone who can "
               "reach this machine and has the token can paint; prefer the default --host 127.0.0.1",
@@ -622,4 +713,7 @@ def serve(config: StudioConfig, *, show_hint: bool = True, state_factory=None) -
         sock.close()
     print(f"matedit studio: stopped after {time.perf_counter() - t0:.0f} s; the strokes are in "
           f"{Path(config.outdir) / 'strokes.json'}", flush=True)
+    hint = app.state.hub.replay_hint()
+    if hint:
+        print(f"  continue: matedit studio {config.scene} --resume {config.outdir}\n  replay:   {hint}", flush=True)
     return 0
