@@ -108,7 +108,7 @@
   const S = {
     W: 0, H: 0,
     hello: null, role: null, roleMessage: "", phase: null,
-    connected: false, firstHello: true, helloSerial: 0,
+    connected: false, firstHello: true, helloSerial: 0, awaitingState: true,
     version: -1, history: [], redo: 0, serverQueued: 0,
     warnings: [], edits: [], deltaE: null, timings: null, reason: null,
     lastError: null, errorShown: false,
@@ -189,6 +189,11 @@
   // ---------------------------------------------------------------------------------------------------------
   function resize(W, H) {
     if (W === S.W && H === S.H && frame) return;
+    if (frame) {                                   // another size (a different session): drop the old images
+      S.current = S.before = S.currentBytes = S.beforeBytes = null;
+      Object.assign(S.verify, { rgb: null, de: null, rgbBytes: null, deBytes: null });
+      el.stage.classList.add("empty");
+    }
     S.W = W; S.H = H;
     canvas.width = W; canvas.height = H;
     frame = ctx.createImageData(W, H);
@@ -391,7 +396,7 @@
     el.verifyFill.style.width = v.target ? `${Math.min(100, (100 * v.spp) / v.target)}%` : "0";
     el.verifyStale.hidden = !v.stale;
     el.verifyMessage.textContent = v.message || "";
-    el.verifyMessage.className = `verify-message${v.status === "failed" ? " failed" : ""}`;
+    el.verifyMessage.className = `verify-message${v.status === "failed" || v.status === "refused" ? " failed" : ""}`;
     const have = v.rgb !== null;
     el.verifyWipe.disabled = !have; el.verifyShow.disabled = !have; el.verifyDe.disabled = !have;
     el.colorbarWrap.hidden = !(have && el.verifyDe.checked);
@@ -403,7 +408,6 @@
     const writer = S.connected && S.role === "writer";
     const live = writer && S.current !== null && S.phase !== "cold";
     for (const fs of document.querySelectorAll("fieldset.writer-only")) fs.disabled = !live;
-    for (const b of [el.undo, el.redo, el.reset]) b.disabled = true;
     el.undo.disabled = !live || S.history.length === 0;
     el.reset.disabled = !live || S.history.length === 0;
     el.redo.disabled = !live || S.redo === 0;
@@ -554,7 +558,7 @@
         S.progress = { phase: m.phase, step: m.step, done: m.done, total: m.total, elapsed_s: m.elapsed_s };
         S.progressCount += 1;
         S.phase = m.phase === "resume" ? "resume" : "cold";
-        if (S.current === null || m.phase === "resume") showProgress(m);
+        if (S.awaitingState) showProgress(m);        // the editor (re)starting: over the last image shown
         renderStatus();
         return;
       case "queued": {
@@ -601,6 +605,7 @@
     // While the editor starts, the server knows only the scene and OUTDIR; the full hello (size, objects,
     // defaults) comes when it is ready, before the first image.
     S.helloSerial += 1;
+    S.awaitingState = true;
     for (const p of S.pending.values()) p.oldSocket = true;   // may or may not have reached the server
     S.role = m.role; S.phase = m.phase;
     S.roleMessage = m.role === "viewer" ? (m.message || "another tab is painting this session; this one watches") : "";
@@ -630,8 +635,8 @@
       el.progress.hidden = false;
       el.progress.querySelector(".progress-title").textContent = "The editor could not start";
       el.progressText.textContent = "see the message beside the render; fix it and restart matedit studio";
-    } else if (m.phase === "cold" && S.current === null) {
-      showProgress(S.progress || { phase: "cold", step: "waiting for the editor", done: 0, total: 0 });
+    } else if (m.phase === "cold") {
+      showProgress({ phase: "cold", step: "waiting for the editor", done: 0, total: 0 });
     }
     renderAll();
   }
@@ -718,6 +723,7 @@
       S.timings = h.timings || null;
     }
     S.phase = "ready";
+    S.awaitingState = false;
     const landed = new Set(S.history.map((x) => x.id));
     let mine = null;
     if (h.stroke_id && S.pending.has(h.stroke_id)) mine = S.pending.get(h.stroke_id);
