@@ -596,3 +596,28 @@ def test_a_tab_that_does_not_read_gets_the_newest_state_not_every_frame(monkeypa
     versions = [m["version"] for m in got if m["type"] == "state"]
     assert versions[-1] == 39 and versions == sorted(versions) and dropped == 40 - len(versions) > 0
     assert [m["position"] for m in got if m["type"] == "queued"] == [0, 10, 20, 30]
+
+
+def test_verify_process_killed_is_a_failed_verify_and_the_server_goes_on(tmp_path):
+    """SIGKILL the real verify worker mid-render: a verify ``failed`` naming it, then painting goes on."""
+    cfg = StudioConfig(scene=ROOT / "scenes" / "cornell.xml", outdir=tmp_path / "s", res=(32, 32), caches=0,
+                       token=TOKEN)
+    with TestClient(make_app(cfg), base_url=BASE) as client:
+        client.sockets = []
+        ws, hello, *_ = connect(client)
+        hub = client.app.state.hub
+        ws.send_text(stroke("s1", x=16, y=29, radius=2, color="#a08070"))
+        until(ws, "state", timeout=60)
+        ws.send_text('{"type": "verify", "spp": 65536}')
+        until(ws, "verify_frame", timeout=120)
+        os.kill(hub.verify_job.pid, 9)
+        while True:
+            m = until(ws, "verify", timeout=60)
+            if m["status"] != "stale":
+                break
+        assert m["status"] == "failed" and m["message"], m
+        ws.send_text(stroke("s2", x=10, y=29, radius=2, color="#8090a0"))
+        h, _ = until(ws, "state", timeout=60)
+        assert h["stroke_id"] == "s2" and [x["id"] for x in h["history"]] == ["s1", "s2"]
+        for w in client.sockets:
+            w.__exit__(None, None, None)
