@@ -185,10 +185,12 @@ def test_outdir_rules(tmp_path):
     StudioConfig(scene=SCENE, outdir=out, resume=True).validate()
 
 
-def test_cli_refuses_bad_inputs_before_serving(tmp_path, capsys):
+def test_cli_refuses_bad_inputs_before_serving(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("MATEDIT_STUDIO_TOKEN", raising=False)
     cases = [(["studio", str(tmp_path / "none.xml")], "scene file not found"),
              (["studio", str(SCENE), "--res", "64by64", "-o", str(tmp_path / "a")], "--res"),
-             (["studio", str(SCENE), "-o", str(tmp_path)], "--resume")]
+             (["studio", str(SCENE), "-o", str(tmp_path)], "--resume"),
+             (["studio", str(SCENE), "--no-browser-hint", "-o", str(tmp_path / "c")], "--token")]
     (tmp_path / "x").write_text("x")
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))

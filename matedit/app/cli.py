@@ -227,6 +227,10 @@ def cmd_studio(args) -> int:
     if args.resume and args.output and Path(args.output).resolve() != Path(args.resume).resolve():
         raise UserError(f"-o {args.output}", f"differs from --resume {args.resume}",
                         "give the session folder once, with --resume OUTDIR")
+    if args.no_browser_hint and not (args.token or os.environ.get("MATEDIT_STUDIO_TOKEN")):
+        raise UserError("--no-browser-hint", "hides the URL with the token, and no token is given (a random one "
+                        "would be shown nowhere)", "pass --token T or set $MATEDIT_STUDIO_TOKEN, or drop "
+                        "--no-browser-hint")
     outdir = Path(args.resume or args.output or StudioConfig.default_outdir(scene))
     config = StudioConfig(scene=scene, outdir=outdir, res=res, caches=args.caches, seed=args.seed,
                           exposure=args.exposure, resume=args.resume is not None, variant=args.variant,
