@@ -29,7 +29,7 @@ from .compare import compare_stage, output_names
 from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from, nonneg_int,
                       positive_float, positive_int)
 from .outputs import check_outputs, output_paths, write_image_outputs
-from .studio.server import serve as serve_studio
+from .studio.server import TOKEN_ENV, serve as serve_studio
 from .studio.state import StudioConfig
 
 
@@ -227,7 +227,7 @@ def cmd_studio(args) -> int:
     if args.resume and args.output and Path(args.output).resolve() != Path(args.resume).resolve():
         raise UserError(f"-o {args.output}", f"differs from --resume {args.resume}",
                         "give the session folder once, with --resume OUTDIR")
-    if args.no_browser_hint and not (args.token or os.environ.get("MATEDIT_STUDIO_TOKEN")):
+    if args.no_browser_hint and not (args.token or os.environ.get(TOKEN_ENV)):
         raise UserError("--no-browser-hint", "hides the URL with the token, and no token is given (a random one "
                         "would be shown nowhere)", "pass --token T or set $MATEDIT_STUDIO_TOKEN, or drop "
                         "--no-browser-hint")
