@@ -31,7 +31,7 @@ The renderer's material-dependent state is taken and put back through its public
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -152,8 +152,7 @@ class Editor:
         if isinstance(src, str) and src not in self.session.names:
             raise UserError(f"{stroke.where}.source", f"no object '{src}' in the scene",
                             f"use one of {', '.join(self.session.names)}")
-        return Stroke(paint=paint, mode=stroke.mode, reach=stroke.reach, feather=stroke.feather,
-                      source=stroke.source, where=stroke.where)
+        return replace(stroke, paint=paint, base=None)
 
     def apply(self, stroke, *, full_preview: bool = True) -> EditResult:
         """Solve one stroke on top of the strokes before it and render the preview.
@@ -187,7 +186,7 @@ class Editor:
         s = stroke.settings(self.session.edit_settings, self.source)
         try:
             result = self.session.apply_paint(stroke.paint, mode=s["mode"], reach=s["reach"], feather=s["feather"],
-                                              source=s["source"], full_preview=full_preview)
+                                              source=s["source"], refine=s["refine"], full_preview=full_preview)
         except BaseException:
             self._restore(before)
             raise

@@ -21,9 +21,11 @@ folder, in any format :func:`edit.paint.load_paint` reads, or an inline stroke l
 format, ``[{"points": ..., "radius": ..., "color": ...}, ...]``, or one such stroke) and the optional
 ``mode`` (:data:`edit.settings.MODES`), ``reach`` (:data:`edit.settings.REACHES`), ``feather`` (pixels,
 ``>= 0``), ``source`` (indirect mode: the object to edit), ``alpha_threshold`` (an RGBA paint's, in
-``(0, 1]``) and ``base`` (the render an image paint was painted on, relative to the log) -- or an **undo**,
-``{"undo": N}`` with a whole ``N >= 1``. A field left out (or ``null``) takes the default of whoever runs
-the log: the session's :class:`edit.settings.EditSettings` for ``mode``, ``reach`` and ``feather``,
+``(0, 1]``), ``base`` (the render an image paint was painted on, relative to the log), ``refine`` (the
+solve's Newton refinements, 0-100; the studio writes 0, its interactive path) and ``id`` (a label, the
+studio's stroke id) -- or an **undo**, ``{"undo": N}`` with a whole ``N >= 1``. A field left out (or
+``null``) takes the default of whoever runs the log: the session's :class:`edit.settings.EditSettings` for
+``mode``, ``reach``, ``feather`` and ``refine``,
 ``matedit edit``'s ``--source``, ``--alpha-threshold`` and ``--base`` for the others.
 
 **Log or paint?** A JSON file is a log when it is an object whose ``strokes`` is a list and every item of
@@ -53,7 +55,7 @@ from .settings import MODES, REACHES, EditSettings
 __all__ = ["Stroke", "Undo", "StrokeLog", "is_log", "load_log", "union_paint"]
 
 #: The fields of a stroke item of a log (``paint`` required).
-STROKE_FIELDS = ("paint", "mode", "reach", "feather", "source", "alpha_threshold", "base", "id")
+STROKE_FIELDS = ("paint", "mode", "reach", "feather", "source", "alpha_threshold", "base", "refine", "id")
 
 _EXAMPLE = '{"strokes": [{"paint": "dot.png", "mode": "direct", "reach": "local"}, {"undo": 1}]}'
 
@@ -76,6 +78,10 @@ class Stroke:
         RGBA paint image: alpha at or above which a pixel is painted; None: the loader's default.
     base : Path or None
         The render an image paint was painted on (:func:`edit.paint.paint_on_base`).
+    refine : int or None
+        Newton refinements of the stroke's solve on the rendered residual (:meth:`edit.session.EditSession.
+        apply_paint`); None: the session's default. The studio solves with 0 (the interactive path) and
+        writes it, so that ``matedit edit --paint`` replays the same maps.
     id : str or None
         A label of the stroke's own (the studio's stroke id), kept through the log; the solve ignores it.
     where : str
@@ -90,6 +96,7 @@ class Stroke:
     base: Path | None = None
     where: str = "stroke"
     id: str | None = None
+    refine: int | None = None
 
     def __post_init__(self):
         w = self.where
@@ -110,6 +117,10 @@ class Stroke:
                             "give the alpha at or above which a paint image's pixel is painted, e.g. 0.5")
         if self.source is not None and not isinstance(self.source, (str, int)):
             raise UserError(f"{w}.source", f"{self.source!r} is not an object name", "give the shape's id")
+        if self.refine is not None and not (isinstance(self.refine, int) and not isinstance(self.refine, bool)
+                                            and 0 <= self.refine <= 100):
+            raise UserError(f"{w}.refine", f"{self.refine!r} is not a whole number from 0 to 100",
+                            "give the Newton refinements of the stroke's solve, e.g. 0 (interactive) or 2")
         if self.id is not None and not isinstance(self.id, str):
             raise UserError(f"{w}.id", f"{self.id!r} is not a string", "give the stroke's label as a string, or drop 'id'")
         if self.base is not None and not (isinstance(self.paint, Path) and self.paint.suffix.lower() != ".json"):
@@ -164,12 +175,13 @@ class Stroke:
                             f"run with --caches N (e.g. {PRCSettings.caches}) or use mode direct")
 
     def settings(self, defaults: EditSettings | None = None, source=None) -> dict:
-        """``mode``, ``reach``, ``feather``, ``source`` as the solve uses them: the stroke's own, else
-        ``defaults``' (an :class:`~edit.settings.EditSettings`) and ``source``."""
+        """``mode``, ``reach``, ``feather``, ``source``, ``refine`` as the solve uses them: the stroke's own,
+        else ``defaults``' (an :class:`~edit.settings.EditSettings`) and ``source``."""
         d = defaults or EditSettings()
         return {"mode": self.mode or d.mode, "reach": self.reach or d.reach,
                 "feather": float(d.feather if self.feather is None else self.feather),
-                "source": source if self.source is None else self.source}
+                "source": source if self.source is None else self.source,
+                "refine": d.refine if self.refine is None else self.refine}
 
 
 @dataclass(frozen=True)
@@ -237,7 +249,8 @@ class StrokeLog:
             entries.append(Stroke(paint=paint, mode=item.get("mode"), reach=item.get("reach"),
                                   feather=item.get("feather"), source=item.get("source"),
                                   alpha_threshold=item.get("alpha_threshold"),
-                                  base=None if base is None else root / base, where=where, id=item.get("id")))
+                                  base=None if base is None else root / base, where=where, id=item.get("id"),
+                                  refine=item.get("refine")))
         return cls(tuple(entries), source=source)
 
     @classmethod

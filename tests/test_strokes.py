@@ -69,7 +69,7 @@ def test01_log_parsing(tmp_path):
     Image.fromarray(rgba, "RGBA").save(png)
     log_path = _log(tmp_path, [
         {"paint": "paints/dot.png", "mode": "direct", "reach": "local", "feather": 2, "alpha_threshold": 0.25},
-        {"paint": WALL2[0], "mode": "indirect", "source": "left_wall"},
+        {"paint": WALL2[0], "mode": "indirect", "source": "left_wall", "refine": 0},
         {"undo": 1},
         {"paint": [{"points": [[16, 28]], "radius": 2, "color": "#102030"}]},
     ])
@@ -79,7 +79,7 @@ def test01_log_parsing(tmp_path):
     assert kinds == [Stroke, Stroke, Undo, Stroke]
     a, b, u, c = log.entries
     assert a.paint == png and (a.mode, a.reach, a.feather, a.alpha_threshold) == ("direct", "local", 2, 0.25)
-    assert b.paint == WALL2 and (b.mode, b.source) == ("indirect", "left_wall")     # one stroke: a list of it
+    assert b.paint == WALL2 and (b.mode, b.source, b.refine) == ("indirect", "left_wall", 0)   # one stroke: a list
     assert u.count == 1 and c.mode is None and c.reach is None and c.feather is None   # the runner's defaults
     assert a.where.endswith("strokes[0]") and c.where.endswith("strokes[3]")
     assert log.remaining() == [a, c] and log.remaining(applied=1) == [None, a, c]
@@ -129,6 +129,7 @@ def _bad_logs(tmp_path) -> list:
         ([{"paint": WALL, "reach": "galaxy"}], "unknown reach 'galaxy'", "strokes[0].reach"),
         ([{"paint": WALL, "colour": "red"}], "unknown field(s) ['colour']", "strokes[0]"),
         ([{"paint": WALL, "feather": -1}], "not a number >= 0", "strokes[0].feather"),
+        ([{"paint": WALL, "refine": 1.5}], "not a whole number from 0 to 100", "strokes[0].refine"),
         ([{"paint": WALL, "alpha_threshold": 0}], "not in (0, 1]", "strokes[0].alpha_threshold"),
         ([ok, {"undo": 0}], "not a whole number >= 1", "strokes[1].undo"),
         ([ok, {"undo": 1}, ok, {"undo": 2}], "undo 2: only 1 stroke(s) to undo", "strokes[3]"),

@@ -216,8 +216,14 @@ def test_with_caches_quick_preview_then_refine_and_exact_undo(tmp_path):
     r = st.refine()
     assert r.reason == "refine" and r.preview == "full" and r.version == 2 and r.stroke_id == "s1"
     assert r.history == c.history and st.refine() is None
-    diff = np.abs(r.image - c.image)
-    assert 0 < diff.max() < 0.05  # measured max 0.0018: the quick preview's indirect light is the old one
+    diff = np.abs(r.image - c.image).max(axis=-1)
+    change = np.abs(r.image - before).max(axis=-1)
+    painted = st._paint().mask
+    # On the painted pixels the quick preview (new BRDF, the old indirect light re-shaded; refine 0, the
+    # interactive path) is the full render; elsewhere it misses the stroke's reflections and colour bleeding,
+    # which arrive with refine().
+    assert np.median(diff[painted]) < 0.02 * np.median(change[painted])  # measured 5.4e-4 against 0.097
+    assert diff[~painted].max() > 0.5 * change[~painted].max()          # measured 0.050 against 0.050
     ind = act(st, msg(id="s2", points=[[20.0, 40.0]], mode="indirect",
                       color=colour_near(before, 20, 40, (1.0, 0.8, 0.8))))
     assert ind.edits and all(e["mode"] == "indirect" for e in ind.edits)

@@ -211,6 +211,9 @@ def _add_studio_parser(sub) -> None:
                    help="continue the session in OUTDIR (its strokes replayed; its resolution, caches, seed and "
                         "exposure)")
     s.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="seed of every random choice")
+    s.add_argument("--refine", type=nonneg_int("--refine"), default=StudioConfig.refine,
+                   help="Newton refinements of each stroke's solve (0: one solve, the interactive path; each "
+                        "costs a full render); written into the log")
     s.add_argument("--exposure", type=positive_float("--exposure"), default=1.0,
                    help="display exposure the page starts with")
     s.add_argument("--variant", default=None, help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
@@ -233,8 +236,8 @@ def cmd_studio(args) -> int:
                         "--no-browser-hint")
     outdir = Path(args.resume or args.output or StudioConfig.default_outdir(scene))
     config = StudioConfig(scene=scene, outdir=outdir, res=res, caches=args.caches, seed=args.seed,
-                          exposure=args.exposure, resume=args.resume is not None, variant=args.variant,
-                          host=args.host, port=args.port, token=args.token).validate()
+                          exposure=args.exposure, refine=args.refine, resume=args.resume is not None,
+                          variant=args.variant, host=args.host, port=args.port, token=args.token).validate()
     return serve_studio(config, show_hint=not args.no_browser_hint)
 
 

@@ -72,6 +72,10 @@ class StudioConfig:
         :class:`edit.settings.EditSettings`' (``exposure``: the display exposure strokes default to).
     exact_undo : int
         Snapshots that keep the renderer's state (:class:`edit.editor.Editor`).
+    refine : int
+        Newton refinements of each stroke's solve on the rendered residual (default 0: one solve, the
+        interactive path; each refinement costs a full render). Written into every stroke of the log, so
+        that ``matedit edit --paint OUTDIR/strokes.json`` replays the same maps.
     resume : bool
         Continue the session in ``outdir`` (its log replayed), not start one.
     variant : str or None
@@ -86,6 +90,7 @@ class StudioConfig:
     seed: int = 0
     exposure: float = 1.0
     exact_undo: int = 8
+    refine: int = 0
     resume: bool = False
     variant: str | None = None
     host: str = "127.0.0.1"
@@ -117,6 +122,7 @@ class StudioConfig:
         need_int(self.seed, "--seed", 0, 2**63 - 1, "use e.g. --seed 0")
         need_finite(self.exposure, "--exposure", "use e.g. --exposure 1", lo=0, lo_open=True)
         need_int(self.exact_undo, "exact_undo", 0, 1 << 20, "keep e.g. 8 renderer states for exact undo")
+        need_int(self.refine, "--refine", 0, 100, "use e.g. --refine 0 (the interactive path) or 2")
         need_int(self.port, "--port", 0, 65535, "use e.g. --port 8765 (0: a free one)")
         need(isinstance(self.host, str) and bool(self.host), f"--host {self.host!r}", "is not a host name",
              "use e.g. --host 127.0.0.1")
@@ -175,7 +181,7 @@ class Change:
                 "delta_e": self.delta_e, "timings": self.timings, "preview": self.preview}
 
 
-def stroke_item(msg: dict, *, exposure: float) -> dict:
+def stroke_item(msg: dict, *, exposure: float, refine: int = 0) -> dict:
     """The log item (:mod:`edit.strokes`) of a parsed ``stroke`` message: its paint inline, its id.
 
     ``hardness`` goes into the paint only when the brush is soft, ``exposure`` unless both it and the
@@ -187,7 +193,7 @@ def stroke_item(msg: dict, *, exposure: float) -> dict:
         brush["hardness"] = msg["hardness"]
     if msg["exposure"] != 1.0 or exposure != 1.0:
         brush["exposure"] = msg["exposure"]
-    item = {"id": msg["id"], "paint": [brush], "mode": msg["mode"], "reach": msg["reach"]}
+    item = {"id": msg["id"], "paint": [brush], "mode": msg["mode"], "reach": msg["reach"], "refine": refine}
     if msg.get("feather") is not None:
         item["feather"] = msg["feather"]
     if msg.get("source") is not None:
@@ -247,9 +253,10 @@ class ActionLog:
     ``undo`` or ``redo`` accepted now will find), recomputed from the truth whenever an action finishes.
     """
 
-    def __init__(self, path: Path, *, exposure: float, applied=(), stack=(), redo=()):
+    def __init__(self, path: Path, *, exposure: float, refine: int = 0, applied=(), stack=(), redo=()):
         self.path = Path(path)
         self.exposure = exposure
+        self.refine = refine
         self._applied: list[dict] = list(applied)
         self._pending: collections.deque = collections.deque()   # [kind, entry] (entry None: a no-op reset)
         self._model = (list(stack), list(redo))
@@ -292,7 +299,7 @@ class ActionLog:
         with self._lock:
             stack, redo = self._model
             if kind == "stroke":
-                entry = stroke_item(msg, exposure=self.exposure)
+                entry = stroke_item(msg, exposure=self.exposure, refine=self.refine)
             elif kind == "undo":
                 if not stack:
                     raise UserError("undo", "there is no stroke to undo", "paint a stroke first")
@@ -365,7 +372,8 @@ class StudioState:
         exposure = float(saved.get("exposure", config.exposure)) if saved else config.exposure
         res = tuple(saved["resolution"]) if saved else config.res
         self.variant = reference.use_variant(config.variant)
-        self.edit_settings = EditSettings(caches=caches, seed=seed, exposure=exposure).validate()
+        refine = int(saved.get("refine", config.refine)) if saved else config.refine
+        self.edit_settings = EditSettings(caches=caches, seed=seed, exposure=exposure, refine=refine).validate()
         self.session = self._cold_start(res)
         self.editor = Editor(self.session, exact_undo=config.exact_undo)
         self.width, self.height = self.editor.size
@@ -380,7 +388,7 @@ class StudioState:
         self.warnings: list[str] = []         # the replay's (a logged stroke it refused)
         self.outdir.mkdir(parents=True, exist_ok=True)
         self._settings = {"format": _STUDIO_FORMAT, "scene": str(config.scene),
-                          "resolution": [self.width, self.height], "caches": caches, "seed": seed,
+                          "resolution": [self.width, self.height], "caches": caches, "seed": seed, "refine": refine,
                           "exposure": exposure, "saved": list(saved.get("saved", [])) if saved else []}
         write_json(self.outdir / STUDIO_FILE, self._settings)
         self._reason = "initial"
@@ -388,7 +396,8 @@ class StudioState:
         if config.resume:
             applied = self._replay(read_json(self.outdir / LOG_FILE))
             self._reason = "resume"
-        self.log = ActionLog(self.outdir / LOG_FILE, exposure=self.edit_settings.exposure, applied=applied,
+        self.log = ActionLog(self.outdir / LOG_FILE, exposure=self.edit_settings.exposure,
+                             refine=self.edit_settings.refine, applied=applied,
                              stack=self._items, redo=self._redo)
 
     # -- cold start and resume -----------------------------------------------------------------------
