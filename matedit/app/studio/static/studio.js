@@ -401,7 +401,7 @@
     el.verifyWipe.disabled = !have; el.verifyShow.disabled = !have; el.verifyDe.disabled = !have;
     el.colorbarWrap.hidden = !(have && el.verifyDe.checked);
     const m = v.metrics;
-    el.verifyMetrics.textContent = m ? Object.entries(m).map(([k, x]) => `${k}: ${typeof x === "number" ? fmt(x) : JSON.stringify(x)}`).join("\n") : "";
+    el.verifyMetrics.textContent = m ? Object.entries(m).map(([k, x]) => `${k}: ${Number.isInteger(x) ? x : typeof x === "number" ? fmt(x) : JSON.stringify(x)}`).join("\n") : "";
   }
 
   function renderControls() {
