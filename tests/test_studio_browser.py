@@ -375,8 +375,12 @@ def test_token_required(page, tmp_path):
 
 
 def test_progress_then_first_image(page, tmp_path):
-    with studio(tmp_path, functools.partial(Fake, cold_s=0.6)) as s:
+    with studio(tmp_path, functools.partial(Fake, cold_s=3.0)) as s:
         page.get(s.url)
+        wait_for(page, "s.progressCount >= 1", 30, "a progress message")
+        if not hook(page, "ready"):                      # still cold (the fake takes 3 s): the overlay is up
+            overlay = page.find_element(By.ID, "progress")
+            assert overlay.is_displayed() and "cold start" in overlay.text
         wait_for(page, "s.ready", 30, "the first image")
         assert hook(page, "progressBeforeImage") >= 1     # the cold start's steps were shown before the image
         last = hook(page, "lastProgress")
