@@ -423,6 +423,10 @@ def test_stroke_undo_exact(page, tmp_path):
         press(page, "z", ctrl=True)
         wait_for(page, f"s.version > {v3} && s.historyLength === 0", 30, "Ctrl+Z")
         assert np.array_equal(canvas_rgb(page), first)
+        v4 = hook(page, "version")
+        press(page, "Z", ctrl=True, shift=True)
+        wait_for(page, f"s.version > {v4} && s.historyLength === 1", 30, "Ctrl+Shift+Z")
+        assert np.array_equal(canvas_rgb(page), after)
 
 
 def test_before_after_eyedropper_reset_and_controls(page, tmp_path):
