@@ -375,8 +375,12 @@ def test_token_required(page, tmp_path):
 
 
 def test_progress_then_first_image(page, tmp_path):
-    with studio(tmp_path, functools.partial(Fake, cold_s=0.6)) as s:
+    with studio(tmp_path, functools.partial(Fake, cold_s=3.0)) as s:
         page.get(s.url)
+        wait_for(page, "s.progressCount >= 1", 30, "a progress message")
+        if not hook(page, "ready"):                      # still cold (the fake takes 3 s): the overlay is up
+            overlay = page.find_element(By.ID, "progress")
+            assert overlay.is_displayed() and "cold start" in overlay.text
         wait_for(page, "s.ready", 30, "the first image")
         assert hook(page, "progressBeforeImage") >= 1     # the cold start's steps were shown before the image
         last = hook(page, "lastProgress")
@@ -419,6 +423,10 @@ def test_stroke_undo_exact(page, tmp_path):
         press(page, "z", ctrl=True)
         wait_for(page, f"s.version > {v3} && s.historyLength === 0", 30, "Ctrl+Z")
         assert np.array_equal(canvas_rgb(page), first)
+        v4 = hook(page, "version")
+        press(page, "Z", ctrl=True, shift=True)
+        wait_for(page, f"s.version > {v4} && s.historyLength === 1", 30, "Ctrl+Shift+Z")
+        assert np.array_equal(canvas_rgb(page), after)
 
 
 def test_before_after_eyedropper_reset_and_controls(page, tmp_path):
