@@ -169,8 +169,12 @@ class PRCRenderer:
     def indirect_pyramid(self, *, bounces: bool = True):
         """The pre-convolved lumitexels (:class:`approx.preconvolve.Pyramid`) the current ``indirect``
         (or, without bounces, ``indirect1``) splats; computed if needed, kept until the next edit."""
+        key = "indirect_pyramid" if bounces else "indirect1_pyramid"
         self.indirect_radiance(bounces=bounces)
-        return self._images["indirect_pyramid" if bounces else "indirect1_pyramid"]
+        if key not in self._images:        # left out of a restored material_state: pre-convolve it again
+            with self.timer(f"preconvolve_{key[:-len('_pyramid')]}"):
+                self._images[key] = self.lumitexels().pyramid(self.lumitexel_state(bounces=bounces))
+        return self._images[key]
 
     def indirect_radiance(self, *, bounces: bool = True):
         """Per G-buffer sample: indirect radiance by splatting (``indirect`` or, without bounces, ``indirect1``)."""
@@ -249,12 +253,16 @@ class PRCRenderer:
 
     def material_state(self) -> dict:
         """What the renderer computed from the current materials (references, no copy): the direct light, the
-        lumitexels' shading and bounce iteration (with its warm start), the cached images and pyramids and the
-        translucent coupling's feedback. :meth:`restore_material_state` puts it back once the same materials
-        are set again -- an editor's undo then renders what it rendered before, bit for bit (the warm start
+        lumitexels' shading and bounce iteration (with its warm start), the cached images (not the pyramids,
+        rebuilt when asked for) and the translucent coupling's feedback. :meth:`restore_material_state` puts
+        it back once the same materials are set again -- an editor's undo then renders what it rendered before, bit for bit (the warm start
         of the iteration otherwise makes a render depend on the edits before it, within its tolerance)."""
+        # The pre-convolved pyramids are left out: they are most of the memory (every cache's lumitexel at every
+        # MIP level) and a pure function of the lumitexel state kept here, so indirect_pyramid() rebuilds them
+        # bit for bit when a restored state is asked for one.
         return {"base": self.base.material_state(), "state1": self._state1, "state": self._state,
-                "images": dict(self._images), "previous_indirect": self._previous_indirect,
+                "images": {k: v for k, v in self._images.items() if not k.endswith("_pyramid")},
+                "previous_indirect": self._previous_indirect,
                 "translucent": self.translucent.material_state() if self.translucent is not None else None}
 
     def restore_material_state(self, state: dict) -> None:

@@ -54,8 +54,9 @@ class _Snapshot:
 
 @dataclass
 class AppliedStroke:
-    """A stroke in :attr:`Editor.history`: the stroke, its loaded paint, what its solve did, and the state
-    before it (what :meth:`Editor.undo` returns to)."""
+    """A stroke in :attr:`Editor.history`: the stroke, its loaded paint, what its solve did (its
+    :class:`~edit.results.EditResult` without the ``before``/``after`` images, which :meth:`Editor.apply`
+    returned), and the state before it (what :meth:`Editor.undo` returns to)."""
     stroke: Stroke
     paint: Paint
     result: EditResult
@@ -90,6 +91,7 @@ class Editor:
         self.exact_undo = exact_undo
         self.source = source
         self._history: list[AppliedStroke] = []
+        self._copies: dict[int, ObjectMap] = {}        # the last snapshot's map copies (shared when unchanged)
         self._start = self._snapshot(render=True)      # the state reset() and run_log() start from
 
     # -- the state now -------------------------------------------------------------------------------
@@ -190,7 +192,9 @@ class Editor:
         except BaseException:
             self._restore(before)
             raise
-        self._history.append(AppliedStroke(stroke, stroke.paint, result, before))
+        # The history keeps what the solve did (edits, warnings, timings), not its images: a long session
+        # would otherwise hold two full-size images per stroke.
+        self._history.append(AppliedStroke(stroke, stroke.paint, replace(result, before=None, after=None), before))
         for h in self._history[:-self.exact_undo or None]:     # only the latest keep a renderer state
             h.before.render = None
         return result
@@ -273,13 +277,26 @@ class Editor:
     # -- snapshots -----------------------------------------------------------------------------------
 
     def _snapshot(self, *, render: bool) -> _Snapshot:
-        """The maps now and (``render``) the renderer's state of their render (rendered first if needed)."""
+        """The maps now and (``render``) the renderer's state of their render (rendered first if needed).
+
+        A map equal to the one the previous snapshot copied is shared with it, not copied again: a stroke
+        changes one or two objects, so a long session keeps one copy per change, not one per object per
+        stroke (snapshots are never written to)."""
         if render:
             self.session.render()
-        return _Snapshot({o: m.copy() for o, m in self.session.maps.items()},
-                         self.session.renderer.material_state() if render else None)
+        previous = self._copies
+        maps = {o: previous[o] if o in previous and _same_map(previous[o], m) else m.copy()
+                for o, m in self.session.maps.items()}
+        self._copies = maps
+        return _Snapshot(maps, self.session.renderer.material_state() if render else None)
 
     def _restore(self, snap: _Snapshot) -> None:
         self.session.restore(snap.maps)
         if snap.render is not None:
             self.session.renderer.restore_material_state(snap.render)
+
+
+def _same_map(a: ObjectMap, b: ObjectMap) -> bool:
+    """Whether two maps hold the same values (kind, kd, ks, exponent and mesh)."""
+    return (a.kind == b.kind and a.mesh is b.mesh and np.array_equal(a.kd, b.kd) and np.array_equal(a.ks, b.ks)
+            and np.array_equal(a.alpha_map, b.alpha_map))

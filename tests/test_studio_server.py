@@ -1,4 +1,4 @@
-"""The studio's server and protocol without a browser (docs/studio.md), on :class:`studio_fakes.FakeState`.
+"""The studio's server and protocol without a browser (docs/studio.md), on :class:`tests.studio_fakes.FakeState`.
 
 The fake's image is a gradient and a stroke sets its disk's pixels to the colour's linear radiance, so what a
 ``state`` frame must hold is computed here independently (the sRGB decoding written out below, the disk by
@@ -28,7 +28,7 @@ from matedit.app.studio.protocol import (MAX_MESSAGE_BYTES, MessageError, pack_f
 from matedit.app.studio import server as studio_server
 from matedit.app.studio.server import make_app
 from matedit.app.studio.state import StudioConfig
-from studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob, gradient
+from tests.studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob, gradient
 
 ROOT = Path(__file__).resolve().parents[1]
 TOKEN = "test-token-0123456789"
