@@ -205,10 +205,11 @@ class ApproxRenderer:
         self.scene_data.materials.reset(obj)
         self._radiance = None
 
-    def material_state(self) -> dict:
+    def material_state(self, *, lumitexels: bool = True) -> dict:
         """What this renderer computed from the current materials (references to device arrays, no copy): an
         editor that puts the same materials back passes it to :meth:`restore_material_state`, so that the
-        render after an undo is the one before, bit for bit, without rendering again."""
+        render after an undo is the one before, bit for bit, without rendering again. (``lumitexels``: as
+        :meth:`approx.prc.PRCRenderer.material_state`; this renderer has none.)"""
         return {"radiance": self._radiance}
 
     def restore_material_state(self, state: dict) -> None:

@@ -42,7 +42,11 @@ from .settings import ApproxSettings, PRCSettings, TranslucentSettings
 from .splat import SplatPairs, build_splat_pairs, shade_pairs
 from .translucent_gi import TranslucentGI, TranslucentRecords
 
-__all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES"]
+__all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES", "LUMITEXEL_STATE_KEYS"]
+
+#: The keys of :meth:`PRCRenderer.material_state` that hold the lumitexel states (left out with
+#: ``lumitexels=False``).
+LUMITEXEL_STATE_KEYS = ("state1", "state", "previous_indirect")
 
 #: Stages this module adds to the fast path.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
@@ -251,26 +255,33 @@ class PRCRenderer:
         self.base.reset_material(obj)
         self._dirty()
 
-    def material_state(self) -> dict:
+    def material_state(self, *, lumitexels: bool = True) -> dict:
         """What the renderer computed from the current materials (references, no copy): the direct light, the
-        lumitexels' shading and bounce iteration (with its warm start), the cached images (not the pyramids,
-        rebuilt when asked for) and the translucent coupling's feedback. :meth:`restore_material_state` puts
-        it back once the same materials are set again -- an editor's undo then renders what it rendered before, bit for bit (the warm start
-        of the iteration otherwise makes a render depend on the edits before it, within its tolerance)."""
-        # The pre-convolved pyramids are left out: they are most of the memory (every cache's lumitexel at every
-        # MIP level) and a pure function of the lumitexel state kept here, so indirect_pyramid() rebuilds them
-        # bit for bit when a restored state is asked for one.
-        return {"base": self.base.material_state(), "state1": self._state1, "state": self._state,
-                "images": {k: v for k, v in self._images.items() if not k.endswith("_pyramid")},
-                "previous_indirect": self._previous_indirect,
-                "translucent": self.translucent.material_state() if self.translucent is not None else None}
+        cached images (not the pre-convolved pyramids), the translucent coupling's feedback and, with
+        ``lumitexels``, the lumitexels' shading and bounce iteration with its warm start.
+        :meth:`restore_material_state` puts it back once the same materials are set again -- an editor's
+        undo then renders what it rendered before, bit for bit (the warm start of the iteration otherwise
+        makes a render depend on the edits before it, within its tolerance).
+
+        The pyramids are always left out and ``lumitexels=False`` leaves out the lumitexel states too: they
+        are most of the memory (every cache's lumitexels), and the image does not need them. A state restored
+        without them gives the same image; what needs them next (a quick preview's pyramid, the next edit's
+        render) re-shades and iterates them from the renderer's current warm start (the pyramids alone,
+        from a kept state, come back bit for bit)."""
+        state = {"base": self.base.material_state(),
+                 "images": {k: v for k, v in self._images.items() if not k.endswith("_pyramid")},
+                 "translucent": self.translucent.material_state() if self.translucent is not None else None}
+        if lumitexels:
+            state.update(zip(LUMITEXEL_STATE_KEYS, (self._state1, self._state, self._previous_indirect)))
+        return state
 
     def restore_material_state(self, state: dict) -> None:
         """Put back a :meth:`material_state` taken when the materials were the ones now set."""
         self.base.restore_material_state(state["base"])
-        self._state1, self._state = state["state1"], state["state"]
+        self._state1, self._state = state.get("state1"), state.get("state")
         self._images = dict(state["images"])
-        self._previous_indirect = state["previous_indirect"]
+        if "previous_indirect" in state:
+            self._previous_indirect = state["previous_indirect"]
         if self.translucent is not None and state["translucent"] is not None:
             self.translucent.restore_material_state(state["translucent"])
 

@@ -14,11 +14,14 @@ renderer) and keeps the strokes applied (:attr:`Editor.history`):
 - The image after an undo equals the earlier one too. The renderer's bounce iteration is warm-started from
   the previous solution (:mod:`approx.prc`), so re-rendering the same maps from another starting point
   agrees only within the iteration's tolerance; the editor therefore also keeps, with each snapshot, the
-  renderer's cached state of that moment (its lumitexel state, warm start, images and direct radiance:
-  references, not copies) and puts it back with the maps, so the render after an undo is the earlier
-  render, bit for bit, and costs nothing. Only the last ``exact_undo`` snapshots keep it (each holds the
-  lumitexels of one state, which at production cache counts is large); an undo further back re-renders the
-  restored maps (exact maps; the image within the bounce iteration's tolerance).
+  renderer's cached images of that moment (references, not copies: direct radiance and splatted indirect
+  light, a few full-resolution arrays) and puts them back with the maps, so the image after an undo is the
+  earlier image, bit for bit, and costs nothing. Only the last ``exact_undo`` snapshots keep them; an undo
+  further back re-renders the restored maps (exact maps; the image within the bounce iteration's tolerance).
+  The lumitexel states behind those images (every cache's lumitexels: most of a snapshot's memory at
+  production cache counts) are kept only by the last ``full_states`` snapshots (default 0) and by the state
+  the editor began in; a restored snapshot without them re-shades and iterates them when something needs
+  them next (the next stroke's render, or :meth:`prepare` in idle time).
 - :meth:`Editor.run_log` applies a :class:`edit.strokes.StrokeLog` (strokes and undos in order), checked
   whole and with every paint loaded before the first solve; it starts from the state the editor began in
   (renderer state included), so the same log gives the same maps bit for bit, run once or again on the same
@@ -35,6 +38,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from approx.prc import LUMITEXEL_STATE_KEYS
 from matedit.core.errors import UserError
 from matedit.core.settings import need_int
 
@@ -71,8 +75,12 @@ class Editor:
     session : EditSession
         The open scene; its maps when the editor is made are the state :meth:`reset` returns to.
     exact_undo : int
-        How many of the latest snapshots keep the renderer's cached state (the render after an undo to
+        How many of the latest snapshots keep the renderer's cached images (the render after an undo to
         them is the earlier render, bit for bit; further back the restored maps are re-rendered). Default 16.
+    full_states : int
+        How many of the latest snapshots also keep the renderer's lumitexel states (at most ``exact_undo``;
+        an undo to them costs nothing later either). Default 0: each costs the memory of every cache's
+        lumitexels.
     source : str, optional
         Default ``source`` of indirect strokes without one.
 
@@ -85,10 +93,12 @@ class Editor:
     >>> image = editor.render()       # r1.after, exactly                           # doctest: +SKIP
     """
 
-    def __init__(self, session: EditSession, *, exact_undo: int = 16, source=None):
+    def __init__(self, session: EditSession, *, exact_undo: int = 16, full_states: int = 0, source=None):
         need_int(exact_undo, "exact_undo", 0, 1 << 20, "keep e.g. 16 renderer states for exact undo (0: none)")
+        need_int(full_states, "full_states", 0, 1 << 20, "keep e.g. 0 or 1 lumitexel states")
         self.session = session
         self.exact_undo = exact_undo
+        self.full_states = min(full_states, exact_undo)
         self.source = source
         self._history: list[AppliedStroke] = []
         self._copies: dict[int, ObjectMap] = {}        # the last snapshot's map copies (shared when unchanged)
@@ -184,7 +194,7 @@ class Editor:
         return self._apply(self.load(stroke), full_preview=full_preview)
 
     def _apply(self, stroke: Stroke, *, full_preview: bool = True) -> EditResult:
-        before = self._snapshot(render=self.exact_undo > 0)
+        before = self._snapshot(render=self.exact_undo > 0, lumitexels=self.full_states > 0)
         s = stroke.settings(self.session.edit_settings, self.source)
         try:
             result = self.session.apply_paint(stroke.paint, mode=s["mode"], reach=s["reach"], feather=s["feather"],
@@ -197,7 +207,18 @@ class Editor:
         self._history.append(AppliedStroke(stroke, stroke.paint, replace(result, before=None, after=None), before))
         for h in self._history[:-self.exact_undo or None]:     # only the latest keep a renderer state
             h.before.render = None
+        if len(self._history) > self.full_states:              # ... and fewer its lumitexel states
+            h = self._history[-self.full_states - 1]
+            if h.before.render is not None and self.full_states > 0:
+                h.before.render = _light(h.before.render)
         return result
+
+    def prepare(self) -> None:
+        """Compute now what a restored snapshot left out (module docstring: the lumitexel states and the
+        pyramid the next stroke's quick preview splats), so that the next stroke does not wait for it; a
+        no-op when nothing is missing. For idle time (the studio calls it when no action waits)."""
+        if self.session.has_indirect:
+            self.session.indirect_handles()
 
     def undo(self, count: int = 1) -> dict[int, ObjectMap]:
         """Drop the last ``count`` strokes: the maps (and, within ``exact_undo``, the render) return exactly
@@ -276,8 +297,9 @@ class Editor:
 
     # -- snapshots -----------------------------------------------------------------------------------
 
-    def _snapshot(self, *, render: bool) -> _Snapshot:
-        """The maps now and (``render``) the renderer's state of their render (rendered first if needed).
+    def _snapshot(self, *, render: bool, lumitexels: bool = True) -> _Snapshot:
+        """The maps now and (``render``) the renderer's state of their render (rendered first if needed; with
+        ``lumitexels``, its lumitexel states too).
 
         A map equal to the one the previous snapshot copied is shared with it, not copied again: a stroke
         changes one or two objects, so a long session keeps one copy per change, not one per object per
@@ -288,12 +310,17 @@ class Editor:
         maps = {o: previous[o] if o in previous and _same_map(previous[o], m) else m.copy()
                 for o, m in self.session.maps.items()}
         self._copies = maps
-        return _Snapshot(maps, self.session.renderer.material_state() if render else None)
+        return _Snapshot(maps, self.session.renderer.material_state(lumitexels=lumitexels) if render else None)
 
     def _restore(self, snap: _Snapshot) -> None:
         self.session.restore(snap.maps)
         if snap.render is not None:
             self.session.renderer.restore_material_state(snap.render)
+
+
+def _light(state: dict) -> dict:
+    """A renderer state (``material_state()``) without its lumitexel states (``lumitexels=False``'s)."""
+    return {k: v for k, v in state.items() if k not in LUMITEXEL_STATE_KEYS}
 
 
 def _same_map(a: ObjectMap, b: ObjectMap) -> bool:

@@ -204,17 +204,25 @@ def _stroke_coverage(strokes, width: int, height: int, where: str):
             raise UserError(f"{label}.exposure", f"{exposure!r} is not a number > 0",
                             "give the display exposure the colour was chosen under, e.g. 1")
         colour = np.asarray(parse_hex_color(stroke["color"], where=label), dtype=np.float64)
-        dist = np.full((height, width), np.inf)
+        r = float(radius)
+        # Only the pixels of the stroke's bounding box (grown by its radius) can be painted: a long drag of a
+        # small brush touches a sliver of the image, and each segment's distance is then computed there.
+        x0, y0 = (max(0, int(np.floor(v))) for v in pts.min(axis=0) - r - 1.0)
+        x1, y1 = int(np.ceil(pts[:, 0].max() + r + 1.0)), int(np.ceil(pts[:, 1].max() + r + 1.0))
+        x1, y1 = min(width, max(x1, x0)), min(height, max(y1, y0))
+        box = (slice(y0, y1), slice(x0, x1))
+        dist = np.full(xs[box].shape, np.inf)
         segments = list(zip(pts[:-1], pts[1:])) or [(pts[0], pts[0])]
         for a, b in segments:              # segments of one stroke: a handful
-            dist = np.minimum(dist, _segment_distance(xs, ys, a, b))
-        r = float(radius)
+            dist = np.minimum(dist, _segment_distance(xs[box], ys[box], a, b))
         if hardness >= 1.0:
-            weight = (dist <= r).astype(np.float64)
+            w_box = (dist <= r).astype(np.float64)
         else:
             inner = hardness * r
             t = np.clip((dist - inner) / (r - inner), 0.0, 1.0)
-            weight = np.where(dist <= r, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
+            w_box = np.where(dist <= r, 1.0 - t * t * (3.0 - 2.0 * t), 0.0)
+        weight = np.zeros((height, width))
+        weight[box] = w_box
         hit = weight >= (1.0 if hardness >= 1.0 else MIN_BRUSH_WEIGHT)
         yield hit, np.where(hit, weight, 0.0), colour, (None if exposure is None else float(exposure))
 

@@ -228,8 +228,16 @@ def test_with_caches_quick_preview_then_refine_and_exact_undo(tmp_path):
                       color=colour_near(before, 20, 40, (1.0, 0.8, 0.8))))
     assert ind.edits and all(e["mode"] == "indirect" for e in ind.edits)
     st.refine()
+    # The snapshots keep the images, not the lumitexel states (Editor full_states=0: a long session's memory)
+    assert all("state" not in h.before.render for h in st.editor.history[1:])
     u = act(st, {"type": "undo"})
     assert np.array_equal(u.image, r.image)                      # the full image after s1, bit for bit
+    assert st.refine() is None                                   # idle: re-derives the lumitexel state...
+    again = act(st, msg(id="s3", points=[[40.0, 58.0]], color=colour_near(before, 40, 58, (0.6, 1.0, 0.6))))
+    assert again.preview == "quick" and np.isfinite(again.image).all()   # ... the next quick preview splats
+    st.refine()
+    act(st, {"type": "undo"})
+    assert np.array_equal(act(st, {"type": "undo"}).image, before)      # back past both, bit for bit
     assert np.array_equal(act(st, {"type": "reset"}).image, before)
 
 
