@@ -202,9 +202,11 @@ class Editor:
         except BaseException:
             self._restore(before)
             raise
-        # The history keeps what the solve did (edits, warnings, timings), not its images: a long session
-        # would otherwise hold two full-size images per stroke.
-        self._history.append(AppliedStroke(stroke, stroke.paint, replace(result, before=None, after=None), before))
+        # The history keeps what the solve did (edits, warnings, timings), not its images, and the paint in
+        # float32: a long session would otherwise hold several full-size float64 images per stroke.
+        kept = stroke.paint.compact()
+        self._history.append(AppliedStroke(replace(stroke, paint=kept), kept, replace(result, before=None, after=None),
+                                           before))
         for h in self._history[:-self.exact_undo or None]:     # only the latest keep a renderer state
             h.before.render = None
         if len(self._history) > self.full_states:              # ... and fewer its lumitexel states

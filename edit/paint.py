@@ -100,6 +100,14 @@ class Paint:
     def pixel_count(self) -> int:
         return int(self.mask.sum())
 
+    def compact(self) -> "Paint":
+        """The same paint with its colours, target and weight in float32 (half the memory): what a long
+        session's history keeps for the edit's paint (:class:`edit.editor.Editor`), which only verification
+        and sidecars read; a solve reads the float64 paint it was given."""
+        return Paint(mask=self.mask, srgb=self.srgb.astype(np.float32), target=self.target.astype(np.float32),
+                     source=self.source, exposure=self.exposure, strokes=self.strokes,
+                     weight=self.weight.astype(np.float32))
+
     def shown(self, before: np.ndarray) -> np.ndarray:
         """The display colour the paint shows laid over the render ``before`` (HxWx3 linear radiance) with its
         weight as opacity, in linear radiance (premultiplied: ``w T + (1 - w) L``, what the solve aims at,

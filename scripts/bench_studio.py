@@ -22,7 +22,8 @@ Starts ``matedit studio SCENE --port 0`` (the real editor) in a subprocess and d
   indirect light, ``--caches 0``);
 - ``memory``: ``--hold`` strokes in a row (default 50, direct) on the same session; the server process's
   resident memory (``VmRSS`` of ``/proc/PID/status``) after each stroke, against the warm footprint (after the
-  first stroke of the session, when the kernels exist) + 10 %; also the growth within the hold alone
+  warm-up: ``--warmup`` direct strokes and, with indirect light, one indirect stroke, so that every mode's
+  kernels exist and its one-time allocations are made) + 10 %; also against the session's first stroke; also the growth within the hold alone
   (against its own first stroke), which separates a leak from the bounded stack of renderer states the
   editor keeps for exact undo (it fills over the first strokes of a session).
 
@@ -313,6 +314,12 @@ def main() -> int:
         page.field("brush-hardness", 1)
         page.mode("direct")
         warm = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "warmup") for i in range(args.warmup)]
+        if has_indirect and args.indirect > 0:
+            # One indirect stroke in the warm-up too: the indirect solve's first run makes its own one-time
+            # allocations (kernels, the hit records' transport), part of a warm session's footprint.
+            page.mode("indirect")
+            warm.append(one(INDIRECT_SPOTS[-1], "warmup"))
+            page.mode("direct")
         direct = [one(DIRECT_SPOTS[i % len(DIRECT_SPOTS)], "direct") for i in range(args.direct)]
         indirect = []
         if has_indirect and args.indirect > 0:
@@ -325,7 +332,10 @@ def main() -> int:
             notes.append("indirect phase skipped: the session has no indirect light (caches 0)")
         hold = [one(DIRECT_SPOTS[(i * 7) % len(DIRECT_SPOTS)], "hold") for i in range(args.hold)]
 
-        warm_kib = rss[0]["VmRSS"]                   # after the session's first stroke: kernels compiled
+        # The warm footprint: after the warm-up (every mode's kernels compiled, its one-time allocations made);
+        # the session's first stroke is reported beside it.
+        warm_kib = rss[len(warm) - 1]["VmRSS"] if warm else rss[0]["VmRSS"]
+        first_kib = rss[0]["VmRSS"]
         hold_max = max((h["rss_kib"]["VmRSS"] for h in hold), default=warm_kib)
         hold_first = hold[0]["rss_kib"]["VmRSS"] if hold else warm_kib
         all_max = max(r["VmRSS"] for r in rss)
@@ -351,6 +361,8 @@ def main() -> int:
                          "full_render": _stats(_full(indirect)),
                          "meets_aim": (i_stats["median_s"] <= TARGETS["indirect_median_s"]) if indirect else None},
             "memory": {"warm_rss_mib": warm_kib / 1024, "hold_max_rss_mib": hold_max / 1024,
+                       "first_stroke_rss_mib": first_kib / 1024,
+                       "growth_from_first_stroke": hold_max / first_kib - 1.0,
                        "all_max_rss_mib": all_max / 1024, "limit_mib": 1.1 * warm_kib / 1024,
                        "hold_growth": hold_max / warm_kib - 1.0,
                        "hold_first_rss_mib": hold_first / 1024,
@@ -384,7 +396,8 @@ def main() -> int:
               f"  {'met' if i['meets_aim'] else 'not met'}  ({i['n']} strokes)")
     print(f"  {'memory, warm -> max over the hold':34s} {m['warm_rss_mib']:8.0f} -> {m['hold_max_rss_mib']:.0f} MiB"
           f" ({100 * m['hold_growth']:+.1f} %)   limit +10 %  {'met' if m['meets'] else 'NOT met'}"
-          f"  ({args.hold} strokes; within the hold {100 * m['growth_within_hold']:+.1f} %)")
+          f"  ({args.hold} strokes; within the hold {100 * m['growth_within_hold']:+.1f} %; from the session's first"
+          f" stroke {100 * m['growth_from_first_stroke']:+.1f} %)")
     print(f"  wrote {args.out}")
     return 0
 

@@ -70,6 +70,9 @@ CLOSE_TOKEN, CLOSE_ORIGIN = 4401, 4403
 MAX_BACKLOG_BYTES = 64 << 20
 #: The binary frames a later one of the same type supersedes.
 _SUPERSEDED = ("state", "verify_frame")
+#: After a quick preview, the solve thread waits at most this long for its frame to leave the sockets, then
+#: this long for the page to draw it, before the full render takes the cores (:meth:`Hub._let_the_page_draw`).
+DRAW_WAIT_S, DRAW_GRACE_S = 0.5, 0.05
 #: Host names that always reach a studio on this machine.
 _LOOPBACK_NAMES = {"localhost", "127.0.0.1", "::1"}
 _STOP = object()
@@ -182,6 +185,7 @@ class Hub:
         self.numbers = 0
         self.waiting = 0                                 # actions enqueued, not finished
         self.jobs: queue.Queue = queue.Queue()
+        self._sent = threading.Event()                   # the loop has queued a posted result's frames
         self.thread: threading.Thread | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self.verify_job = None
@@ -273,6 +277,8 @@ class Hub:
                     "see the terminal (MATEDIT_DEBUG=1 for details); the edit is as before this action"))
                 continue
             self._post(self._on_done, kind, payload, result)
+            if kind == "action":
+                self._let_the_page_draw()
             if self.jobs.empty() and hasattr(state, "refine"):
                 try:                                     # the full render after a quick preview, when idle
                     refined = state.refine()
@@ -281,6 +287,20 @@ class Hub:
                     refined = None
                 if refined is not None:
                     self._post(self._on_done, "refine", None, refined)
+
+    def _let_the_page_draw(self) -> None:
+        """Before the full render after a quick preview: wait (at most :data:`DRAW_WAIT_S`) until the preview's
+        frame has left every socket, then :data:`DRAW_GRACE_S` for the page to decode and draw it. The full
+        render keeps every core busy (Dr.Jit's threads): started at once, it would delay the preview it
+        follows on a small machine."""
+        deadline = time.monotonic() + DRAW_WAIT_S
+        self._sent.clear()
+        self._post(self._sent.set)                       # runs after _on_done (FIFO): the frame is queued
+        self._sent.wait(DRAW_WAIT_S)
+        while time.monotonic() < deadline and any(c.outbox for c in list(self.clients)) and self.jobs.empty():
+            time.sleep(0.005)
+        if self.jobs.empty():
+            time.sleep(DRAW_GRACE_S)
 
     @staticmethod
     def _state_frame(change, *, queued: int) -> bytes:

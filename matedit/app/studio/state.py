@@ -89,7 +89,7 @@ class StudioConfig:
     caches: int = EditSettings.caches
     seed: int = 0
     exposure: float = 1.0
-    exact_undo: int = 16
+    exact_undo: int = 8
     refine: int = 0
     resume: bool = False
     variant: str | None = None
@@ -121,7 +121,7 @@ class StudioConfig:
         need_int(self.caches, "--caches", 0, 10_000_000, "use e.g. --caches 12000 (0: direct light only)")
         need_int(self.seed, "--seed", 0, 2**63 - 1, "use e.g. --seed 0")
         need_finite(self.exposure, "--exposure", "use e.g. --exposure 1", lo=0, lo_open=True)
-        need_int(self.exact_undo, "exact_undo", 0, 1 << 20, "keep e.g. 16 renderer states for exact undo")
+        need_int(self.exact_undo, "exact_undo", 0, 1 << 20, "keep e.g. 8 renderer states for exact undo")
         need_int(self.refine, "--refine", 0, 100, "use e.g. --refine 0 (the interactive path) or 2")
         need_int(self.port, "--port", 0, 65535, "use e.g. --port 8765 (0: a free one)")
         need(isinstance(self.host, str) and bool(self.host), f"--host {self.host!r}", "is not a host name",
