@@ -543,6 +543,61 @@ def _edit_targets_command(d: dict, out: str) -> str:
 
 
 # --------------------------------------------------------------------------------------------------------
+# scripts/bench_studio.py
+# --------------------------------------------------------------------------------------------------------
+
+def _is_bench_studio(d: dict) -> bool:
+    return d.get("benchmark") == "studio" and isinstance(d.get("direct"), dict) and "machine" in d
+
+
+def _bench_studio(d: dict) -> Section:
+    s = Section()
+    a, tg, c, m = d.get("settings") or {}, d.get("targets") or {}, d.get("cold_start") or {}, d.get("memory") or {}
+    s.notes.append(f"`matedit studio {a.get('scene')}` at {_res(a.get('res'))}, {num(a.get('caches'))} caches, "
+                   f"driven in headless Chromium {a.get('browser')} (Selenium pointer strokes, reach "
+                   f"{a.get('reach')}, brush {num(a.get('brush_radius_px'))} px); latencies from the browser: "
+                   "`pointerup` to the canvas holding the stroke's image")
+    s.notes += [str(n) for n in d.get("notes") or []]
+    t = Table("Stroke to preview", ["measure", "median (s)", "p95 (s)", "strokes", "target (s)"])
+    dd, ind = d.get("direct") or {}, d.get("indirect") or {}
+    t.rows.append(["direct: first image (quick preview)", num(dd.get("median_s")), num(dd.get("p95_s")),
+                   num(dd.get("n")), f"{num(tg.get('direct_median_s'))} / {num(tg.get('direct_p95_s'))}"])
+    for key, label in (("server_total", "direct: the server's solve + preview"),
+                       ("page_overhead", "direct: transfer, display transform and draw")):
+        r = dd.get(key) or {}
+        t.rows.append([label, num(r.get("median_s")), num(r.get("p95_s")), num(r.get("n")), ""])
+    fr = d.get("direct_full_render") or {}
+    t.rows.append(["direct: to the full render", num(fr.get("median_s")), num(fr.get("p95_s")), num(fr.get("n")), ""])
+    t.rows.append(["indirect: first image", num(ind.get("median_s")), num(ind.get("p95_s")), num(ind.get("n")),
+                   f"aim {num(tg.get('indirect_median_s'))}"])
+    s.tables.append(t)
+    cm = Table("Cold start and memory", ["measure", "value"])
+    cm.rows += [["launch to the first image on the page (s)", num(c.get("to_first_image_s"))],
+                ["the server's cold start (s)", num(c.get("server_cold_s"))],
+                ["progress messages shown before the image", num(c.get("progress_messages_before_image"))],
+                ["RSS after the session's first stroke (MiB)", _mib(m.get("first_stroke_rss_mib"))],
+                ["RSS after the warm-up, every mode (MiB)", _mib(m.get("warm_rss_mib"))],
+                ["RSS max over the hold (MiB)", _mib(m.get("hold_max_rss_mib"))],
+                ["growth over the warm footprint (target ≤ 0.1)", num(m.get("hold_growth"))],
+                ["growth within the hold alone", num(m.get("growth_within_hold"))]]
+    s.tables.append(cm)
+    return s
+
+
+def _mib(v: Any) -> str:
+    return num(round(v) if isinstance(v, (int, float)) else None)
+
+
+def _bench_studio_command(d: dict, out: str) -> str:
+    a = d.get("settings") or {}
+    res = a.get("res") or []
+    return (f"{_env(d.get('machine'))}{PY} scripts/bench_studio.py --scene {a.get('scene')} "
+            f"--res {'x'.join(str(v) for v in res)} --caches {a.get('caches')} --direct {a.get('direct_strokes')} "
+            f"--indirect {a.get('indirect_strokes')} --hold {a.get('hold_strokes')} --warmup {a.get('warmup_strokes')} "
+            f"--out {out}")
+
+
+# --------------------------------------------------------------------------------------------------------
 # matedit bench
 # --------------------------------------------------------------------------------------------------------
 
@@ -615,6 +670,7 @@ KINDS = (
     Kind("matedit bench", _is_matedit_bench, _matedit_bench, _matedit_bench_command, "machine"),
     Kind("scripts/bench_translucent.py", _is_bench_translucent, _bench_translucent, _bench_translucent_command,
          "machine"),
+    Kind("scripts/bench_studio.py", _is_bench_studio, _bench_studio, _bench_studio_command, "machine"),
 )
 
 
