@@ -181,6 +181,10 @@ class Server:
                 self.proc.wait()
 
 
+#: How often the page checks a wait's condition (:meth:`Page.wait`), in ms.
+POLL_MS = 25
+
+
 class Page:
     """The studio page in headless Chromium, driven as a user would (pointer strokes, the page's fields)."""
 
@@ -198,14 +202,21 @@ class Page:
         return self.driver.execute_script(f"const s = window.studio; return s ? ({expr}) : null;")
 
     def wait(self, condition: str, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while True:
-            value = self.hook(condition)
-            if value:
-                return value
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"timed out waiting for {what}; studio = {self.hook('JSON.stringify(s)')}")
-            time.sleep(0.01)
+        """Wait in the page for ``condition`` (a JS expression of the hook ``s``) to hold, and return its value.
+
+        One asynchronous WebDriver call whose script checks the hook every :data:`POLL_MS` ms inside the page:
+        polling from Python instead (a WebDriver round trip through chromedriver every few ms) takes CPU
+        from the server it measures on a small machine, which a user's browser does not."""
+        self.driver.set_script_timeout(timeout + 5.0)
+        value = self.driver.execute_async_script(
+            "const [cond, ms, poll] = arguments; const done = arguments[arguments.length - 1];"
+            "const f = new Function('s', 'return (' + cond + ');'); const t0 = performance.now();"
+            "(function tick() { const s = window.studio; let v = null; try { v = s ? f(s) : null; } catch (e) {}"
+            "  if (v) return done(v); if (performance.now() - t0 > ms) return done(null);"
+            "  setTimeout(tick, poll); })();", condition, timeout * 1000.0, POLL_MS)
+        if not value:
+            raise RuntimeError(f"timed out waiting for {what}; studio = {self.hook('JSON.stringify(s)')}")
+        return value
 
     def field(self, element_id: str, value) -> None:
         el = self.driver.find_element(By.ID, element_id)
