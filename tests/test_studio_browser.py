@@ -38,7 +38,7 @@ from selenium.webdriver.common.by import By
 
 import reference
 from matedit.app.cli import main as cli_main
-from matedit.app.studio.server import make_app
+from matedit.app.studio.server import WS_OPTIONS, make_app
 from matedit.app.studio.state import StudioConfig, StudioState
 from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_exr_channels, read_json
@@ -78,7 +78,7 @@ class Studio:
 
         self.app = make_app(config, state_factory=factory, verify_factory=verify_factory)
         self.server = uvicorn.Server(uvicorn.Config(self.app, log_level="warning", lifespan="on",
-                                                    ws_max_size=1 << 21))
+                                                    **{**WS_OPTIONS, "ws_max_size": 1 << 21}))
         self.thread = threading.Thread(target=lambda: asyncio.run(self.server.serve(sockets=[self.sock])),
                                        daemon=True)
         self.thread.start()

@@ -64,6 +64,11 @@ TOKEN_ENV = "MATEDIT_STUDIO_TOKEN"
 WS_MAX_BYTES = 4 << 20
 #: The page's files (engineer P's).
 STATIC_DIR = Path(__file__).parent / "static"
+#: uvicorn's WebSocket options: the frame size limit, and no per-message deflate. The frames are float32
+#: images, which zlib barely shrinks, and compressing one on the server and inflating it in the page cost more
+#: than the stroke's quick preview itself on a small machine (``scripts/bench_studio.py``); on loopback the
+#: bytes are free.
+WS_OPTIONS = {"ws_max_size": WS_MAX_BYTES, "ws_per_message_deflate": False}
 #: Close codes: no or a wrong token; a foreign origin.
 CLOSE_TOKEN, CLOSE_ORIGIN = 4401, 4403
 #: Bytes queued for one socket past which superseded images are dropped (:class:`_Client`).
@@ -722,8 +727,8 @@ def serve(config: StudioConfig, *, show_hint: bool = True, state_factory=None) -
     else:
         print(f"matedit studio: listening on http://{shown}:{port}/", flush=True)
     print(f"  scene {config.scene}, OUTDIR {config.outdir} (strokes.json autosaved); Ctrl-C stops", flush=True)
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws_max_size=WS_MAX_BYTES, lifespan="on",
-                                           timeout_graceful_shutdown=5))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on", timeout_graceful_shutdown=5,
+                                           **WS_OPTIONS))
     t0 = time.perf_counter()
     try:
         server.run(sockets=[sock])
