@@ -543,11 +543,20 @@ class SurfaceMaps:
             self._vertex[key] = self.vertex_weights(obj, dr.gather(mi.Point3f, points.p, lane_idx),
                                                     dr.gather(mi.Vector3f, points.n, lane_idx))
         idx, w = self._vertex[key]
-        out = []
+        # Every parameter in one weighted gather of the three vertices, in float32 (the renderer's values are
+        # float32): a mesh of many vertices is re-weighted on every write, so its bytes are the cost.
+        stacked = np.concatenate([np.asarray(arrays[name], np.float32).reshape(len(arrays[name]), -1)
+                                  for name in names], axis=1)
+        if idx.size:
+            w32 = w.astype(np.float32)
+            values = sum(stacked[idx[:, j]] * w32[:, j:j + 1] for j in range(idx.shape[1]))
+        else:
+            values = np.zeros((0, stacked.shape[1]), np.float32)
+        out, start = [], 0
         for name in names:
-            data = arrays[name]
-            compact = np.einsum("lk,lkc->lc", w, data[idx]) if idx.size else np.zeros((0, data.shape[1]))
-            compact = np.ascontiguousarray(compact.T, np.float32)
+            width = 1 if name == "alpha" else 3
+            compact = np.ascontiguousarray(values[:, start:start + width].T)
+            start += width
             out.append(mi.Float(compact[0]) if name == "alpha" else mi.Color3f(compact))
         return out
 
