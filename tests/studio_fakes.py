@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from edit.paint import paint_from_strokes
-from edit.settings import REACHES, EditSettings
-from matedit.app.studio.state import ActionLog, Change, StudioConfig, history_item
+from edit.settings import EditSettings
+from matedit.app.studio.state import ActionLog, Change, StudioConfig, hello_fields, history_item
 from matedit.core.color import display_inverse, parse_hex_color
 from matedit.core.errors import UserError
 from matedit.core.imageio import write_exr, write_json
@@ -75,12 +75,8 @@ class FakeState:
         self.saves = 0
 
     def hello(self) -> dict:
-        es = self.edit_settings
-        return {"scene": str(self.config.scene), "width": self.width, "height": self.height, "caches": 0,
-                "has_indirect": False, "objects": list(self.names), "modes": ["direct"], "reaches": list(REACHES),
-                "defaults": {"mode": es.mode, "reach": es.reach, "feather": es.feather, "exposure": es.exposure,
-                             "verify_spp": es.verify_spp},
-                "outdir": str(self.outdir), "phase": "ready"}
+        return hello_fields(self.config.scene, self.width, self.height, self.edit_settings, self.names, False,
+                            self.outdir)
 
     def before(self) -> np.ndarray:
         return self._before

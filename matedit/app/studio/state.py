@@ -201,6 +201,19 @@ def stroke_item(msg: dict, *, exposure: float, refine: int = 0) -> dict:
     return item
 
 
+def hello_fields(scene, width: int, height: int, settings: EditSettings, names, has_indirect: bool,
+                 outdir) -> dict:
+    """The fields of a ready session's ``hello`` message (docs/studio.md), ``role`` left to the server: the one
+    layout :class:`StudioState` and the test doubles send."""
+    es = settings
+    return {"scene": str(scene), "width": width, "height": height, "caches": es.caches if has_indirect else 0,
+            "has_indirect": has_indirect, "objects": list(names),
+            "modes": list(MODES) if has_indirect else ["direct"], "reaches": list(REACHES),
+            "defaults": {"mode": es.mode, "reach": es.reach, "feather": es.feather, "exposure": es.exposure,
+                         "verify_spp": es.verify_spp},
+            "outdir": str(outdir), "phase": "ready"}
+
+
 def write_log(path: Path, entries: list[dict]) -> None:
     """Write a stroke log (:mod:`edit.strokes` format) atomically, one entry a line."""
     text = '{"strokes": [\n' + ",\n".join(json.dumps(json_safe(e), allow_nan=False) for e in entries) + "\n]}\n"
@@ -458,13 +471,8 @@ class StudioState:
 
     def hello(self) -> dict:
         """The ``hello`` message's fields, ``role`` left to the server."""
-        es = self.edit_settings
-        return {"scene": str(self.config.scene), "width": self.width, "height": self.height, "caches": es.caches,
-                "has_indirect": self.has_indirect, "objects": list(self.names),
-                "modes": list(MODES) if self.has_indirect else ["direct"], "reaches": list(REACHES),
-                "defaults": {"mode": es.mode, "reach": es.reach, "feather": es.feather, "exposure": es.exposure,
-                             "verify_spp": es.verify_spp},
-                "outdir": str(self.outdir), "phase": "ready"}
+        return hello_fields(self.config.scene, self.width, self.height, self.edit_settings, self.names,
+                            self.has_indirect, self.outdir)
 
     def before(self) -> np.ndarray:
         """The render before any stroke (HxWx3 float32 linear)."""
