@@ -9,7 +9,8 @@ Sections (each can be skipped; all write into one JSON, ``-o``):
 ``accuracy``   ``full`` (and ``indirect1``, ``indirect``) against a converged reference
                (``reference.cache``, 4096 spp), FLIP and relMSE, with the reference's noise floor.
 ``speedup``    the time Mitsuba's ``path`` integrator (same machine, same variant) needs to reach the same
-               relMSE, over the approx's warm re-render time, both measured in this run.
+               relMSE and the same FLIP, over the approx's warm re-render time (per edit) and over its cold
+               start plus first render (a first frame), all measured in this run.
 ``compare``    placement (poisson vs view) and splat weight (gaussian vs gautron) at equal cache count.
 ``sweeps``     error against alpha (1 -> 10,000), cache count (500 -> 60,000) and lumitexel size
                (8 -> 64), at ``--sweep-res``; the curves go into the JSON.
@@ -131,46 +132,17 @@ def accuracy(scene_path, res, caches, ref_spp, **prc):
     return out
 
 
-def speedup(scene_path, res, target_relmse, approx_s, *, max_spp=4096, ref_spp=4096):
-    """Mitsuba path tracing until its relMSE against the converged reference is below the target."""
-    import drjit as dr
-    import mitsuba as mi
-    from matedit.core.metrics import relmse
+def speedup(scene_path, res, approx: dict, *, ref_spp=4096, max_s=600.0):
+    """Mitsuba path tracing until it is as good as the approx (relMSE and FLIP) or ``max_s`` is spent, and the
+    equal-error speedups per edit and for a first frame (:func:`matedit.app.bench.speedups`, the one home of
+    both). ``approx``: ``warm_s``, ``cold_s`` (cold start plus first render), ``relmse``, ``flip``."""
+    from matedit.app.bench import measure_path_tracing, speedups
     from reference.cache import cached_reference
     ref = cached_reference(scene_path, "full", res=(res, res), spp=ref_spp).image
-    scene = load(scene_path, res)
-    integrator = mi.load_dict({"type": "path", "max_depth": -1})
-    curve = []
-    spp = 1
-    mi.render(scene, integrator=integrator, spp=1, seed=999)     # compile
-    dr.sync_thread()
-    reached = None
-    while spp <= max_spp:
-        t0 = time.perf_counter()
-        img = np.array(mi.render(scene, integrator=integrator, spp=spp, seed=spp), dtype=np.float32)
-        dr.sync_thread()
-        dt = time.perf_counter() - t0
-        img = np.where(np.isfinite(img), img, 0.0)[..., :3]
-        err = relmse(img, ref)
-        curve.append({"spp": spp, "s": dt, "relmse": err})
-        print(f"  path {spp:5d} spp: {dt:7.2f} s, relMSE {err:.4f}", file=sys.stderr)
-        if err <= target_relmse:
-            reached = curve[-1]
-            break
-        spp *= 2
-    out = {"target_relmse": target_relmse, "approx_s": approx_s, "path_curve": curve}
-    if reached is not None:
-        # Interpolate the time at which relMSE (~1/spp) crosses the target between the last two points.
-        if len(curve) >= 2 and curve[-2]["relmse"] > target_relmse:
-            a, b = curve[-2], curve[-1]
-            f = (np.log(a["relmse"]) - np.log(target_relmse)) / (np.log(a["relmse"]) - np.log(b["relmse"]))
-            t_path = float(np.exp(np.log(a["s"]) + f * (np.log(b["s"]) - np.log(a["s"]))))
-        else:
-            t_path = reached["s"]
-        out.update(path_s_at_target=t_path, speedup=t_path / approx_s)
-    else:
-        out.update(path_s_at_target=None, speedup=f"> {curve[-1]['s'] / approx_s:.1f} (not reached at {max_spp} spp)")
-    return out
+    spp_list = [2 ** k for k in range(int(np.log2(ref_spp)) + 1)]
+    curve = measure_path_tracing(scene_path, res=(res, res), reference_image=ref, spp_list=spp_list, max_total_s=max_s,
+                                 stop_below={m: approx[m] for m in ("relmse", "flip")})
+    return {"approx": approx, "path_curve": curve, **speedups(curve, approx)}
 
 
 def scene_with_alpha(scene_path: Path, alpha: float) -> Path:
@@ -227,7 +199,7 @@ def main(argv=None) -> int:
 
     cornell = ROOT / "scenes" / "cornell.xml"
     counts = [int(c) for c in args.caches.split(",") if c]
-    warm_12k = None
+    first = None                     # the speed record of the first cache count (the speedup's approx times)
     if "speed" in sections:
         result["speed"] = []
         for c in counts:
@@ -235,8 +207,7 @@ def main(argv=None) -> int:
             rec = cold_and_warm(cornell, args.res, c)
             release()
             result["speed"].append(rec)
-            if warm_12k is None:
-                warm_12k = rec["warm_median_s"]
+            first = first or rec
             save()
     if "accuracy" in sections:
         result["accuracy"] = []
@@ -249,11 +220,13 @@ def main(argv=None) -> int:
         acc = next((a for a in result.get("accuracy", []) if a["scene"].endswith("cornell.xml")), None)
         if acc is None:
             acc = accuracy(cornell, args.res, counts[0], args.ref_spp)
-        if warm_12k is None:
-            warm_12k = cold_and_warm(cornell, args.res, counts[0], warm_runs=2)["warm_median_s"]
+        if first is None:
+            first = cold_and_warm(cornell, args.res, counts[0], warm_runs=2)
             release()
         print("speedup", file=sys.stderr)
-        result["speedup"] = speedup(cornell, args.res, acc["full"]["relmse"], warm_12k, ref_spp=args.ref_spp)
+        approx = {"warm_s": first["warm_median_s"], "cold_s": first["cold_s"] + first["first_render_s"],
+                  "relmse": acc["full"]["relmse"], "flip": acc["full"]["flip"]}
+        result["speedup"] = speedup(cornell, args.res, approx, ref_spp=args.ref_spp)
         save()
     if "compare" in sections:
         result["compare"] = []

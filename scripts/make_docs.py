@@ -178,10 +178,16 @@ def _bench_prc(d: dict) -> Section:
     s.tables += [speed, acc]
     sp = d.get("speedup")
     if isinstance(sp, dict):
-        s.tables.append(Table("Speed-up: Mitsuba path tracing to the same relMSE, over the warm re-render",
-                              ["target relMSE", "approx warm (s)", "path tracing (s)", "speed-up"],
-                              [[num(sp.get("target_relmse")), num(sp.get("approx_s")),
-                                num(sp.get("path_s_at_target")), num(sp.get("speedup"))]]))
+        t = Table("Equal-error speed-up: Mitsuba path tracing to the same error, over the approx's warm re-render "
+                  "(per edit) and over its cold start and first render (a first frame)",
+                  ["kind", "metric", "target", "approx (s)", "path tracing (s)", "speed-up"])
+        for kind in ("warm", "cold"):
+            for metric in ("relmse", "flip"):
+                e = (sp.get(kind) or {}).get(metric)
+                if isinstance(e, dict):
+                    t.rows.append([kind, "relMSE" if metric == "relmse" else "FLIP", num(e.get("target")),
+                                   num(e.get("approx_s")), num(e.get("path_s")), str(e.get("text"))])
+        s.tables.append(t)
     cmp_ = Table("Placement and splat weight at equal cache count (full)",
                  ["placement", "weight", "caches", "relMSE", "FLIP", "render (s)"])
     for r in d.get("compare") or []:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import html
 import json
+import math
 import os
 import re
 import shutil
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries
+from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries, speedup_lines, speedups
 from matedit.app.cli import main
 from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
 from reference.scene import describe_scene
@@ -255,6 +256,15 @@ def test04_chart_speedup_and_sweep_spec():
     assert su["bound"] == "=" and su["path_s"] == pytest.approx(2.0) and su["speedup"] == pytest.approx(4.0)
     assert equal_error_speedup(curve, 0.01, 0.5, "relmse")["bound"] == ">"
     assert equal_error_speedup(curve, 2.0, 0.5, "relmse")["bound"] == "<"
+    # Per edit and for a first frame: the cold start divides the same path-tracing time (2 s at relMSE 0.5;
+    # FLIP 0.25 lies halfway in log error between 0.3 and 0.2, at log-time fraction 0.45: 1 s * 4^0.4497).
+    table = speedups(curve, {"warm_s": 0.5, "cold_s": 4.0, "relmse": 0.5, "flip": 0.25})
+    assert table["warm"]["relmse"]["speedup"] == pytest.approx(4.0)
+    assert table["cold"]["relmse"]["speedup"] == pytest.approx(0.5)
+    assert table["cold"]["flip"]["path_s"] == pytest.approx(4.0 ** (math.log(0.3 / 0.25) / math.log(1.5)))
+    assert [line.split(":")[0] for line in speedup_lines(table)] == [
+        "equal-relMSE speedup, per edit (warm)", "equal-FLIP speedup, per edit (warm)",
+        "equal-relMSE speedup, first frame (cold start included)", "equal-FLIP speedup, first frame (cold start included)"]
     assert parse_sweeps("alpha:1,100 light") == (("alpha", (1, 100)), ("light", (0.3, 0.1, 0.01, 0.001)))
 
 
@@ -273,10 +283,11 @@ def test04b_bench_entries_compare():
 # test05: matedit bench
 # --------------------------------------------------------------------------------------------------------
 
-def test05_bench_writes_json_and_compares(tmp_path, capsys):
+def test05_bench_writes_json_and_compares(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))     # the converged reference: not the repo's cache
     out = tmp_path / "bench.json"
     args = ["bench", str(CORNELL), "--res", "32x32", "--caches", "200", "--warm-runs", "1", "--ref-spp", "4",
-            "-o", str(out), "--no-progress"]
+            "--converged-spp", "256", "--pt-max-s", "5", "-o", str(out), "--no-progress"]
     assert main(args) == 0
     data = json.loads(out.read_text())
     sc = data["scenes"][0]
@@ -285,6 +296,15 @@ def test05_bench_writes_json_and_compares(tmp_path, capsys):
     assert m["warm_compiled"] == [0], "a warm re-render after a BRDF change compiled kernels"
     assert {"gbuffer", "trace_lumitexels", "splat_indirect"} <= set(m["stages"])
     assert sc["reference"]["warm_pass_s"] > 0 and data["machine"]["device"]
+    su = sc["speedup"]
+    assert su["reference"]["spp"] == 256 and su["path"] and su["path"][0]["spp"] == 1
+    row = su["configs"]["caches=200,lumitexel=32,shadow=256"]
+    for kind in ("warm", "cold"):
+        for metric in ("relmse", "flip"):
+            e = row[kind][metric]
+            assert e["target"] == pytest.approx(row[metric]) and e["bound"] in ("=", "<", ">") and e["speedup"] > 0
+    # the same path-tracing time over a longer approx time: the first-frame speedup is the smaller
+    assert row["cold"]["relmse"]["speedup"] <= row["warm"]["relmse"]["speedup"]
     assert main(args) == 2                                    # exists, no --overwrite
     capsys.readouterr()
     assert main([*args, "--overwrite", "--compare", str(out)]) == 0

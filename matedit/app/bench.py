@@ -19,7 +19,15 @@ quantity          meaning
 ``stages``        per stage of the renderer (``gbuffer``, ``shadow_maps``, ``trace_lumitexels``, ...): the
                   first run and the latest run, each with its compile count and time
 reference         Mitsuba: first pass (compile) and warm pass times, samples per second
+``speedup``       equal-error speedups (:func:`speedups`) of each setting against Mitsuba path tracing, both
+                  scored against a converged reference (``--converged-spp``): per edit (path tracing's time
+                  over ``warm_s``) and for a first frame (over ``cold_s``), each by relMSE and by FLIP
 ================  ===========================================================================================
+
+Why both: the editor's loop pays ``warm_s`` per edit, but a user opening a scene (or changing the view)
+pays ``cold_s`` once, and path tracing has no cold start to amortise. A speedup of the warm edit alone
+flatters the method whenever few edits follow a cold start; the cold one is the honest figure for a single
+image. Path tracing is timed after its own compile warm-up (its compile is not counted, which favours it).
 
 ``matedit bench --compare OLD.json`` prints ``new / old`` for every entry the two files share, so a change
 can be judged against an earlier run on the same machine (the machine of each is printed too).
@@ -46,14 +54,15 @@ from matedit.core.imageio import read_json, write_json
 from matedit.core.metrics import flip, relmse
 from matedit.core.provenance import provenance
 from matedit.core.timing import count_compiled
+from reference.cache import cached_reference
 from reference.media import has_media
 from reference.render import ReferenceSettings, render_reference
 from reference.scene import describe_scene, parse_resolution, scene_hash
 
-from .options import HelpFormatter, int_at_least
+from .options import HelpFormatter, int_at_least, positive_float
 from .outputs import check_outputs
 
-__all__ = ["ApproxMeasurement", "measure_approx", "measure_path_tracing", "equal_error_speedup",
+__all__ = ["ApproxMeasurement", "measure_approx", "measure_path_tracing", "equal_error_speedup", "speedups",
            "flatten_entries", "compare_entries", "log_progress", "release_memory", "add_parser", "run"]
 
 #: Edits cycled through by the warm re-renders (a BRDF change each time, so that nothing is cached).
@@ -287,6 +296,42 @@ def equal_error_speedup(curve: list[dict], target: float, approx_s: float, metri
     return out
 
 
+#: The speedups :func:`speedups` reports: (name, which approx time it divides by).
+SPEEDUP_KINDS = (("warm", "warm_s"), ("cold", "cold_s"))
+#: The error metrics of the equal-error speedups.
+SPEEDUP_METRICS = ("relmse", "flip")
+
+
+def speedups(curve: list[dict], point: dict) -> dict:
+    """Equal-error speedups of one fast-path measurement against a path-tracing curve.
+
+    Parameters
+    ----------
+    curve : list of dict
+        :func:`measure_path_tracing`'s points (``s``, ``relmse``, ``flip``).
+    point : dict
+        The fast path's ``warm_s`` (re-render after a BRDF change), ``cold_s`` (new renderer to first image,
+        cold start and compilation included) and its errors ``relmse`` and ``flip`` against the same
+        reference as the curve.
+
+    Returns
+    -------
+    dict
+        ``{"warm": {"relmse": ..., "flip": ...}, "cold": {...}}`` of :func:`equal_error_speedup` results:
+        per edit and for a first frame, by each metric (see the module docstring for why both).
+    """
+    return {kind: {m: equal_error_speedup(curve, point[m], point[key], m) for m in SPEEDUP_METRICS}
+            for kind, key in SPEEDUP_KINDS}
+
+
+def speedup_lines(table: dict) -> list[str]:
+    """One line per (kind, metric) of a :func:`speedups` result, for charts and the console."""
+    names = {"relmse": "relMSE", "flip": "FLIP"}
+    what = {"warm": "per edit (warm)", "cold": "first frame (cold start included)"}
+    return [f"equal-{names[m]} speedup, {what[k]}: {table[k][m]['text']}" for k, _ in SPEEDUP_KINDS
+            for m in SPEEDUP_METRICS]
+
+
 # --------------------------------------------------------------------------------------------------------
 # matedit bench
 # --------------------------------------------------------------------------------------------------------
@@ -296,9 +341,15 @@ def _config_name(caches: int, lumitexel: int, shadow: int) -> str:
 
 
 def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int, seed: int,
-                progress: bool = True) -> dict:
-    """Every measurement of one scene (see the module docstring), as nested JSON-able dicts."""
+                progress: bool = True, converged_spp: int = 0, pt_max_s: float = 300.0) -> dict:
+    """Every measurement of one scene (see the module docstring), as nested JSON-able dicts.
+
+    ``converged_spp > 0`` adds the ``speedup`` part: a converged ``full`` reference at that spp (from the
+    reference cache, rendered on a miss), each setting's errors against it, path tracing at rising spp (up to
+    ``pt_max_s`` seconds of rendering, or until it is as good as every setting) and :func:`speedups`.
+    """
     out: dict = {"scene": str(scene_path), "res": list(res), "approx": {}, "direct": {}, "reference": {}}
+    images = {}
     for caches, lumitexel, shadow in configs:
         name = _config_name(caches, lumitexel, shadow)
         log_progress(f"  bench {scene_path.name}: approx full, {name}", progress)
@@ -306,7 +357,11 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
                            approx=ApproxSettings(shadow=ShadowSettings(resolution=shadow)),
                            prc=PRCSettings(caches=caches, seed=seed).with_lumitexel_size(lumitexel))
         out["approx"][name] = m.asdict()
+        images[name] = m.image
         release_memory()
+    if converged_spp > 0:
+        out["speedup"] = _speedup_part(scene_path, res, out["approx"], images, converged_spp, pt_max_s, seed,
+                                       progress)
 
     log_progress(f"  bench {scene_path.name}: approx direct (re-shade after a BRDF change)", progress)
     scene = reference.load_scene(scene_path, res=tuple(res))
@@ -346,6 +401,25 @@ def bench_scene(scene_path: Path, *, res, configs, warm_runs: int, ref_spp: int,
     ref = render_reference(scene, "full", ReferenceSettings(spp=ref_spp, seed=seed), progress=False)
     out["reference"] = {"spp": ref.spp, "method": ref.method, **ref.timings}
     return out
+
+
+def _speedup_part(scene_path, res, approx: dict, images: dict, spp: int, max_s: float, seed: int,
+                  progress: bool) -> dict:
+    """``bench_scene``'s ``speedup`` part: errors against a converged reference, path tracing, speedups."""
+    log_progress(f"  bench {scene_path.name}: converged reference, {spp} spp (cached)", progress)
+    ref = cached_reference(scene_path, "full", res=tuple(res), spp=spp, seed=seed, progress=progress)
+    errors = {name: {"relmse": relmse(img, ref.image), "flip": flip(img, ref.image)[0]} for name, img in images.items()}
+    target = {m: min(e[m] for e in errors.values()) for m in SPEEDUP_METRICS}
+    log_progress(f"  bench {scene_path.name}: Mitsuba path tracing to relMSE {target['relmse']:.3g} / "
+                 f"FLIP {target['flip']:.3g} (at most {max_s:g} s)", progress)
+    top = max(1, int(math.log2(max(spp, 1))))
+    curve = measure_path_tracing(scene_path, res=tuple(res), reference_image=ref.image,
+                                 spp_list=[2 ** k for k in range(top + 1)], max_total_s=max_s, seed=seed,
+                                 stop_below=target, progress=progress)
+    configs = {name: {**errors[name], **speedups(curve, {**errors[name], "warm_s": approx[name]["warm_s"],
+                                                           "cold_s": approx[name]["cold_s"]})}
+               for name in images}
+    return {"reference": {"spp": ref.spp, "noise_relmse": ref.noise_relmse}, "path": curve, "configs": configs}
 
 
 def release_memory() -> None:
@@ -421,6 +495,11 @@ def add_parser(subparsers):
     p.add_argument("--ref-spp", type=int_at_least("--ref-spp", 2), default=64,
                    help="samples per pixel of the timed Mitsuba render")
     p.add_argument("--seed", type=int_at_least("--seed", 0), default=0, help="seed of every random choice")
+    p.add_argument("--converged-spp", type=int_at_least("--converged-spp", 0), default=4096,
+                   help="spp of the converged reference the equal-error speedups are scored against "
+                        "(cached; 0 skips the speedups)")
+    p.add_argument("--pt-max-s", type=positive_float("--pt-max-s"), default=300.0, metavar="S",
+                   help="most seconds of path tracing spent reaching the fast path's error")
     p.add_argument("--variant", default=None,
                    help="Mitsuba variant (default: $MATEDIT_VARIANT, else llvm_ad_rgb)")
     p.add_argument("--compare", default=None, metavar="OLD.json", help="print new/old for every shared entry")
@@ -472,7 +551,8 @@ def run(args) -> int:
         else:
             res = res_opt
         rec = bench_scene(s, res=res, configs=configs, warm_runs=args.warm_runs, ref_spp=args.ref_spp,
-                          seed=args.seed, progress=progress)
+                          seed=args.seed, progress=progress, converged_spp=args.converged_spp,
+                          pt_max_s=args.pt_max_s)
         rec["scene_hash"] = scene_hash(s)
         result["scenes"].append(rec)
     result["total_s"] = time.perf_counter() - t0
@@ -481,6 +561,11 @@ def run(args) -> int:
     for name, v in flatten_entries(result).items():
         if name.endswith(("/full/warm_s", "/full/cold_s", "/full/compile_s", "direct/warm_s", "reference/full/warm_pass_s")):
             print(f"  {name}: {v:.3f} s")
+    for rec in result["scenes"]:
+        for name, table in rec.get("speedup", {}).get("configs", {}).items():
+            print(f"  {Path(rec['scene']).name} [{name}]: relMSE {table['relmse']:.3g}, FLIP {table['flip']:.3g}")
+            for line in speedup_lines(table):
+                print(f"    {line}")
     print(f"wrote {out} ({result['total_s']:.0f} s)")
     if old is not None:
         _print_comparison(result, old, args.compare)

@@ -3,8 +3,8 @@
 The fast path at several settings (its warm re-render after a BRDF change, what an edit costs,
 :func:`matedit.app.bench.measure_approx`) and Mitsuba path tracing at rising spp
 (:func:`matedit.app.bench.measure_path_tracing`), measured in the same run on the same machine and variant,
-both against the cached ``full`` reference; the equal-error speedup
-(:func:`matedit.app.bench.equal_error_speedup`) is written on the chart.
+both against the cached ``full`` reference; the equal-error speedups (:func:`matedit.app.bench.speedups`:
+per edit and for a first frame with the cold start, by relMSE and by FLIP) are written on the charts.
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 from matedit.core.metrics import flip, relmse
 from reference.cache import cached_reference
 
-from ..bench import equal_error_speedup, measure_approx, measure_path_tracing, release_memory
+from ..bench import measure_approx, measure_path_tracing, release_memory, speedup_lines, speedups
 from .cache import SectionCache
 from .charts import svg_chart
 from .html import num, table
@@ -67,8 +67,7 @@ def speed_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportS
                                                     spp_list=spp_list, max_total_s=s.pt_max_s, seed=s.seed,
                                                     exposure=s.exposure, stop_below=rounded, progress=progress)})
     default = points[0]
-    speedups = {m: equal_error_speedup(pt["curve"], default[m], default["warm_s"], m) for m in ("relmse", "flip")}
-    return {"scene": str(scene_path), "points": points, "path": pt["curve"], "speedup": speedups,
+    return {"scene": str(scene_path), "points": points, "path": pt["curve"], "speedup": speedups(pt["curve"], default),
             "reference": {"spp": ref.spp, "noise_relmse": ref.noise_relmse}, "res": list(s.res)}
 
 
@@ -80,10 +79,7 @@ def speed_html(sp: dict) -> str:
     def lab(c):
         return f'{c["caches"]}/{c["lumitexel"]}/{c["shadow"]}'
 
-    notes = []
-    for m in ("flip", "relmse"):
-        su = sp["speedup"][m]
-        notes.append(f"equal-{'FLIP' if m == 'flip' else 'relMSE'} speedup (default setting, warm): {su['text']}")
+    lines = speedup_lines(sp["speedup"])
     charts = []
     for m, name in (("flip", "FLIP"), ("relmse", "relMSE")):
         series = [{"label": "approx, warm re-render after a BRDF change", "x": [p["warm_s"] for p in pts],
@@ -95,7 +91,7 @@ def speed_html(sp: dict) -> str:
         hl = [(sp["reference"]["noise_relmse"], "reference noise floor")] if m == "relmse" else []
         charts.append(svg_chart(series, title=f"{name} against time, {Path(sp['scene']).name} "
                                 f"{sp['res'][0]}x{sp['res'][1]}", xlabel="time (s, log)", ylabel=f"{name} (log)",
-                                hlines=hl, notes=[notes[0] if m == "flip" else notes[1]]))
+                                hlines=hl, notes=[line for line in lines if name in line]))
     rows = [[html.escape(lab(p["config"])) + (" (report's)" if i == 0 else ""), num(p["warm_s"]), num(p["cold_s"]),
              num(p["compile_s"]), num(p["relmse"]), num(p["flip"]), html.escape(str(p["warm_compiled"]))]
             for i, p in enumerate(pts)]
@@ -104,7 +100,7 @@ def speed_html(sp: dict) -> str:
     return (f'<div class="row">{charts[0]}{charts[1]}</div>'
             + table(rows, ["setting", "warm s", "cold s", "compile s", "relMSE", "FLIP", "warm kernels compiled"])
             + f'<p class="note">Points are labelled caches/lumitexel size/shadow-map size; the report\'s own setting '
-              f'({lab(base)}) is the first row and the one the equal-error speedup is given for. Approx time: median warm re-render of '
+              f'({lab(base)}) is the first row and the one the equal-error speedups are given for, per edit (its warm time) and for a first frame (its cold time). Approx time: median warm re-render of '
               f'<code>full</code> after a BRDF change (what an edit costs); cold: new renderer to first image, '
               f'compilation included. Path tracing: Mitsuba <code>path</code>/<code>volpath</code>, same machine and '
               f'variant, after a compile warm-up. Errors against the cached reference ({sp["reference"]["spp"]} spp), '
