@@ -121,7 +121,9 @@ def accuracy(scene_path, res, caches, ref_spp, **prc):
     r = make_renderer(scene, caches=caches, **prc)
     out = {"scene": str(scene_path), "res": res, "caches": caches, "ref_spp": ref_spp}
     t0 = time.perf_counter()
-    for stage in ("indirect1", "indirect", "full"):
+    # A scene with media has its volpath reference of ``full`` only (no depth split of the stages).
+    from reference.media import has_media
+    for stage in ("full",) if has_media(scene) else ("indirect1", "indirect", "full"):
         ref = cached_reference(scene_path, stage, res=(res, res), spp=ref_spp)
         img = r.render(stage).image
         out[stage] = {"relmse": relmse(img, ref.image), "flip": flip(img, ref.image)[0],
@@ -177,6 +179,8 @@ def main(argv=None) -> int:
     p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
     p.add_argument("--res", type=int, default=512, help="image size (square) of speed/accuracy/speedup")
     p.add_argument("--caches", default="12000,60000", help="cache counts of the speed section")
+    p.add_argument("--speed-scenes", default="scenes/cornell.xml",
+                   help="scenes of the speed section (the speedup section uses the first)")
     p.add_argument("--scenes", default="scenes/cornell.xml,scenes/bunny.xml", help="accuracy scenes")
     p.add_argument("--ref-spp", type=int, default=4096, help="spp of the converged references")
     p.add_argument("--sweep-res", type=int, default=128, help="image size of the sweeps")
@@ -200,15 +204,18 @@ def main(argv=None) -> int:
     cornell = ROOT / "scenes" / "cornell.xml"
     counts = [int(c) for c in args.caches.split(",") if c]
     first = None                     # the speed record of the first cache count (the speedup's approx times)
+    speed_scenes = [ROOT / sc for sc in args.speed_scenes.split(",") if sc]
     if "speed" in sections:
         result["speed"] = []
-        for c in counts:
-            print(f"speed: {c} caches at {args.res}", file=sys.stderr)
-            rec = cold_and_warm(cornell, args.res, c)
-            release()
-            result["speed"].append(rec)
-            first = first or rec
-            save()
+        for sc in speed_scenes:
+            for c in counts:
+                print(f"speed: {sc.name}, {c} caches at {args.res}", file=sys.stderr)
+                rec = cold_and_warm(sc, args.res, c)
+                release()
+                result["speed"].append(rec)
+                if sc == speed_scenes[0]:
+                    first = first or rec
+                save()
     if "accuracy" in sections:
         result["accuracy"] = []
         for sc in args.scenes.split(","):

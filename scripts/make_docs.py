@@ -156,12 +156,12 @@ def _is_bench_prc(d: dict) -> bool:
 
 def _bench_prc(d: dict) -> Section:
     s = Section()
-    speed = Table("Speed: cold start and warm re-render after a BRDF change (scenes/cornell.xml)",
-                  ["caches", "res", "cold start (s)", "first render (s)", "warm re-render (s)",
+    speed = Table("Speed: cold start and warm re-render after a BRDF change",
+                  ["scene", "caches", "res", "cold start (s)", "first render (s)", "warm re-render (s)",
                    "kernels compiled warm (max)", "splat pairs", "bounce iterations", "peak RSS (GiB)"])
     for r in d.get("speed") or []:
         st = r.get("stats") or {}
-        speed.rows.append([num(r.get("caches")), _res(r.get("res")), num(r.get("cold_s")),
+        speed.rows.append([_scene(r.get("scene")), num(r.get("caches")), _res(r.get("res")), num(r.get("cold_s")),
                            num(r.get("first_render_s")), num(r.get("warm_median_s")),
                            num(_max(r.get("warm_kernels_compiled"))), num(st.get("splat_pairs")),
                            num(st.get("iterations")), num(r.get("peak_rss_gib"))])
