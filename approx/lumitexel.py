@@ -12,9 +12,10 @@ second is ``y``'s own indirect light, shaded from the *previous iteration's* cac
 pixels are (:func:`approx.splat.shade_pairs`: diffuse from the cosine level at ``y``'s normal, glossy at
 ``R(wo)`` and ``y``'s alpha). Starting from ``L_ind = 0`` (one-bounce lumitexels: the ``indirect1`` stage),
 the iteration ``L^(t+1) = D + T L^(t)`` is the Neumann series of the rendering equation restricted to the
-caches (Scherzer et al. 2012, section 4.5); it stops when the mean absolute change of the lumitexels is
-below ``tolerance`` (default 1 %) of their mean radiance, so the ``indirect`` stage gathers every bounce,
-not one.
+caches (Scherzer et al. 2012, section 4.5); from scratch it stops when the mean absolute change of the
+lumitexels is below ``tolerance`` (default 1 %) of their mean radiance, so the ``indirect`` stage gathers
+every bounce, not one; warm-started after an edit, when the change is small against the edit's own first
+step (:meth:`Lumitexels.solve`).
 
 Hit records
 -----------
@@ -70,11 +71,15 @@ from reference.phong import phong_lobes, reflect
 
 from .direct import light_samples
 from .paraboloid import paraboloid_grid
-from .preconvolve import PyramidBuilder, apply_operator, level_plan
+from .preconvolve import PyramidBuilder, _jit_operator, apply_operator, level_plan
 from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_pairs
 from .surface import SurfacePoints
 
 __all__ = ["HitRecords", "trace_hit_records", "footprint_variance", "widened_exponent", "to_maps", "maps_to_numpy", "LumitexelState", "Lumitexels"]
+
+#: A warm-started bounce iteration stops when its change is below this times ``tolerance`` of its first
+#: step (:meth:`Lumitexels.solve`).
+EDIT_TOLERANCE_FACTOR = 10.0
 
 #: Largest number of rays traced in one kernel (peak memory of the surface interactions).
 _TRACE_CHUNK = 1 << 21
@@ -492,33 +497,157 @@ class Lumitexels:
 
     # -- shading ------------------------------------------------------------------------------------
 
-    def direct(self, materials):
-        """One-bounce lumitexels: the hit points' direct light, ``N x N`` maps (evaluated)."""
-        rec = self.records
-        kd, ks, alpha = materials.resolve(rec.points)
-        alpha = widened_exponent(alpha, self.footprint)
+    def direct(self, materials, *, previous=None, objects=None):
+        """One-bounce lumitexels: the hit points' direct light, ``N x N`` maps (evaluated).
+
+        Every record shaded once, then gathered into maps (:func:`to_maps`). With ``previous`` (the maps of
+        the materials before an edit) and ``objects`` (the ids whose BRDF changed since), only the texels
+        whose record lies on one of ``objects`` (:meth:`object_texels`) are shaded again -- one lane per
+        texel -- and scattered into ``previous`` (the Python object, returned): in place where nothing
+        else shares its storage, else into a copy Dr.Jit makes first. That is copy on write: an array that
+        shares the storage (an editor's undo state keeps its own ``mi.Float(maps)``) is left as it was.
+        Both paths shade with the same code (:meth:`_shade`), so the maps are a full re-shade's bit for bit.
+        """
+        if previous is None or objects is None:
+            radiance = self._shade(materials, None)
+            dr.eval(radiance)                                 # once, not once per channel of to_maps
+            out = to_maps(radiance, self.size, self.n_caches)
+            dr.eval(out)
+            return out
+        texels = self.object_texels(objects)
+        if texels is None:
+            return previous
+        _, rec = self._texel_records(texels)
+        radiance = self._shade(materials, rec)
+        dr.eval(radiance)
+        # One lane per (channel, texel), channel-major (a SIMD packet reads one channel): one kernel for
+        # the three channels (scatters into one array from separate calls would be separate kernels).
+        n, m2 = dr.width(texels), self.size * self.size
+        lane = dr.arange(mi.UInt32, 3 * n)
+        k = lane // n
+        j = lane - k * n
+        texel = dr.gather(mi.UInt32, texels, j)
+        c = texel // m2
+        dr.scatter(previous, _gather_channel(radiance, j, k), 2 * c * m2 + texel + k * m2)   # (3c + k) N^2 + o
+        dr.eval(previous)
+        return previous
+
+    def object_texels(self, objects):
+        """Map texels ``c N^2 + o`` (UInt32) whose hit record lies on one of ``objects`` (object ids), or None
+        where there is none. Found once per object by a compress over all texels and kept (4 bytes per
+        texel of the objects edited so far)."""
+        cache = self.__dict__.setdefault("_object_texels", {})
+        parts = []
+        for obj in sorted(int(o) for o in objects):          # the objects edited, not data
+            if obj not in cache:
+                _, rec = self._texel_records(None)
+                pts = self.records.points
+                on = dr.gather(mi.Bool, pts.valid, rec) & (dr.gather(mi.UInt32, pts.object_id, rec) == obj)
+                cache[obj] = dr.compress(on)
+            if dr.width(cache[obj]):
+                parts.append(cache[obj])
+        if not parts:
+            return None
+        return parts[0] if len(parts) == 1 else dr.concat(parts)
+
+    def _texel_records(self, texels):
+        """The texels (``c N^2 + o``; None: all, in order) and the record each reads, ``c T + fill[o]``."""
+        grid = paraboloid_grid(self.size)
+        m2 = self.size * self.size
+        if texels is None:
+            texels = dr.arange(mi.UInt32, self.n_caches * m2)
+        c = texels // m2
+        fill = mi.UInt32(grid.fill_index.astype(np.uint32))
+        return texels, c * grid.traced_count + dr.gather(mi.UInt32, fill, texels - c * m2)
+
+    def _shade(self, materials, rec):
+        """The direct light of records ``rec`` (UInt32 lanes; None: every record, in order), not evaluated."""
+        pts = self.records.points
+        if rec is None:
+            at, footprint, terms = pts, self.footprint, self.light_terms
+        else:
+            valid = dr.gather(mi.Bool, pts.valid, rec)
+
+            def g(kind, a):
+                return dr.gather(kind, a, rec, valid)
+
+            at = SurfacePoints(p=mi.Point3f(0.0), n=mi.Vector3f(0.0), ng=mi.Vector3f(0.0), uv=mi.Point2f(0.0),
+                               object_id=g(mi.UInt32, pts.object_id), valid=valid, kd=g(mi.Color3f, pts.kd),
+                               ks=g(mi.Color3f, pts.ks), alpha=g(mi.Float, pts.alpha))
+            footprint = g(mi.Float, self.footprint)
+            terms = [(g(mi.Color3f, e), g(mi.Float, cos_r)) for e, cos_r in self.light_terms]
+        kd, ks, alpha = materials.resolve(at)
+        alpha = widened_exponent(alpha, footprint)
         radiance = mi.Color3f(0.0)
         # approx.direct.shade_direct with the footprint-widened exponent (same maths: reference.phong; the
         # same-side test is folded into the stored E V).
-        for e, cos_r in self.light_terms:
+        for e, cos_r in terms:
             diffuse, specular = phong_lobes(alpha, cos_r)
             radiance += (kd * diffuse + ks * specular) * e
-        radiance = dr.select(rec.points.valid, radiance, mi.Color3f(0.0))
-        dr.eval(radiance)                                     # once, not once per channel of to_maps
-        out = to_maps(radiance, self.size, self.n_caches)
-        dr.eval(out)
-        return out
+        return dr.select(at.valid, radiance, mi.Color3f(0.0))
 
     def indirect_at_hits(self, pyramid, materials):
         """The bounce records' indirect light from ``pyramid``, ``bounce_size^2`` maps (evaluated)."""
+        sl = self._slots
+        out = slots_to_maps(self._slot_radiance(pyramid, materials), sl.map_slot, sl.n_slots, self.bounce_size,
+                            self.n_caches)
+        dr.eval(out)
+        return out
+
+    def _slot_radiance(self, pyramid, materials):
+        """The bounce records' indirect light from ``pyramid``, per query slot (Color3f, evaluated)."""
         sl = self._slots
         kd, ks, alpha = materials.resolve(sl.points)
         alpha = widened_exponent(alpha, sl.footprint)
         radiance = shade_pairs(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
         dr.eval(radiance)
-        out = slots_to_maps(radiance, sl.map_slot, sl.n_slots, self.bounce_size, self.n_caches)
+        return radiance
+
+    def _slot_layout(self):
+        """Per query slot: its own texel ``c M^2 + o`` in the ``bounce_size`` maps (where a map made from slots
+        holds exactly the slot's value) and how many map texels read it (its weight in a mean over the
+        maps). Built once from :attr:`_slots` (8 bytes per slot)."""
+        layout = self.__dict__.get("_slot_layout_cache")
+        if layout is None:
+            sl, grid = self._slots, paraboloid_grid(self.bounce_size)
+            m2, T = self.bounce_size ** 2, grid.traced_count
+            rec = np.asarray(self.pairs.order, dtype=np.int64)
+            c, t = np.divmod(rec, T)
+            texel = mi.UInt32((c * m2 + grid.traced[t]).astype(np.uint32))
+            count = np.bincount(np.asarray(sl.map_slot, dtype=np.int64), minlength=sl.n_slots + 1)[:sl.n_slots]
+            layout = (texel, mi.Float(count.astype(np.float32)))
+            dr.eval(*layout)
+            self._slot_layout_cache = layout
+        return layout
+
+    def _slots_from_maps(self, maps):
+        """Per-slot Color3f values of ``bounce_size`` maps made by :func:`slots_to_maps` (the inverse)."""
+        texel, _ = self._slot_layout()
+        m2 = self.bounce_size ** 2
+        base = 2 * (texel // m2) * m2 + texel                    # (3c + k) M^2 + o at k = 0
+        out = mi.Color3f(*(dr.gather(mi.Float, maps, base + k * m2) for k in range(3)))
         dr.eval(out)
         return out
+
+    def _slots_to_input(self, values):
+        """``_resample(slots_to_maps(values), bounce_size, S_it)`` in one pass: each texel of the iteration's
+        convolution input gathers its box filter's taps straight from the slots (no ``bounce_size`` maps
+        written). Same taps, weights and order as :func:`approx.preconvolve.apply_operator`."""
+        sl, m, s_it = self._slots, self.bounce_size, self.bounce_builder.input_size
+        if m == s_it:
+            return slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
+        op = _jit_operator("down", m, s_it)
+        if not op.uniform:
+            return self._resample(slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches), m, s_it)
+        c, k, o = _map_lanes(s_it, self.n_caches)
+        acc = dr.zeros(mi.Float, 3 * s_it * s_it * self.n_caches)
+        K = op.uniform
+        for j in range(K):                                       # the taps of a row, unrolled
+            col = dr.gather(mi.UInt32, op.col, o * K + j)
+            w = dr.gather(mi.Float, op.weight, o * K + j)
+            src = dr.gather(mi.UInt32, sl.map_slot, c * (m * m) + col)
+            acc = dr.fma(w, _gather_channel(values, src, k, src < sl.n_slots), acc)
+        return acc
 
     def _resample(self, maps, in_size: int, out_size: int):
         if in_size == out_size:
@@ -541,14 +670,29 @@ class Lumitexels:
 
     def solve(self, materials, *, tolerance: float = 0.01, max_iterations: int = 32, initial=None,
               direct=None, extrapolate: bool = True) -> LumitexelState:
-        """Iterate ``L <- D + T L`` until the relative change is below ``tolerance`` (module docstring).
+        """Iterate ``L <- D + T L`` until the change is below ``tolerance`` of its scale (the rule below).
+
+        Stopping rule. Let ``delta_t`` be the mean absolute change of the indirect term in iteration ``t``.
+
+        - Cold start (``initial`` None): stop when ``delta_t < tolerance (|D| + |I_t|)`` (means over all
+          texels): the change is small against the radiance itself.
+        - Warm start (``initial``: the previous edit's converged solution): the remaining change is measured
+          against *the edit's own change*, ``delta_1`` (the first step: what the edit changed in the indirect
+          term after one propagation). Stop when ``delta_t < EDIT_TOLERANCE_FACTOR tolerance delta_1`` (10 %
+          of the first step at the default 1 %), after at least two iterations (so the geometric tail below
+          is extrapolated), or when ``delta_t < tolerance^2 (|D| + |I_t|)`` (nothing left to see: an edit
+          that changed next to nothing stops at once). Measured against the radiance of everything, a small
+          edit would stop after one step, its effect propagated by a single bounce.
+
+        The error a linear fixed-point iteration leaves after stopping is about ``rho/(1 - rho) delta_t``;
+        the extrapolation removes most of it, so 10 % of the edit's first step leaves a few per cent of the
+        edit's change (``tests/test_prc.py`` checks warm against cold-started converged solves).
 
         Parameters
         ----------
         materials : approx.materials.MaterialTable
         tolerance : float
-            Stop when the mean absolute change of the indirect term is below this fraction of the mean
-            radiance ``|D| + |I|`` (default 0.01).
+            See the rule above (default 0.01).
         extrapolate : bool
             Add the geometric tail of the series when stopping (default True): with successive changes
             ``delta_t = rho delta_{t-1}``, the iterations not run would add ``rho / (1 - rho)`` times the last
@@ -566,6 +710,7 @@ class Lumitexels:
         Returns
         -------
         LumitexelState
+            ``changes``: ``delta_t`` over its scale, per iteration.
         """
         bb = self.bounce_builder
         d = self.direct(materials) if direct is None else direct
@@ -575,33 +720,53 @@ class Lumitexels:
         dr.eval(d_in)
         x_d = self._resample(d_in, self.builder.input_size, bb.input_size)
         dr.eval(x_d)
-        i_cur = initial if initial is not None else dr.zeros(mi.Float, m * m * 3 * self.n_caches)
-        state = LumitexelState(direct=d, indirect=i_cur, direct_input=d_in)
+        warm = initial is not None
+        sl = self._slots
+        i0 = initial if warm else dr.zeros(mi.Float, m * m * 3 * self.n_caches)
+        state = LumitexelState(direct=d, indirect=i0, direct_input=d_in)
         if max_iterations <= 0:
             return state
+        # The iteration runs on the query slots (the bounce records' values): the maps are a gather of them,
+        # so means over the maps are slot sums weighted by how many texels read each slot, and the next
+        # input is box-filtered straight from the slots (:meth:`_slots_to_input`).
+        _, texels_per_slot = self._slot_layout()
+        n_map = max(dr.width(i0), 1)
         mean_d = float(dr.mean(dr.abs(x_d))[0]) if dr.width(x_d) else 0.0
-        deltas, step = [], None
+        s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
+        x = x_d + self._slots_to_input(s_cur) if warm else x_d
+        deltas, s_prev = [], None
         for it in range(max_iterations):                  # iterations, not a loop over data
-            x = x_d + self._resample(i_cur, m, bb.input_size)
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
-            i_new = self.indirect_at_hits(pyr, materials)
-            step = i_new - i_cur
-            delta = float(dr.mean(dr.abs(step))[0])
-            level = mean_d + float(dr.mean(dr.abs(i_new))[0])
-            change = delta / level if level > 0 else 0.0
-            i_cur = i_new
+            s_new = self._slot_radiance(pyr, materials)
+            diff = s_new - s_cur
+            # Both means evaluated together, then read back (one wait per iteration).
+            sums = (dr.sum(texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z))),
+                    dr.sum(texels_per_slot * (dr.abs(s_new.x) + dr.abs(s_new.y) + dr.abs(s_new.z))))
+            dr.eval(*sums)
+            delta, mean_i = (float(v[0]) / n_map for v in sums)
+            level = mean_d + mean_i
+            s_prev, s_cur = s_cur, s_new
             deltas.append(delta)
-            state.changes.append(change)
             state.iterations = it + 1
-            if change < tolerance:
+            if warm:
+                scale = deltas[0]
+                change = delta / scale if scale > 0 else 0.0
+                done = ((it >= 1 and change < EDIT_TOLERANCE_FACTOR * tolerance)
+                        or delta <= tolerance * tolerance * level)
+            else:
+                change = delta / level if level > 0 else 0.0
+                done = change < tolerance
+            state.changes.append(change)
+            if done:
                 state.converged = True
                 break
+            x = x_d + self._slots_to_input(s_cur)
         if extrapolate and len(deltas) >= 2 and deltas[-2] > 0:
             rho = deltas[-1] / deltas[-2]
             if 0.0 < rho < 0.95:
-                i_cur = i_cur + dr.opaque(mi.Float, rho / (1.0 - rho)) * step   # data: no recompile
+                s_cur = s_cur + dr.opaque(mi.Float, rho / (1.0 - rho)) * (s_cur - s_prev)   # data: no recompile
                 state.extrapolation = rho / (1.0 - rho)
-        state.indirect = i_cur
+        state.indirect = slots_to_maps(s_cur, sl.map_slot, sl.n_slots, m, self.n_caches)
         dr.eval(state.indirect)
         return state
 

@@ -46,7 +46,7 @@ __all__ = ["PRCSettings", "PRCRenderer", "PRC_STAGES", "LUMITEXEL_STATE_KEYS"]
 
 #: The keys of :meth:`PRCRenderer.material_state` that hold the lumitexel states (left out with
 #: ``lumitexels=False``).
-LUMITEXEL_STATE_KEYS = ("state1", "state", "previous_indirect")
+LUMITEXEL_STATE_KEYS = ("state1", "state", "previous_indirect", "direct_plain")
 
 #: Stages this module adds to the fast path.
 PRC_STAGES = ("lumitexel", "preconvolved", "indirect1", "indirect", "full")
@@ -110,6 +110,13 @@ class PRCRenderer:
         self._state: LumitexelState | None = None
         self._previous_indirect = None
         self._images: dict = {}
+        # Partial re-shading (:meth:`lumitexel_state`): the one-bounce maps without the translucent
+        # objects' light for the materials they were shaded with, the objects whose BRDF changed since
+        # (None: every object), and every object whose parameters were ever set (what a reset of all
+        # objects changes).
+        self._direct_plain = None
+        self._dirty_objects: set | None = None
+        self._touched: set = set()
 
     # -- cold: once per view and geometry ------------------------------------------------------------
 
@@ -158,7 +165,11 @@ class PRCRenderer:
         materials = self.scene_data.materials
         if self._state1 is None:
             with self.timer("reshade_lumitexels"):
-                d = self.add_translucent_light(lum.direct(materials))
+                dirty, previous = self._dirty_objects, self._direct_plain
+                self._direct_plain = None                 # no reference of ours: scattered in place if unshared
+                plain = lum.direct(materials, previous=previous, objects=dirty)
+                self._direct_plain, self._dirty_objects = plain, set()
+                d = self.add_translucent_light(mi.Float(plain))
                 self._state1 = LumitexelState(direct=d, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches),
                                               converged=True)
         if not bounces:
@@ -240,20 +251,36 @@ class PRCRenderer:
 
     # -- edits ---------------------------------------------------------------------------------------
 
-    def _dirty(self) -> None:
+    def _dirty(self, objects=None) -> None:
+        """Forget what the materials determine; ``objects`` (ids) are the ones whose BRDF changed (None: any
+        object's, or something every texel sees: the next re-shade is a full one)."""
         self._state1 = None
         self._state = None
         self._images = {}
+        if objects is None or self._dirty_objects is None:
+            self._dirty_objects = None
+        else:
+            self._dirty_objects |= set(objects)
 
     def set_material(self, obj, *, kd=None, ks=None, alpha=None) -> int:
-        """Change an object's BRDF; the next render re-shades, re-iterates (warm start) and re-splats."""
+        """Change an object's BRDF; the next render re-shades the lumitexel texels that see that object,
+        re-iterates (warm start) and re-splats."""
         index = self.base.set_material(obj, kd=kd, ks=ks, alpha=alpha)
-        self._dirty()
+        self._touched.add(index)
+        self._dirty([index])
         return index
 
     def reset_material(self, obj=None) -> None:
+        """Return an object (default: all) to the scene's own parameters. Whoever wrote per-record BRDF
+        parameters of an object in place (``edit/maps.py``) calls this with that object: it is how the
+        renderer learns which lumitexel texels to re-shade."""
         self.base.reset_material(obj)
-        self._dirty()
+        if obj is None:
+            self._dirty(self._touched)
+        else:
+            index = self.scene_data.materials.index(obj)
+            self._touched.add(index)
+            self._dirty([index])
 
     def material_state(self, *, lumitexels: bool = True) -> dict:
         """What the renderer computed from the current materials (references, no copy): the direct light, the
@@ -272,7 +299,11 @@ class PRCRenderer:
                  "images": {k: v for k, v in self._images.items() if not k.endswith("_pyramid")},
                  "translucent": self.translucent.material_state() if self.translucent is not None else None}
         if lumitexels:
-            state.update(zip(LUMITEXEL_STATE_KEYS, (self._state1, self._state, self._previous_indirect)))
+            state.update(zip(LUMITEXEL_STATE_KEYS, (self._state1, self._state, self._previous_indirect,
+                                                    # a reference of its own: the next partial re-shade
+                                                    # then copies before writing (copy on write)
+                                                    mi.Float(self._direct_plain) if self._state1 is not None
+                                                    else None)))
         return state
 
     def restore_material_state(self, state: dict) -> None:
@@ -282,6 +313,10 @@ class PRCRenderer:
         self._images = dict(state["images"])
         if "previous_indirect" in state:
             self._previous_indirect = state["previous_indirect"]
+        # The one-bounce maps of the restored materials, or (a state without lumitexels) a full re-shade next.
+        plain = state.get("direct_plain")
+        self._direct_plain = None if plain is None else mi.Float(plain)      # the state keeps its own
+        self._dirty_objects = set() if self._direct_plain is not None else None
         if self.translucent is not None and state["translucent"] is not None:
             self.translucent.restore_material_state(state["translucent"])
 

@@ -10,21 +10,37 @@ of the same bins (``reference.cache.cached_reference``, 1024 spp: rendered once,
   iteration, and moves the image the right way (darker left wall -> less yellow bleeding on the floor).
 - test04: determinism: the same seed gives the same image, another seed another placement.
 - test05: the stage pictures (lumitexel, preconvolved) and the wrapped renderer's stages.
+- test06: an edit re-shades only the lumitexel texels that see the edited object, bit for bit what a full
+  re-shade gives, copy on write (an earlier ``material_state`` keeps its maps), and a reset of every
+  object comes back to the first maps exactly.
+- test07: a warm-started bounce iteration after a small edit lands where a converged one does, measured
+  against the edit's own change: in a closed diffuse sphere (closed form) and in the Cornell box (a cold
+  solve iterated to 1e-5); the rule of before (1 % of the mean radiance) misses most of a small edit.
+- test08: the image after a series of warm edits matches a cold renderer given the same materials.
 """
 from __future__ import annotations
+
+import math
 
 import drjit as dr
 import numpy as np
 import pytest
 
 import reference
+from approx.caches import place_poisson
+from approx.lumitexel import Lumitexels
+from approx.paraboloid import paraboloid_grid
 from approx.prc import PRC_STAGES, PRCRenderer
+from approx.scene_data import SceneData
 from approx.settings import PRCSettings
 from matedit.core.errors import UserError
 from matedit.core.metrics import relmse
 from reference.cache import cached_reference
 
+from approx.shadowmap import build_shadow_maps
+
 from .conftest import SCENES
+from .test_lumitexel import _sphere_scene
 
 RES = (64, 64)
 SETTINGS = PRCSettings(caches=1500, lumitexel_size=16, bounce_size=16)
@@ -111,3 +127,93 @@ def test05_stage_images(renderer):
         assert img.ndim == 3 and img.shape[2] == 3 and np.all(np.isfinite(img)) and img.max() > 0
     assert set(PRC_STAGES) >= {"indirect1", "indirect", "full"}
     assert renderer.render("direct").image.shape == (64, 64, 3)
+
+
+def test06_partial_reshade(renderer):
+    renderer.render("full")
+    lum, materials = renderer.lumitexels(), renderer.scene_data.materials
+    first = np.asarray(renderer.lumitexel_state(bounces=False).direct).copy()
+    snapshot = renderer.material_state()
+    try:
+        renderer.set_material("floor", kd=[0.2, 0.3, 0.4])
+        partial = np.asarray(renderer.lumitexel_state(bounces=False).direct)
+        full = np.asarray(lum.direct(materials))
+        assert np.array_equal(partial, full)
+        changed = partial != first
+        texels = np.asarray(lum.object_texels([materials.index("floor")]))
+        m2 = lum.size ** 2
+        floats = (2 * (texels // m2) * m2 + texels)[:, None] + m2 * np.arange(3)[None]
+        on_floor = np.zeros(first.size, dtype=bool)
+        on_floor[floats.reshape(-1)] = True
+        assert changed.any() and not changed[~on_floor].any()       # only the floor's texels moved
+        assert 0.02 < on_floor.mean() < 0.9                          # measured 0.15
+        renderer.set_material("left_wall", kd=[0.3, 0.25, 0.03])
+        renderer.set_material("floor", ks=[0.2, 0.2, 0.2], alpha=30.0)
+        two = np.asarray(renderer.lumitexel_state(bounces=False).direct)
+        assert np.array_equal(two, np.asarray(lum.direct(materials)))
+        # Copy on write: the state taken before the edits still holds the maps of then.
+        assert np.array_equal(np.asarray(snapshot["state1"].direct), first)
+        assert np.array_equal(np.asarray(snapshot["direct_plain"]), first)
+    finally:
+        renderer.reset_material()
+    assert np.array_equal(np.asarray(renderer.lumitexel_state(bounces=False).direct), first)
+    renderer.restore_material_state(snapshot)
+    assert np.array_equal(np.asarray(renderer.lumitexel_state(bounces=False).direct), first)
+
+
+def test07_warm_solve_lands_on_converged():
+    # A closed diffuse sphere with a point light at its centre: every lumitexel texel sees
+    # L = k E0 / (1 - k), E0 = I / (pi r^2) (tests/test_lumitexel.py test01). A small edit of k.
+    reference.use_variant()
+    k1, k2, r, intensity = 0.6, 0.598, 1.5, 2.0
+    sd = SceneData.from_scene(_sphere_scene(k1, r, intensity))
+    lum = Lumitexels(sd, place_poisson(sd, 300, seed=0), build_shadow_maps(sd).visibility, size=16, bounce_size=8)
+    inside = paraboloid_grid(16).inside.reshape(16, 16)
+    e0 = intensity / (math.pi * r * r)
+    before = lum.solve(sd.materials, tolerance=1e-3, max_iterations=40)
+    sd.materials.set(0, kd=[k2] * 3)
+    warm = lum.solve(sd.materials, initial=before.indirect)
+    total = lum.atlas(warm)[:, inside].mean()
+    exact1, exact2 = k1 * e0 / (1 - k1), k2 * e0 / (1 - k2)
+    # The geometric tail is exact in a furnace: measured 6 iterations, 8.5e-05 of the edit's change.
+    assert warm.converged and warm.iterations >= 2
+    assert abs(total - exact2) / abs(exact2 - exact1) < 0.01            # measured 8.5e-05
+    # The rule of before stops after one step here (a change of 0.3 % of the radiance) and misses more
+    # half of the edit: what this test guards against.
+    one = lum.solve(sd.materials, initial=before.indirect, max_iterations=1)
+    assert abs(lum.atlas(one)[:, inside].mean() - exact2) / abs(exact2 - exact1) > 0.3   # measured 0.50
+
+
+# Error of the warm solve over the edit's change; the rule of before left 0.40 / 0.008 / 0.025 (measured).
+@pytest.mark.parametrize("obj, edit, tol", [("floor", dict(kd=[0.21, 0.3, 0.4]), 0.02),         # measured 0.0041
+                                            ("left_wall", dict(kd=[0.6, 0.05, 0.05]), 0.02),     # measured 0.0086
+                                            ("floor", dict(ks=[0.3, 0.3, 0.3], alpha=60.0), 0.02)])  # 0.0075
+def test07_warm_solve_cornell(renderer, obj, edit, tol):
+    lum, materials = renderer.lumitexels(), renderer.scene_data.materials
+    try:
+        renderer.render("full")
+        before = np.asarray(renderer.lumitexel_state().indirect)
+        renderer.set_material(obj, **edit)
+        warm = renderer.lumitexel_state()
+        converged = np.asarray(lum.solve(materials, tolerance=1e-5, max_iterations=200, extrapolate=False).indirect)
+    finally:
+        renderer.reset_material()
+    err = np.abs(np.asarray(warm.indirect) - converged).mean() / np.abs(converged - before).mean()
+    assert warm.converged and err < tol, (warm.iterations, warm.changes, err)
+
+
+def test08_warm_image_equals_cold(renderer):
+    try:
+        for edit in (dict(kd=[0.2, 0.3, 0.4]), dict(kd=[0.3, 0.25, 0.2], alpha=60.0), dict(ks=[0.3, 0.3, 0.3])):
+            renderer.set_material("floor", **edit)
+            renderer.render("full")
+        renderer.set_material("left_wall", kd=[0.3, 0.25, 0.03])
+        warm = renderer.render("full").image
+        current = {name: renderer.scene_data.materials.describe(name) for name in ("floor", "left_wall")}
+    finally:
+        renderer.reset_material()
+    cold = PRCRenderer(reference.load_scene(SCENES / "cornell.xml", res=RES), prc=SETTINGS)
+    for name, values in current.items():
+        cold.set_material(name, **values)
+    err = relmse(warm, cold.render("full").image)
+    assert err < 1e-5, err          # measured 4.3e-07 (warm start and tolerance; no other difference)
