@@ -532,6 +532,64 @@ class Lumitexels:
         dr.eval(previous)
         return previous
 
+    def direct_input(self, maps, *, previous=None, objects=None):
+        """The direct maps box-filtered to the final pyramid's convolution input
+        (:meth:`approx.preconvolve.PyramidBuilder.convolution_input`, evaluated).
+
+        With ``previous`` (the input of the maps before an edit) and ``objects`` (the ids whose BRDF changed
+        since, :meth:`direct`), only the input texels whose filter reads a texel of those objects are
+        filtered again -- same taps, weights and order as the full filter, so bit for bit -- and written
+        into ``previous`` (copy on write, as :meth:`direct`).
+        """
+        b = self.builder
+        op = _jit_operator("down", self.size, b.input_size) if b.input_size < self.size else None
+        if previous is None or objects is None or op is None or not op.uniform:
+            out = b.convolution_input(maps, self.n_caches)
+            dr.eval(out)
+            return out
+        cache = self.__dict__.setdefault("_object_inputs", {})
+        parts = []
+        for obj in sorted(int(o) for o in objects):          # the objects edited, not data
+            if obj not in cache:
+                cache[obj] = self._input_texels(op, self.object_texels([obj]))
+            if cache[obj] is not None:
+                parts.append(cache[obj])
+        if not parts:
+            return previous
+        texels = parts[0] if len(parts) == 1 else dr.concat(parts)
+        n, s2, m2, K = dr.width(texels), b.input_size ** 2, self.size ** 2, op.uniform
+        lane = dr.arange(mi.UInt32, 3 * n)
+        k = lane // n                                         # channel-major: a packet reads one channel
+        texel = dr.gather(mi.UInt32, texels, lane - k * n)
+        c = texel // s2
+        o = texel - c * s2
+        row = 3 * c + k
+        acc = dr.zeros(mi.Float, 3 * n)
+        for j in range(K):                                    # approx.preconvolve._JitOperator.apply's taps
+            col = dr.gather(mi.UInt32, op.col, o * K + j)
+            w = dr.gather(mi.Float, op.weight, o * K + j)
+            acc = dr.fma(w, dr.gather(mi.Float, maps, row * m2 + col), acc)
+        dr.scatter(previous, acc, row * s2 + o)
+        dr.eval(previous)
+        return previous
+
+    def _input_texels(self, op, texels):
+        """Convolution-input texels ``c S^2 + o`` whose filter taps read one of the map texels ``texels``
+        (``c N^2 + o``), or None."""
+        if texels is None:
+            return None
+        m2, s2, K = self.size ** 2, self.builder.input_size ** 2, op.uniform
+        mask = dr.zeros(mi.Bool, self.n_caches * m2)
+        dr.scatter(mask, True, texels)
+        lane = dr.arange(mi.UInt32, self.n_caches * s2)
+        c = lane // s2
+        o = lane - c * s2
+        hit = mi.Bool(False)
+        for j in range(K):
+            hit |= dr.gather(mi.Bool, mask, c * m2 + dr.gather(mi.UInt32, op.col, o * K + j))
+        out = dr.compress(hit)
+        return out if dr.width(out) else None
+
     def object_texels(self, objects):
         """Map texels ``c N^2 + o`` (UInt32) whose hit record lies on one of ``objects`` (object ids), or None
         where there is none. Found once per object by a compress over all texels and kept (4 bytes per
@@ -669,7 +727,7 @@ class Lumitexels:
                        include_raw=include_raw, raw_input=state.direct_input)
 
     def solve(self, materials, *, tolerance: float = 0.01, max_iterations: int = 32, initial=None,
-              direct=None, extrapolate: bool = True) -> LumitexelState:
+              direct=None, direct_input=None, extrapolate: bool = True) -> LumitexelState:
         """Iterate ``L <- D + T L`` until the change is below ``tolerance`` of its scale (the rule below).
 
         Stopping rule. Let ``delta_t`` be the mean absolute change of the indirect term in iteration ``t``.
@@ -706,6 +764,8 @@ class Lumitexels:
             Starting indirect term (``bounce_size^2`` maps), e.g. the previous solution after an edit.
         direct : mi.Float, optional
             The direct term if already shaded.
+        direct_input : mi.Float, optional
+            :meth:`direct_input` of ``direct``, if already filtered.
 
         Returns
         -------
@@ -716,8 +776,7 @@ class Lumitexels:
         d = self.direct(materials) if direct is None else direct
         m = self.bounce_size
         # The direct term at the final pyramid's convolution input, then at the iteration's coarser one.
-        d_in = self.builder.convolution_input(d, self.n_caches)
-        dr.eval(d_in)
+        d_in = self.direct_input(d) if direct_input is None else direct_input
         x_d = self._resample(d_in, self.builder.input_size, bb.input_size)
         dr.eval(x_d)
         warm = initial is not None

@@ -116,6 +116,8 @@ class PRCRenderer:
         # objects changes).
         self._direct_plain = None
         self._dirty_objects: set | None = None
+        self._direct_input = None                   # the same for their convolution input (no translucent objects)
+        self._input_dirty: set | None = None
         self._touched: set = set()
 
     # -- cold: once per view and geometry ------------------------------------------------------------
@@ -176,8 +178,17 @@ class PRCRenderer:
             return self._state1
         if self._state is None:
             with self.timer("iterate_bounces"):
+                d_in = None
+                if self.translucent_renderer() is None:
+                    # The direct maps are the plain ones: their convolution input is updated where they
+                    # changed (with translucent objects their light changes everywhere after any edit).
+                    dirty, previous = self._input_dirty, self._direct_input
+                    self._direct_input = None
+                    self._direct_input = lum.direct_input(self._state1.direct, previous=previous, objects=dirty)
+                    self._input_dirty = set()
+                    d_in = mi.Float(self._direct_input)       # the state's own reference (copy on write)
                 self._state = lum.solve(materials, tolerance=self.prc.tolerance, max_iterations=self.prc.max_iterations,
-                                        initial=self._previous_indirect, direct=self._state1.direct)
+                                        initial=self._previous_indirect, direct=self._state1.direct, direct_input=d_in)
             self._previous_indirect = self._state.indirect
         return self._state
 
@@ -261,6 +272,10 @@ class PRCRenderer:
             self._dirty_objects = None
         else:
             self._dirty_objects |= set(objects)
+        if objects is None or self._input_dirty is None:
+            self._input_dirty = None
+        else:
+            self._input_dirty |= set(objects)
 
     def set_material(self, obj, *, kd=None, ks=None, alpha=None) -> int:
         """Change an object's BRDF; the next render re-shades the lumitexel texels that see that object,
@@ -317,6 +332,9 @@ class PRCRenderer:
         plain = state.get("direct_plain")
         self._direct_plain = None if plain is None else mi.Float(plain)      # the state keeps its own
         self._dirty_objects = set() if self._direct_plain is not None else None
+        restored = state.get("state")
+        self._direct_input = None if restored is None or restored.direct_input is None else mi.Float(restored.direct_input)
+        self._input_dirty = set() if self._direct_input is not None else None
         if self.translucent is not None and state["translucent"] is not None:
             self.translucent.restore_material_state(state["translucent"])
 

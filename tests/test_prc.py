@@ -17,6 +17,8 @@ of the same bins (``reference.cache.cached_reference``, 1024 spp: rendered once,
   against the edit's own change: in a closed diffuse sphere (closed form) and in the Cornell box (a cold
   solve iterated to 1e-5); the rule of before (1 % of the mean radiance) misses most of a small edit.
 - test08: the image after a series of warm edits matches a cold renderer given the same materials.
+- test09: with 32x32 lumitexels, the convolution input of the direct maps is updated only where an edit
+  changed them, bit for bit the full filter's, copy on write.
 """
 from __future__ import annotations
 
@@ -217,3 +219,23 @@ def test08_warm_image_equals_cold(renderer):
         cold.set_material(name, **values)
     err = relmse(warm, cold.render("full").image)
     assert err < 1e-5, err          # measured 4.3e-07 (warm start and tolerance; no other difference)
+
+
+def test09_partial_direct_input():
+    reference.use_variant()
+    r = PRCRenderer(reference.load_scene(SCENES / "cornell.xml", res=(32, 32)),
+                    prc=PRCSettings(caches=400, lumitexel_size=32, bounce_size=16))
+    r.render("full")
+    lum, materials = r.lumitexels(), r.scene_data.materials
+    assert lum.builder.input_size < lum.size                        # the partial path is the one taken
+    first = np.asarray(r.lumitexel_state().direct_input).copy()
+    snapshot = r.material_state()
+    for obj, edit in (("floor", dict(kd=[0.2, 0.3, 0.4])), ("left_wall", dict(kd=[0.3, 0.2, 0.1])),
+                      ("floor", dict(ks=[0.2, 0.2, 0.2], alpha=20.0))):
+        r.set_material(obj, **edit)
+        got = np.asarray(r.lumitexel_state().direct_input)
+        assert np.array_equal(got, np.asarray(lum.builder.convolution_input(lum.direct(materials), lum.n_caches)))
+        assert not np.array_equal(got, first)
+    assert np.array_equal(np.asarray(snapshot["state"].direct_input), first)
+    r.reset_material()
+    assert np.array_equal(np.asarray(r.lumitexel_state().direct_input), first)
