@@ -79,7 +79,7 @@ __all__ = ["HitRecords", "trace_hit_records", "footprint_variance", "widened_exp
 
 #: A warm-started bounce iteration stops when its change is below this times ``tolerance`` of its first
 #: step (:meth:`Lumitexels.solve`).
-EDIT_TOLERANCE_FACTOR = 10.0
+EDIT_TOLERANCE_FACTOR = 20.0
 
 #: Largest number of rays traced in one kernel (peak memory of the surface interactions).
 _TRACE_CHUNK = 1 << 21
@@ -736,14 +736,15 @@ class Lumitexels:
           texels): the change is small against the radiance itself.
         - Warm start (``initial``: the previous edit's converged solution): the remaining change is measured
           against *the edit's own change*, ``delta_1`` (the first step: what the edit changed in the indirect
-          term after one propagation). Stop when ``delta_t < EDIT_TOLERANCE_FACTOR tolerance delta_1`` (10 %
-          of the first step at the default 1 %), after at least two iterations (so the geometric tail below
-          is extrapolated), or when ``delta_t < tolerance^2 (|D| + |I_t|)`` (nothing left to see: an edit
-          that changed next to nothing stops at once). Measured against the radiance of everything, a small
-          edit would stop after one step, its effect propagated by a single bounce.
+          term after one propagation). Stop when ``delta_t < EDIT_TOLERANCE_FACTOR tolerance delta_1`` (20 %
+          of the first step at the default 1 %) and the cold rule holds too (never less converged than a
+          cold start), after at least two iterations (so the geometric tail below is extrapolated); or when
+          ``delta_t < tolerance^2 (|D| + |I_t|)`` (nothing left to see: an edit that changed next to nothing
+          stops at once). Measured against the radiance of everything alone, a small edit would stop after
+          one step, its effect propagated by a single bounce.
 
         The error a linear fixed-point iteration leaves after stopping is about ``rho/(1 - rho) delta_t``;
-        the extrapolation removes most of it, so 10 % of the edit's first step leaves a few per cent of the
+        the extrapolation removes most of it, so 20 % of the edit's first step leaves a few per cent of the
         edit's change (``tests/test_prc.py`` checks warm against cold-started converged solves).
 
         Parameters
@@ -810,7 +811,7 @@ class Lumitexels:
             if warm:
                 scale = deltas[0]
                 change = delta / scale if scale > 0 else 0.0
-                done = ((it >= 1 and change < EDIT_TOLERANCE_FACTOR * tolerance)
+                done = ((it >= 1 and change < EDIT_TOLERANCE_FACTOR * tolerance and delta < tolerance * level)
                         or delta <= tolerance * tolerance * level)
             else:
                 change = delta / level if level > 0 else 0.0
