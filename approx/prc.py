@@ -6,9 +6,11 @@ and adds the PRC stages, each cached so that work is redone only where its input
 cold (once per view)   cache placement (:mod:`approx.caches`), hit records of every lumitexel texel
                        and their light samples (:mod:`approx.lumitexel`), the hit records' neighbour
                        caches, the splat pairs of the fixed view (:mod:`approx.splat`)
-warm (per BRDF edit)   re-shade the lumitexels' direct term, iterate the bounces (warm-started from the
-                       previous solution), pre-convolve (:mod:`approx.preconvolve`), re-splat, add the
-                       re-shaded direct stage -- no ray traced, no kernel compiled
+warm (per BRDF edit)   re-shade the lumitexels' direct term where a texel sees an edited object (and
+                       re-filter its convolution input there), iterate the bounces (warm-started from the
+                       previous solution, stopped by the edit's own change), pre-convolve
+                       (:mod:`approx.preconvolve`), re-splat, add the re-shaded direct stage -- no ray
+                       traced, no kernel compiled
 =====================  ==========================================================================
 
 ``indirect1`` splats the one-bounce lumitexels (the hit points' direct light: paths of length 3);
