@@ -799,9 +799,11 @@ class Lumitexels:
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
             s_new = self._slot_radiance(pyr, materials)
             diff = s_new - s_cur
-            # Both means evaluated together, then read back (one wait per iteration).
-            sums = (dr.sum(texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z))),
-                    dr.sum(texels_per_slot * (dr.abs(s_new.x) + dr.abs(s_new.y) + dr.abs(s_new.z))))
+            # Both means' terms in one pass, reduced, then read back (one wait per iteration).
+            terms = (texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z)),
+                     texels_per_slot * (dr.abs(s_new.x) + dr.abs(s_new.y) + dr.abs(s_new.z)))
+            dr.eval(*terms)
+            sums = tuple(dr.sum(t) for t in terms)
             dr.eval(*sums)
             delta, mean_i = (float(v[0]) / n_map for v in sums)
             level = mean_d + mean_i
