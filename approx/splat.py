@@ -64,6 +64,9 @@ from .settings import SPLAT_WEIGHTS as WEIGHTS
 __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
            "SplatPairs", "build_splat_pairs", "neighbour_pairs"]
 
+#: Raw (cache, sample) lanes evaluated in one pass of :func:`build_splat_pairs` (bounds its temporaries).
+_PAIR_CHUNK = 1 << 22
+
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
 
@@ -345,6 +348,14 @@ class SplatPairs:
     raw_pairs: int
 
 
+def _cat_flat(parts, kind):
+    """Concatenate flat Dr.Jit arrays (an empty one of ``kind`` for none)."""
+    parts = [p for p in parts if dr.width(p)]
+    if not parts:
+        return kind()
+    return parts[0] if len(parts) == 1 else dr.concat(parts)
+
+
 def _boxes(scene_data, caches):
     """Pixel boxes ``x0, y0, w, h`` (NumPy int) covering each cache's validity sphere on screen
     (:class:`approx.camera.Camera`: sample space after the homogeneous divide, times the film size)."""
@@ -406,34 +417,56 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
     n_face = dr.select(dr.dot(pts.n, gbuffer.wo) < 0.0, -pts.n, pts.n)
 
     if total > 0:
-        ends_j = mi.UInt32(ends.astype(np.uint32))
         box = [mi.UInt32(np.ascontiguousarray(a, dtype=np.uint32)) for a in (x0, y0, bw, ends - counts)]
-        dr.make_opaque(ends_j, *box)
-        t = dr.arange(mi.UInt32, total)
-        # The cache of lane t: the first whose (inclusive) prefix end exceeds t.
-        c = mi.UInt32(dr.binary_search(0, caches.count - 1, lambda i: dr.gather(mi.UInt32, ends_j, i) <= t))
-        bx = dr.gather(mi.UInt32, box[0], c)
-        by = dr.gather(mi.UInt32, box[1], c)
-        # At least 1: lanes past the end of the last packet gather 0, and integer division by 0 traps.
-        bwid = dr.maximum(dr.gather(mi.UInt32, box[2], c), 1)
-        local = t - dr.gather(mi.UInt32, box[3], c)
-        pix = local // spp
-        s = local - pix * spp
-        px = bx + pix % bwid
-        py = by + pix // bwid
-        sample = (py * W + px) * spp + s
-        valid = dr.gather(mi.Bool, pts.valid, sample)
-        p = dr.gather(mi.Point3f, pts.p, sample, valid)
-        n = dr.gather(mi.Vector3f, n_face, sample, valid)
-        w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, c, valid)),
-                         dr.dot(n, dr.gather(mi.Vector3f, caches.n, c, valid)),
-                         dr.gather(mi.Float, caches.radius, c, valid), max_normal_deg)
-        keep = valid & (w > 0.0)
-        dr.eval(keep, w)
-        idx = dr.compress(keep)
-        q_sample = dr.gather(mi.UInt32, sample, idx)
-        q_cache = dr.gather(mi.UInt32, c, idx)
-        q_w = dr.gather(mi.Float, w, idx)
+        dr.make_opaque(*box)
+        cache_p, cache_n, cache_r = caches.p, caches.n, caches.radius
+
+        def lane_pairs(t, c):
+            """Sample and weight of raw lane ``t`` of cache ``c``'s box (a function: evaluated twice, see below)."""
+            bx = dr.gather(mi.UInt32, box[0], c)
+            by = dr.gather(mi.UInt32, box[1], c)
+            # At least 1: lanes past the end of the last packet gather 0, and integer division by 0 traps.
+            bwid = dr.maximum(dr.gather(mi.UInt32, box[2], c), 1)
+            local = t - dr.gather(mi.UInt32, box[3], c)
+            pix = local // spp
+            s = local - pix * spp
+            sample = ((by + pix // bwid) * W + bx + pix % bwid) * spp + s
+            valid = dr.gather(mi.Bool, pts.valid, sample)
+            p = dr.gather(mi.Point3f, pts.p, sample, valid)
+            n = dr.gather(mi.Vector3f, n_face, sample, valid)
+            w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, cache_p, c, valid)),
+                             dr.dot(n, dr.gather(mi.Vector3f, cache_n, c, valid)),
+                             dr.gather(mi.Float, cache_r, c, valid), max_normal_deg)
+            return sample, w, valid & (w > 0.0)
+
+        parts = []
+        for a in range(0, total, _PAIR_CHUNK):              # chunks of raw lanes (memory), not a loop over caches
+            m = min(_PAIR_CHUNK, total - a)
+            # The cache of lane t is the number of caches whose lanes end at or before t: a mark at each
+            # cache's last lane and an exclusive prefix sum (one pass, no search per lane).
+            lo, hi = np.searchsorted(ends, [a, a + m - 1], side="right")
+            marks = dr.zeros(mi.UInt32, m)
+            if hi > lo:
+                dr.scatter_reduce(dr.ReduceOp.Add, marks, mi.UInt32(1), mi.UInt32((ends[lo:hi] - a - 1).astype(np.uint32)))
+            base = dr.opaque(mi.UInt32, a)                   # data, not a literal: one kernel for every chunk
+            cache_of = dr.prefix_sum(marks) + dr.opaque(mi.UInt32, int(lo))
+            dr.eval(cache_of)
+            del marks
+            # Pass 1 keeps only the mask; pass 2 recomputes sample and weight on the kept lanes (a fifth or
+            # fewer) instead of storing them for every raw lane.
+            _, _, keep = lane_pairs(base + dr.arange(mi.UInt32, m), cache_of)
+            dr.eval(keep)
+            idx = dr.compress(keep)
+            del keep
+            c_k = dr.gather(mi.UInt32, cache_of, idx)
+            s_k, w_k, _ = lane_pairs(base + idx, c_k)
+            dr.eval(s_k, c_k, w_k)
+            parts.append((s_k, c_k, w_k))
+            del cache_of, idx
+        q_sample = _cat_flat([p[0] for p in parts], mi.UInt32)
+        q_cache = _cat_flat([p[1] for p in parts], mi.UInt32)
+        q_w = _cat_flat([p[2] for p in parts], mi.Float)
+        del parts
     else:
         q_sample, q_cache, q_w = mi.UInt32(), mi.UInt32(), mi.Float()
     # Weight sums per sample. (In NumPy, float64: an atomic scatter_reduce would add in thread order and
@@ -463,22 +496,30 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         q_w = dr.concat([q_w, mi.Float(fill_w)]) if dr.width(q_w) else mi.Float(fill_w)
     norm = dr.maximum(w_sum, min_weight)
     weight_n = q_w / dr.gather(mi.Float, norm, q_sample)
+    qs = np.asarray(q_sample, dtype=np.int64)
     if prune > 0.0 and dr.width(q_w):
         # Drop the pairs that carry less than ``prune`` of their sample's weight (the rims of the caches'
         # zones) and give their share back to the sample's other pairs, so each sample's sum is unchanged.
-        qs = np.asarray(q_sample, dtype=np.int64)
         wn = np.asarray(weight_n, dtype=np.float64)
         total_w = np.bincount(qs, weights=wn, minlength=n_samples)
         keep = wn >= prune * total_w[qs]
         kept_w = np.bincount(qs[keep], weights=wn[keep], minlength=n_samples)
         scale = np.divide(total_w, kept_w, out=np.ones_like(total_w), where=kept_w > 0)
         idx = np.flatnonzero(keep)
-        sel = mi.UInt32(idx.astype(np.uint32))
-        q_sample, q_cache = dr.gather(mi.UInt32, q_sample, sel), dr.gather(mi.UInt32, q_cache, sel)
+        idx = idx[np.argsort(qs[idx], kind="stable")]        # sample-major (CachePairs.grouped's order)
         weight_n = mi.Float((wn[idx] * scale[qs[idx]]).astype(np.float32))
+    else:
+        idx = np.argsort(qs, kind="stable")
+        weight_n = dr.gather(mi.Float, weight_n, mi.UInt32(idx.astype(np.uint32)))
+    # In sample-major order already, so the lookup coordinates are computed once where they are stored.
+    sel = mi.UInt32(idx.astype(np.uint32))
+    q_sample, q_cache = mi.UInt32(qs[idx].astype(np.uint32)), dr.gather(mi.UInt32, q_cache, sel)
+    dr.eval(q_cache, weight_n)
+    del qs, idx, sel
     n_q = dr.gather(mi.Vector3f, n_face, q_sample)
     wo_q = dr.gather(mi.Vector3f, gbuffer.wo, q_sample)
     u_n, v_n, u_r, v_r = lookup_coords(caches, q_cache, n_q, wo_q)
+    dr.eval(u_n, v_n, u_r, v_r)
     pairs = CachePairs.grouped(q_sample, q_cache, weight_n, u_n, v_n, u_r, v_r, n_samples)
     coverage = dr.select(pts.valid, dr.minimum(w_sum / min_weight, 1.0), 0.0)
     filled = pts.valid & (w_sum < min_weight)
