@@ -399,11 +399,13 @@ class Lumitexels:
         same caches' maps (the pyramid gathers are the cost of re-shading).
         """
         rec = self.bounce_records
-        valid = np.asarray(rec.points.valid, dtype=bool)
-        q = np.flatnonzero(valid)
-        p = np.asarray(rec.points.p, dtype=np.float64).T[q]
-        n = np.asarray(rec.normal, dtype=np.float64).T[q]
+        q = np.flatnonzero(rec.points.valid.numpy())
+        q_j = mi.UInt32(q.astype(np.uint32))
+        p = dr.gather(mi.Point3f, rec.points.p, q_j).numpy().T        # valid records only, float32 as stored
+        n = dr.gather(mi.Vector3f, rec.normal, q_j).numpy().T
+        del q_j
         cache, w = neighbour_pairs(self.caches, p, n, weight=weight, max_normal_deg=max_normal_deg, k=k)
+        del p, n
         keep = w > 0.0                                        # (Q, k)
         if q.size == 0:
             # No lumitexel ray hit a surface (e.g. a lone plane): one zero-weight pair on record 0 keeps every
@@ -411,19 +413,22 @@ class Lumitexels:
             q = np.zeros(1, dtype=np.int64)
             cache, w = np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1))
             keep = np.ones((1, 1), dtype=bool)
-        # Query slots in the order of their best cache: consecutive lanes read the same caches' maps.
+        # Query slots in the order of their best cache: consecutive lanes read the same caches' maps. The
+        # rows are permuted into slot order before flattening, so the pairs come out grouped by slot (the
+        # order CachePairs.grouped's stable sort gives) and that sort finds them sorted.
         slot_order = np.argsort(cache[:, 0], kind="stable")
         records = q[slot_order]
-        slot_of = np.empty(q.size, dtype=np.int64)
-        slot_of[slot_order] = np.arange(q.size)
-        slot = np.broadcast_to(slot_of[:, None], keep.shape)[keep]
-        rec_of_pair = np.broadcast_to(q[:, None], keep.shape)[keep]
+        keep, cache, w = keep[slot_order], cache[slot_order], w[slot_order]
+        slot = np.broadcast_to(np.arange(q.size)[:, None], keep.shape)[keep]
+        rec_of_pair = np.broadcast_to(records[:, None], keep.shape)[keep]
         c_np, w_np = cache[keep], w[keep]
+        del keep, cache, w
         r_j = mi.UInt32(rec_of_pair.astype(np.uint32))
         c_j = mi.UInt32(c_np.astype(np.uint32))
         nq = dr.gather(mi.Vector3f, rec.normal, r_j)
         woq = dr.gather(mi.Vector3f, rec.wo, r_j)
         u_n, v_n, u_r, v_r = lookup_coords(self.caches, c_j, nq, woq)
+        dr.eval(u_n, v_n, u_r, v_r)                           # one kernel, not one per coordinate
         return CachePairs.grouped(slot, c_j, mi.Float(w_np.astype(np.float32)), u_n, v_n, u_r, v_r, q.size,
                                   order=mi.UInt32(records.astype(np.uint32)))
 

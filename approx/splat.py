@@ -67,6 +67,9 @@ __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "looku
 #: Raw (cache, sample) lanes evaluated in one pass of :func:`build_splat_pairs` (bounds its temporaries).
 _PAIR_CHUNK = 1 << 22
 
+#: Query points of :func:`neighbour_pairs` handled at once (bounds its (Q, search) temporaries).
+_QUERY_CHUNK = 1 << 20
+
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
 
@@ -297,7 +300,19 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
     q = positions.shape[0]
     if q == 0:  # no query point (e.g. every lumitexel ray left the scene): no pairs
         return np.zeros((0, k), dtype=np.int64), np.zeros((0, k))
-    _, idx = cKDTree(caches.positions).query(positions, k=search, workers=-1)
+    tree = cKDTree(caches.positions)
+    parts = [_neighbour_block(tree, caches, positions[i:i + _QUERY_CHUNK], normals[i:i + _QUERY_CHUNK], weight,
+                              max_normal_deg, k, search)
+             for i in range(0, q, _QUERY_CHUNK)]                # blocks of queries (memory), not a loop over data
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _neighbour_block(tree, caches, positions, normals, weight, max_normal_deg, k, search):
+    """:func:`neighbour_pairs` of one block of queries."""
+    q = positions.shape[0]
+    _, idx = tree.query(positions, k=search, workers=-1)
     idx = np.asarray(idx, dtype=np.int64).reshape(q, search)
     lanes = mi.UInt32(idx.reshape(-1).astype(np.uint32))
     row = dr.arange(mi.UInt32, q * search) // search
@@ -306,11 +321,19 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
     cn = dr.dot(n, dr.gather(mi.Vector3f, caches.n, lanes))
     w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, lanes)), cn,
                      dr.gather(mi.Float, caches.radius, lanes), max_normal_deg)
-    w = np.asarray(w, dtype=np.float64).reshape(q, search)
-    cn = np.asarray(cn, dtype=np.float64).reshape(q, search)
-    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
-    top_w = np.take_along_axis(w, order, axis=1)
-    top_c = np.take_along_axis(idx, order, axis=1)
+    dr.eval(w, cn)                                           # one kernel for both
+    w = w.numpy().astype(np.float64).reshape(q, search)
+    cn = cn.numpy().reshape(q, search)
+    # The k largest weights per row, ties to the nearer cache: k passes of argmax (first maximum), the
+    # order a stable argsort of -w gives, without sorting all ``search`` columns.
+    rows = np.arange(q)
+    rest = w.copy()
+    order = np.empty((q, k), dtype=np.int64)
+    for j in range(k):                                       # k (2 by default) columns, not a loop over data
+        order[:, j] = np.argmax(rest, axis=1)
+        rest[rows, order[:, j]] = -np.inf
+    top_w = w[rows[:, None], order]
+    top_c = idx[rows[:, None], order]
     total = top_w.sum(axis=1)
     none = total <= 0
     if none.any():
