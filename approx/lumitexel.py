@@ -115,16 +115,6 @@ class HitRecords:
         return dr.width(self.wo)
 
 
-def _cat(parts):
-    """Concatenate the lanes of flat or nested (Vector3f, Color3f, ...) Dr.Jit arrays."""
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    if dr.depth_v(first) > 1:
-        return type(first)(*[dr.concat([p[i] for p in parts]) for i in range(len(first))])
-    return dr.concat(parts)
-
-
 def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
     """Trace every texel of every cache's ``size x size`` map once (evaluated).
 
@@ -137,11 +127,16 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
     d_local = mi.Vector3f(np.ascontiguousarray(dirs.T))
     dr.make_opaque(d_local)
     total = C * T
-    fields = {k: [] for k in ("p", "n", "ng", "uv", "object_id", "valid", "kd", "ks", "alpha")}
-    wo_parts, nf_parts, dist_parts = [], [], []
+    # The chunks' kernels scatter straight into the full-size arrays: no per-chunk copies to concatenate
+    # (which would hold every field twice), and the surface interactions stay in registers.
+    kinds = {"p": mi.Point3f, "n": mi.Vector3f, "ng": mi.Vector3f, "uv": mi.Point2f, "object_id": mi.UInt32,
+             "valid": mi.Bool, "kd": mi.Color3f, "ks": mi.Color3f, "alpha": mi.Float}
+    fields = {k: dr.empty(kind, total) for k, kind in kinds.items()}
+    wo_all, nf_all, dist_all = dr.empty(mi.Vector3f, total), dr.empty(mi.Vector3f, total), dr.empty(mi.Float, total)
+    dr.eval(*fields.values(), wo_all, nf_all, dist_all)
     for start in range(0, total, _TRACE_CHUNK):          # chunks of lanes (memory), not a loop over caches
         count = min(_TRACE_CHUNK, total - start)
-        lane = start + dr.arange(mi.UInt32, count)
+        lane = dr.opaque(mi.UInt32, start) + dr.arange(mi.UInt32, count)   # data: one kernel for every chunk
         c = lane // T
         t = lane - c * T
         dl = dr.gather(mi.Vector3f, d_local, t)
@@ -157,15 +152,14 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
         wo = dr.select(pts.valid, -d, mi.Vector3f(0.0))
         nf = dr.select(dr.dot(pts.n, wo) < 0.0, -pts.n, pts.n)
         dist = dr.select(pts.valid, si.t, 0.0)
-        dr.eval(pts, wo, nf, dist)
-        for k in fields:
-            fields[k].append(getattr(pts, k))
-        wo_parts.append(wo)
-        nf_parts.append(nf)
-        dist_parts.append(dist)
-    points = SurfacePoints(**{k: _cat(v) for k, v in fields.items()})
-    return HitRecords(size=size, n_caches=C, points=points, wo=_cat(wo_parts), normal=_cat(nf_parts),
-                      distance=_cat(dist_parts))
+        for k in kinds:
+            dr.scatter(fields[k], getattr(pts, k), lane)
+        dr.scatter(wo_all, wo, lane)
+        dr.scatter(nf_all, nf, lane)
+        dr.scatter(dist_all, dist, lane)
+        dr.eval()                                         # one kernel per chunk, writing every field
+    return HitRecords(size=size, n_caches=C, points=SurfacePoints(**fields), wo=wo_all, normal=nf_all,
+                      distance=dist_all)
 
 
 def footprint_variance(records: HitRecords):
@@ -353,8 +347,9 @@ class Lumitexels:
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
         self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))
         self.records = trace_hit_records(scene_data, caches, self.size)
+        # Not evaluated: each light's terms below are computed in one kernel straight from the records, so
+        # the light samples (directions, irradiance, visibility) are never stored.
         self.light = light_samples(self.records.points, self.records.wo, scene_data.lights, visibility)
-        dr.eval(self.light)
         if self.bounce_size == self.size:
             self.bounce_records = self.records
         else:

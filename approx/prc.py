@@ -34,6 +34,7 @@ import numpy as np
 
 from matedit.core.settings import need as _need
 
+from .budget import check_memory
 from .caches import CacheSet, place_caches
 from .lumitexel import Lumitexels, LumitexelState
 from .pipeline import ApproxRenderer, StageImage
@@ -101,6 +102,7 @@ class PRCRenderer:
         self.base = base or ApproxRenderer(scene, settings, translucent=translucent)
         self.prc = (prc or PRCSettings()).validate()
         self.scene_data = self.base.scene_data
+        check_memory(self.scene_data, self.prc, self.base.settings)   # before anything is allocated
         self.timer = self.base.timer
         self.translucent = TranslucentGI(self.base, self.prc, self.timer)
         self._caches: CacheSet | None = None

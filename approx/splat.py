@@ -68,7 +68,7 @@ __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "looku
 _PAIR_CHUNK = 1 << 22
 
 #: Query points of :func:`neighbour_pairs` handled at once (bounds its (Q, search) temporaries).
-_QUERY_CHUNK = 1 << 20
+_QUERY_CHUNK = 1 << 18
 
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
