@@ -291,9 +291,13 @@ def check_memory(scene_data, prc, settings=None, *, available: int | None = None
                         f"({est.per_cache // 1024} KiB per cache, approx.budget)",
                         f"use --caches {int(fit_caches)} or fewer, or a smaller --res")
     spp = est.samples // max(scene_data.width * scene_data.height, 1)
-    room_px = budget - est.fixed - min(est.caches, 1000) * est.per_cache
+    few = min(est.caches, 1000)
+    room_px = budget - est.fixed - few * est.per_cache
     side = int(math.sqrt(max(room_px, 0) / max(est.per_sample * spp, 1)))
+    if side < 16:
+        raise UserError(f"--res {res}", f"the cold start needs about {_gib(est.total)} and only {_gib(budget)} is "
+                        "available, too little for even a small render", "free memory (other programs) and retry")
     raise UserError(f"--res {res}",
                     f"the cold start needs about {_gib(est.total)} and {_gib(budget)} is available "
                     f"({est.per_sample * spp} bytes per pixel, approx.budget)",
-                    f"use --res {side}x{side} or smaller" + (" with --caches 1000" if est.caches > 1000 else ""))
+                    f"use --res {side}x{side} or smaller" + (f" with --caches {few}" if est.caches > few else ""))
