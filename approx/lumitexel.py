@@ -380,8 +380,12 @@ class Lumitexels:
                 pts.kd = dr.gather(mi.Color3f, table.base_kd, pts.object_id, pts.valid)
                 pts.ks = dr.gather(mi.Color3f, table.base_ks, pts.object_id, pts.valid)
                 pts.alpha = dr.select(pts.valid, dr.gather(mi.Float, table.base_alpha, pts.object_id, pts.valid), 1.0)
+        # The set-up's temporaries (dropped record fields, pair copies) go back to the system instead of
+        # staying in Dr.Jit's allocation cache, where blocks of their sizes would not be reused.
+        dr.flush_malloc_cache()
         self.pairs = self._bounce_pairs(neighbours, weight, max_normal_deg)
         self._slots = self._slot_data()
+        dr.flush_malloc_cache()
 
     @property
     def n_caches(self) -> int:

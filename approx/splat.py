@@ -27,8 +27,10 @@ cache with a compatible normal (3D, found once), weighted ``min_weight - W``; it
 ``min(1, W / min_weight)`` goes into the coverage map. So no sample with a surface is left black or NaN where
 a cache exists at all.
 
-Pairs are built once for the fixed view and geometry (:func:`build_splat_pairs`: box areas, prefix sums, a
-binary search per lane, then the weights and each pair's lookup coordinates), and re-shaded after every
+Pairs are built once for the fixed view and geometry (:func:`build_splat_pairs`: box areas, prefix sums, the
+cache of each raw lane from a prefix sum of marks at the caches' last lanes, in chunks of lanes whose keep
+mask alone is stored, then the kept lanes' weights and each pair's lookup coordinates in sample-major order),
+and re-shaded after every
 BRDF change (:func:`shade_pairs`). The splat itself -- one lane per (cache, pixel) pair, accumulated with
 ``dr.scatter_reduce`` -- is ``mode="scatter"``; the default ``mode="gather"`` is its transpose: pairs grouped
 by sample once (CSR), one lane per sample summing its pairs. Same result (``tests/test_splat.py``), but no
@@ -547,4 +549,5 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
     coverage = dr.select(pts.valid, dr.minimum(w_sum / min_weight, 1.0), 0.0)
     filled = pts.valid & (w_sum < min_weight)
     dr.eval(coverage, filled)
+    dr.flush_malloc_cache()      # the raw-lane chunks and unsorted copies back to the system (see Lumitexels)
     return SplatPairs(pairs=pairs, coverage=coverage, filled=filled, raw_pairs=total)

@@ -85,7 +85,7 @@ def test02_estimate_bounds_the_measured_growth():
                          text=True, env=env, timeout=600, check=True)
     m = json.loads(out.stdout.strip().splitlines()[-1])
     ratio = m["growth"] / m["estimate"]
-    assert 0.5 < ratio <= 1.0, m                   # measured 0.88 (0.73 of 0.84 GiB); 0.79 at 256^2, 4000 caches
+    assert 0.5 < ratio <= 1.0, m                   # measured 0.70 (0.59 of 0.84 GiB); 0.64 at 256^2, 4000 caches
 
 
 def test03_check_refuses_what_does_not_fit_and_names_what_does():
