@@ -149,15 +149,22 @@ class CachePairs:
     def grouped(cls, query, cache, weight, u_n, v_n, u_r, v_r, n_queries: int, order=None) -> "CachePairs":
         """Sort pairs by query slot (stable: deterministic sums) and build the CSR offsets."""
         q = np.asarray(query, dtype=np.int64)
-        perm = np.argsort(q, kind="stable")
         counts = np.bincount(q, minlength=n_queries)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
-        idx = mi.UInt32(perm.astype(np.uint32))
+        if np.all(q[1:] >= q[:-1]):
+            # Already grouped (build_splat_pairs and the lumitexels' pairs make them so): no copies.
+            perm = None
 
-        def take(a, kind):
-            return dr.gather(kind, a, idx)
+            def take(a, kind):
+                return kind(a)
+        else:
+            perm = np.argsort(q, kind="stable")
+            idx = mi.UInt32(perm.astype(np.uint32))
 
-        pairs = cls(query=mi.UInt32(q[perm].astype(np.uint32)), cache=take(cache, mi.UInt32),
+            def take(a, kind):
+                return dr.gather(kind, a, idx)
+
+        pairs = cls(query=mi.UInt32((q if perm is None else q[perm]).astype(np.uint32)), cache=take(cache, mi.UInt32),
                     weight=take(weight, mi.Float), u_n=take(u_n, mi.Float), v_n=take(v_n, mi.Float),
                     u_r=take(u_r, mi.Float), v_r=take(v_r, mi.Float), start=mi.UInt32(start),
                     n_queries=int(n_queries), order=order)
