@@ -27,8 +27,10 @@ cache with a compatible normal (3D, found once), weighted ``min_weight - W``; it
 ``min(1, W / min_weight)`` goes into the coverage map. So no sample with a surface is left black or NaN where
 a cache exists at all.
 
-Pairs are built once for the fixed view and geometry (:func:`build_splat_pairs`: box areas, prefix sums, a
-binary search per lane, then the weights and each pair's lookup coordinates), and re-shaded after every
+Pairs are built once for the fixed view and geometry (:func:`build_splat_pairs`: box areas, prefix sums, the
+cache of each raw lane from a prefix sum of marks at the caches' last lanes, in chunks of lanes whose keep
+mask alone is stored, then the kept lanes' weights and each pair's lookup coordinates in sample-major order),
+and re-shaded after every
 BRDF change (:func:`shade_pairs`). The splat itself -- one lane per (cache, pixel) pair, accumulated with
 ``dr.scatter_reduce`` -- is ``mode="scatter"``; the default ``mode="gather"`` is its transpose: pairs grouped
 by sample once (CSR), one lane per sample summing its pairs. Same result (``tests/test_splat.py``), but no
@@ -63,6 +65,12 @@ from .settings import SPLAT_WEIGHTS as WEIGHTS
 
 __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
            "SplatPairs", "build_splat_pairs", "neighbour_pairs"]
+
+#: Raw (cache, sample) lanes evaluated in one pass of :func:`build_splat_pairs` (bounds its temporaries).
+_PAIR_CHUNK = 1 << 22
+
+#: Query points of :func:`neighbour_pairs` handled at once (bounds its (Q, search) temporaries).
+_QUERY_CHUNK = 1 << 18
 
 #: Largest weight (the Ward weight is infinite at the cache itself).
 _W_MAX = 1e4
@@ -141,15 +149,22 @@ class CachePairs:
     def grouped(cls, query, cache, weight, u_n, v_n, u_r, v_r, n_queries: int, order=None) -> "CachePairs":
         """Sort pairs by query slot (stable: deterministic sums) and build the CSR offsets."""
         q = np.asarray(query, dtype=np.int64)
-        perm = np.argsort(q, kind="stable")
         counts = np.bincount(q, minlength=n_queries)
         start = np.concatenate([[0], np.cumsum(counts)]).astype(np.uint32)
-        idx = mi.UInt32(perm.astype(np.uint32))
+        if np.all(q[1:] >= q[:-1]):
+            # Already grouped (build_splat_pairs and the lumitexels' pairs make them so): no copies.
+            perm = None
 
-        def take(a, kind):
-            return dr.gather(kind, a, idx)
+            def take(a, kind):
+                return kind(a)
+        else:
+            perm = np.argsort(q, kind="stable")
+            idx = mi.UInt32(perm.astype(np.uint32))
 
-        pairs = cls(query=mi.UInt32(q[perm].astype(np.uint32)), cache=take(cache, mi.UInt32),
+            def take(a, kind):
+                return dr.gather(kind, a, idx)
+
+        pairs = cls(query=mi.UInt32((q if perm is None else q[perm]).astype(np.uint32)), cache=take(cache, mi.UInt32),
                     weight=take(weight, mi.Float), u_n=take(u_n, mi.Float), v_n=take(v_n, mi.Float),
                     u_r=take(u_r, mi.Float), v_r=take(v_r, mi.Float), start=mi.UInt32(start),
                     n_queries=int(n_queries), order=order)
@@ -294,7 +309,19 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
     q = positions.shape[0]
     if q == 0:  # no query point (e.g. every lumitexel ray left the scene): no pairs
         return np.zeros((0, k), dtype=np.int64), np.zeros((0, k))
-    _, idx = cKDTree(caches.positions).query(positions, k=search, workers=-1)
+    tree = cKDTree(caches.positions)
+    parts = [_neighbour_block(tree, caches, positions[i:i + _QUERY_CHUNK], normals[i:i + _QUERY_CHUNK], weight,
+                              max_normal_deg, k, search)
+             for i in range(0, q, _QUERY_CHUNK)]                # blocks of queries (memory), not a loop over data
+    if len(parts) == 1:
+        return parts[0]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def _neighbour_block(tree, caches, positions, normals, weight, max_normal_deg, k, search):
+    """:func:`neighbour_pairs` of one block of queries."""
+    q = positions.shape[0]
+    _, idx = tree.query(positions, k=search, workers=-1)
     idx = np.asarray(idx, dtype=np.int64).reshape(q, search)
     lanes = mi.UInt32(idx.reshape(-1).astype(np.uint32))
     row = dr.arange(mi.UInt32, q * search) // search
@@ -303,11 +330,19 @@ def neighbour_pairs(caches, positions: np.ndarray, normals: np.ndarray, *, weigh
     cn = dr.dot(n, dr.gather(mi.Vector3f, caches.n, lanes))
     w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, lanes)), cn,
                      dr.gather(mi.Float, caches.radius, lanes), max_normal_deg)
-    w = np.asarray(w, dtype=np.float64).reshape(q, search)
-    cn = np.asarray(cn, dtype=np.float64).reshape(q, search)
-    order = np.argsort(-w, axis=1, kind="stable")[:, :k]
-    top_w = np.take_along_axis(w, order, axis=1)
-    top_c = np.take_along_axis(idx, order, axis=1)
+    dr.eval(w, cn)                                           # one kernel for both
+    w = w.numpy().astype(np.float64).reshape(q, search)
+    cn = cn.numpy().reshape(q, search)
+    # The k largest weights per row, ties to the nearer cache: k passes of argmax (first maximum), the
+    # order a stable argsort of -w gives, without sorting all ``search`` columns.
+    rows = np.arange(q)
+    rest = w.copy()
+    order = np.empty((q, k), dtype=np.int64)
+    for j in range(k):                                       # k (2 by default) columns, not a loop over data
+        order[:, j] = np.argmax(rest, axis=1)
+        rest[rows, order[:, j]] = -np.inf
+    top_w = w[rows[:, None], order]
+    top_c = idx[rows[:, None], order]
     total = top_w.sum(axis=1)
     none = total <= 0
     if none.any():
@@ -343,6 +378,14 @@ class SplatPairs:
     coverage: object
     filled: object
     raw_pairs: int
+
+
+def _cat_flat(parts, kind):
+    """Concatenate flat Dr.Jit arrays (an empty one of ``kind`` for none)."""
+    parts = [p for p in parts if dr.width(p)]
+    if not parts:
+        return kind()
+    return parts[0] if len(parts) == 1 else dr.concat(parts)
 
 
 def _boxes(scene_data, caches):
@@ -406,34 +449,56 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
     n_face = dr.select(dr.dot(pts.n, gbuffer.wo) < 0.0, -pts.n, pts.n)
 
     if total > 0:
-        ends_j = mi.UInt32(ends.astype(np.uint32))
         box = [mi.UInt32(np.ascontiguousarray(a, dtype=np.uint32)) for a in (x0, y0, bw, ends - counts)]
-        dr.make_opaque(ends_j, *box)
-        t = dr.arange(mi.UInt32, total)
-        # The cache of lane t: the first whose (inclusive) prefix end exceeds t.
-        c = mi.UInt32(dr.binary_search(0, caches.count - 1, lambda i: dr.gather(mi.UInt32, ends_j, i) <= t))
-        bx = dr.gather(mi.UInt32, box[0], c)
-        by = dr.gather(mi.UInt32, box[1], c)
-        # At least 1: lanes past the end of the last packet gather 0, and integer division by 0 traps.
-        bwid = dr.maximum(dr.gather(mi.UInt32, box[2], c), 1)
-        local = t - dr.gather(mi.UInt32, box[3], c)
-        pix = local // spp
-        s = local - pix * spp
-        px = bx + pix % bwid
-        py = by + pix // bwid
-        sample = (py * W + px) * spp + s
-        valid = dr.gather(mi.Bool, pts.valid, sample)
-        p = dr.gather(mi.Point3f, pts.p, sample, valid)
-        n = dr.gather(mi.Vector3f, n_face, sample, valid)
-        w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, caches.p, c, valid)),
-                         dr.dot(n, dr.gather(mi.Vector3f, caches.n, c, valid)),
-                         dr.gather(mi.Float, caches.radius, c, valid), max_normal_deg)
-        keep = valid & (w > 0.0)
-        dr.eval(keep, w)
-        idx = dr.compress(keep)
-        q_sample = dr.gather(mi.UInt32, sample, idx)
-        q_cache = dr.gather(mi.UInt32, c, idx)
-        q_w = dr.gather(mi.Float, w, idx)
+        dr.make_opaque(*box)
+        cache_p, cache_n, cache_r = caches.p, caches.n, caches.radius
+
+        def lane_pairs(t, c):
+            """Sample and weight of raw lane ``t`` of cache ``c``'s box (a function: evaluated twice, see below)."""
+            bx = dr.gather(mi.UInt32, box[0], c)
+            by = dr.gather(mi.UInt32, box[1], c)
+            # At least 1: lanes past the end of the last packet gather 0, and integer division by 0 traps.
+            bwid = dr.maximum(dr.gather(mi.UInt32, box[2], c), 1)
+            local = t - dr.gather(mi.UInt32, box[3], c)
+            pix = local // spp
+            s = local - pix * spp
+            sample = ((by + pix // bwid) * W + bx + pix % bwid) * spp + s
+            valid = dr.gather(mi.Bool, pts.valid, sample)
+            p = dr.gather(mi.Point3f, pts.p, sample, valid)
+            n = dr.gather(mi.Vector3f, n_face, sample, valid)
+            w = splat_weight(weight, dr.norm(p - dr.gather(mi.Point3f, cache_p, c, valid)),
+                             dr.dot(n, dr.gather(mi.Vector3f, cache_n, c, valid)),
+                             dr.gather(mi.Float, cache_r, c, valid), max_normal_deg)
+            return sample, w, valid & (w > 0.0)
+
+        parts = []
+        for a in range(0, total, _PAIR_CHUNK):              # chunks of raw lanes (memory), not a loop over caches
+            m = min(_PAIR_CHUNK, total - a)
+            # The cache of lane t is the number of caches whose lanes end at or before t: a mark at each
+            # cache's last lane and an exclusive prefix sum (one pass, no search per lane).
+            lo, hi = np.searchsorted(ends, [a, a + m - 1], side="right")
+            marks = dr.zeros(mi.UInt32, m)
+            if hi > lo:
+                dr.scatter_reduce(dr.ReduceOp.Add, marks, mi.UInt32(1), mi.UInt32((ends[lo:hi] - a - 1).astype(np.uint32)))
+            base = dr.opaque(mi.UInt32, a)                   # data, not a literal: one kernel for every chunk
+            cache_of = dr.prefix_sum(marks) + dr.opaque(mi.UInt32, int(lo))
+            dr.eval(cache_of)
+            del marks
+            # Pass 1 keeps only the mask; pass 2 recomputes sample and weight on the kept lanes (a fifth or
+            # fewer) instead of storing them for every raw lane.
+            _, _, keep = lane_pairs(base + dr.arange(mi.UInt32, m), cache_of)
+            dr.eval(keep)
+            idx = dr.compress(keep)
+            del keep
+            c_k = dr.gather(mi.UInt32, cache_of, idx)
+            s_k, w_k, _ = lane_pairs(base + idx, c_k)
+            dr.eval(s_k, c_k, w_k)
+            parts.append((s_k, c_k, w_k))
+            del cache_of, idx
+        q_sample = _cat_flat([p[0] for p in parts], mi.UInt32)
+        q_cache = _cat_flat([p[1] for p in parts], mi.UInt32)
+        q_w = _cat_flat([p[2] for p in parts], mi.Float)
+        del parts
     else:
         q_sample, q_cache, q_w = mi.UInt32(), mi.UInt32(), mi.Float()
     # Weight sums per sample. (In NumPy, float64: an atomic scatter_reduce would add in thread order and
@@ -463,24 +528,33 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         q_w = dr.concat([q_w, mi.Float(fill_w)]) if dr.width(q_w) else mi.Float(fill_w)
     norm = dr.maximum(w_sum, min_weight)
     weight_n = q_w / dr.gather(mi.Float, norm, q_sample)
+    qs = np.asarray(q_sample, dtype=np.int64)
     if prune > 0.0 and dr.width(q_w):
         # Drop the pairs that carry less than ``prune`` of their sample's weight (the rims of the caches'
         # zones) and give their share back to the sample's other pairs, so each sample's sum is unchanged.
-        qs = np.asarray(q_sample, dtype=np.int64)
         wn = np.asarray(weight_n, dtype=np.float64)
         total_w = np.bincount(qs, weights=wn, minlength=n_samples)
         keep = wn >= prune * total_w[qs]
         kept_w = np.bincount(qs[keep], weights=wn[keep], minlength=n_samples)
         scale = np.divide(total_w, kept_w, out=np.ones_like(total_w), where=kept_w > 0)
         idx = np.flatnonzero(keep)
-        sel = mi.UInt32(idx.astype(np.uint32))
-        q_sample, q_cache = dr.gather(mi.UInt32, q_sample, sel), dr.gather(mi.UInt32, q_cache, sel)
+        idx = idx[np.argsort(qs[idx], kind="stable")]        # sample-major (CachePairs.grouped's order)
         weight_n = mi.Float((wn[idx] * scale[qs[idx]]).astype(np.float32))
+    else:
+        idx = np.argsort(qs, kind="stable")
+        weight_n = dr.gather(mi.Float, weight_n, mi.UInt32(idx.astype(np.uint32)))
+    # In sample-major order already, so the lookup coordinates are computed once where they are stored.
+    sel = mi.UInt32(idx.astype(np.uint32))
+    q_sample, q_cache = mi.UInt32(qs[idx].astype(np.uint32)), dr.gather(mi.UInt32, q_cache, sel)
+    dr.eval(q_cache, weight_n)
+    del qs, idx, sel
     n_q = dr.gather(mi.Vector3f, n_face, q_sample)
     wo_q = dr.gather(mi.Vector3f, gbuffer.wo, q_sample)
     u_n, v_n, u_r, v_r = lookup_coords(caches, q_cache, n_q, wo_q)
+    dr.eval(u_n, v_n, u_r, v_r)
     pairs = CachePairs.grouped(q_sample, q_cache, weight_n, u_n, v_n, u_r, v_r, n_samples)
     coverage = dr.select(pts.valid, dr.minimum(w_sum / min_weight, 1.0), 0.0)
     filled = pts.valid & (w_sum < min_weight)
     dr.eval(coverage, filled)
+    dr.flush_malloc_cache()      # the raw-lane chunks and unsorted copies back to the system (see Lumitexels)
     return SplatPairs(pairs=pairs, coverage=coverage, filled=filled, raw_pairs=total)
