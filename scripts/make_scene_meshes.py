@@ -26,7 +26,25 @@ Mitsuba's ``ply`` shape reads them):
     0.87 long (x) x 0.43 tall x 0.54 deep, 29,696 triangles; its thinnest parts (snout, tail tip)
     are about 0.125 across (distance along the inward normal), the median is 0.22.
 
-Everything here is deterministic (no random numbers; fixed grid; numpy float64 maths), so rerunning the
+Gallery meshes (``scenes/gallery.xml``), one each from ``<data>/meshes/``: ``gallery-ogre.ply``,
+``gallery-beast.ply``, ``gallery-spot.ply``, ``gallery-rocker-arm.ply``, ``gallery-fandisk.ply``,
+``gallery-teapot.ply`` (the gallery's bunnies reuse ``stanford-bunny.ply``)
+    Every triangle of the source kept (no decimation; the gallery needs >= 300,000 triangles in all);
+    vertices merged by position (UV and normal seams of the OBJs split them; the gallery does not texture
+    the meshes, so their UVs are dropped); placed in a normalised model space that makes the scene file
+    easy to edit: base on y = 0, bounding box centred on x = z = 0, height 1 (so a ``<scale value="h"/>``
+    makes an object h tall, and ``<translate y="top"/>`` stands it on a surface at height ``top``), y up.
+    Smooth angle-weighted vertex normals (trimesh) on the organic meshes; ``gallery-fandisk.ply`` has none:
+    it is a CAD part with sharp creases, and the scene gives it ``face_normals``. The rocker arm and the
+    fandisk are checked to be watertight (the rocker arm is the gallery's translucent object).
+
+``../textures/gallery-parquet.png``
+    The gallery floor's kd texture: 512 x 512 sRGB, wooden planks in a staggered (running-bond) pattern
+    with per-plank tone and smooth grain from a seeded generator; written by our own minimal PNG encoder
+    (stdlib zlib, fixed settings), so its bytes are reproducible too.
+
+Everything here is deterministic (fixed grids, numpy float64 maths, the one random texture from a fixed
+seed), so rerunning the
 script rewrites byte-identical files. ``--check`` only verifies the meshes already in ``--out`` against
 freshly generated ones and prints their statistics.
 """
@@ -34,7 +52,9 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import struct
 import sys
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +64,7 @@ from skimage import measure
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_DATA = REPO.parent / "shared" / "data"
 DEFAULT_OUT = REPO / "scenes" / "meshes"
+TEXTURES = "../textures"          # relative to --out: scenes/textures
 
 BUNNY_TRIANGLES = 69451
 MAX_BYTES = 3 * 1024 * 1024
@@ -214,6 +235,106 @@ def make_blob() -> tuple[bytes, trimesh.Trimesh]:
     return data_bytes, mesh
 
 
+# --------------------------------------------------------------------------------------------------------
+# Gallery meshes (scenes/gallery.xml)
+# --------------------------------------------------------------------------------------------------------
+#: source file, triangles expected, watertight expected, smooth normals, description for the PLY comment
+GALLERY = {
+    "gallery-ogre.ply": ("ogre.obj", 124008, False, True, "ogre character (Kiaran Ritchie)"),
+    "gallery-beast.ply": ("beast.obj", 64618, False, True, "beast creature (Autodesk)"),
+    "gallery-spot.ply": ("spot.obj", 5856, True, True, "Spot the cow (Keenan Crane, CC0)"),
+    "gallery-rocker-arm.ply": ("rocker-arm.obj", 20088, True, True, "rocker arm (INRIA, AIM@SHAPE)"),
+    "gallery-fandisk.ply": ("fandisk.obj", 12946, True, False, "fandisk (Hugues Hoppe)"),
+    "gallery-teapot.ply": ("teapot.obj", 6320, False, True, "Utah teapot (Martin Newell)"),
+}
+
+
+def make_gallery_mesh(data: Path, name: str) -> tuple[bytes, trimesh.Trimesh]:
+    """One gallery mesh: all source triangles, merged by position, normalised (base y = 0, centred, height 1)."""
+    src_name, n_tri, closed, smooth, what = GALLERY[name]
+    src = data / "meshes" / src_name
+    if not src.exists():
+        sys.exit(f"error: {src} not found; pass --data pointing at the shared data folder")
+    raw = trimesh.load(src, process=False, force="mesh")
+    if len(raw.faces) != n_tri:
+        sys.exit(f"error: {src} has {len(raw.faces)} triangles, expected {n_tri}")
+    # merge by position only (not by UV or normal), keep every face and its order
+    mesh = trimesh.Trimesh(np.asarray(raw.vertices, dtype=np.float64), np.asarray(raw.faces), process=False)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) != n_tri:
+        sys.exit(f"error: {name} lost triangles while merging vertices")
+    b = mesh.bounds
+    shift = -np.array([(b[0, 0] + b[1, 0]) / 2, b[0, 1], (b[0, 2] + b[1, 2]) / 2])
+    verts = (np.asarray(mesh.vertices) + shift) / (b[1, 1] - b[0, 1])
+    mesh = trimesh.Trimesh(verts, mesh.faces, process=False)
+    if closed:
+        check = mesh.copy()
+        if not (check.is_watertight and check.is_winding_consistent and check.body_count == 1):
+            sys.exit(f"error: {name} should be one closed, consistently wound surface")
+    normals = None
+    if smooth:
+        normals = np.array(mesh.vertex_normals, dtype=np.float64)
+        # a vertex between two folded-over faces (the beast has two) has opposite face normals that cancel:
+        # give it the normal of one adjacent face (the last one listed for it)
+        cancel = np.linalg.norm(normals, axis=1) < 0.5
+        face_of = np.zeros(len(verts), dtype=np.int64)
+        face_of[mesh.faces.ravel()] = np.repeat(np.arange(len(mesh.faces)), 3)
+        normals[cancel] = mesh.face_normals[face_of[cancel]]
+        n = np.linalg.norm(normals, axis=1, keepdims=True)
+        if not np.all(np.isfinite(normals)) or np.any(n < 0.5):
+            sys.exit(f"error: {name} vertex normals are degenerate")
+        normals /= n
+    comment = f"{what}, all {n_tri} triangles, merged by position and normalised by scripts/make_scene_meshes.py"
+    return ply_bytes(mesh.vertices, mesh.faces, normals, comment), mesh
+
+
+# --------------------------------------------------------------------------------------------------------
+# Gallery floor texture
+# --------------------------------------------------------------------------------------------------------
+PARQUET_SIZE = 512        # texels per side; the texture spans the whole floor (no tiling)
+PARQUET_ROWS = 24         # plank rows across the texture (along v)
+PARQUET_PER_ROW = 4       # planks per row (along u); rows are offset by a third of a plank (running bond)
+PARQUET_SEED = 14
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """An 8-bit RGB PNG (sRGB chunk set), encoded with stdlib zlib at fixed settings: reproducible bytes."""
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[y].astype(np.uint8).tobytes() for y in range(h))
+
+    def chunk(tag: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(tag + body) & 0xFFFFFFFF)
+
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"sRGB", b"\x00") + chunk(b"IDAT", zlib.compress(raw, 9)) + chunk(b"IEND", b""))
+
+
+def make_parquet() -> bytes:
+    """Wooden planks: per-plank tone (seeded), smooth grain along the plank, dark joints; sRGB 8-bit."""
+    n = PARQUET_SIZE
+    rng = np.random.default_rng(PARQUET_SEED)
+    rows = PARQUET_ROWS
+    plank_h = n / rows
+    plank_w = n / PARQUET_PER_ROW
+    v, u = np.mgrid[0:n, 0:n].astype(np.float64) + 0.5
+    row = np.floor(v / plank_h).astype(int)
+    u_shift = u + (row % 3) * plank_w / 3.0
+    col = np.floor(u_shift / plank_w).astype(int) % PARQUET_PER_ROW
+    plank = row * PARQUET_PER_ROW + col
+    tone = rng.uniform(0.78, 1.12, rows * PARQUET_PER_ROW)
+    phase = rng.uniform(0, 2 * np.pi, (rows * PARQUET_PER_ROW, 3))
+    base = np.array([0.62, 0.42, 0.24])            # sRGB of a mid oak
+    vv = (v % plank_h) / plank_h
+    grain = (0.06 * np.sin(2 * np.pi * (3.0 * vv + 0.15 * np.sin(u_shift / 37.0)) + phase[plank, 0])
+             + 0.04 * np.sin(2 * np.pi * (7.0 * vv + 0.3 * np.sin(u_shift / 23.0)) + phase[plank, 1]))
+    shade = tone[plank] * (1.0 + grain)
+    joint = ((v % plank_h) < 1.5) | ((u_shift % plank_w) < 1.5)
+    shade = np.where(joint, 0.45, shade)
+    rgb = np.clip(base[None, None, :] * shade[..., None], 0, 1)
+    return png_bytes(np.round(rgb * 255.0).astype(np.uint8))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -225,23 +346,27 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     ok = True
-    for name, make in (("stanford-bunny.ply", lambda: make_bunny(args.data)), ("blob.ply", make_blob)):
+    jobs = [("stanford-bunny.ply", lambda: make_bunny(args.data)), ("blob.ply", make_blob)]
+    jobs += [(name, lambda name=name: make_gallery_mesh(args.data, name)) for name in GALLERY]
+    jobs += [(f"{TEXTURES}/gallery-parquet.png", lambda: (make_parquet(), None))]
+    for name, make in jobs:
         data, mesh = make()
         if len(data) > MAX_BYTES:
             sys.exit(f"error: {name} is {len(data)} bytes, over the {MAX_BYTES} byte limit")
         digest = hashlib.sha256(data).hexdigest()[:16]
-        path = args.out / name
+        path = (args.out / name).resolve()
         if args.check:
             same = path.exists() and path.read_bytes() == data
             ok &= same
             print(f"{'ok  ' if same else 'DIFF'} {path}")
         else:
-            args.out.mkdir(parents=True, exist_ok=True)
+            path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp")
             tmp.write_bytes(data)
             tmp.replace(path)
             print(f"wrote {path} ({len(data)} bytes, sha256 {digest})")
-        print("   ", describe(name, mesh))
+        if mesh is not None:
+            print("   ", describe(name, mesh))
     return 0 if ok else 1
 
 
