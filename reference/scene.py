@@ -5,8 +5,9 @@ the Phong scene with a :class:`~matedit.core.errors.UserError` naming ``file:lin
 1. on the XML, before Mitsuba sees it: well-formedness, the allowed plugin types, every shape has a BSDF,
    the sensor/film/filter the fast path assumes, constant Phong parameters (kd + ks <= 1, alpha > 0),
    medium parameters, referenced files exist;
-2. on the loaded scene: textured Phong parameters (bitmap texels, per-vertex attributes) and that every
-   translucent shape is closed (vertices merged by position first, since UV seams split them).
+2. on the loaded scene: textured Phong parameters (bitmap texels, per-vertex attributes), that every
+   translucent shape is closed (vertices merged by position first, since UV seams split them), and that no
+   point or spot light lies inside an object (:func:`lights_inside_shapes`: a ray-parity test).
 
 The scene is loaded with ``optimize=False``: Mitsuba's default merges meshes that share an equal BSDF into
 one shape, which would fuse objects the editor must keep apart (DESIGN.md section 2).
@@ -22,12 +23,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
 from matedit.core.errors import UserError
 
 from . import phong
+from .lights import PointLight, scene_lights
 from .variant import use_variant
 
 # --- what a scene may contain -------------------------------------------------------------------------
@@ -52,6 +55,12 @@ PROPERTY_TAGS = frozenset({
     "transform", "translate", "rotate", "scale", "matrix", "lookat",
 })
 CLOSED_ANALYTIC_SHAPES = ("sphere", "cube")
+#: The light-inside-an-object test (:func:`lights_inside_shapes`): rays cast from each light, the most surface
+#: crossings followed along one ray, and the fraction of rays that must cross a shape an odd number of times
+#: for the light to count as inside it (an open plane is crossed by fewer than half of them).
+INSIDE_RAYS = 64
+INSIDE_MAX_CROSSINGS = 64
+INSIDE_FRACTION = 0.9
 #: Largest film side, from the scene file or ``--res`` (a 16384^2 RGB float film is 3 GiB).
 MAX_RESOLUTION = 16384
 #: Property elements whose attributes hold numbers, and those attributes.
@@ -408,6 +417,96 @@ def _check_loaded(scene, desc: SceneDescription) -> None:
                             "keep the Phong exponent alpha > 0 everywhere")
 
 
+def _ray_directions(n: int) -> np.ndarray:
+    """``n`` unit directions spread evenly over the sphere (a Fibonacci lattice), (n, 3); deterministic.
+
+    The lattice is turned by a fixed, irrational-looking rotation so that no direction runs along the axes
+    (nor, then, along the faces and edges of axis-aligned boxes, which would make crossings ambiguous)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    phi = k * np.pi * (3.0 - np.sqrt(5.0))
+    r = np.sqrt(1.0 - z * z)
+    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    a, b = 0.3141, 0.2718
+    rx = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    ry = np.array([[np.cos(b), 0, np.sin(b)], [0, 1, 0], [-np.sin(b), 0, np.cos(b)]])
+    return d @ (ry @ rx).T
+
+
+def lights_inside_shapes(scene, *, rays: int = INSIDE_RAYS,
+                         max_crossings: int = INSIDE_MAX_CROSSINGS) -> list[tuple[str, str, np.ndarray, float]]:
+    """Point and spot lights that lie inside a shape, by ray parity.
+
+    A ray from a point inside a closed surface crosses it an odd number of times (Jordan-Brouwer), from a
+    point outside an even number. Each light casts ``rays`` rays (:func:`_ray_directions`) through the
+    scene with ``scene.ray_intersect``, all lights' rays in one wavefront, following each ray through up to
+    ``max_crossings`` surfaces, and counts per ray how often it crosses each shape. A light is inside a shape
+    when at least :data:`INSIDE_FRACTION` of its rays cross that shape an odd number of times: every ray for a
+    closed shape (a few grazing ones may miscount), most rays for a nearly closed scan with small holes (the
+    bunny's base), and never for an open plane (a wall is crossed only by the rays heading its way, fewer
+    than half of them), so the room around the lights never counts.
+
+    Returns
+    -------
+    list of (light id, shape id, light position (3,), fraction of rays with odd crossings), one per
+    enclosing shape, in ``scene.emitters()`` order; a light without an id is named by its kind and place
+    in ``scene.emitters()`` (``unnamed point light #2``), a shape without one by its class.
+    """
+    lights = scene_lights(scene)
+    if not lights:
+        return []
+    dirs = _ray_directions(rays)
+    pos = np.array([light.position for light in lights], dtype=np.float64)
+    o = np.repeat(pos, rays, axis=0)
+    d = np.tile(dirs, (len(lights), 1))
+    ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i]) for i in range(3)]),
+                   mi.Vector3f(*[mi.Float(d[:, i]) for i in range(3)]))
+    active = dr.full(mi.Bool, True, len(o))
+    hits = []                                    # per crossing: the shape's registry id per lane, 0: none
+    for _ in range(max_crossings):
+        si = scene.ray_intersect(ray, active)
+        active &= si.is_valid()
+        key = dr.select(active, dr.reinterpret_array(mi.UInt32, si.shape), 0)
+        ray = mi.Ray3f(dr.select(active, si.spawn_ray(ray.d).o, ray.o), ray.d)
+        dr.eval(key, ray, active)
+        hits.append(key.numpy())
+        if not dr.any(active):
+            break
+    shapes = {int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(s))[0]): s for s in scene.shapes()}
+    keys = np.stack(hits)                         # (crossings, lanes)
+    lane = np.broadcast_to(np.arange(keys.shape[1]), keys.shape)
+    hit = keys != 0
+    pairs, counts = np.unique(np.stack([lane[hit], keys[hit]], axis=1), axis=0, return_counts=True)
+    odd = pairs[counts % 2 == 1]
+    if len(odd) == 0:
+        return []
+    lt_pairs, n_odd = np.unique(np.stack([odd[:, 0] // rays, odd[:, 1]], axis=1), axis=0, return_counts=True)
+    out = []
+    for (li, key), n in zip(lt_pairs, n_odd):
+        frac = n / rays
+        if frac >= INSIDE_FRACTION and int(key) in shapes:
+            light = lights[li]
+            kind = "point" if isinstance(light, PointLight) else "spot"
+            shape = shapes[int(key)]
+            out.append((light.id or f"unnamed {kind} light #{li + 1}",
+                        shape.id() or f"unnamed {shape.class_name()}", pos[li], float(frac)))
+    return out
+
+
+def _check_lights_outside(scene, desc: SceneDescription) -> None:
+    """No point or spot light inside an object: its light would never leave it (or, inside a translucent
+    object, would light the medium from within, which neither renderer's light model is meant for)."""
+    for light_id, shape_id, p, frac in lights_inside_shapes(scene):
+        line = desc.lines_by_id.get(light_id)
+        where = f"{desc.path}:{line}" if line else str(desc.path)
+        xyz = ", ".join(f"{v:.3g}" for v in p)
+        raise UserError(where, f"light '{light_id}' at ({xyz}) lies inside the object '{shape_id}' "
+                        f"({round(100 * frac)} % of {INSIDE_RAYS} rays from it cross that object's surface an "
+                        "odd number of times), so the object's surface hides it",
+                        f"move the light out of '{shape_id}' (its position, or a spot light's lookat origin), "
+                        f"or move or shrink '{shape_id}'")
+
+
 # --- loading -------------------------------------------------------------------------------------------
 def parse_resolution(text: str, *, option: str = "--res") -> tuple[int, int]:
     """Parse ``WxH`` (e.g. ``512x512``) into positive integers (UserError otherwise)."""
@@ -473,6 +572,7 @@ def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = Tru
                         "fix the element it names (see DESIGN.md section 3 for what a scene may hold)") from None
     if validate:
         _check_loaded(scene, desc)
+        _check_lights_outside(scene, desc)
         if not scene.emitters():
             warnings.warn(f"{desc.path}: the scene has no light, so every render of it is black "
                           "(add a <emitter type=\"point\"> or \"spot\")", UserWarning, stacklevel=2)
