@@ -7,7 +7,7 @@ scripts/setup
 PY=.venv/bin/python
 mkdir -p docs/benchmarks
 $PY scripts/bench_prc.py --sections speed,accuracy,speedup --res 512 --caches 12000,60000 \
-    --scenes scenes/cornell.xml,scenes/bunny.xml -o docs/benchmarks/bench_prc.json
+    --scenes scenes/cornell.xml,scenes/bunny.xml,scenes/gallery.xml -o docs/benchmarks/bench_prc.json
 $PY scripts/profile_prc.py --res 512 --caches 12000 -o docs/benchmarks/profile_prc.json
 $PY scripts/bench_prc.py --sections sweeps --sweeps alpha,caches,lumitexel_size --sweep-res 128 --sweep-spp 1024 \
     -o docs/benchmarks/bench_prc_sweeps.json
@@ -21,8 +21,8 @@ $PY scripts/bench_translucent.py --res 512 --spp 1024 --caches 12000 --parts prc
 $PY -m matedit.app.cli bench scenes/cornell.xml -o docs/benchmarks/matedit_bench.json
 # The report: first run generates what is missing, the timed second run recomputes every section with the
 # references cached (the "<= 15 minutes with cached references").
-/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
+/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml scenes/gallery.xml -o out/report \
     --no-progress 2> docs/benchmarks/report_time_first.txt
-/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml -o out/report \
+/usr/bin/time -v $PY -m matedit.app.cli report scenes/cornell.xml scenes/bunny.xml scenes/translucent.xml scenes/gallery.xml -o out/report \
     --recompute --no-progress 2> docs/benchmarks/report_time.txt
 $PY scripts/make_docs.py

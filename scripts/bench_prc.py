@@ -205,7 +205,8 @@ def main(argv=None) -> int:
     p.add_argument("--sections", default=",".join(SECTIONS), help=f"comma-separated subset of {SECTIONS}")
     p.add_argument("--res", type=int, default=512, help="image size (square) of speed/accuracy/speedup")
     p.add_argument("--caches", default="12000,60000", help="cache counts of the speed section")
-    p.add_argument("--scenes", default="scenes/cornell.xml,scenes/bunny.xml", help="accuracy scenes")
+    p.add_argument("--scenes", default="scenes/cornell.xml,scenes/bunny.xml,scenes/gallery.xml",
+                   help="accuracy scenes (gallery: the complex scene)")
     p.add_argument("--ref-spp", type=int, default=4096, help="spp of the converged references")
     p.add_argument("--sweep-res", type=int, default=128, help="image size of the sweeps")
     p.add_argument("--sweep-spp", type=int, default=2048, help="reference spp of the sweeps")
