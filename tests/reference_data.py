@@ -43,13 +43,15 @@ class CommittedReference:
         return FOLDER / f"{self.name}.json"
 
 
-#: Every committed reference. 64x64 keeps each file small (< 100 kB) and every test fast.
+#: Every committed reference. 64x64 keeps each file small (< 100 kB) and every test fast. (The gallery, the
+#: complex scene, with 385k triangles and three lights, takes the longest to make: a few minutes.)
 REFERENCES = (
     CommittedReference("cornell_direct_64", "scenes/cornell.xml", "direct", (64, 64), 4096),
     CommittedReference("cornell_lights_direct_64", "tests/references/scenes/cornell_lights.xml", "direct",
                        (64, 64), 4096),
     CommittedReference("bunny_direct_64", "scenes/bunny.xml", "direct", (64, 64), 4096),
     CommittedReference("cornell_gbuffer_64", "scenes/cornell.xml", "gbuffer", (64, 64), 4096),
+    CommittedReference("gallery_direct_64", "scenes/gallery.xml", "direct", (64, 64), 4096),
 )
 BY_NAME = {r.name: r for r in REFERENCES}
 
