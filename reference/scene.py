@@ -444,7 +444,9 @@ def lights_inside_shapes(scene, *, rays: int = INSIDE_RAYS,
     when at least :data:`INSIDE_FRACTION` of its rays cross that shape an odd number of times: every ray for a
     closed shape (a few grazing ones may miscount), most rays for a nearly closed scan with small holes (the
     bunny's base), and never for an open plane (a wall is crossed only by the rays heading its way, fewer
-    than half of them), so the room around the lights never counts.
+    than half of them), so the room around the lights never counts. Nor does a closed shape that encloses
+    the camera too (a room modelled as one closed box, seen from inside): the camera's position is tested
+    the same way.
 
     Returns
     -------
@@ -457,8 +459,12 @@ def lights_inside_shapes(scene, *, rays: int = INSIDE_RAYS,
         return []
     dirs = _ray_directions(rays)
     pos = np.array([light.position for light in lights], dtype=np.float64)
+    # the camera casts rays too: a closed shape round the camera is the room it looks at (e.g. a cube seen
+    # from inside), not an object a light could be hidden in
+    cam = np.array(scene.sensors()[0].world_transform().matrix, dtype=np.float64).reshape(4, 4)[:3, 3]
+    pos = np.concatenate([pos, cam[None]])
     o = np.repeat(pos, rays, axis=0)
-    d = np.tile(dirs, (len(lights), 1))
+    d = np.tile(dirs, (len(pos), 1))
     ray = mi.Ray3f(mi.Point3f(*[mi.Float(o[:, i]) for i in range(3)]),
                    mi.Vector3f(*[mi.Float(d[:, i]) for i in range(3)]))
     active = dr.full(mi.Bool, True, len(o))
@@ -481,10 +487,12 @@ def lights_inside_shapes(scene, *, rays: int = INSIDE_RAYS,
     if len(odd) == 0:
         return []
     lt_pairs, n_odd = np.unique(np.stack([odd[:, 0] // rays, odd[:, 1]], axis=1), axis=0, return_counts=True)
+    inside = n_odd >= INSIDE_FRACTION * rays
+    rooms = set(lt_pairs[inside & (lt_pairs[:, 0] == len(lights)), 1].tolist())
     out = []
-    for (li, key), n in zip(lt_pairs, n_odd):
+    for (li, key), n in zip(lt_pairs[inside], n_odd[inside]):
         frac = n / rays
-        if frac >= INSIDE_FRACTION and int(key) in shapes:
+        if li < len(lights) and int(key) in shapes and int(key) not in rooms:
             light = lights[li]
             kind = "point" if isinstance(light, PointLight) else "spot"
             shape = shapes[int(key)]

@@ -231,3 +231,15 @@ def test06_walls_around_a_light_are_not_an_object(tmp_path):
         path.write_text(text.replace('x="0" y="2.2" z="0.5"', where))
         with pytest.raises(UserError, match=f"light 'ceiling_light' at .* lies inside the object '{obj}'"):
             reference.load_scene(path, res=(16, 16))
+
+
+def test07_a_closed_room_round_the_camera_is_not_an_object(write_scene, tmp_path):
+    """A room modelled as one closed cube round camera and lights is what the camera looks at from inside:
+    accepted; a light inside an object in that room is still refused."""
+    room = f'<shape type="cube" id="room"><transform name="to_world"><scale value="6"/></transform>{_phong("room")}</shape>'
+    path = write_scene(scene_xml(_objects(tmp_path) + room, emitters=_point("key", 0, 0, 2)))
+    assert lights_inside_shapes(reference.load_scene(path)) == []
+    path = write_scene(scene_xml(_objects(tmp_path) + room, emitters=_point("key", 0, 0, 2)
+                                 + _point("lamp", 0.05, -0.1, 0.5)), name="inside.xml")
+    with pytest.raises(UserError, match="light 'lamp' at .* lies inside the object 'ball'"):
+        reference.load_scene(path)
