@@ -55,11 +55,21 @@ import mitsuba as mi
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["CacheSet", "surface_candidates", "poisson_disk_subset", "orient_normals", "place_poisson",
-           "place_view", "place_caches", "validity_radius"]
+from matedit.core.settings import need_finite, need_int
+from reference.media import translucent_shapes
+
+from .surface import SurfacePoints
+
+__all__ = ["CacheSet", "AdaptiveDensity", "surface_candidates", "scaled_poisson_subset", "poisson_disk_subset",
+           "orient_normals", "adaptive_density", "adaptive_pilots", "place_poisson", "place_adaptive", "place_view", "place_caches",
+           "validity_radius"]
 
 #: Cosine below which two points' normals make them different surfaces for Poisson-disk exclusion.
 _SAME_SURFACE_COS = 0.5
+#: First guess of the area per survivor of a greedy Poisson-disk pass, in squared exclusion distances: 1.44 at
+#: the jamming limit of random sequential adsorption (disk coverage 0.547); a finite candidate set stops short
+#: of jamming, so the first secant step starts a little higher.
+_AREA_PER_SAMPLE = 1.7
 
 
 @dataclass
@@ -134,32 +144,40 @@ class CacheSet:
 #  Candidates and Poisson-disk subsets
 # ---------------------------------------------------------------------------------------------------
 
-def surface_candidates(scene_data, count: int, rng: np.random.Generator):
-    """Points drawn uniformly by area over every reflecting surface of the scene.
+def surface_areas(scene_data) -> np.ndarray:
+    """Area of every object that reflects (0 for the others, e.g. a translucent object's null boundary)."""
+    reflects = scene_data.materials.reflects
+    return np.array([float(np.asarray(s.surface_area()).reshape(-1)[0]) if reflects[i] else 0.0
+                     for i, s in enumerate(scene_data.shapes)])
+
+
+def surface_candidates(scene_data, count: int, rng: np.random.Generator, *, weights=None):
+    """Points drawn uniformly by area over every reflecting surface of the scene (over object ``i`` with
+    relative density ``weights[i]`` where given).
 
     Returns
     -------
     positions (K, 3), normals (K, 3), objects (K,) : numpy.ndarray
         Normals as the shape reports them (``PositionSample3f.n``).
     """
-    shapes = scene_data.shapes
-    reflects = scene_data.materials.reflects
-    areas = np.array([float(np.asarray(s.surface_area()).reshape(-1)[0]) if reflects[i] else 0.0
-                      for i, s in enumerate(shapes)])
+    areas = surface_areas(scene_data)
+    if weights is not None:
+        areas = areas * np.asarray(weights, dtype=np.float64)
     if areas.sum() <= 0:
         raise ValueError("the scene has no reflecting surface to place radiance caches on")
     counts = rng.multinomial(count, areas / areas.sum())
     pos, nor, obj = [], [], []
-    for i, (shape, k) in enumerate(zip(shapes, counts)):   # a loop over objects
+    for i, (shape, k) in enumerate(zip(scene_data.shapes, counts)):   # a loop over objects
         if k == 0:
             continue
         uv = rng.random((2, k), dtype=np.float64).astype(np.float32)
         ps = shape.sample_position(0.0, mi.Point2f(uv[0], uv[1]))
         zeros = dr.zeros(mi.Float, int(k))
-        p = np.asarray(mi.Point3f(ps.p.x + zeros, ps.p.y + zeros, ps.p.z + zeros), dtype=np.float64).T
-        n = np.asarray(mi.Vector3f(ps.n.x + zeros, ps.n.y + zeros, ps.n.z + zeros), dtype=np.float64).T
-        pos.append(p)
-        nor.append(n)
+        p = mi.Point3f(ps.p.x + zeros, ps.p.y + zeros, ps.p.z + zeros)
+        n = mi.Vector3f(ps.n.x + zeros, ps.n.y + zeros, ps.n.z + zeros)
+        dr.eval(p, n)                                       # one kernel for both
+        pos.append(np.asarray(p, dtype=np.float64).T)
+        nor.append(np.asarray(n, dtype=np.float64).T)
         obj.append(np.full(int(k), i, dtype=np.int64))
     positions, normals = np.concatenate(pos), np.concatenate(nor)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
@@ -209,75 +227,126 @@ def greedy_poisson(points: np.ndarray, radius: float, priority: np.ndarray, *, c
     return _greedy_mis(len(points), _conflict_pairs(points, radius, compatible), priority)
 
 
-def poisson_disk_subset(points: np.ndarray, target: int, rng: np.random.Generator, *, compatible=None,
-                        radius0: float | None = None, steps: int = 4) -> tuple[np.ndarray, float]:
-    """Indices of exactly ``target`` points forming a Poisson-disk subset of ``points`` (K, D).
+def _knn(points: np.ndarray, k: int):
+    """The ``k`` nearest other points of every point: distances (K, k) and indices (K, k)."""
+    k = min(k, points.shape[0] - 1)
+    d, j = cKDTree(points).query(points, k=k + 1, workers=-1)
+    return np.atleast_2d(d)[:, 1:], np.atleast_2d(j)[:, 1:]
 
-    Parameters
-    ----------
-    points : numpy.ndarray (K, D)
-        Candidate points (K > target).
-    target : int
-    rng : numpy.random.Generator
-        Supplies the random priority order.
-    compatible : callable, optional
-        ``compatible(i, j) -> bool array``: which candidate pairs may exclude each other (default all).
-    radius0 : float, optional
-        First guess of the exclusion distance.
-    steps : int
-        Secant steps on the distance (default 4).
+
+def _mis(n: int, i: np.ndarray, j: np.ndarray, priority: np.ndarray) -> np.ndarray:
+    """Greedy maximal independent set of the graph with edges ``(i, j)`` in decreasing ``priority``.
+
+    The same parallel rounds as :func:`_greedy_mis` (Luby-style, equal to the sequential greedy pass), with
+    the edge list shrunk to the edges between undecided nodes every round.
+    """
+    state = np.zeros(n, dtype=np.int8)                      # 0 undecided, 1 kept, 2 removed
+    while True:
+        live = (state[i] == 0) & (state[j] == 0)
+        i, j = i[live], j[live]
+        und = state == 0
+        if i.size == 0:
+            state[und] = 1
+            break
+        beaten = np.zeros(n, dtype=bool)                    # has an undecided neighbour of higher priority
+        hi = priority[i] > priority[j]
+        beaten[j[hi]] = True
+        beaten[i[~hi]] = True
+        join = und & ~beaten
+        state[join] = 1
+        state[j[join[i]]] = 2                               # neighbours of a joined node have lower priority
+        state[i[join[j]]] = 2
+    return state == 1
+
+
+def scaled_poisson_subset(points: np.ndarray, target: int, rng: np.random.Generator, *, scale=None,
+                          compatible=None, neighbours: int = 32, steps: int = 4) -> tuple[np.ndarray, float]:
+    """Indices of exactly ``target`` points forming a Poisson-disk subset of ``points`` (K, D), with an
+    exclusion distance that may vary from point to point.
+
+    Two candidates ``i, j`` exclude each other when ``|x_i - x_j| < beta (s_i + s_j) / 2`` (``s`` =
+    ``scale``, 1 by default) and ``compatible(i, j)``. Survivors are the greedy maximal subset in a random
+    priority order (sample elimination, Yuksel 2015), computed on the ``neighbours``-nearest-neighbour graph
+    of the candidates: candidates drawn with density ``~ s^-2`` have about the same number of candidates
+    within their exclusion distance everywhere, so a fixed neighbour count finds (almost) every conflict, and
+    one k-d tree query serves every step. ``beta`` starts from the jamming density of random sequential
+    adsorption (a disk of diameter ``beta s`` covers 0.547 of the plane at saturation, i.e.
+    ``1.44 (beta s)^2`` per sample) and takes secant steps on ``count ~ beta^-2``; the count is then made
+    exact by dropping the last-added survivors or adding the candidates farthest (in units of ``s``) from
+    every survivor.
 
     Returns
     -------
-    indices : numpy.ndarray of int (target,)
-    radius : float
-        The exclusion distance used.
+    indices : numpy.ndarray of int (target,), sorted
+    beta : float
+        The exclusion distance in units of ``scale``.
     """
     k = points.shape[0]
     if target >= k:
         return np.arange(k), 0.0
-    compatible = compatible or (lambda a, b: np.ones(a.shape, dtype=bool))
+    s = np.ones(k) if scale is None else np.asarray(scale, dtype=np.float64)
     priority = rng.permutation(k).astype(np.int64)
-    span = np.ptp(points, axis=0)
-    extent = float(np.prod(span[span > 0])) if np.any(span > 0) else 1.0
-    dim = max(1, int(np.count_nonzero(span > 0)))
-    radius = radius0 or (0.7 * extent / target) ** (1.0 / dim)
+    d, nb = _knn(points, neighbours)
+    ratio = (d / (0.5 * (s[:, None] + s[nb]))).reshape(-1)
+    # Scaled area per candidate from the distance to the farthest listed neighbour (k of them in pi d_k^2).
+    dk = d[:, -1] / s
+    area = float(np.sum(np.pi * dk[np.isfinite(dk)] ** 2) / d.shape[1])
+    dim = points.shape[1]
+    beta = (area / (_AREA_PER_SAMPLE * target)) ** 0.5 if dim > 1 else area / target
+    # Only pairs that can conflict within the secant's reach are kept (and tested for compatibility).
+    ok = ratio < 2.0 * beta
+    rows = np.repeat(np.arange(k, dtype=np.int64), nb.shape[1])[ok]
+    cols, ratio = nb.reshape(-1)[ok], ratio[ok]
+    if compatible is not None:
+        ok = compatible(rows, cols)
+        rows, cols, ratio = rows[ok], cols[ok], ratio[ok]
     best = None
     for _ in range(steps):
-        kept = _greedy_mis(k, _conflict_pairs(points, radius, compatible), priority)
+        sel = ratio < beta
+        kept = _mis(k, rows[sel], cols[sel], priority)
         count = int(kept.sum())
         if best is None or abs(count - target) < abs(best[1] - target):
-            best = (kept, count, radius)
-        if count == target or abs(count - target) <= 0.005 * target:
+            best = (kept, count, beta)
+        if abs(count - target) <= 0.02 * target:
             break
-        radius *= (count / target) ** (1.0 / 2.0)            # count ~ radius^-2 on surfaces
-    kept, count, radius = best
+        beta *= (count / target) ** 0.5                     # count ~ beta^-2 on surfaces
+    kept, count, beta = best
     idx = np.flatnonzero(kept)
     if count > target:
         # Drop the lowest-priority survivors (the last the greedy pass added).
         idx = idx[np.argsort(-priority[idx], kind="stable")[:target]]
     elif count < target:
         rest = np.flatnonzero(~kept)
-        d, _ = cKDTree(points[idx]).query(points[rest])
-        extra = rest[np.argsort(-d, kind="stable")[:target - count]]
+        dist, _ = cKDTree(points[idx]).query(points[rest], workers=-1)
+        extra = rest[np.argsort(-dist / s[rest], kind="stable")[:target - count]]
         idx = np.concatenate([idx, extra])
-    return np.sort(idx), float(radius)
+    return np.sort(idx), float(beta)
+
+
+def poisson_disk_subset(points: np.ndarray, target: int, rng: np.random.Generator, *, compatible=None,
+                        neighbours: int = 32, steps: int = 4) -> tuple[np.ndarray, float]:
+    """Indices of exactly ``target`` points forming a uniform Poisson-disk subset of ``points`` (K, D)
+    (:func:`scaled_poisson_subset` with one exclusion distance); returns ``(indices, radius)``.
+
+    ``compatible(i, j) -> bool array`` says which candidate pairs may exclude each other (default all).
+    """
+    return scaled_poisson_subset(points, target, rng, compatible=compatible, neighbours=neighbours, steps=steps)
 
 
 def validity_radius(positions: np.ndarray, normals: np.ndarray, *, overlap: float, neighbours: int) -> np.ndarray:
     """``overlap`` times the distance to the ``neighbours``-th nearest cache with a compatible normal."""
     c = positions.shape[0]
     k = min(c, 4 * neighbours + 1)
-    d, idx = cKDTree(positions).query(positions, k=k)
-    d, idx = np.atleast_2d(d)[:, 1:], np.atleast_2d(idx)[:, 1:]
+    d, idx = cKDTree(positions).query(positions, k=k, workers=-1)
+    d, idx = np.atleast_2d(d).reshape(c, -1)[:, 1:], np.atleast_2d(idx).reshape(c, -1)[:, 1:]
+    nearest = d[:, 0] if d.shape[1] else np.zeros(c)
     ok = np.einsum("ij,ikj->ik", normals, normals[np.minimum(idx, c - 1)]) > _SAME_SURFACE_COS
     d = np.where(ok & np.isfinite(d), d, np.inf)
     d.sort(axis=1)
     m = min(neighbours, d.shape[1]) - 1
     spacing = d[:, m] if m >= 0 else np.full(c, np.inf)
     # A cache without enough compatible neighbours (a small isolated surface) uses its nearest at all.
-    fallback = np.atleast_2d(cKDTree(positions).query(positions, k=min(c, 2))[0])[:, -1]
-    spacing = np.where(np.isfinite(spacing), spacing, fallback)
+    spacing = np.where(np.isfinite(spacing), spacing, nearest)
     spacing = np.where(spacing > 0, spacing, np.median(spacing[spacing > 0]) if np.any(spacing > 0) else 1.0)
     return overlap * spacing
 
@@ -311,16 +380,234 @@ def place_poisson(scene_data, count: int, *, seed: int = 0, candidates_per_cache
     """``count`` Poisson-disk caches over every surface (see module docstring)."""
     rng = np.random.default_rng([seed, 0x9C])
     pos, nor, obj = surface_candidates(scene_data, max(count * candidates_per_cache, count + 16), rng)
-    idx, _ = _surface_subset(pos, nor, count, rng)
+    idx, _ = _surface_subset(pos, nor, count, rng, candidates_per_cache=candidates_per_cache)
     normals = orient_normals(scene_data, pos[idx], nor[idx])
     radii = validity_radius(pos[idx], normals, overlap=overlap, neighbours=spacing_neighbours)
     return CacheSet.from_numpy(pos[idx], normals, radii, obj[idx], placement="poisson", seed=seed)
 
 
-def _surface_subset(pos, nor, count, rng):
+@dataclass
+class AdaptiveDensity:
+    """The terms of the adaptive cache density at some surface points (see the module docstring).
+
+    Attributes
+    ----------
+    harmonic_distance : numpy.ndarray (P,)
+        ``R``: harmonic mean distance to the geometry seen over the oriented hemisphere (cosine-weighted
+        rays, pooled with the nearest points of the same surface, neighbour-clamped); ``inf`` where every
+        ray escapes.
+    glossy_weight : numpy.ndarray (P,)
+        ``w_s = Y(ks) / (Y(kd) + Y(ks))``, the glossy share of the receiver's albedo (``Y`` = luminance).
+    alpha : numpy.ndarray (P,)
+        The receiver's Phong exponent.
+    translucent_fraction : numpy.ndarray (P,)
+        ``F_t``: the cosine-weighted fraction of the hemisphere covered by translucent objects.
+    geometry, glossy, translucent : numpy.ndarray (P,)
+        The three factors (each >= 1).
+    density : numpy.ndarray (P,)
+        Their product: the relative cache density per unit area.
+    """
+    harmonic_distance: np.ndarray
+    glossy_weight: np.ndarray
+    alpha: np.ndarray
+    translucent_fraction: np.ndarray
+    geometry: np.ndarray
+    glossy: np.ndarray
+    translucent: np.ndarray
+    density: np.ndarray
+
+
+_LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def _cosine_directions(normals: np.ndarray, rays: int, rng: np.random.Generator) -> np.ndarray:
+    """``rays`` stratified cosine-weighted directions about each normal: (P, rays, 3)."""
+    p = normals.shape[0]
+    m = int(np.ceil(np.sqrt(rays)))
+    cell = np.arange(rays)
+    u = (np.stack([cell % m, (cell // m) % m], axis=1)[None] + rng.random((p, rays, 2))) / m
+    r, phi = np.sqrt(u[..., 0]), 2.0 * np.pi * u[..., 1]
+    local = np.stack([r * np.cos(phi), r * np.sin(phi), np.sqrt(np.maximum(0.0, 1.0 - u[..., 0]))], axis=-1)
+    # Orthonormal basis of each normal (Duff et al. 2017).
+    n = normals
+    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    s = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
+    t = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    return local[..., :1] * s[:, None] + local[..., 1:2] * t[:, None] + local[..., 2:] * n[:, None]
+
+
+def _receiver_brdf(scene_data, positions: np.ndarray, normals: np.ndarray, objects: np.ndarray):
+    """Luminance of kd and ks and the Phong exponent at surface points (textures evaluated), from a short
+    probe ray onto each point; the object's table values where the probe misses."""
+    table = scene_data.materials
+    p = mi.Point3f(np.ascontiguousarray(positions.T, dtype=np.float32))
+    n = mi.Vector3f(np.ascontiguousarray(normals.T, dtype=np.float32))
+    eps = 1e-4 * (1.0 + float(np.abs(positions).max(initial=0.0)))
+    ray = mi.Ray3f(o=p + eps * n, d=-n, maxt=4.0 * eps, time=0.0, wavelengths=[])
+    si = scene_data.scene.ray_intersect(ray)
+    pts = SurfacePoints.from_interaction(si, scene_data)
+    kd, ks, alpha = table.resolve(pts)
+    hit = np.asarray(pts.valid, dtype=bool) & (np.asarray(pts.object_id, dtype=np.int64) == objects)
+    obj = mi.UInt32(np.asarray(objects, dtype=np.uint32))
+    kd0, ks0 = dr.gather(mi.Color3f, table.kd, obj), dr.gather(mi.Color3f, table.ks, obj)
+    a0 = dr.gather(mi.Float, table.alpha, obj)
+    pick = (lambda x, y: np.where(hit[:, None], np.asarray(x, dtype=np.float64).T, np.asarray(y, dtype=np.float64).T))
+    kd, ks = pick(kd, kd0), pick(ks, ks0)
+    alpha = np.where(hit, np.asarray(alpha, dtype=np.float64), np.asarray(a0, dtype=np.float64))
+    return kd @ _LUMINANCE, ks @ _LUMINANCE, alpha
+
+
+def adaptive_density(scene_data, positions: np.ndarray, normals: np.ndarray, objects: np.ndarray, *,
+                     rays: int = 16, geometry_range: float = 3.0, glossy_max: float = 1.5,
+                     translucent_max: float = 2.0, seed: int = 0, pool: int = 8) -> AdaptiveDensity:
+    """The relative cache density at surface points (oriented normals), the criterion of ``adaptive``
+    placement (module docstring): ``rho = rho_geometry * rho_glossy * rho_translucent``.
+
+    Parameters
+    ----------
+    scene_data : approx.scene_data.SceneData
+    positions, normals : numpy.ndarray (P, 3)
+        Points and the normals of the side their caches will face (:func:`orient_normals`).
+    objects : numpy.ndarray (P,)
+    rays : int
+        Hemisphere rays per point (pooled over the ``pool`` nearest points of the same surface).
+    geometry_range, glossy_max, translucent_max : float
+        Bounds of the three factors (each from 1 to its bound).
+    seed : int
+    """
+    rng = np.random.default_rng([seed, 0xAD, 1])
+    pcount = positions.shape[0]
+    dirs = _cosine_directions(normals, rays, rng).reshape(-1, 3)
+    eps = 1e-4 * (1.0 + float(np.abs(positions).max(initial=0.0)))
+    org = np.repeat(positions + eps * normals, rays, axis=0)
+    ray = mi.Ray3f(o=mi.Point3f(np.ascontiguousarray(org.T, dtype=np.float32)),
+                   d=mi.Vector3f(np.ascontiguousarray(dirs.T, dtype=np.float32)), time=0.0, wavelengths=[])
+    pi = scene_data.scene.ray_intersect_preliminary(ray)
+    valid = pi.is_valid()
+    hit_obj = np.asarray(scene_data.object_ids(pi.shape, valid), dtype=np.int64).reshape(pcount, rays)
+    t = np.asarray(dr.select(valid, pi.t, dr.inf), dtype=np.float64).reshape(pcount, rays)
+    inv = np.where(np.isfinite(t) & (t > 0), 1.0 / np.maximum(t, eps), 0.0).mean(axis=1)
+    translucent_ids = np.array(translucent_shapes(scene_data.shapes), dtype=np.int64)
+    frac = np.isin(hit_obj, translucent_ids).mean(axis=1) if translucent_ids.size else np.zeros(pcount)
+    # Pool with the nearest points of the same surface (more rays per estimate), then clamp by the
+    # neighbours: R_i <= R_j + |x_i - x_j| (Krivanek et al. 2006, neighbour clamping).
+    d, nb = _knn(positions, pool)
+    same = (np.einsum("ij,ikj->ik", normals, normals[nb]) > _SAME_SURFACE_COS) & (objects[nb] == objects[:, None])
+    same &= np.isfinite(d)
+    w = same.astype(np.float64)
+    inv = (inv + (w * inv[nb]).sum(axis=1)) / (1.0 + w.sum(axis=1))
+    frac = (frac + (w * frac[nb]).sum(axis=1)) / (1.0 + w.sum(axis=1))
+    with np.errstate(divide="ignore"):
+        radius = np.where(inv > 0, 1.0 / inv, np.inf)
+    radius = np.minimum(radius, np.where(same, radius[nb] + d, np.inf).min(axis=1, initial=np.inf))
+    finite = radius[np.isfinite(radius)]
+    ref = float(np.median(finite)) if finite.size else 1.0
+    geometry = (ref / np.clip(radius, ref / np.sqrt(geometry_range), ref)) ** 2
+    kd, ks, alpha = _receiver_brdf(scene_data, positions, normals, objects)
+    w_s = np.where(kd + ks > 0, ks / np.maximum(kd + ks, 1e-12), 0.0)
+    glossy = np.clip(1.0 + w_s * (alpha - 1.0), 1.0, glossy_max)
+    translucent = 1.0 + (translucent_max - 1.0) * np.minimum(1.0, 2.0 * frac)
+    return AdaptiveDensity(harmonic_distance=radius, glossy_weight=w_s, alpha=alpha, translucent_fraction=frac,
+                           geometry=geometry, glossy=glossy, translucent=translucent,
+                           density=geometry * glossy * translucent)
+
+
+def adaptive_pilots(scene_data, count: int, rng: np.random.Generator, *, seed: int = 0, **terms):
+    """The pilot points of ``adaptive`` placement: ``max(count, 64)`` points uniform by area, oriented
+    (:func:`orient_normals`), with their :func:`adaptive_density` (keyword arguments ``terms``).
+
+    Returns
+    -------
+    positions, normals, objects : numpy.ndarray
+    density : AdaptiveDensity
+    """
+    pos, nor, obj = surface_candidates(scene_data, max(count, 64), rng)
+    nor = orient_normals(scene_data, pos, nor)
+    return pos, nor, obj, adaptive_density(scene_data, pos, nor, obj, seed=seed, **terms)
+
+
+def _check_adaptive(count, rays, geometry_range, glossy_max, translucent_max, candidates_per_cache):
+    need_int(count, "caches", 8, 1_000_000, "use e.g. --caches 12000")
+    need_int(rays, "adaptive_rays", 1, 256, "use e.g. 16")
+    need_int(candidates_per_cache, "candidates_per_cache", 1, 64, "use e.g. 8")
+    for name, v in (("adaptive_range", geometry_range), ("adaptive_glossy", glossy_max),
+                    ("adaptive_translucent", translucent_max)):
+        need_finite(v, name, "use a bound from 1 (off) to 64, e.g. 4", lo=1.0, hi=64.0)
+
+
+def place_adaptive(scene_data, count: int, *, seed: int = 0, candidates_per_cache: int = 8, overlap: float = 2.0,
+                   spacing_neighbours: int = 3, rays: int = 16, geometry_range: float = 3.0,
+                   glossy_max: float = 1.5, translucent_max: float = 2.0,
+                   max_oversampling: float = 16.0) -> CacheSet:
+    """``count`` caches with the density of :func:`adaptive_density` (see the module docstring).
+
+    Pilot points (one per cache, uniform by area, oriented) carry the density; candidates are drawn uniform
+    by area and kept with probability ``rho / rho_cut`` (``rho`` of the nearest pilot on the same object), so
+    their density follows ``rho`` up to ``max_oversampling`` times the mean; the Poisson-disk exclusion
+    distance of each candidate is ``beta rho^-1/2`` (:func:`scaled_poisson_subset`), and the validity radius
+    follows the local spacing (:func:`validity_radius`), so zones still overlap where the density changes.
+
+    Parameters
+    ----------
+    rays, geometry_range, glossy_max, translucent_max
+        As :func:`adaptive_density` (``PRCSettings.adaptive_*``).
+    max_oversampling : float
+        Bound on the candidate draws, in multiples of ``candidates_per_cache * count``.
+
+    Raises
+    ------
+    UserError
+        For a count or bound outside its range.
+    """
+    _check_adaptive(count, rays, geometry_range, glossy_max, translucent_max, candidates_per_cache)
+    rng = np.random.default_rng([seed, 0xAD])
+    ppos, _, pobj, terms = adaptive_pilots(scene_data, count, rng, rays=rays, geometry_range=geometry_range,
+                                           glossy_max=glossy_max, translucent_max=translucent_max, seed=seed)
+    rho = terms.density
+    # Candidates: drawn per object with density rho_cut (its pilots' largest rho, at most max_oversampling
+    # times their mean), each kept with probability rho / rho_cut, so kept candidates follow rho.
+    n_obj = len(scene_data.shapes)
+    total = np.bincount(pobj, weights=rho, minlength=n_obj)
+    npil = np.bincount(pobj, minlength=n_obj)
+    mean = np.where(npil > 0, total / np.maximum(npil, 1), 1.0)
+    peak = np.zeros(n_obj)
+    np.maximum.at(peak, pobj, rho)
+    cut = np.where(npil > 0, np.minimum(peak, max_oversampling * mean), 1.0)
+    areas = surface_areas(scene_data)
+    want = max(count * candidates_per_cache, count + 16)
+    draws = int(np.ceil(want * np.sum(areas * cut) / max(np.sum(areas * mean), 1e-30)))
+    pos, nor, obj = surface_candidates(scene_data, draws, rng, weights=cut)
+    # The density of each candidate: its nearest pilot on the same object (else its nearest pilot).
+    _, near = cKDTree(ppos).query(pos, k=min(4, len(ppos)), workers=-1)
+    near = np.atleast_2d(near.T).T if near.ndim == 1 else near
+    same = pobj[near] == obj[:, None]
+    first = np.where(same.any(axis=1), np.argmax(same, axis=1), 0)
+    rho_c = rho[near[np.arange(len(pos)), first]]
+    keep = rng.random(len(pos)) < rho_c / cut[obj]
+    if keep.sum() < count + 16:                             # a degenerate field: keep every draw
+        keep[:] = True
+    pos, nor, obj, rho_c = pos[keep], nor[keep], obj[keep], rho_c[keep]
+    idx, _ = _surface_subset(pos, nor, count, rng, scale=rho_c ** -0.5, candidates_per_cache=candidates_per_cache)
+    normals = orient_normals(scene_data, pos[idx], nor[idx])
+    radii = validity_radius(pos[idx], normals, overlap=overlap, neighbours=spacing_neighbours)
+    return CacheSet.from_numpy(pos[idx], normals, radii, obj[idx], placement="adaptive", seed=seed)
+
+
+def _neighbours(candidates_per_cache: int) -> int:
+    """Neighbours of the conflict graph: about 1.5 times the candidates expected within the exclusion
+    distance (``pi candidates_per_cache / 1.44`` at jamming, fewer from a finite candidate set)."""
+    return int(min(48, 3 * candidates_per_cache + 2))
+
+
+def _surface_subset(pos, nor, count, rng, *, scale=None, candidates_per_cache=8):
+    n32 = nor.astype(np.float32)
+
     def compatible(a, b):
-        return np.einsum("ij,ij->i", nor[a], nor[b]) > _SAME_SURFACE_COS
-    return poisson_disk_subset(pos, count, rng, compatible=compatible)
+        return np.einsum("ij,ij->i", n32[a], n32[b]) > _SAME_SURFACE_COS
+    return scaled_poisson_subset(pos, count, rng, scale=scale, compatible=compatible,
+                                 neighbours=_neighbours(candidates_per_cache))
 
 
 def place_view(scene_data, gbuffer, count: int, *, seed: int = 0, view_fraction: float = 0.75,
@@ -369,13 +656,14 @@ def place_view(scene_data, gbuffer, count: int, *, seed: int = 0, view_fraction:
 
     parts_p, parts_n, parts_o = [], [], []
     if n_view > 0:
-        idx, _ = poisson_disk_subset(xy, n_view, rng, compatible=compatible)
+        idx, _ = poisson_disk_subset(xy, n_view, rng, compatible=compatible,
+                                     neighbours=_neighbours(candidates_per_cache))
         parts_p.append(p[cand][idx])
         parts_n.append(nf[idx])
         parts_o.append(obj[cand][idx])
     if n_world > 0:
         wpos, wnor, wobj = surface_candidates(scene_data, max(n_world * candidates_per_cache, n_world + 16), rng)
-        widx, _ = _surface_subset(wpos, wnor, n_world, rng)
+        widx, _ = _surface_subset(wpos, wnor, n_world, rng, candidates_per_cache=candidates_per_cache)
         parts_p.append(wpos[widx])
         parts_n.append(orient_normals(scene_data, wpos[widx], wnor[widx]))
         parts_o.append(wobj[widx])
@@ -386,12 +674,18 @@ def place_view(scene_data, gbuffer, count: int, *, seed: int = 0, view_fraction:
 
 def place_caches(scene_data, count: int, *, method: str = "view", gbuffer=None, seed: int = 0,
                  **kwargs) -> CacheSet:
-    """Place ``count`` caches with ``method`` (``poisson`` or ``view``; ``view`` needs the G-buffer)."""
+    """Place ``count`` caches with ``method`` (``poisson``, ``adaptive`` or ``view``; ``view`` needs the
+    G-buffer). Keyword arguments not used by the method (``PRCSettings.placement_options``) are ignored."""
     if method == "poisson":
-        kwargs.pop("view_fraction", None)
-        return place_poisson(scene_data, count, seed=seed, **kwargs)
+        keys = ("candidates_per_cache", "overlap", "spacing_neighbours")
+        return place_poisson(scene_data, count, seed=seed, **{k: v for k, v in kwargs.items() if k in keys})
+    if method == "adaptive":
+        keys = ("candidates_per_cache", "overlap", "spacing_neighbours", "rays", "geometry_range", "glossy_max",
+                "translucent_max")
+        return place_adaptive(scene_data, count, seed=seed, **{k: v for k, v in kwargs.items() if k in keys})
     if method == "view":
         if gbuffer is None:
             raise ValueError("view-adapted placement needs the G-buffer")
-        return place_view(scene_data, gbuffer, count, seed=seed, **kwargs)
-    raise ValueError(f"unknown cache placement '{method}' (use poisson or view)")
+        keys = ("view_fraction", "candidates_per_cache", "overlap", "spacing_neighbours")
+        return place_view(scene_data, gbuffer, count, seed=seed, **{k: v for k, v in kwargs.items() if k in keys})
+    raise ValueError(f"unknown cache placement '{method}' (use poisson, adaptive or view)")

@@ -119,8 +119,7 @@ class PRCRenderer:
             gb = self.base.gbuffer() if s.placement == "view" else None
             with self.timer("placement"):
                 self._caches = place_caches(self.scene_data, s.caches, method=s.placement, gbuffer=gb, seed=s.seed,
-                                            view_fraction=s.view_fraction, candidates_per_cache=s.candidates_per_cache,
-                                            overlap=s.overlap, spacing_neighbours=s.spacing_neighbours)
+                                            **s.placement_options())
         return self._caches
 
     def lumitexels(self) -> Lumitexels:

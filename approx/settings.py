@@ -25,8 +25,10 @@ from dataclasses import asdict, dataclass, field, replace
 from matedit.core.settings import need as _need
 
 __all__ = ["GBufferSettings", "ShadowSettings", "PRCSettings", "TranslucentSettings", "ApproxSettings",
-           "SPLAT_WEIGHTS", "DIFFUSION_MODELS", "INDIRECT_WITH_CACHES"]
+           "SPLAT_WEIGHTS", "DIFFUSION_MODELS", "INDIRECT_WITH_CACHES", "PLACEMENTS"]
 
+#: Cache placements (:func:`approx.caches.place_caches`).
+PLACEMENTS = ("poisson", "adaptive", "view")
 #: Splat weights of the radiance caches (:func:`approx.splat.splat_weight`).
 SPLAT_WEIGHTS = ("gautron", "gaussian")
 #: Diffusion profiles of translucent objects (:mod:`approx.dipole`).
@@ -139,10 +141,13 @@ class PRCSettings:
         Number of radiance caches (default 12,000, the report's figure).
     placement : str
         ``poisson`` (default: Poisson-disk over all surfaces, Scherzer et al. 2012 section 5, the report's
-        choice) or ``view`` (adapted to the fixed view, Clustered-PRC style, Rehfeld et al. 2014). The
-        bundled views see almost every surface, and screen-uniform caches thin out where the lumitexels' hit
-        points need them, so ``poisson`` is the default; ``scripts/bench_prc.py --sections compare``
-        measures placement and weight at equal cache count.
+        choice), ``adaptive`` (Poisson-disk with a density that grows near other geometry, on glossy
+        receivers and near translucent objects: Ward et al. 1988, Krivanek et al. 2005/2006; see
+        :mod:`approx.caches`) or ``view`` (adapted to the fixed view, Clustered-PRC style, Rehfeld et al.
+        2014). The bundled views see almost every surface, and screen-uniform caches thin out where the
+        lumitexels' hit points need them; ``scripts/bench_prc.py --sections compare`` measures placement and
+        weight at equal cache count, ``scripts/bench_adaptive.py`` adaptive against uniform at equal count and
+        equal time.
     view_fraction : float
         Share of ``view`` caches placed on visible samples; the rest are Poisson over all surfaces for what
         lumitexels see off screen (default 0.75).
@@ -156,6 +161,17 @@ class PRCSettings:
         (``stats``) and the warm re-render time.
     spacing_neighbours : int
         Which nearest cache sets the local spacing of ``overlap`` (default 3).
+    adaptive_rays : int
+        ``adaptive`` placement: hemisphere rays per pilot point for the harmonic mean distance and the
+        translucent objects' share of the hemisphere (default 16; pooled over 8 neighbouring pilots).
+    adaptive_range : float
+        ``adaptive``: bound of the geometry factor ``(R_ref / R)^2`` of the density (default 3: the caches'
+        spacing shrinks by up to ``sqrt(3)`` near other geometry).
+    adaptive_glossy : float
+        ``adaptive``: bound of the glossy receiver's factor ``1 + w_s (alpha - 1)`` (default 1.5).
+    adaptive_translucent : float
+        ``adaptive``: factor of the density where translucent objects cover half the hemisphere or more
+        (default 2).
     lumitexel_size : int
         Texels per side of each paraboloid map (default 32), a power of two from 8 to 64.
     bounce_size : int
@@ -204,6 +220,10 @@ class PRCSettings:
     candidates_per_cache: int = 8
     overlap: float = 2.0
     spacing_neighbours: int = 3
+    adaptive_rays: int = 16
+    adaptive_range: float = 3.0
+    adaptive_glossy: float = 1.5
+    adaptive_translucent: float = 2.0
     lumitexel_size: int = 32
     bounce_size: int = 16
     iteration_input: int = 8
@@ -221,8 +241,16 @@ class PRCSettings:
     def validate(self) -> "PRCSettings":
         _need(isinstance(self.caches, int) and 8 <= self.caches <= 1_000_000, f"caches={self.caches}",
               "the cache count must be a whole number from 8 to 1,000,000", "use e.g. --caches 12000")
-        _need(self.placement in ("view", "poisson"), f"placement={self.placement}",
-              "unknown cache placement", "use view or poisson")
+        _need(self.placement in PLACEMENTS, f"placement={self.placement}",
+              "unknown cache placement", f"use one of {', '.join(PLACEMENTS)}")
+        _need(isinstance(self.adaptive_rays, int) and not isinstance(self.adaptive_rays, bool)
+              and 1 <= self.adaptive_rays <= 256, f"adaptive_rays={self.adaptive_rays}",
+              "must be a whole number from 1 to 256", "use e.g. 16")
+        for name in ("adaptive_range", "adaptive_glossy", "adaptive_translucent"):
+            v = getattr(self, name)
+            _need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and 1.0 <= v <= 64.0,
+                  f"{name}={v}", "must be a bound from 1 (no adaptation) to 64",
+                  f"use e.g. {getattr(PRCSettings, name)}")
         _need(0.0 <= self.view_fraction <= 1.0, f"view_fraction={self.view_fraction}",
               "the view fraction must lie in [0, 1]", "use e.g. 0.75")
         n = self.lumitexel_size
@@ -253,6 +281,13 @@ class PRCSettings:
         _need(isinstance(self.max_iterations, int) and 0 <= self.max_iterations <= 1000,
               f"max_iterations={self.max_iterations}", "must be a whole number from 0 to 1000", "use e.g. 32")
         return self
+
+    def placement_options(self) -> dict:
+        """Keyword arguments of :func:`approx.caches.place_caches` (after ``method``, ``gbuffer``, ``seed``)."""
+        return dict(view_fraction=self.view_fraction, candidates_per_cache=self.candidates_per_cache,
+                    overlap=self.overlap, spacing_neighbours=self.spacing_neighbours, rays=self.adaptive_rays,
+                    geometry_range=self.adaptive_range, glossy_max=self.adaptive_glossy,
+                    translucent_max=self.adaptive_translucent)
 
     def with_lumitexel_size(self, n: int) -> "PRCSettings":
         """These settings with ``n`` texels per lumitexel side; the bounce term's resolution is capped at
