@@ -5,16 +5,44 @@ validity radius ``r_c`` (the distance beyond which its splat weight is zero). :c
 as Dr.Jit arrays (with NumPy copies for the set-up code), and their local frames (``mi.Frame3f`` of the
 normal, the frame of every lumitexel).
 
-Placement (both deterministic from a seed)
-------------------------------------------
+Placement (all deterministic from a seed)
+-----------------------------------------
 ``poisson`` -- the seed report's choice: Poisson-disk samples over every surface of the scene. Candidates
   are drawn uniformly by area (``candidates_per_cache`` per cache, from ``Shape.sample_position``), then a
   maximal Poisson-disk subset is kept by *greedy elimination in random priority order* (a point survives
   if no higher-priority survivor lies within ``d``; computed in parallel rounds, Luby-style, which gives the
   sequential greedy result). Points whose normals differ by more than 60 degrees do not exclude each other,
-  so both sides of a corner get caches. ``d`` is solved for the target count (secant steps on
-  ``count ~ d^-2``), then the count is made exact by dropping the last-added survivors or adding the
-  candidates farthest from every survivor. Cf. Yuksel 2015 (sample elimination) and Bridson 2007.
+  so both sides of a corner get caches. The conflicts are searched among each candidate's nearest
+  neighbours (one k-d tree query, :func:`scaled_poisson_subset`); ``d`` starts from the jamming density of
+  random sequential adsorption and takes secant steps on ``count ~ d^-2``, then the count is made exact by
+  dropping the last-added survivors or adding the candidates farthest from every survivor. Cf. Yuksel 2015
+  (sample elimination) and Bridson 2007.
+
+``adaptive`` -- Poisson-disk with a density ``rho(x)`` per unit area, so that caches are few where indirect
+  light is smooth and many where it changes fast (the seed names adaptive placement as the way past its
+  bottleneck, Scherzer et al. 2012 section 6). ``rho`` is the product of three bounded factors, each >= 1:
+
+  * geometry: ``(R_ref / R(x))^2`` clamped to ``[1, adaptive_range]``, where ``R`` is the harmonic mean
+    distance to the geometry seen over the hemisphere (cosine-weighted rays). Ward et al. 1988 bound the
+    irradiance's change over a step ``dx`` by ``dx / R`` (the split-sphere model) and give each record the
+    radius ``a R``: spacing ~ ``R``, density ~ ``R^-2``; Krivanek et al. 2005 use the same for radiance
+    records. ``R`` is pooled over the nearest pilots of the same surface and *neighbour-clamped*
+    (``R_i <= R_j + |x_i - x_j|``, Krivanek et al. 2006) so that the spacing changes no faster than the
+    distance; ``R_ref`` is the median ``R`` of the scene.
+  * glossy receivers: ``1 + w_s (alpha - 1)`` clamped to ``[1, adaptive_glossy]``, ``w_s`` the glossy share
+    of the albedo. A receiver with a Phong lobe of angular width ``sigma ~ alpha^-1/2`` reads the caches'
+    finer levels; moving by ``dx`` turns the directions to geometry at ``R`` by ``dx / R``, which matters at
+    the scale of ``sigma``, so the spacing shrinks as ``R sigma`` (Krivanek et al. 2005, the radiance
+    cache's translational error) and the density grows as ``sigma^-2 ~ alpha`` (the cosine lobe, alpha 1,
+    is the diffuse receiver's).
+  * translucent objects: ``1 + (adaptive_translucent - 1) min(1, 2 F_t)``, ``F_t`` the cosine-weighted
+    share of the hemisphere covered by translucent objects (the same rays). Their light comes from the
+    dipole's spatially varying exitance and is gathered through the caches near them.
+
+  Pilot points (one per cache, uniform by area) carry ``rho``; candidates are drawn per object at its
+  largest ``rho`` and kept with probability ``rho / rho_cut``, so they follow ``rho``; the exclusion distance
+  of each candidate is ``beta rho^-1/2``. The BRDF is the scene's at the cold start: an edit does not move
+  the caches. ``scripts/bench_adaptive.py`` compares it with ``poisson`` at equal count and equal time.
 
 ``view`` -- adapted to the fixed view, after Clustered PRC (Rehfeld et al. 2014), who place caches where the
   G-buffer's pixels need them: ``view_fraction`` of the caches are a Poisson-disk subset of the camera's
@@ -37,14 +65,21 @@ Validity radius
 ---------------
 ``r_c = overlap * s_c`` with ``s_c`` the cache's local spacing: the distance to its ``spacing_neighbours``-th
 nearest cache (normals within 60 degrees). Adaptive to the local density, so every surface point lies
-within the radius of a few caches whatever the placement.
+within the radius of a few caches whatever the placement (the splat weight uses each cache's own radius):
+under ``adaptive`` the zones shrink where caches crowd and widen where they thin out.
 
 References
 ----------
 .. [1] D. Scherzer, C. H. Nguyen, T. Ritschel, H.-P. Seidel, "Pre-convolved Radiance Caching", CGF 31(4),
-   2012 (section 5: cache placement by Poisson-disk sampling).
+   2012 (section 5: cache placement by Poisson-disk sampling; section 6: adaptive density as future work).
 .. [2] H. Rehfeld, T. Zirr, C. Dachsbacher, "Clustered Pre-convolved Radiance Caching", EGPGV 2014.
 .. [3] C. Yuksel, "Sample Elimination for Generating Poisson Disk Sample Sets", CGF 34(2), 2015.
+.. [4] G. J. Ward, F. M. Rubinstein, R. D. Clear, "A Ray Tracing Solution for Diffuse Interreflection",
+   SIGGRAPH 1988 (the split-sphere model: record radius ~ harmonic mean distance).
+.. [5] J. Krivanek, P. Gautron, S. Pattanaik, K. Bouatouch, "Radiance Caching for Efficient Global
+   Illumination Computation", IEEE TVCG 11(5), 2005.
+.. [6] J. Krivanek, K. Bouatouch, S. Pattanaik, J. Zara, "Making Radiance and Irradiance Caching Practical:
+   Adaptive Caching and Neighbor Clamping", EGSR 2006.
 """
 from __future__ import annotations
 
@@ -69,7 +104,7 @@ _SAME_SURFACE_COS = 0.5
 #: First guess of the area per survivor of a greedy Poisson-disk pass, in squared exclusion distances: 1.44 at
 #: the jamming limit of random sequential adsorption (disk coverage 0.547); a finite candidate set stops short
 #: of jamming, so the first secant step starts a little higher.
-_AREA_PER_SAMPLE = 1.7
+_AREA_PER_SAMPLE = 1.74
 
 
 @dataclass
@@ -285,18 +320,20 @@ def scaled_poisson_subset(points: np.ndarray, target: int, rng: np.random.Genera
     if target >= k:
         return np.arange(k), 0.0
     s = np.ones(k) if scale is None else np.asarray(scale, dtype=np.float64)
-    priority = rng.permutation(k).astype(np.int64)
+    priority = rng.permutation(k).astype(np.int32)
     d, nb = _knn(points, neighbours)
-    ratio = (d / (0.5 * (s[:, None] + s[nb]))).reshape(-1)
+    nb = nb.astype(np.int32)
+    ratio = d if scale is None else d / (0.5 * (s[:, None] + s[nb]))
     # Scaled area per candidate from the distance to the farthest listed neighbour (k of them in pi d_k^2).
     dk = d[:, -1] / s
     area = float(np.sum(np.pi * dk[np.isfinite(dk)] ** 2) / d.shape[1])
     dim = points.shape[1]
-    beta = (area / (_AREA_PER_SAMPLE * target)) ** 0.5 if dim > 1 else area / target
-    # Only pairs that can conflict within the secant's reach are kept (and tested for compatibility).
-    ok = ratio < 2.0 * beta
-    rows = np.repeat(np.arange(k, dtype=np.int64), nb.shape[1])[ok]
-    cols, ratio = nb.reshape(-1)[ok], ratio[ok]
+    beta0 = beta = (area / (_AREA_PER_SAMPLE * target)) ** 0.5 if dim > 1 else area / target
+    # Only pairs that can conflict within the secant's reach (beta within a factor 1.5 of its first guess) are
+    # kept and tested for compatibility.
+    ok = ratio < 1.5 * beta0
+    rows = np.broadcast_to(np.arange(k, dtype=np.int32)[:, None], nb.shape)[ok]
+    cols, ratio = nb[ok], ratio[ok]
     if compatible is not None:
         ok = compatible(rows, cols)
         rows, cols, ratio = rows[ok], cols[ok], ratio[ok]
@@ -309,7 +346,7 @@ def scaled_poisson_subset(points: np.ndarray, target: int, rng: np.random.Genera
             best = (kept, count, beta)
         if abs(count - target) <= 0.02 * target:
             break
-        beta *= (count / target) ** 0.5                     # count ~ beta^-2 on surfaces
+        beta = float(np.clip(beta * (count / target) ** 0.5, beta0 / 1.5, beta0 * 1.5))   # count ~ beta^-2
     kept, count, beta = best
     idx = np.flatnonzero(kept)
     if count > target:
@@ -597,7 +634,7 @@ def place_adaptive(scene_data, count: int, *, seed: int = 0, candidates_per_cach
 
 def _neighbours(candidates_per_cache: int) -> int:
     """Neighbours of the conflict graph: about 1.5 times the candidates expected within the exclusion
-    distance (``pi candidates_per_cache / 1.44`` at jamming, fewer from a finite candidate set)."""
+    distance (``pi candidates_per_cache / 1.74`` for the first guess of :func:`scaled_poisson_subset`)."""
     return int(min(48, 3 * candidates_per_cache + 2))
 
 
