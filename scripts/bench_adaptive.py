@@ -14,7 +14,9 @@ For each scene, placement (``poisson`` = uniform Poisson-disk, ``adaptive``) and
 
 ``equal_time`` interpolates (log-log, between measured counts) the uniform placement's error at the warm and at
 the cold time of every adaptive run; ``equal_count`` pairs the runs at the same count. A chart (PNG, if
-matplotlib is installed) draws error against caches, warm time and cold time.
+matplotlib is installed) draws error against caches, warm time and cold time. Each run records the load
+average before and after it: on a shared machine the times (not the errors) are only as good as that.
+``--replot`` redoes the summary and chart of an existing output.
 
 Examples::
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -156,7 +159,7 @@ def chart(runs: list[dict], path: Path) -> str:
                 ax = axes[2 * s + m, c]
                 for p, style in (("poisson", "o-"), ("adaptive", "s-")):
                     rs = sorted((r for r in runs if r["scene"] == scene and r["placement"] == p),
-                                key=lambda r: r[key])
+                                key=lambda r: r["caches"])          # joined in cache order
                     ax.plot([r[key] for r in rs], [r[metric] for r in rs], style,
                             label="uniform (poisson)" if p == "poisson" else "adaptive")
                 ax.set_xscale("log")
@@ -184,7 +187,16 @@ def main(argv=None) -> int:
     p.add_argument("--warm-runs", type=int, default=2, help="timed warm BRDF changes per run (after a warm-up)")
     p.add_argument("--seed", type=int, default=0, help="placement seed")
     p.add_argument("--variant", default=None, help="Mitsuba variant (default $MATEDIT_VARIANT or llvm_ad_rgb)")
+    p.add_argument("--replot", action="store_true", help="only redo the summary and chart of the existing output")
     args = p.parse_args(argv)
+    out_path = Path(args.output)
+    chart_path = Path(args.chart) if args.chart else out_path.with_suffix(".png")
+    if args.replot:
+        result = json.loads(out_path.read_text())
+        result["summary"] = summarise(result["runs"])
+        result["chart"] = chart(result["runs"], chart_path)
+        out_path.write_text(json.dumps(result, indent=2))
+        return 0
 
     import reference
     reference.use_variant(args.variant)
@@ -192,8 +204,6 @@ def main(argv=None) -> int:
     from matedit.core.provenance import provenance
     from reference.cache import cached_reference
 
-    out_path = Path(args.output)
-    chart_path = Path(args.chart) if args.chart else out_path.with_suffix(".png")
     counts = [int(c) for c in args.caches.split(",") if c.strip()]
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
     result = {"provenance": provenance(), "args": vars(args), "runs": []}
@@ -209,7 +219,9 @@ def main(argv=None) -> int:
         ref = cached_reference(path, "full", res=(args.res, args.res), spp=args.ref_spp, progress=False)
         for c in counts:
             for placement in PLACEMENTS:
+                load_before = os.getloadavg()[0]
                 rec = run_one(path, args.res, c, placement, ref, warm_runs=args.warm_runs, seed=args.seed)
+                rec["load_average"] = [load_before, os.getloadavg()[0]]   # timings are only as good as these
                 print(f"{sc} {placement:8s} {c:6d}: relMSE {rec['relmse']:.5f} FLIP {rec['flip']:.4f} "
                       f"cold {rec['cold_s']:.2f} s (placement {rec['placement_s']:.2f}) warm {rec['warm_s']:.3f} s",
                       file=sys.stderr)
