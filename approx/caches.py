@@ -639,12 +639,16 @@ def _neighbours(candidates_per_cache: int) -> int:
 
 
 def _surface_subset(pos, nor, count, rng, *, scale=None, candidates_per_cache=8):
-    n32 = nor.astype(np.float32)
+    # Candidates in the k-d tree's leaf order: neighbours lie near each other in memory, which makes the
+    # neighbour queries and the gathers of the conflict graph cache-friendly.
+    order = cKDTree(pos).indices
+    n32 = nor[order].astype(np.float32)
 
     def compatible(a, b):
         return np.einsum("ij,ij->i", n32[a], n32[b]) > _SAME_SURFACE_COS
-    return scaled_poisson_subset(pos, count, rng, scale=scale, compatible=compatible,
-                                 neighbours=_neighbours(candidates_per_cache))
+    idx, beta = scaled_poisson_subset(pos[order], count, rng, scale=None if scale is None else scale[order],
+                                      compatible=compatible, neighbours=_neighbours(candidates_per_cache))
+    return np.sort(order[idx]), beta
 
 
 def place_view(scene_data, gbuffer, count: int, *, seed: int = 0, view_fraction: float = 0.75,

@@ -113,12 +113,12 @@ def test01_glossy_receivers_get_more_caches(plates):
     ada = place_adaptive(plates, 2000, seed=0, geometry_range=1.0, glossy_max=4.0, translucent_max=1.0)
     ratio = _per_area(ada, g) / _per_area(ada, d)
     # The glossy plate: w_s = 0.5 / 0.8, 1 + w_s (100 - 1) > 4, so its factor is the bound 4.
-    assert 3.4 < ratio < 4.6  # measured 3.87
+    assert 3.4 < ratio < 4.6  # measured 3.94
     ada2 = place_adaptive(plates, 2000, seed=0, geometry_range=1.0, glossy_max=2.0, translucent_max=1.0)
     ratio2 = _per_area(ada2, g) / _per_area(ada2, d)
-    assert 1.7 < ratio2 < 2.3  # measured 1.98
+    assert 1.7 < ratio2 < 2.3  # measured 1.95
     uni = place_poisson(plates, 2000, seed=0)
-    assert 0.9 < _per_area(uni, g) / _per_area(uni, d) < 1.1  # measured 0.99
+    assert 0.9 < _per_area(uni, g) / _per_area(uni, d) < 1.1  # measured 1.00
 
 
 def test02_more_caches_near_contact(contact):
@@ -128,8 +128,8 @@ def test02_more_caches_near_contact(contact):
     uni = place_poisson(contact, 3000, seed=0)
     near = [_band_density(c, floor, 0.0, 0.15, samples) for c in (ada, uni)]
     far = [_band_density(c, floor, 1.2, 3.0, samples) for c in (ada, uni)]
-    assert near[0] / far[0] > 2.5  # measured 7.7
-    assert 0.8 < near[1] / far[1] < 1.25  # measured 1.02
+    assert near[0] / far[0] > 2.5  # measured 7.9
+    assert 0.8 < near[1] / far[1] < 1.25  # measured 0.96
     # The harmonic mean distance on an open plane beside nothing is infinite; next to the box it falls.
     rng = np.random.default_rng(1)
     p, n, o = surface_candidates(contact, 4000, rng)
@@ -152,8 +152,8 @@ def test03_more_caches_near_translucent_objects(translucent):
     without = place_adaptive(translucent, 3000, seed=0, geometry_range=1.0, glossy_max=1.0, translucent_max=1.0)
     near = [_band_density(c, floor, 0.0, 0.1, samples) for c in (with_t, without)]
     far = [_band_density(c, floor, 1.2, 3.0, samples) for c in (with_t, without)]
-    assert (near[0] / far[0]) > 2.0  # measured 3.48
-    assert 0.8 < near[1] / far[1] < 1.25  # measured 1.01
+    assert (near[0] / far[0]) > 2.0  # measured 3.64
+    assert 0.8 < near[1] / far[1] < 1.25  # measured 0.99
     # No cache on the translucent object's null boundary.
     assert not np.any(with_t.objects == translucent.names.index("box"))
     rng = np.random.default_rng(1)
@@ -195,7 +195,7 @@ def test05_zones_cover_every_surface(contact, method):
     floor = caches.objects == contact.names.index("floor")
     d, _ = cKDTree(caches.positions[floor]).query(caches.positions[floor], k=2)
     if method == "poisson":
-        assert np.quantile(d[:, 1], 0.01) > 0.7 * np.median(d[:, 1])  # measured 0.91
+        assert np.quantile(d[:, 1], 0.01) > 0.7 * np.median(d[:, 1])  # measured 0.92
 
 
 def test06_bad_settings(contact):
