@@ -637,6 +637,17 @@ def _matedit_bench(d: dict) -> Section:
                                num(ref.get("first_pass_s")), num(ref.get("warm_pass_s")),
                                f"{num(sps / 1e6)} Msamples/s" if isinstance(sps, (int, float)) else ""])
     s.tables += [t, other]
+    su = Table("Equal-error speedup against Mitsuba path tracing (both scored against the converged reference)",
+               ["scene", "res", "setting", "relMSE", "FLIP", "per edit, relMSE", "per edit, FLIP",
+                "first frame, relMSE", "first frame, FLIP"])
+    for sc in d.get("scenes") or []:
+        part = sc.get("speedup") or {}
+        for setting, row in (part.get("configs") or {}).items():
+            cells = [str(((row.get(k) or {}).get(m) or {}).get("text")) for k in ("warm", "cold") for m in ("relmse", "flip")]
+            su.rows.append([_scene(sc.get("scene")), _res(sc.get("res")), setting, num(row.get("relmse")),
+                            num(row.get("flip")), *cells])
+    if su.rows:
+        s.tables.append(su)
     return s
 
 
@@ -645,10 +656,47 @@ def _matedit_bench_command(d: dict, out: str) -> str:
     parts = [f"{_env(d.get('machine'))}{PY} -m matedit bench " + " ".join(_scene(x) for x in a.get("scenes") or [])]
     for opt, key in (("--res", "res"), ("--caches", "caches"), ("--lumitexel", "lumitexel"),
                      ("--shadow-res", "shadow_res"), ("--warm-runs", "warm_runs"), ("--ref-spp", "ref_spp"),
-                     ("--seed", "seed")):
+                     ("--seed", "seed"), ("--converged-spp", "converged_spp"), ("--pt-max-s", "pt_max_s")):
         if a.get(key) is not None:
             parts.append(f"{opt} {a[key]}")
     return " ".join(parts + [f"-o {out} --overwrite"])
+
+
+# --------------------------------------------------------------------------------------------------------
+# scripts/bench_adaptive.py
+# --------------------------------------------------------------------------------------------------------
+
+def _is_bench_adaptive(d: dict) -> bool:
+    return isinstance(d.get("summary"), dict) and isinstance(d.get("runs"), list) and "provenance" in d
+
+
+def _bench_adaptive(d: dict) -> Section:
+    s = Section()
+    a = d.get("args") or {}
+    s.notes.append(f"Adaptive against uniform (Poisson) cache placement, `full` at {num(a.get('res'))}² against "
+                   f"{num(a.get('ref_spp'))}-spp references; ratio < 1: adaptive is better.")
+    if d.get("chart"):
+        s.notes.append(f"Chart: `docs/benchmarks/{Path(str(d['chart'])).name}`")
+    t = Table("Equal cache count", ["scene", "caches", "relMSE uniform", "relMSE adaptive", "ratio", "FLIP uniform",
+                                    "FLIP adaptive", "ratio"])
+    et = Table("Equal time (adaptive's time; uniform's error interpolated at it)",
+               ["scene", "time", "caches (adaptive)", "s", "relMSE ratio", "FLIP ratio"])
+    for scene, sm in (d.get("summary") or {}).items():
+        for r in sm.get("equal_count") or []:
+            t.rows.append([_scene(scene), num(r.get("caches")), num(r.get("relmse_uniform")), num(r.get("relmse_adaptive")),
+                           num(r.get("relmse_ratio")), num(r.get("flip_uniform")), num(r.get("flip_adaptive")),
+                           num(r.get("flip_ratio"))])
+        for r in sm.get("equal_time") or []:
+            et.rows.append([_scene(scene), str(r.get("time")), num(r.get("caches")), num(r.get("s")),
+                            num(r.get("relmse_ratio")), num(r.get("flip_ratio"))])
+    s.tables += [t, et]
+    return s
+
+
+def _bench_adaptive_command(d: dict, out: str) -> str:
+    a = d.get("args") or {}
+    return (f"{_env(d.get('provenance'))}{PY} scripts/bench_adaptive.py --scenes {a.get('scenes')} --res {a.get('res')} "
+            f"--caches {a.get('caches')} --ref-spp {a.get('ref_spp')} -o {out}")
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -677,6 +725,7 @@ KINDS = (
     Kind("scripts/bench_translucent.py", _is_bench_translucent, _bench_translucent, _bench_translucent_command,
          "machine"),
     Kind("scripts/bench_studio.py", _is_bench_studio, _bench_studio, _bench_studio_command, "machine"),
+    Kind("scripts/bench_adaptive.py", _is_bench_adaptive, _bench_adaptive, _bench_adaptive_command, "provenance"),
 )
 
 
