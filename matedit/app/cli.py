@@ -139,7 +139,7 @@ def cmd_render_approx(args) -> int:
     variant, scene_path, paths, scene, load_s = _open_render(args)
     t1 = time.perf_counter()
     if args.stage in stages.cache_stages():
-        prc = PRCSettings(caches=args.caches, seed=args.seed)
+        prc = PRCSettings(caches=args.caches, seed=args.seed, placement=args.placement)
         renderer = PRCRenderer(scene, settings, prc)
         settings_json = {**settings.asdict(), "prc": renderer.prc.asdict()}
     else:
@@ -173,7 +173,7 @@ def cmd_compare(args) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"-o {out}", "is a file, not a folder", "give a folder for the comparison's outputs")
     check_outputs({n: out / n for n in output_names(args.stage)}, overwrite=args.overwrite)
-    prc = PRCSettings(caches=args.caches).validate()      # the cache seed stays 0: --seed is the reference's
+    prc = PRCSettings(caches=args.caches, placement=args.placement).validate()      # the cache seed stays 0: --seed is the reference's
     result = compare_stage(scene_path, args.stage, res=res, approx_settings=settings, ref_spp=args.ref_spp,
                            out_dir=out, seed=args.seed, variant=args.variant, exposure=args.exposure,
                            progress=not args.no_progress, overwrite=args.overwrite, prc_settings=prc)

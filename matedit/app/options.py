@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from approx.settings import ApproxSettings, GBufferSettings, PRCSettings, ShadowSettings
+from approx.settings import PLACEMENTS, ApproxSettings, GBufferSettings, PRCSettings, ShadowSettings
 
 __all__ = ["HelpFormatter", "int_at_least", "positive_int", "nonneg_int", "positive_float",
            "add_common_options", "add_approx_options", "approx_settings_from"]
@@ -75,6 +75,9 @@ def add_approx_options(parser) -> None:
                         metavar="TEXELS", help="approx: shadow-map texels per face side")
     parser.add_argument("--caches", type=positive_int("--caches"), default=PRCSettings.caches, metavar="N",
                         help="approx: radiance caches for the indirect1/indirect/full stages")
+    parser.add_argument("--placement", choices=PLACEMENTS, default=PRCSettings.placement,
+                        help="approx: where the radiance caches go (adaptive: denser near geometry, on glossy "
+                             "receivers and near translucent objects; approx/caches.py)")
     parser.add_argument("--pcf-radius", type=nonneg_int("--pcf-radius"),
                         default=ShadowSettings.pcf_radius, metavar="R",
                         help="approx: percentage-closer filtering with (2R+1)^2 bilinear taps")
