@@ -351,7 +351,8 @@ class Lumitexels:
         self.builder = PyramidBuilder(self.size, levels, rank=rank)
         # The iteration's pyramid: its own, coarser plan (see :meth:`solve`).
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
-        self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))
+        self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it, ratio=4.0,
+                                                                            sharp_blur=0.0), interpolation="log")
         self.records = trace_hit_records(scene_data, caches, self.size)
         self.light = light_samples(self.records.points, self.records.wo, scene_data.lights, visibility)
         dr.eval(self.light)

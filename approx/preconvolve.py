@@ -108,16 +108,40 @@ def raw_exponent(size: int) -> float:
     return 2.0 * math.pi / (4.0 * (2.0 / size) ** 2) - 1.0
 
 
+#: Map radius at which a sharp level's (position-dependent) width is taken for its exponent: the rms radius
+#: of reflection directions within 60 degrees of the axis is 0.33; the paraboloid's scale varies by
+#: ``(1 + r^2)^2`` in variance, 1.2 at this radius.
+SHARP_RADIUS = 0.3
+
+
+def sharp_exponent(blur: float, size: int) -> float:
+    """Exponent of the lobe a sharp level's map-space Gaussian of ``blur`` texels of an ``size x size`` map
+    amounts to: ``1 / a = (2 blur / size)^2 (2 / (1 + r^2))^2`` (a map distance ``du`` is ``2 du / (1 + r^2)``
+    radians, the stereographic projection's scale) at ``r =`` :data:`SHARP_RADIUS`."""
+    s = 2.0 * blur / size * 2.0 / (1.0 + SHARP_RADIUS ** 2)
+    return 1.0 / (s * s)
+
+
 def effective_exponent(level: "Level") -> float:
     """The exponent of a Phong lobe as wide as a level looks up (what lookups interpolate between).
 
-    A convolved level of exponent ``a`` is read bilinearly from texels ``h = 4/size`` radians apart near the
-    axis: the tent adds ``h^2/6`` to the lobe's variance ``1/a`` per axis, so ``1/a_eff = 1/a + h^2/6``. A
-    raw level is the radiance box-filtered over its texels and then read bilinearly:
-    ``raw_exponent(size)`` (a lobe as wide as a texel).
+    The reference a lookup converges to is the lobe integral over the lumitexel's *bilinear reconstruction*
+    (the texels are point samples of the radiance, read bilinearly; as ``alpha -> inf`` the integral tends
+    to the bilinear lookup of the raw map itself). Relative to it:
+
+    - a convolved level of exponent ``a`` is read bilinearly from texels ``h = 4/size`` radians apart near
+      the axis: the tent adds ``h^2/6`` to the lobe's variance ``1/a`` per axis, ``1/a_eff = 1/a + h^2/6``;
+    - a sharp level (``blur > 0``) is the reconstruction blurred in map space: :func:`sharp_exponent`;
+    - the raw map read as the limit (``limit``) is exact at ``alpha = inf``;
+    - other raw levels (a box-filtered map read bilinearly) act as ``raw_exponent(size)`` (a lobe as wide as
+      a texel).
     """
     if level.raw:
-        return raw_exponent(level.size)
+        return math.inf if level.limit else raw_exponent(level.size)
+    if level.blur > 0.0:
+        return sharp_exponent(level.blur, level.size)
+    if level.normalised:                 # the cosine level: exact at alpha = 1 by its definition (diffuse)
+        return level.exponent
     h = 4.0 / level.size
     return 1.0 / (1.0 / level.exponent + h * h / 6.0)
 
@@ -130,20 +154,27 @@ def conv_size(size: int) -> int:
 @dataclass(frozen=True)
 class Level:
     """One MIP level: its exponent (the lobe's, or a raw map's effective one), size, whether raw, and the
-    size of the box-filtered raw map it is convolved from (0 for raw levels)."""
+    size of the box-filtered raw map it is convolved from (0 for raw levels).
+
+    ``blur > 0``: a *sharp* level, the raw ``N x N`` map blurred by a separable Gaussian of ``blur`` raw texels
+    in map coordinates (:func:`sharp_exponent`), stored column-major (:class:`Pyramid`). ``limit``: a raw
+    level read as the ``alpha -> inf`` limit of the lobe integrals (effective exponent infinite, see
+    :func:`effective_exponent`)."""
     exponent: float
     size: int
     raw: bool = False
     input_size: int = 0
     normalised: bool = False
+    blur: float = 0.0
+    limit: bool = False
 
 
 def _pow2_ceil(x: float) -> int:
     return 1 << max(0, math.ceil(math.log2(max(x, 1.0))))
 
 
-def level_plan(size: int, *, texels_per_sigma: float = 1.0, min_size: int = 8, cosine_size: int = 16,
-               ratio: float = 4.0, input_size: int | None = None) -> tuple[Level, ...]:
+def level_plan(size: int, *, texels_per_sigma: float = 1.5, min_size: int = 8, cosine_size: int = 16,
+               ratio: float = 2.0, input_size: int | None = None, sharp_blur: float = 0.8) -> tuple[Level, ...]:
     """The levels of a pyramid for ``size x size`` lumitexels, widest lobe first, raw maps last.
 
     Convolved levels have an *odd* number of texels per side (``2^k + 1``), so that one texel is centred on
@@ -153,29 +184,45 @@ def level_plan(size: int, *, texels_per_sigma: float = 1.0, min_size: int = 8, c
     levels at least ``min_size + 1 = 9`` (``tests/test_preconvolve.py`` test04 checks the cosine level at
     and near the normal against the exact integral).
 
-    Every level is convolved from the raw map box-filtered to ``S`` (16 at ``N = 32``): a coarser input
-    (8x8, half-radian texels) errs where radiance varies within a texel, and so does the cosine.
+    Every convolved level is convolved from the raw map box-filtered to ``S`` (16 at ``N = 32``): a coarser
+    input (8x8, half-radian texels) errs where radiance varies within a texel, and so does the cosine. The
+    box filter limits these levels to lobes wider than about two raw texels, so they stop at
+    ``a <= raw_exponent(S) / 2``. Above, up to the raw map read bilinearly (the ``alpha -> inf`` limit of
+    the lobe integrals over the map's bilinear reconstruction), there is one *sharp* level: the raw
+    ``N x N`` map blurred by a separable Gaussian of ``sharp_blur`` raw texels in map coordinates, on the
+    raw map's own texel grid (a convolved level on another grid, read bilinearly, adds its tent to a lobe
+    narrower than a texel: the raw grid keeps the reconstruction's kinks where they are). It costs two
+    thin matrix products (:class:`PyramidBuilder`), against a dense ``N^2 x N^2`` one for a 2-D lobe.
+
+    Successive exponents differ by ``ratio`` (2): interpolating between two blurs is not a blur of
+    intermediate width, and the mixture of two Gaussians a factor 2 apart in variance is within a few
+    per cent of the intermediate one where a factor 4 errs by 10-15 % on a point light's highlight
+    (:meth:`Pyramid.level_weights` interpolates in the lobe variance).
 
     Parameters
     ----------
     size : int
         Raw lumitexel size ``N`` (a power of two, >= 4).
     texels_per_sigma : float
-        Level resolution: a lobe of width ``sigma = 1/sqrt(a)`` spans this many texels (default 1).
+        Level resolution: a lobe of width ``sigma = 1/sqrt(a)`` spans this many texels (default 1.5).
     min_size : int
         Smallest glossy level size before the ``+ 1`` (default 8).
     cosine_size : int
         Cosine level size before the ``+ 1`` (default 16).
     ratio : float
-        Ratio of successive exponents (default 4: one level per factor 2 in lobe width).
+        Ratio of successive exponents (default 2: one level per factor sqrt 2 in lobe width).
     input_size : int, optional
         Largest convolution input size ``S`` (default :func:`conv_size`).
+    sharp_blur : float
+        Width of the sharp level's Gaussian in raw texels (default 0.8); 0: no sharp level (the raw
+        levels then act as lobes as wide as their texels, :func:`raw_exponent`). Only where ``S < N``.
 
     Returns
     -------
     tuple of Level
-        ``Level(1, ...)`` (cosine), ``Level(ratio, ...)``, ..., then ``Level(a_raw(S), S, raw=True)`` and,
-        if ``S < N``, ``Level(a_raw(N), N, raw=True)``.
+        ``Level(1, ...)`` (cosine), ``Level(ratio, ...)``, ..., the sharp level if any, then
+        ``Level(a_raw(S), S, raw=True)`` and, if ``S < N``, ``Level(a_raw(N), N, raw=True)`` (``limit``
+        with a sharp level).
     """
     s_in = input_size or conv_size(size)
     top = 0.5 * raw_exponent(s_in)
@@ -186,9 +233,12 @@ def level_plan(size: int, *, texels_per_sigma: float = 1.0, min_size: int = 8, c
         levels.append(Level(a, int(min(s_in, max(min(lowest, s_in), m))) + 1, input_size=s_in,
                             normalised=not levels))
         a *= ratio
+    sharp = sharp_blur > 0.0 and s_in < size
+    if sharp:
+        levels.append(Level(sharp_exponent(sharp_blur, size), size, input_size=size, blur=float(sharp_blur)))
     levels.append(Level(raw_exponent(s_in), s_in, raw=True))
     if s_in < size:
-        levels.append(Level(raw_exponent(size), size, raw=True))
+        levels.append(Level(raw_exponent(size), size, raw=True, limit=sharp))
     return tuple(levels)
 
 
@@ -298,6 +348,25 @@ def upsample_operator(in_size: int, out_size: int) -> TexelOperator:
     return _csr(dense, in_size, out_size)
 
 
+@functools.lru_cache(maxsize=16)
+def sharp_matrices(size: int, input_size: int, blur: float) -> tuple[np.ndarray, np.ndarray]:
+    """The 1-D factors of a sharp level (:func:`level_plan`): ``B`` (``size x size``), a Gaussian of ``blur``
+    texels along one map axis, rows normalised to 1 and cut at the map's edges (outside texels hold their
+    nearest inside texel's value, so the map is defined on the whole square), and ``B U`` (``size x
+    input_size``): the same after linear interpolation from ``input_size`` texels at the texel centres
+    (the part of the radiance known at the convolution input). The level is ``B X B^T`` per map."""
+    i = np.arange(size, dtype=np.float64)
+    b = np.exp(-0.5 * ((i[:, None] - i[None, :]) / blur) ** 2)
+    b /= b.sum(axis=1, keepdims=True)
+    x = np.clip((i + 0.5) * input_size / size - 0.5, 0.0, input_size - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), max(input_size - 2, 0))
+    f = x - x0
+    up = np.zeros((size, input_size))
+    np.add.at(up, (np.arange(size), x0), 1.0 - f)
+    np.add.at(up, (np.arange(size), np.minimum(x0 + 1, input_size - 1)), f)
+    return b, b @ up
+
+
 class _JitOperator:
     """A :class:`TexelOperator` uploaded once as Dr.Jit arrays."""
 
@@ -361,8 +430,10 @@ def apply_operator(kind: str, src, in_size: int, out_size: int, n_caches: int):
 #  The pyramid
 # ---------------------------------------------------------------------------------------------------
 
-def _bilinear_taps(arrays, which, size, offset, stride, cache, u, v, active):
-    """Bilinear RGB lookup in cache-major maps held in one of ``arrays`` (``which`` per lane)."""
+def _bilinear_taps(arrays, which, size, offset, stride, cache, u, v, active, step_x=None, step_y=None):
+    """Bilinear RGB lookup in maps held in one of ``arrays`` (``which`` per lane): texel ``(x, y)`` of
+    channel ``k`` of ``cache`` at ``offset + (3 cache + k) stride + y step_y + x step_x`` (default
+    ``step_x = 1``, ``step_y = size``: cache-major rows)."""
     sizef = mi.Float(size)
     x, y = texel_coords(u, v, sizef)
     x = dr.clip(x, 0.0, sizef - 1.0)
@@ -370,13 +441,15 @@ def _bilinear_taps(arrays, which, size, offset, stride, cache, u, v, active):
     x0 = dr.minimum(mi.UInt32(x), size - 2)                 # x >= 0: truncation is floor
     y0 = dr.minimum(mi.UInt32(y), size - 2)
     fx, fy = x - mi.Float(x0), y - mi.Float(y0)
-    base = offset + 3 * cache * stride + y0 * size + x0
+    sx = 1 if step_x is None else step_x
+    sy = size if step_y is None else step_y
+    base = offset + 3 * cache * stride + y0 * sy + x0 * sx
     masks = [active] if len(arrays) == 1 else [active & (which == i) for i in range(len(arrays))]
     out = []
     for k in range(3):                                       # channels
         b = base + k * stride
         taps = []
-        for off in (0, 1, size, size + 1):
+        for off in (0, sx, sy, sx + sy):
             t = None
             for data, m in zip(arrays, masks):               # masked: each lane reads its own array
                 g = dr.gather(mi.Float, data, b + off, m)
@@ -418,7 +491,11 @@ class Pyramid:
     addend : tuple (mi.Float, int), optional
         Maps of size ``M`` (cache-major, ``3 C M^2``) added to the *last* level's lookups.
     interpolation : str
-        ``log`` (default) or ``variance``: see :meth:`lookup`.
+        ``variance`` (default) or ``log``: see :meth:`level_weights`.
+    steps : list of (int, int), optional
+        Per level, the distance of the next texel along ``x`` and along ``y`` (default ``(1, size)``:
+        cache-major rows). A sharp level is stored column-major, ``offset + (x 3C + 3c + k) size + y``
+        (the layout its second matrix product writes): steps ``(3 C size, 1)``, stride ``size``.
     """
     levels: tuple
     n_caches: int
@@ -427,17 +504,22 @@ class Pyramid:
     offsets: list
     strides: list
     addend: tuple | None = None
-    interpolation: str = "log"
+    interpolation: str = "variance"
+    steps: list | None = None
 
     def __post_init__(self):
+        if self.steps is None:
+            self.steps = [(1, l.size) for l in self.levels]
         exps = np.asarray([effective_exponent(l) for l in self.levels], dtype=np.float64)
-        keys = np.log(exps) if self.interpolation == "log" else -1.0 / exps
+        keys = np.log(np.minimum(exps, 1e30)) if self.interpolation == "log" else -1.0 / exps
         self._key = mi.Float(keys.astype(np.float32))
         self._size = mi.UInt32(np.asarray([l.size for l in self.levels], dtype=np.uint32))
         self._offset = mi.UInt32(np.asarray(self.offsets, dtype=np.uint32))
         self._stride = mi.UInt32(np.asarray(self.strides, dtype=np.uint32))
         self._array = mi.UInt32(np.asarray(self.array_of, dtype=np.uint32))
-        dr.make_opaque(self._key, self._size, self._offset, self._stride, self._array)
+        self._step_x = mi.UInt32(np.asarray([st[0] for st in self.steps], dtype=np.uint32))
+        self._step_y = mi.UInt32(np.asarray([st[1] for st in self.steps], dtype=np.uint32))
+        dr.make_opaque(self._key, self._size, self._offset, self._stride, self._array, self._step_x, self._step_y)
 
     def without_raw(self) -> "Pyramid":
         """This pyramid without its raw ``N x N`` level (what ``include_raw=False`` builds), sharing storage:
@@ -448,14 +530,19 @@ class Pyramid:
         n = len(self.levels) - 1
         return Pyramid(levels=tuple(self.levels[:n]), n_caches=self.n_caches, arrays=self.arrays[:1],
                        array_of=list(self.array_of[:n]), offsets=list(self.offsets[:n]),
-                       strides=list(self.strides[:n]), addend=None, interpolation=self.interpolation)
+                       strides=list(self.strides[:n]), addend=None, interpolation=self.interpolation,
+                       steps=list(self.steps[:n]))
 
     def level_numpy(self, level: int) -> np.ndarray:
         """One level as NumPy ``(C, size^2, 3)``."""
         m, c = self.levels[level].size, self.n_caches
         stride, off = self.strides[level], self.offsets[level]
         data = np.asarray(self.arrays[self.array_of[level]])
-        a = data[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m].astype(np.float64)
+        if self.steps[level] != (1, m):                      # column-major (a sharp level)
+            a = data[off:off + 3 * c * m * m].reshape(m, 3 * c, m).transpose(1, 2, 0).reshape(c, 3, m * m)
+            a = a.astype(np.float64)
+        else:
+            a = data[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m].astype(np.float64)
         if self.addend is not None and level == len(self.levels) - 1:
             add, size = self.addend
             a = a + _upsample_numpy(np.asarray(add), size, m, c)
@@ -472,18 +559,24 @@ class Pyramid:
         if isinstance(level, int):
             lv = self.levels[level]
             which = self.array_of[level]
+            sx, sy = self.steps[level]
             out = _bilinear_taps((self.arrays[which],), None, mi.UInt32(lv.size), mi.UInt32(self.offsets[level]),
-                                 mi.UInt32(self.strides[level]), cache, u, v, active)
+                                 mi.UInt32(self.strides[level]), cache, u, v, active,
+                                 None if sx == 1 else mi.UInt32(sx), None if sy == lv.size else mi.UInt32(sy))
             is_top = active if level == top_level else None
         else:
             size = dr.gather(mi.UInt32, self._size, level, active)
             offset = dr.gather(mi.UInt32, self._offset, level, active)
             stride = dr.gather(mi.UInt32, self._stride, level, active)
+            sx = sy = None
+            if any(st != (1, l.size) for st, l in zip(self.steps, self.levels)):
+                sx = dr.gather(mi.UInt32, self._step_x, level, active)
+                sy = dr.gather(mi.UInt32, self._step_y, level, active)
             if split and may_be_top:
                 which = dr.gather(mi.UInt32, self._array, level, active)
-                out = _bilinear_taps(self.arrays, which, size, offset, stride, cache, u, v, active)
+                out = _bilinear_taps(self.arrays, which, size, offset, stride, cache, u, v, active, sx, sy)
             else:
-                out = _bilinear_taps(self.arrays[:1], None, size, offset, stride, cache, u, v, active)
+                out = _bilinear_taps(self.arrays[:1], None, size, offset, stride, cache, u, v, active, sx, sy)
             is_top = active & (level == top_level) if may_be_top else None
         if self.addend is not None and is_top is not None:
             add, m = self.addend
@@ -563,15 +656,26 @@ class PyramidBuilder:
         multiply-adds per map (``tests/test_preconvolve.py`` checks the levels against the exact ones).
     """
 
-    def __init__(self, size: int, levels: tuple | None = None, *, rank: int | None = None):
+    def __init__(self, size: int, levels: tuple | None = None, *, rank: int | None = None,
+                 interpolation: str = "variance"):
         self.size = int(size)
         self.rank = rank
+        self.interpolation = interpolation
         self.levels = tuple(levels) if levels is not None else level_plan(self.size)
         raws = [l for l in self.levels if l.raw]
         if not raws or raws[-1].size != self.size or not self.levels[-1].raw:
             raise ValueError("the last level must be the raw map")
         self.input_size = raws[0].size
-        self.conv_levels = [l for l in self.levels if not l.raw]
+        self.conv_levels = [l for l in self.levels if not l.raw and l.blur <= 0.0]
+        # Sharp levels: B X B^T per map, two thin products (and two more for the part known at S).
+        self.sharp_levels = [l for l in self.levels if not l.raw and l.blur > 0.0]
+        self.sharp = {}
+        for l in self.sharp_levels:
+            if l.size != self.size:
+                raise ValueError(f"a sharp level must have the raw map's size {self.size}, not {l.size}")
+            b, bu = sharp_matrices(self.size, self.input_size, l.blur)
+            self.sharp[l] = tuple(mi.TensorXf(mi.Float(m.astype(np.float32).reshape(-1)), shape=m.shape)
+                                  for m in (b, bu))
         # One dense matrix per input size: the levels convolved from it, stacked.
         self.groups = {}
         for l in self.conv_levels:
@@ -597,10 +701,21 @@ class PyramidBuilder:
 
     @property
     def flops_per_cache(self) -> int:
-        """Multiply-adds per cache and channel of the convolutions (the cost model)."""
+        """Multiply-adds per cache and channel of the convolutions (the cost model): the lobe matrices'
+        products, and per sharp level ``2 N^3`` (``B X B^T``) plus ``N S^2 + N^2 S`` (the part known at
+        ``S``)."""
+        n, s = self.size, self.input_size
         return (sum(int(m.shape[0]) * int(m.shape[1]) for m in self.matrices.values())
                 + sum(int(a.shape[0]) * int(a.shape[1]) + int(b.shape[0]) * int(b.shape[1])
-                      for a, b in self.factors.values()))
+                      for a, b in self.factors.values())
+                + len(self.sharp_levels) * (2 * n ** 3 + n * s * s + n * n * s))
+
+    @property
+    def floats_per_cache(self) -> int:
+        """Floats per cache a built pyramid adds to the raw maps (3 channels of every convolved, sharp and
+        raw ``S x S`` level; the raw ``N x N`` level is the lumitexels' own storage)."""
+        raw_s = 0 if self.sharp_levels else self.input_size ** 2
+        return 3 * (sum(self.group_rows.values()) + sum(l.size ** 2 for l in self.sharp_levels) + raw_s)
 
     def convolution_input(self, raw, n_caches: int):
         """The raw maps box-filtered to the convolution input size ``S`` (cache-major Float)."""
@@ -662,10 +777,30 @@ class PyramidBuilder:
             parts.append(dr.maximum(y.array, 0.0) if src in self.factors else y.array)
             total += rows * self.group_rows[src]
         levels = list(self.conv_levels)
-        raw_s = next(l for l in self.levels if l.raw)
-        levels.append(raw_s)
-        offsets[raw_s], strides[raw_s] = total, raw_s.size ** 2
-        parts.append(x)
+        steps = {l: (1, l.size) for l in self.levels}
+        if self.sharp_levels:
+            if raw is None:
+                raise ValueError("a sharp level is blurred from the raw maps: pass raw")
+            n, s_in = self.size, self.input_size
+            for l in self.sharp_levels:
+                b, bu = self.sharp[l]
+                # B X^T per map as one product over all rows: (N, 3C N), i.e. rows (x', 3c + k) of y's...
+                y = dr.matmul(b, mi.TensorXf(raw, shape=(rows * n, n)), Bt=True)
+                # ... which times B^T gives the level column-major: (x' 3C + 3c + k) N + y'.
+                z = dr.matmul(mi.TensorXf(y.array, shape=(n * rows, n)), b, Bt=True).array
+                if add_input is not None:
+                    yi = dr.matmul(bu, mi.TensorXf(add_input, shape=(rows * s_in, s_in)), Bt=True)
+                    z = z + dr.matmul(mi.TensorXf(yi.array, shape=(n * rows, s_in)), bu, Bt=True).array
+                levels.append(l)
+                offsets[l], strides[l], steps[l] = total, n, (rows * n, 1)
+                parts.append(z)
+                total += rows * n * n
+        else:
+            # Without a sharp level, lookups above the convolved levels read the convolution input.
+            raw_s = next(l for l in self.levels if l.raw)
+            levels.append(raw_s)
+            offsets[raw_s], strides[raw_s] = total, raw_s.size ** 2
+            parts.append(x)
         arrays = [dr.concat(parts) if len(parts) > 1 else parts[0]]   # the small levels: one buffer
         array_of = {l: 0 for l in levels}
         addend = None
@@ -679,4 +814,5 @@ class PyramidBuilder:
         dr.eval(*arrays)
         return Pyramid(levels=tuple(levels), n_caches=n_caches, arrays=tuple(arrays),
                        array_of=[array_of[l] for l in levels], offsets=[offsets[l] for l in levels],
-                       strides=[strides[l] for l in levels], addend=addend)
+                       strides=[strides[l] for l in levels], addend=addend, interpolation=self.interpolation,
+                       steps=[steps[l] for l in levels])

@@ -171,7 +171,7 @@ class PRCSettings:
         reference; ``scripts/profile_prc.py`` times the convolution's matrix products (``BatchedGemm``)
         per warm edit, ``scripts/bench_prc.py --sections accuracy`` the image's error.
     texels_per_sigma : float
-        MIP level resolution, texels per lobe width (default 1, see :func:`approx.preconvolve.level_plan`).
+        MIP level resolution, texels per lobe width (default 1.5, see :func:`approx.preconvolve.level_plan`).
     weight : str
         Splat weight (:func:`approx.splat.splat_weight`): ``gaussian`` (default; the seed report's RBF) or
         ``gautron`` (Ward's weight as in Gautron et al. 2005). Ward's weight is infinite at each cache, so
@@ -208,7 +208,7 @@ class PRCSettings:
     bounce_size: int = 16
     iteration_input: int = 8
     conv_rank: int = 96
-    texels_per_sigma: float = 1.0
+    texels_per_sigma: float = 1.5
     weight: str = "gaussian"
     max_normal_deg: float = 30.0
     min_weight: float = 0.02

@@ -26,7 +26,8 @@ import pytest
 
 from approx.lumitexel import to_maps
 from approx.paraboloid import direction_to_map, paraboloid_grid
-from approx.preconvolve import PyramidBuilder, downsample_operator, level_plan, lobe_matrix, raw_exponent
+from approx.preconvolve import (PyramidBuilder, downsample_operator, effective_exponent, level_plan, lobe_matrix,
+                                raw_exponent)
 from reference.radiance import lobe_integral, phong_glossy_integral
 
 N = 32
@@ -80,14 +81,31 @@ def _lookup(pyr, cache, dirs, alpha):
 
 def test01_level_plan():
     levels = level_plan(32)
-    assert [(l.exponent, l.size, l.raw) for l in levels[:3]] == [(1.0, 17, False), (4.0, 9, False),
-                                                                 (16.0, 17, False)]
-    assert levels[3].raw and levels[3].size == 16 and levels[4].raw and levels[4].size == 32
-    assert abs(levels[3].exponent - raw_exponent(16)) < 1e-9 and 99 < raw_exponent(16) < 100
-    assert levels[:3] == level_plan(32)[:3]
-    assert [l.size for l in level_plan(8)] == [9, 9, 8]
+    # Exponents a factor 2 apart from the cosine to raw_exponent(16)/2, at 1.5 texels per lobe width.
+    assert [(l.exponent, l.size, l.raw) for l in levels[:6]] == [
+        (1.0, 17, False), (2.0, 9, False), (4.0, 9, False), (8.0, 9, False), (16.0, 17, False), (32.0, 17, False)]
+    sharp = levels[6]
+    assert sharp.blur == 0.8 and sharp.size == 32 and not sharp.raw and sharp.input_size == 32
+    # Its Gaussian of 0.8 texels is 2 * 0.8 * 2/32 / (1 + 0.3^2) radians wide at the reference radius.
+    assert abs(sharp.exponent - 1.0 / (0.1 / 1.09) ** 2) < 1e-9 and abs(effective_exponent(sharp) - sharp.exponent) < 1e-9
+    assert levels[7].raw and levels[7].size == 16 and levels[8].raw and levels[8].size == 32 and levels[8].limit
+    assert abs(levels[7].exponent - raw_exponent(16)) < 1e-9 and 99 < raw_exponent(16) < 100
+    assert effective_exponent(levels[8]) == math.inf
+    # Effective exponents increase (lookups interpolate between neighbours).
+    eff = [effective_exponent(l) for l in levels if l is not levels[7]]
+    assert all(a < b for a, b in zip(eff, eff[1:]))
+    assert levels == level_plan(32)
+    # Without a raw level above the input (8x8 maps), or with sharp_blur=0 and ratio 4: the former plan.
+    assert [l.size for l in level_plan(8)] == [9, 9, 9, 9, 8]
+    old = level_plan(32, ratio=4.0, sharp_blur=0.0, texels_per_sigma=1.0)
+    assert [(l.exponent, l.size) for l in old[:3]] == [(1.0, 17), (4.0, 9), (16.0, 17)] and not old[-1].limit
+    # Cost model: the lobe matrix (the six levels' 1110 rows over the 256 texels of the 16x16 input), and
+    # the sharp level's two products of 32^3 plus two for the part known at 16x16.
     b = PyramidBuilder(32)
-    assert b.flops_per_cache == (289 + 81 + 289) * 256
+    rows = 289 + 81 + 81 + 81 + 289 + 289
+    assert b.flops_per_cache == rows * 256 + 2 * 32 ** 3 + 32 * 16 * 16 + 32 * 32 * 16
+    assert b.floats_per_cache == 3 * (rows + 32 * 32)
+    assert PyramidBuilder(32, rank=96).flops_per_cache == 96 * (rows + 256) + 2 * 32 ** 3 + 32 * 16 * 16 + 32 * 32 * 16
 
 
 def test02_constant_radiance(pyramid):
@@ -102,20 +120,25 @@ def test02_constant_radiance(pyramid):
     for alpha in (1, 4, 16):
         exact = 1.0 if alpha == 1 else lobe_integral(g.direction[g.inside], g.solid_angle[g.inside],
                                                      np.ones(int(g.inside.sum())), d, alpha)[0]
-        assert abs(_lookup(pyramid, 0, d, alpha)[0] - exact) < 0.01, alpha  # measured 1e-6, 0.005, 0.0006
+        # measured 1e-6, 0.0102, 0.0014 (alpha 4: a quarter of the a=8 level, whose lobe loses more)
+        assert abs(_lookup(pyramid, 0, d, alpha)[0] - exact) < 0.015, alpha
 
 
 # Measured rms errors of P_alpha / mean radiance over 300 directions within 75 degrees of the axis, for the
 # fields (constant, smooth, peak, edge):
-#   alpha 1: (0.001, 0.002, 0.007, 0.023)      alpha 4: (0.008, 0.009, 0.029, 0.033)
-#   alpha 16: (0.002, 0.004, 0.056, 0.044)     alpha 40: (0.012, 0.014, 0.096, 0.079)
-#   alpha 150: (1e-4, 0.001, 0.056, 0.105)     alpha 1e4: (2e-4, 7e-4, 0.053, 0.148)
-# Smooth radiance is reproduced to about 1 %; peaks and edges err by 5-15 %: the 32x32 point-sampled map
-# moves an edge by up to half a texel, and between levels (alpha 40: between a=16 and the 16x16 raw level,
-# a factor 6) the interpolation in log alpha mixes a blurrier and a sharper lobe.
-@pytest.mark.parametrize("alpha, tol", [(1, (0.002, 0.004, 0.012, 0.035)), (4, (0.015, 0.015, 0.045, 0.05)),
-                                        (16, (0.004, 0.008, 0.085, 0.07)), (40, (0.02, 0.025, 0.15, 0.12)),
-                                        (150, (0.002, 0.002, 0.085, 0.16)), (1e4, (0.001, 0.002, 0.08, 0.22))])
+#   alpha 1: (0.000, 0.002, 0.008, 0.022)      alpha 4: (0.010, 0.011, 0.026, 0.032)
+#   alpha 16: (0.006, 0.006, 0.044, 0.045)     alpha 40: (0.002, 0.002, 0.032, 0.065)
+#   alpha 80: (0.001, 0.001, 0.035, 0.074)     alpha 150: (1e-4, 6e-4, 0.047, 0.086)
+#   alpha 600: (0.000, 6e-4, 0.050, 0.117)     alpha 1e4: (2e-4, 7e-4, 0.054, 0.148)
+# (The former plan, levels 1, 4, 16 and raw maps: alpha 40 (0.012, 0.014, 0.096, 0.079), alpha 150
+# (1e-4, 0.001, 0.056, 0.105).) Smooth radiance is reproduced to about 1 %: between levels the lobe's mass
+# inside the hemisphere is interpolated too. Peaks and edges err by 3-15 %, growing with alpha: the
+# reference is the field itself, and a 32x32 point-sampled map moves an edge by up to half a texel
+# (test08 (a) separates the pre-convolution's own error).
+@pytest.mark.parametrize("alpha, tol", [(1, (0.002, 0.004, 0.012, 0.035)), (4, (0.015, 0.015, 0.035, 0.045)),
+                                        (16, (0.008, 0.008, 0.06, 0.06)), (40, (0.004, 0.004, 0.045, 0.08)),
+                                        (80, (0.002, 0.002, 0.05, 0.09)), (150, (0.001, 0.002, 0.06, 0.1)),
+                                        (600, (0.001, 0.002, 0.065, 0.14)), (1e4, (0.001, 0.002, 0.07, 0.17))])
 def test03_lobe_integrals(pyramid, quadrature, alpha, tol):
     dirs_q, w_q, f_q = quadrature
     rng = np.random.default_rng(7)
@@ -197,10 +220,29 @@ def test07_alpha_is_data(pyramid):
     assert not compiled
 
 
+def _bilinear_reconstruction(square, size, dirs):
+    """The radiance a ``size x size`` map of point samples stands for at directions ``dirs``: bilinear in
+    texel coordinates, clamped at the map's edges (NumPy; the lookups' own rule, written out anew)."""
+    u, v = direction_to_map(dirs)
+    x = np.clip((u + 1.0) * 0.5 * size - 0.5, 0.0, size - 1.0)
+    y = np.clip((v + 1.0) * 0.5 * size - 0.5, 0.0, size - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), size - 2)
+    y0 = np.minimum(np.floor(y).astype(np.int64), size - 2)
+    fx, fy = x - x0, y - y0
+    m = np.asarray(square).reshape(size, size)
+    return ((1 - fy) * ((1 - fx) * m[y0, x0] + fx * m[y0, x0 + 1])
+            + fy * ((1 - fx) * m[y0 + 1, x0] + fx * m[y0 + 1, x0 + 1]))
+
+
+#: The sweep of issue 14 (glossy pre-convolution without gaps): every alpha from a diffuse-like lobe to one
+#: far narrower than a texel.
+SWEEP = (1, 2, 5, 10, 20, 40, 80, 150, 300, 600, 1000, 3000, 10000)
+
+
 @pytest.mark.slow
 def test08_lookups_over_monte_carlo_radiance():
     """Lookups of a pyramid built from Mitsuba's radiance at one Cornell-box cache (the 32x32 texel rays,
-    64 paths each) against lobe integrals over Mitsuba's radiance on a 64x64 grid at the same point."""
+    64 paths each) against lobe integrals over that radiance, for alpha from 1 to 10^4."""
     import reference
     from reference.radiance import radiance_along_rays
     from .conftest import SCENES
@@ -219,33 +261,42 @@ def test08_lookups_over_monte_carlo_radiance():
 
     g32, l32 = radiance(N, 64, 1)
     maps = to_maps(mi.Color3f(np.repeat(l32[None].astype(np.float32), 3, axis=0)), N, 1)
-    pyr = PyramidBuilder(N).build(maps, 1)
+    pyr = PyramidBuilder(N, rank=96).build(maps, 1)            # the radiance caches' default rank
     g64, l64 = radiance(64, 64, 2)
     rng = np.random.default_rng(3)
     theta = np.arccos(1.0 - rng.random(200) * (1.0 - math.cos(math.radians(70))))
     phi = rng.random(200) * 2 * np.pi
     axes = np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], axis=1)
-    # (a) Over the same radiance as the pyramid's: the 32x32 texels' values, constant over each texel
-    # (lobes integrated on 16x16 points per texel). The pre-convolution's own error. Measured rms / mean
-    # radiance: alpha 1: 0.010, 10: 0.053, 40: 0.24, 150: 0.32. The ceiling's hot spot 0.3 m above the
-    # light is 15 times brighter than the walls: near it, levels a factor 6 apart in alpha (16 and the
-    # 16x16 raw level) interpolate badly -- the known weak point of one level per factor 4 (analytic fields
-    # without such a peak: test03).
+    # (a) Over the radiance the pyramid stands for: the 32x32 texels are point samples (the radiance along
+    # each texel's ray), read bilinearly -- as alpha grows the lobe integral tends to the bilinear lookup of
+    # the raw map, which a lobe narrower than a texel (alpha 10^4: 0.01 radians, texels 0.06-0.12) cannot
+    # tell from the reconstruction. Lobes integrated on 8x8 points per texel. The pre-convolution's own
+    # error: levels, their resolution, the interpolation between them. The ceiling's hot spot 0.3 m above
+    # the light is 15 times brighter than the walls. Measured rms / mean radiance (default plan, rank 96):
+    # alpha 1: 0.008, 2: 0.018, 5: 0.047, 10: 0.037, 20: 0.067, 40: 0.064, 80: 0.049, 150: 0.075,
+    # 300: 0.075, 600: 0.061, 1000: 0.048, 3000: 0.028, 10^4: 0.015. The former plan (levels 1, 4, 16,
+    # the raw 16x16 and 32x32 maps, log interpolation): 0.008, 0.091, 0.056, 0.050, 0.110, 0.218, 0.329,
+    # 0.257, 0.103, 0.119, 0.071, 0.026, 0.013.
     from approx.preconvolve import _texel_subsamples
-    sd_, sw_ = _texel_subsamples(N, 16)
-    sq = g32.to_square(l32)
-    dirs_a, w_a, l_a = sd_.reshape(-1, 3), sw_.reshape(-1), np.repeat(sq, sd_.shape[1])
+    sd_, sw_ = _texel_subsamples(N, 8)
+    dirs_a, w_a = sd_.reshape(-1, 3), sw_.reshape(-1)
     keep = w_a > 0
-    mean = (l_a[keep] * w_a[keep]).sum() / w_a[keep].sum()
-    for alpha, tol in ((1, 0.015), (10, 0.08), (40, 0.36), (150, 0.48)):
-        exact = _exact((dirs_a[keep], w_a[keep], l_a[keep][None]), 0, axes, alpha)
+    dirs_a, w_a = dirs_a[keep], w_a[keep]
+    l_a = _bilinear_reconstruction(g32.to_square(l32), N, dirs_a)
+    mean = (l_a * w_a).sum() / w_a.sum()
+    measured = dict(zip(SWEEP, (0.008, 0.018, 0.047, 0.037, 0.067, 0.064, 0.049, 0.075, 0.075, 0.061, 0.048,
+                                0.028, 0.015)))
+    for alpha in SWEEP:
+        exact = _exact((dirs_a, w_a, l_a[None]), 0, axes, alpha)
         rms = np.sqrt(np.mean((_lookup(pyr, 0, axes, alpha) - exact) ** 2)) / mean
-        assert rms < tol, ("same texels", alpha, rms)
-    # (b) Over a finer (64x64) Monte Carlo of the same point: also the 32x32 map's sampling error.
-    # Measured alpha 1: 0.019, 10: 0.056, 40: 0.27, 150: 0.43.
+        assert rms < min(0.1, measured[alpha] + 0.015), ("bilinear texels", alpha, rms)   # measured: above
+    # (b) Over a finer (64x64) Monte Carlo of the same point: also the 32x32 map's sampling error, which
+    # grows with alpha (a point-sampled map moves the hot spot's edges by up to half a texel). Measured
+    # alpha 1: 0.019, 10: 0.054, 40: 0.101, 150: 0.259 (the former plan: 0.019, 0.056, 0.266, 0.426).
+    # Sharper lobes fall between the 64x64 texels, which then no longer integrate them.
     dirs, w = g64.direction[g64.traced], g64.solid_angle[g64.traced]
     mean = (l64 * w).sum() / w.sum()
-    for alpha, tol in ((1, 0.03), (10, 0.085), (40, 0.4), (150, 0.64)):
+    for alpha, tol in ((1, 0.03), (10, 0.07), (40, 0.12), (150, 0.3)):
         exact = _exact((dirs, w, l64[None]), 0, axes, alpha)
         rms = np.sqrt(np.mean((_lookup(pyr, 0, axes, alpha) - exact) ** 2)) / mean
         assert rms < tol, ("finer radiance", alpha, rms)
@@ -270,10 +321,18 @@ def test_low_rank_convolution_matches_exact():
     for lv in range(len(exact.levels) - 1):
         a, e = approx.level_numpy(lv), exact.level_numpy(lv)
         scale = np.abs(e).mean()
-        # Measured: mean |diff| / mean 0.75e-4 .. 2.0e-4 and max 0.14 % .. 0.27 % over the three convolved
-        # levels (the raw levels are exact).
-        assert np.abs(a - e).mean() / scale < 1e-3 and np.abs(a - e).max() / scale < 0.01, lv
+        # Measured: mean |diff| / mean 2.9e-4 .. 5.0e-4 and max 0.5 % .. 2.0 % over the levels a = 1 .. 16,
+        # 2.9e-3 and 5.4 % at a = 32 (the sharpest of the six in the factorised matrix); the sharp level
+        # is exact (its own products). The lookups' errors (test08) are the same as exact to 0.001.
+        tol = (4e-3, 0.08) if exact.levels[lv].exponent == 32.0 else (1e-3, 0.03)
+        assert np.abs(a - e).mean() / scale < tol[0] and np.abs(a - e).max() / scale < tol[1], lv
         assert a.min() >= 0.0
+    # The sharp level is B X B^T per map (NumPy, written out), read back from its column-major layout.
+    from approx.preconvolve import sharp_matrices
+    lv = next(i for i, l in enumerate(exact.levels) if l.blur > 0)
+    b, _ = sharp_matrices(n, 16, exact.levels[lv].blur)
+    ref = np.einsum("ab,ckbd,ed->ckae", b, maps.reshape(c, 3, n, n), b).reshape(c, 3, n * n).transpose(0, 2, 1)
+    np.testing.assert_allclose(exact.level_numpy(lv), ref, rtol=1e-4, atol=1e-5 * np.abs(ref).max())
     # Without the raw N x N level: the same small levels, the same storage.
     small = exact.without_raw()
     assert len(small.levels) == len(exact.levels) - 1 and small.arrays[0] is exact.arrays[0]
