@@ -17,15 +17,27 @@ irradiance over pi). The glossy line pulls ``cos(theta)`` out of the integral at
 
 Levels
 ------
-:func:`level_plan` picks one level per exponent band: the cosine lobe (``a = 1``, for diffuse), then
-``a = 4, 16, 64, ...`` (times 4) while ``a`` stays below half the effective exponent of the convolution
-input, and then the raw maps: the *convolution input* (the raw ``N x N`` map box-filtered to ``S x S``,
-``S = N/2`` for ``N >= 32``) and the raw map itself. A raw map of ``M x M`` texels acts as a lobe of
-exponent ``a_raw(M) = 2 pi / dw_0 - 1`` (``dw_0`` the solid angle of a central texel: 99 at 16x16, 401 at
-32x32). A level of exponent ``a`` has ``4 sqrt(a) / texels_per_sigma`` texels per side (the lobe width
-``sigma ~ 1/sqrt(a)`` radians over a central texel's ``4/M``), a power of two between ``min_size`` and
-``S``, plus one (odd sizes: a texel on the axis, see :func:`level_plan`). Default at ``N = 32``: cosine
-9x9, a=4 9x9, a=16 17x17, then raw 16x16 (a_raw 99) and raw 32x32 (a_raw 401).
+:func:`level_plan` picks the cosine lobe (``a = 1``, for diffuse), then ``a = 2, 4, 8, ...`` (times 2) while
+``a`` stays below half the effective exponent of the convolution input (the raw ``N x N`` map box-filtered
+to ``S x S``, ``S = N/2`` for ``N >= 32``), then one *sharp* level, and then the raw maps. A level of
+exponent ``a`` has ``4 sqrt(a) / texels_per_sigma`` texels per side (the lobe width ``sigma ~ 1/sqrt(a)``
+radians over a central texel's ``4/M``), a power of two between ``min_size`` and ``S``, plus one (odd sizes:
+a texel on the axis, see :func:`level_plan`). Default at ``N = 32``: cosine 17x17, a = 2, 4, 8 9x9,
+a = 16, 32 17x17, the sharp level 32x32, and the raw 32x32 map.
+
+What a lookup approximates is the lobe integral over the lumitexel's *bilinear reconstruction*: its texels
+are point samples (the radiance along each texel's ray), and the raw map read bilinearly is the limit of
+that integral as ``alpha -> inf`` -- the reference for lobes narrower than a texel (alpha 10^4 is a
+hundredth of a radian, a central texel an eighth). Levels convolved from the box-filtered ``S x S`` input
+cannot be sharper than about two raw texels; a level of a sharper lobe on a grid of its own, read
+bilinearly, adds that grid's tent to the lobe. The sharp level therefore lies on the raw map's own grid:
+the reconstruction blurred by a separable Gaussian of ``blur`` texels in map coordinates, ``B X B^T`` per
+map (:func:`sharp_matrices`), which the paraboloid's conformal map makes a round lobe of a width that
+varies by a factor of 2 from the centre to the rim (:func:`sharp_exponent` takes it at
+:data:`SHARP_RADIUS`). Lookups interpolate between neighbouring levels linearly in the lobe *variance*
+``1/alpha`` (:meth:`Pyramid.level_weights`; :func:`effective_exponent` gives each level's variance as read):
+between the sharp level and the raw map this is the first-order change of a blur (the Laplacian term),
+and between the lower levels, a factor 2 apart, the mixture of two lobes stays close to the lobe between.
 
 Every map is in its own cache's local frame, so the convolution is the *same* linear map for every cache.
 Its weights are integrated exactly over each input texel, for radiance constant per texel:
@@ -46,7 +58,7 @@ All convolved levels stack into one dense matrix that multiplies the maps of all
 GEMM's arithmetic rate instead of the memory-bound rate of the same product as sparse taps through gathers
 (``scripts/profile_prc.py`` times the ``BatchedGemm`` kernels of a warm edit). The lobes are smooth, so
 ``W`` is close to low rank: :class:`PyramidBuilder` (``rank``) can multiply by its truncated SVD factors
-instead, ``(X V_r^T)(U_r S_r)^T`` -- at rank 96 for ``N = 32`` (``W`` is 659 x 256) that is 52 % of the
+instead, ``(X V_r^T)(U_r S_r)^T`` -- at rank 96 for ``N = 32`` (``W`` is 1110 x 256) that is 46 % of the
 multiply-adds, the radiance caches' default (:class:`approx.settings.PRCSettings` ``conv_rank``;
 ``tests/test_preconvolve.py`` checks the factorised levels against the exact ones).
 The box filter ``N -> S`` (solid-angle-weighted means) is a sparse :class:`TexelOperator` (a loop over
@@ -55,6 +67,7 @@ The box filter ``N -> S`` (solid-angle-weighted means) is a sparse :class:`Texel
 :class:`Pyramid` holds the levels in two flat arrays (the raw ``N x N`` level in place);
 :meth:`Pyramid.lookup` interpolates bilinearly within a level and linearly in ``log alpha`` between the two
 levels whose exponents bracket ``alpha`` (the exponents are data, so a new ``alpha`` runs the same kernel).
+The sharp level is stored column-major, the layout its second matrix product writes (:class:`Pyramid`).
 
 Layout: *cache-major* maps: texel ``o`` of channel ``k`` of cache ``c`` at ``(3 c + k) M^2 + o`` -- the rows
 of a ``(3C, M^2)`` matrix, so that one bilinear lookup touches a few cache lines and tracing, re-shading and
@@ -195,9 +208,9 @@ def level_plan(size: int, *, texels_per_sigma: float = 1.5, min_size: int = 8, c
     thin matrix products (:class:`PyramidBuilder`), against a dense ``N^2 x N^2`` one for a 2-D lobe.
 
     Successive exponents differ by ``ratio`` (2): interpolating between two blurs is not a blur of
-    intermediate width, and the mixture of two Gaussians a factor 2 apart in variance is within a few
-    per cent of the intermediate one where a factor 4 errs by 10-15 % on a point light's highlight
-    (:meth:`Pyramid.level_weights` interpolates in the lobe variance).
+    intermediate width, and the mixture of two lobes departs from the lobe between them the more the
+    further apart they are, most on a small bright source (:meth:`Pyramid.level_weights` interpolates
+    in the lobe variance; ``tests/test_preconvolve.py`` test08 sweeps alpha from 1 to 10^4).
 
     Parameters
     ----------
@@ -471,7 +484,8 @@ def _upsample_numpy(maps: np.ndarray, in_size: int, out_size: int, n_caches: int
 class Pyramid:
     """All levels of all caches, in a few flat Float arrays (module docstring: layout).
 
-    The convolved levels and the raw ``S x S`` level share one buffer (``arrays[0]``). The raw ``N x N``
+    The convolved levels and the sharp level (or, in a plan without one, the raw ``S x S`` level) share one
+    buffer (``arrays[0]``). The raw ``N x N``
     level, the largest by far, is read where it already lies: the lumitexels' direct term (``arrays[1]``),
     with the iterated term added at lookup time from its own coarser maps (``addend``: bilinear at the same
     ``(u, v)``, the same as upsampling it bilinearly first up to the second bilinear pass). Building it
@@ -489,7 +503,10 @@ class Pyramid:
         Level ``l``'s texel ``o`` of channel ``k`` of cache ``c`` is
         ``arrays[array_of[l]][offsets[l] + (3c + k) strides[l] + o]``.
     addend : tuple (mi.Float, int), optional
-        Maps of size ``M`` (cache-major, ``3 C M^2``) added to the *last* level's lookups.
+        Maps of size ``M`` (cache-major, ``3 C M^2``) added to the lookups of the levels ``addend_levels``.
+    addend_levels : tuple of int, optional
+        Default: the last level. A sharp level built from the raw maps alone is one as well: the part
+        known at ``M`` (the iterated term, smooth) is added unblurred instead of through two more products.
     interpolation : str
         ``variance`` (default) or ``log``: see :meth:`level_weights`.
     steps : list of (int, int), optional
@@ -506,10 +523,13 @@ class Pyramid:
     addend: tuple | None = None
     interpolation: str = "variance"
     steps: list | None = None
+    addend_levels: tuple | None = None
 
     def __post_init__(self):
         if self.steps is None:
             self.steps = [(1, l.size) for l in self.levels]
+        if self.addend_levels is None:
+            self.addend_levels = (len(self.levels) - 1,) if self.addend is not None else ()
         exps = np.asarray([effective_exponent(l) for l in self.levels], dtype=np.float64)
         keys = np.log(np.minimum(exps, 1e30)) if self.interpolation == "log" else -1.0 / exps
         self._key = mi.Float(keys.astype(np.float32))
@@ -523,15 +543,16 @@ class Pyramid:
 
     def without_raw(self) -> "Pyramid":
         """This pyramid without its raw ``N x N`` level (what ``include_raw=False`` builds), sharing storage:
-        keeping it alive keeps only the small buffer (convolved levels and the raw ``S x S`` level), not the
+        keeping it alive keeps only the small buffer (convolved and sharp levels, or the raw ``S x S`` one), not the
         full-size maps. A pyramid without that level is returned as it is."""
         if len(self.arrays) < 2:
             return self
         n = len(self.levels) - 1
+        keep = tuple(l for l in self.addend_levels if l < n)
         return Pyramid(levels=tuple(self.levels[:n]), n_caches=self.n_caches, arrays=self.arrays[:1],
                        array_of=list(self.array_of[:n]), offsets=list(self.offsets[:n]),
-                       strides=list(self.strides[:n]), addend=None, interpolation=self.interpolation,
-                       steps=list(self.steps[:n]))
+                       strides=list(self.strides[:n]), addend=self.addend if keep else None,
+                       interpolation=self.interpolation, steps=list(self.steps[:n]), addend_levels=keep)
 
     def level_numpy(self, level: int) -> np.ndarray:
         """One level as NumPy ``(C, size^2, 3)``."""
@@ -543,7 +564,7 @@ class Pyramid:
             a = a.astype(np.float64)
         else:
             a = data[off:off + 3 * c * stride].reshape(c, 3, stride)[:, :, :m * m].astype(np.float64)
-        if self.addend is not None and level == len(self.levels) - 1:
+        if self.addend is not None and level in self.addend_levels:
             add, size = self.addend
             a = a + _upsample_numpy(np.asarray(add), size, m, c)
         return np.ascontiguousarray(a.transpose(0, 2, 1)).astype(np.float32)
@@ -552,7 +573,8 @@ class Pyramid:
         """Bilinear lookup of ``level`` (a Python int, or a UInt32 per lane).
 
         Only lanes that may read the last level pay for its separate storage (masked gathers from both
-        arrays and the addend); ``may_be_top=False`` promises that ``level`` is not the last.
+        arrays), and only lanes of ``addend_levels`` for the addend; ``may_be_top=False`` promises that
+        ``level`` is not the last.
         """
         top_level = len(self.levels) - 1
         split = len(self.arrays) > 1
@@ -563,7 +585,7 @@ class Pyramid:
             out = _bilinear_taps((self.arrays[which],), None, mi.UInt32(lv.size), mi.UInt32(self.offsets[level]),
                                  mi.UInt32(self.strides[level]), cache, u, v, active,
                                  None if sx == 1 else mi.UInt32(sx), None if sy == lv.size else mi.UInt32(sy))
-            is_top = active if level == top_level else None
+            is_add = active if level in self.addend_levels else None
         else:
             size = dr.gather(mi.UInt32, self._size, level, active)
             offset = dr.gather(mi.UInt32, self._offset, level, active)
@@ -577,10 +599,15 @@ class Pyramid:
                 out = _bilinear_taps(self.arrays, which, size, offset, stride, cache, u, v, active, sx, sy)
             else:
                 out = _bilinear_taps(self.arrays[:1], None, size, offset, stride, cache, u, v, active, sx, sy)
-            is_top = active & (level == top_level) if may_be_top else None
-        if self.addend is not None and is_top is not None:
+            is_add = None
+            for a in self.addend_levels:
+                if a != top_level or may_be_top:
+                    is_add = (level == a) if is_add is None else is_add | (level == a)
+            if is_add is not None:
+                is_add = active & is_add
+        if self.addend is not None and is_add is not None:
             add, m = self.addend
-            out += _bilinear_taps((add,), None, mi.UInt32(m), mi.UInt32(0), mi.UInt32(m * m), cache, u, v, is_top)
+            out += _bilinear_taps((add,), None, mi.UInt32(m), mi.UInt32(0), mi.UInt32(m * m), cache, u, v, is_add)
         return out
 
     def lookup_level(self, level, cache, u, v, active=True):
@@ -594,11 +621,11 @@ class Pyramid:
         """The two levels around each ``alpha`` and the weight of the upper one: ``(lo, hi, t)``.
 
         Between the two levels whose (effective, :func:`effective_exponent`) exponents bracket ``alpha``,
-        linear in ``log alpha`` (default) or in the lobe variance ``1/alpha`` (``interpolation="variance"``:
-        the mixture then has the target's second moment, but the default ``log`` is the more accurate on
-        the bundled scenes' lumitexels; ``tests/test_preconvolve.py`` test03 checks its lookups from alpha 1
-        to 10,000 against lobe integrals). Below the cosine level's exponent: the cosine level; above the
-        sharpest level's: that level.
+        linear in the lobe variance ``1/alpha`` (default, ``interpolation="variance"``: the first-order
+        change of a blur, and the raw map read as the limit has variance 0) or in ``log alpha``
+        (``interpolation="log"``, the bounce iteration's coarser plan). ``tests/test_preconvolve.py``
+        test03 and test08 check the lookups from alpha 1 to 10,000 against lobe integrals. Below the
+        cosine level's exponent: the cosine level; above the sharpest level's: that level.
         """
         n = len(self.levels)
         width = dr.width(alpha)
@@ -651,9 +678,12 @@ class PyramidBuilder:
     rank : int, optional
         Truncate the stacked convolution matrix of each input size to this rank (SVD), where that saves
         at least 20 % of the multiply-adds; default None (exact). The lobes are smooth, so the matrix's
-        singular values decay fast: at rank 96 for ``N = 32`` (the 659 x 256 matrix of the 17x17 cosine,
-        9x9 a=4 and 17x17 a=16 levels) the product costs ``96 (659 + 256)``, 52 % of ``659 x 256``
-        multiply-adds per map (``tests/test_preconvolve.py`` checks the levels against the exact ones).
+        singular values decay fast: at rank 96 for ``N = 32`` (the 1110 x 256 matrix of the 17x17 cosine,
+        9x9 a = 2, 4, 8 and 17x17 a = 16, 32 levels) the product costs ``96 (1110 + 256)``, 46 % of
+        ``1110 x 256`` multiply-adds per map (``tests/test_preconvolve.py`` checks the levels against the
+        exact ones). Sharp levels are two exact thin products each (:attr:`flops_per_cache`).
+    interpolation : str
+        The pyramids' interpolation between levels (:meth:`Pyramid.level_weights`; default ``variance``).
     """
 
     def __init__(self, size: int, levels: tuple | None = None, *, rank: int | None = None,
@@ -702,13 +732,13 @@ class PyramidBuilder:
     @property
     def flops_per_cache(self) -> int:
         """Multiply-adds per cache and channel of the convolutions (the cost model): the lobe matrices'
-        products, and per sharp level ``2 N^3`` (``B X B^T``) plus ``N S^2 + N^2 S`` (the part known at
-        ``S``)."""
-        n, s = self.size, self.input_size
+        products, and per sharp level ``2 N^3`` (``B X B^T``; a pyramid built without the raw ``N x N``
+        level blurs the part known at ``S`` as well, ``N S^2 + N^2 S`` more)."""
+        n = self.size
         return (sum(int(m.shape[0]) * int(m.shape[1]) for m in self.matrices.values())
                 + sum(int(a.shape[0]) * int(a.shape[1]) + int(b.shape[0]) * int(b.shape[1])
                       for a, b in self.factors.values())
-                + len(self.sharp_levels) * (2 * n ** 3 + n * s * s + n * n * s))
+                + len(self.sharp_levels) * 2 * n ** 3)
 
     @property
     def floats_per_cache(self) -> int:
@@ -733,8 +763,9 @@ class PyramidBuilder:
         add_input : mi.Float, optional
             Added to the convolution input (cache-major, ``3C S^2``): a part of the radiance known at ``S``.
         raw_addend : tuple (mi.Float, int), optional
-            Maps of size ``M`` added to the raw ``N x N`` level at lookup time (:class:`Pyramid`, ``addend``);
-            that part of the radiance must be in ``add_input`` as well.
+            Maps of size ``M`` added to the raw ``N x N`` level and the sharp levels at lookup time
+            (:class:`Pyramid`, ``addend``); that part of the radiance must be in ``add_input`` as well (the
+            convolved levels read it there; the sharp levels then blur the raw maps alone).
         include_raw : bool
             Whether the raw ``N x N`` level is part of the pyramid (default True; iterations leave it out
             when ``S < N``: their lookups then stop at the ``S x S`` raw level).
@@ -788,7 +819,7 @@ class PyramidBuilder:
                 y = dr.matmul(b, mi.TensorXf(raw, shape=(rows * n, n)), Bt=True)
                 # ... which times B^T gives the level column-major: (x' 3C + 3c + k) N + y'.
                 z = dr.matmul(mi.TensorXf(y.array, shape=(n * rows, n)), b, Bt=True).array
-                if add_input is not None:
+                if add_input is not None and not (include_raw and raw_addend is not None and s_in < n):
                     yi = dr.matmul(bu, mi.TensorXf(add_input, shape=(rows * s_in, s_in)), Bt=True)
                     z = z + dr.matmul(mi.TensorXf(yi.array, shape=(n * rows, s_in)), bu, Bt=True).array
                 levels.append(l)
@@ -803,7 +834,7 @@ class PyramidBuilder:
             parts.append(x)
         arrays = [dr.concat(parts) if len(parts) > 1 else parts[0]]   # the small levels: one buffer
         array_of = {l: 0 for l in levels}
-        addend = None
+        addend, addend_levels = None, None
         if self.input_size < self.size and include_raw:
             top = self.levels[-1]                                  # the raw N x N maps: not copied
             levels.append(top)
@@ -811,8 +842,10 @@ class PyramidBuilder:
             arrays.append(raw)
             if raw_addend is not None:
                 addend = (raw_addend[0], int(raw_addend[1]))
+                # The sharp levels were blurred from the raw maps alone: the addend completes them too.
+                addend_levels = tuple(i for i, l in enumerate(levels) if l.blur > 0.0) + (len(levels) - 1,)
         dr.eval(*arrays)
         return Pyramid(levels=tuple(levels), n_caches=n_caches, arrays=tuple(arrays),
                        array_of=[array_of[l] for l in levels], offsets=[offsets[l] for l in levels],
                        strides=[strides[l] for l in levels], addend=addend, interpolation=self.interpolation,
-                       steps=[steps[l] for l in levels])
+                       steps=[steps[l] for l in levels], addend_levels=addend_levels)

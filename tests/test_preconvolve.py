@@ -5,7 +5,8 @@ each texel's mean direction); the pyramid's lookups are compared with the lobe i
 itself*, by quadrature on a 256x256 paraboloid grid (:func:`reference.radiance.lobe_integral`), so the
 errors include the discretisation into texels -- what the method really commits.
 
-- test01: the level plan (odd convolved sizes, raw levels) and the cost model.
+- test01: the level plan (exponents a factor 2 apart, odd convolved sizes, the sharp level, raw levels) and the
+  cost model.
 - test02: constant radiance: P_a is exactly the lobe's mass inside the hemisphere (the cosine level,
   normalised to the hemisphere, is exactly 1).
 - test03: P_alpha lookups against lobe integrals, alpha from 1 to 10,000, four fields.
@@ -13,7 +14,10 @@ errors include the discretisation into texels -- what the method really commits.
 - test05: the glossy shading term, cos(theta) pulled out at R(wo), against the exact integral.
 - test06: the Dr.Jit GEMM equals the dense operator applied in NumPy; the box filter preserves means.
 - test07: a new alpha (an edit) compiles no kernel.
-- test08: the same lookups over Mitsuba's radiance at a Cornell-box point (reference/radiance.py).
+- test08: lookups over Mitsuba's radiance at a Cornell-box point (reference/radiance.py), alpha 1 to 10^4,
+  against lobe integrals over the map's bilinear reconstruction (what a lumitexel stands for) and over a
+  finer Monte Carlo.
+- test_low_rank...: the factorised convolution against the exact one; the sharp level against NumPy.
 """
 from __future__ import annotations
 
@@ -87,7 +91,8 @@ def test01_level_plan():
     sharp = levels[6]
     assert sharp.blur == 0.8 and sharp.size == 32 and not sharp.raw and sharp.input_size == 32
     # Its Gaussian of 0.8 texels is 2 * 0.8 * 2/32 / (1 + 0.3^2) radians wide at the reference radius.
-    assert abs(sharp.exponent - 1.0 / (0.1 / 1.09) ** 2) < 1e-9 and abs(effective_exponent(sharp) - sharp.exponent) < 1e-9
+    assert abs(sharp.exponent - 1.0 / (0.1 / 1.09) ** 2) < 1e-9
+    assert abs(effective_exponent(sharp) - sharp.exponent) < 1e-9
     assert levels[7].raw and levels[7].size == 16 and levels[8].raw and levels[8].size == 32 and levels[8].limit
     assert abs(levels[7].exponent - raw_exponent(16)) < 1e-9 and 99 < raw_exponent(16) < 100
     assert effective_exponent(levels[8]) == math.inf
@@ -100,12 +105,12 @@ def test01_level_plan():
     old = level_plan(32, ratio=4.0, sharp_blur=0.0, texels_per_sigma=1.0)
     assert [(l.exponent, l.size) for l in old[:3]] == [(1.0, 17), (4.0, 9), (16.0, 17)] and not old[-1].limit
     # Cost model: the lobe matrix (the six levels' 1110 rows over the 256 texels of the 16x16 input), and
-    # the sharp level's two products of 32^3 plus two for the part known at 16x16.
+    # the sharp level's two products of 32^3.
     b = PyramidBuilder(32)
     rows = 289 + 81 + 81 + 81 + 289 + 289
-    assert b.flops_per_cache == rows * 256 + 2 * 32 ** 3 + 32 * 16 * 16 + 32 * 32 * 16
+    assert b.flops_per_cache == rows * 256 + 2 * 32 ** 3
     assert b.floats_per_cache == 3 * (rows + 32 * 32)
-    assert PyramidBuilder(32, rank=96).flops_per_cache == 96 * (rows + 256) + 2 * 32 ** 3 + 32 * 16 * 16 + 32 * 32 * 16
+    assert PyramidBuilder(32, rank=96).flops_per_cache == 96 * (rows + 256) + 2 * 32 ** 3
 
 
 def test02_constant_radiance(pyramid):
