@@ -60,7 +60,7 @@ splat pairs                 ``P (28 + 40) + 5``               ``P = overlap^2 sp
 Fixed: the shadow maps (``faces R^2 4`` bytes per light), the raw-lane chunk of the splat pairs
 (``2^22 x 13`` bytes), the query block of the records' neighbours (``min(2^18, queries) x 8 x 60`` bytes: k-d
 tree indices and distances, weights and cosines in float64 and the Dr.Jit copies), and the numerical integration of the paraboloid grid
-(``1024^2 x 96`` bytes of float64 temporaries, once per map size). Not counted: the interpreter, Mitsuba and
+(``1024^2 x 40`` bytes of float64 temporaries, once per map size). Not counted: the interpreter, Mitsuba and
 the compiled kernels (already resident when the check runs: :func:`available_bytes` is what remains),
 translucent objects (:mod:`approx.translucent_gi`, scene-dependent).
 """
@@ -99,7 +99,7 @@ _STAGE_IMAGES = 6
 _PAIR_CHUNK_BYTES = (1 << 22) * 13
 _QUERY_BLOCK = 1 << 18
 _QUERY_BLOCK_BYTES = 8 * 60              # per query: ``search`` = 8 candidates of 60 bytes
-_GRID_TEMP_BYTES = 1024 * 1024 * 96
+_GRID_TEMP_BYTES = 1024 * 1024 * 40
 
 
 def _pyramid_texels(prc) -> int:

@@ -202,22 +202,29 @@ def paraboloid_grid(size: int, supersample: int = 16) -> ParaboloidGrid:
     # At least 1024 integration points across the map: the rim's clipping error then stays below 1e-4.
     n = int(size)
     s = max(int(supersample), -(-1024 // n))
-    # Sub-sample centres of every texel, (n, s) along one axis.
+    # Sub-sample centres of every texel, (n, s) along one axis; the points form a regular (n s)^2 grid, row
+    # ``v`` (texel j, sub-row a) by column ``u`` (texel i, sub-column b), reduced per texel as (n, s, n, s).
     edges = -1.0 + 2.0 * np.arange(n) / n
     sub = (np.arange(s) + 0.5) / s * (2.0 / n)
     axis = (edges[:, None] + sub[None, :])                 # (n, s)
-    u = axis[None, :, None, :]                              # (1, n_i, 1, s_i)
-    v = axis[:, None, :, None]                              # (n_j, 1, s_j, 1)
-    u, v = np.broadcast_arrays(u, v)                        # (n_j, n_i, s_j, s_i)
-    r2 = u * u + v * v
-    inside_sub = r2 <= 1.0
+    flat = axis.reshape(-1)
+    r2 = flat[:, None] ** 2 + flat[None, :] ** 2            # (n s, n s): v down, u across
+    inv = 1.0 / (1.0 + r2)
     d_area = (2.0 / n / s) ** 2
-    jac = np.where(inside_sub, 4.0 / (1.0 + r2) ** 2, 0.0) * d_area
-    cos = (1.0 - r2) / (1.0 + r2)
-    solid = jac.sum(axis=(2, 3)).reshape(-1)
-    cos_solid = (jac * cos).sum(axis=(2, 3)).reshape(-1)
-    dirs = map_to_direction(u, v)                            # (..., 3)
-    mean_dir = (dirs * jac[..., None]).sum(axis=(2, 3)).reshape(-1, 3)
+    # d omega = 4 / (1 + r^2)^2 du dv inside the disk; the direction is (2u, 2v, 1 - r^2) / (1 + r^2)
+    # (map_to_direction), so its z component is cos(theta) and each component is jac * inv * (2u, 2v, 1 - r2).
+    jac = np.where(r2 <= 1.0, 4.0 * d_area * inv * inv, 0.0)
+    w = jac * inv
+    del inv
+    cos = (w * (1.0 - r2)).reshape(n, s, n, s)
+    del r2
+    solid = jac.reshape(n, s, n, s).sum(axis=(1, 3)).reshape(-1)
+    w = w.reshape(n, s, n, s)
+    mean_x = np.einsum("jaib,ib->ji", w, 2.0 * axis)
+    mean_y = np.einsum("jaib,ja->ji", w, 2.0 * axis)
+    cos_solid = cos.sum(axis=(1, 3)).reshape(-1)
+    mean_dir = np.stack([mean_x.reshape(-1), mean_y.reshape(-1), cos_solid], axis=-1)
+    del jac, w, cos
 
     centres = edges + 1.0 / n
     cu, cv = np.meshgrid(centres, centres)                   # cu varies along i (columns)
