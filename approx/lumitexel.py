@@ -61,6 +61,7 @@ References
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -224,6 +225,17 @@ def widened_exponent(alpha, variance):
     return dr.rcp(dr.rcp(dr.maximum(alpha, 1e-6)) + variance)
 
 
+@functools.lru_cache(maxsize=8)
+def _pyramid_builder(size: int, levels, rank):
+    """:class:`approx.preconvolve.PyramidBuilder` ``(size, levels, rank=rank)``, built once per process.
+
+    Its level matrices (numerical lobe integrals, an SVD when ``rank`` is set) depend on nothing but these
+    arguments, and a builder is only read after it is made; so a second cold start (a view change, another
+    renderer of the same settings) reuses them instead of integrating them again.
+    """
+    return PyramidBuilder(size, levels, rank=rank)
+
+
 def _map_lanes(size: int, n_caches: int):
     """One lane per float of cache-major maps: ``(c, k, o)`` of lane ``(3c + k) size^2 + o``."""
     M2 = size * size
@@ -347,10 +359,10 @@ class Lumitexels:
         self.caches = caches
         self.size = int(size)
         self.bounce_size = int(min(bounce_size, size))
-        self.builder = PyramidBuilder(self.size, levels, rank=rank)
+        self.builder = _pyramid_builder(self.size, None if levels is None else tuple(levels), rank)
         # The iteration's pyramid: its own, coarser plan (see :meth:`solve`).
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
-        self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))
+        self.bounce_builder = _pyramid_builder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it), None)
         self.records = trace_hit_records(scene_data, caches, self.size)
         # Not evaluated: each light's terms below are computed in one kernel straight from the records, so
         # the light samples (directions, irradiance, visibility) are never stored.
