@@ -103,11 +103,15 @@ class HitRecords:
         ``y``'s shading normal turned towards the cache (the side that is seen).
     distance : mi.Float
         Distance from the cache to ``y`` (0 where invalid).
+    light_terms : list of (mi.Color3f, mi.Float), optional
+        Per light of the scene, what re-shading reads of it, BRDF aside: ``E V`` and ``cos_r = wo . R(wi)``
+        (:func:`trace_hit_records` with ``visibility``; None otherwise).
 
     Notes
     -----
-    :class:`Lumitexels` drops ``points.ng``, ``points.uv`` and ``distance`` of its full-resolution records
-    once they are set up (replaced by width-1 zeros): only re-shading reads them afterwards.
+    The full-resolution records of :class:`Lumitexels` are traced ``lean``: ``points.ng``, ``points.uv`` and
+    ``distance`` are never stored (width-1 zeros), and ``normal`` is dropped once the footprints are set up:
+    only re-shading reads them afterwards.
     """
     size: int
     n_caches: int
@@ -115,17 +119,30 @@ class HitRecords:
     wo: object
     normal: object
     distance: object
+    light_terms: list | None = None
 
     @property
     def count(self) -> int:
         return dr.width(self.wo)
 
 
-def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
+def trace_hit_records(scene_data, caches, size: int, *, visibility=None, lean: bool = False) -> HitRecords:
     """Trace every texel of every cache's ``size x size`` map once (evaluated).
 
     The ray of texel ``t`` leaves ``x_c + eps n_c`` (``eps = 1e-4 (1 + |x_c|_inf)``) along the texel's mean
     direction in the cache's frame. Traced in chunks of at most 2^21 rays.
+
+    Parameters
+    ----------
+    visibility : callable, optional
+        ``visibility(light_index, p, ng, active)`` (:meth:`approx.shadowmap.ShadowAtlas.visibility`): then
+        :attr:`HitRecords.light_terms` are computed in the tracing kernel itself, from the hit points still
+        in registers (:func:`approx.direct.light_samples`), so neither the light samples nor the geometric
+        normals they read need be stored.
+    lean : bool
+        Store only what re-shading and the footprints read (default False): no ``points.ng``, ``points.uv``
+        or ``distance`` (width-1 zeros), and with an untextured material table no ``kd``, ``ks``, ``alpha``
+        either -- they are then the table's per-object values, gathered lazily by object id when shading.
     """
     grid = paraboloid_grid(size)
     C, T = caches.count, grid.traced_count
@@ -137,9 +154,17 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
     # (which would hold every field twice), and the surface interactions stay in registers.
     kinds = {"p": mi.Point3f, "n": mi.Vector3f, "ng": mi.Vector3f, "uv": mi.Point2f, "object_id": mi.UInt32,
              "valid": mi.Bool, "kd": mi.Color3f, "ks": mi.Color3f, "alpha": mi.Float}
+    table = scene_data.materials
+    lazy_brdf = lean and not table.textured.any()
+    if lean:
+        for k in ("ng", "uv") + (("kd", "ks", "alpha") if lazy_brdf else ()):
+            del kinds[k]
     fields = {k: dr.empty(kind, total) for k, kind in kinds.items()}
-    wo_all, nf_all, dist_all = dr.empty(mi.Vector3f, total), dr.empty(mi.Vector3f, total), dr.empty(mi.Float, total)
-    dr.eval(*fields.values(), wo_all, nf_all, dist_all)
+    wo_all, nf_all = dr.empty(mi.Vector3f, total), dr.empty(mi.Vector3f, total)
+    dist_all = mi.Float(0.0) if lean else dr.empty(mi.Float, total)
+    lights = scene_data.lights if visibility is not None else []
+    terms = [(dr.empty(mi.Color3f, total), dr.empty(mi.Float, total)) for _ in lights]
+    dr.eval(*fields.values(), wo_all, nf_all, dist_all, *terms)
     for start in range(0, total, _TRACE_CHUNK):          # chunks of lanes (memory), not a loop over caches
         count = min(_TRACE_CHUNK, total - start)
         lane = dr.opaque(mi.UInt32, start) + dr.arange(mi.UInt32, count)   # data: one kernel for every chunk
@@ -162,10 +187,26 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
             dr.scatter(fields[k], getattr(pts, k), lane)
         dr.scatter(wo_all, wo, lane)
         dr.scatter(nf_all, nf, lane)
-        dr.scatter(dist_all, dist, lane)
+        if not lean:
+            dr.scatter(dist_all, dist, lane)
+        if lights:
+            # E V (zero where light and cache lie on opposite sides, approx.direct's test) and
+            # cos_r = wo . R(wi): 4 floats per light instead of the samples' 7.
+            light = light_samples(pts, wo, lights, visibility)
+            for (ev, cos_r), wi, e, v in zip(terms, light.wi, light.irradiance, light.visibility):
+                dr.scatter(ev, e * v, lane)
+                dr.scatter(cos_r, dr.dot(wo, reflect(wi, pts.n)), lane)
         dr.eval()                                         # one kernel per chunk, writing every field
+    if lean:
+        fields["ng"], fields["uv"] = mi.Vector3f(0.0), mi.Point2f(0.0)
+        if lazy_brdf:
+            # SurfacePoints.from_interaction's values for an untextured table, not evaluated (shading fuses them).
+            obj, valid = fields["object_id"], fields["valid"]
+            fields["kd"] = dr.gather(mi.Color3f, table.base_kd, obj, valid)
+            fields["ks"] = dr.gather(mi.Color3f, table.base_ks, obj, valid)
+            fields["alpha"] = dr.select(valid, dr.gather(mi.Float, table.base_alpha, obj, valid), 1.0)
     return HitRecords(size=size, n_caches=C, points=SurfacePoints(**fields), wo=wo_all, normal=nf_all,
-                      distance=dist_all)
+                      distance=dist_all, light_terms=terms if lights else None)
 
 
 def footprint_variance(records: HitRecords):
@@ -363,10 +404,13 @@ class Lumitexels:
         # The iteration's pyramid: its own, coarser plan (see :meth:`solve`).
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
         self.bounce_builder = _pyramid_builder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it), None)
-        self.records = trace_hit_records(scene_data, caches, self.size)
-        # Not evaluated: each light's terms below are computed in one kernel straight from the records, so
-        # the light samples (directions, irradiance, visibility) are never stored.
-        self.light = light_samples(self.records.points, self.records.wo, scene_data.lights, visibility)
+        # The fine records are only re-shaded once set up: traced lean (no geometric normals, UVs,
+        # distances, and without textures no BRDF parameters of their own -- the material table's per-object
+        # values, gathered when shading), with what re-shading reads of each light computed in the tracing
+        # kernel (:attr:`light_terms`), so neither the light samples nor those fields are ever stored.
+        lean = self.bounce_size != self.size
+        self.records = trace_hit_records(scene_data, caches, self.size, visibility=visibility, lean=lean)
+        self.light_terms = self.records.light_terms or []
         if self.bounce_size == self.size:
             self.bounce_records = self.records
         else:
@@ -374,29 +418,8 @@ class Lumitexels:
         self.footprint = footprint_variance(self.records)
         self.bounce_footprint = (self.footprint if self.bounce_records is self.records
                                  else footprint_variance(self.bounce_records))
-        # What re-shading the direct term reads of each light, BRDF aside: E V (zero where light and cache
-        # lie on opposite sides, approx.direct's test) and cos_r = wo . R(wi). 4 floats per light instead of 7.
-        n, wo = self.records.points.n, self.records.wo
-        self.light_terms = []
-        for wi, e, v in zip(self.light.wi, self.light.irradiance, self.light.visibility):
-            term = (e * v, dr.dot(wo, reflect(wi, n)))
-            dr.eval(term)
-            self.light_terms.append(term)
-        del self.light
-        if self.bounce_records is not self.records:
-            # The fine records are only re-shaded from here on: drop what shading does not read (geometric
-            # and facing normals, UVs, distance), and without textures the scene's own BRDF parameters,
-            # which are then the material table's per-object values (gathered when shading): nearly half of
-            # their memory (``peak_rss_gib`` of ``scripts/bench_prc.py --sections speed`` at 60,000 caches).
-            pts = self.records.points
-            pts.ng, pts.uv = mi.Vector3f(0.0), mi.Point2f(0.0)
-            self.records.distance = mi.Float(0.0)
-            self.records.normal = mi.Vector3f(0.0)
-            table = scene_data.materials
-            if not table.textured.any():
-                pts.kd = dr.gather(mi.Color3f, table.base_kd, pts.object_id, pts.valid)
-                pts.ks = dr.gather(mi.Color3f, table.base_ks, pts.object_id, pts.valid)
-                pts.alpha = dr.select(pts.valid, dr.gather(mi.Float, table.base_alpha, pts.object_id, pts.valid), 1.0)
+        if lean:
+            self.records.normal = mi.Vector3f(0.0)           # the footprints' input, not read by shading
         # The set-up's temporaries (dropped record fields, pair copies) go back to the system instead of
         # staying in Dr.Jit's allocation cache, where blocks of their sizes would not be reused.
         dr.flush_malloc_cache()
