@@ -503,7 +503,7 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         q_sample, q_cache, q_w = mi.UInt32(), mi.UInt32(), mi.Float()
     # Weight sums per sample. (In NumPy, float64: an atomic scatter_reduce would add in thread order and
     # make the image depend on scheduling in its last bits; DESIGN.md section 7 wants it reproducible.)
-    w_np = np.bincount(np.asarray(q_sample, dtype=np.int64), weights=np.asarray(q_w, dtype=np.float64),
+    w_np = np.bincount(np.asarray(q_sample, dtype=np.uint32), weights=np.asarray(q_w, dtype=np.float64),
                        minlength=n_samples) if dr.width(q_w) else np.zeros(n_samples)
     w_sum = mi.Float(w_np.astype(np.float32))
 
@@ -528,26 +528,45 @@ def build_splat_pairs(gbuffer, caches, scene_data, *, weight: str = "gaussian", 
         q_w = dr.concat([q_w, mi.Float(fill_w)]) if dr.width(q_w) else mi.Float(fill_w)
     norm = dr.maximum(w_sum, min_weight)
     weight_n = q_w / dr.gather(mi.Float, norm, q_sample)
-    qs = np.asarray(q_sample, dtype=np.int64)
+    # The set-up's NumPy temporaries are the cold start's memory peak: each is made once and freed as soon
+    # as it is used (the sample keys as the 4-byte indices Dr.Jit stores).
+    qs = np.asarray(q_sample, dtype=np.uint32)
     if prune > 0.0 and dr.width(q_w):
         # Drop the pairs that carry less than ``prune`` of their sample's weight (the rims of the caches'
         # zones) and give their share back to the sample's other pairs, so each sample's sum is unchanged.
         wn = np.asarray(weight_n, dtype=np.float64)
         total_w = np.bincount(qs, weights=wn, minlength=n_samples)
-        keep = wn >= prune * total_w[qs]
+        threshold = total_w[qs]
+        threshold *= prune
+        keep = wn >= threshold
+        del threshold
         kept_w = np.bincount(qs[keep], weights=wn[keep], minlength=n_samples)
         scale = np.divide(total_w, kept_w, out=np.ones_like(total_w), where=kept_w > 0)
-        idx = np.flatnonzero(keep)
-        idx = idx[np.argsort(qs[idx], kind="stable")]        # sample-major (CachePairs.grouped's order)
-        weight_n = mi.Float((wn[idx] * scale[qs[idx]]).astype(np.float32))
+        del total_w, kept_w
+        idx = np.flatnonzero(keep).astype(np.uint32)
+        del keep
+        qk = qs[idx]
+        del qs
+        order = np.argsort(qk, kind="stable")                # sample-major (CachePairs.grouped's order)
+        idx, qk = idx[order], qk[order]
+        del order
+        w_np = wn[idx]
+        del wn
+        w_np *= scale[qk]
+        weight_n = mi.Float(w_np.astype(np.float32))
+        del w_np, scale
     else:
-        idx = np.argsort(qs, kind="stable")
-        weight_n = dr.gather(mi.Float, weight_n, mi.UInt32(idx.astype(np.uint32)))
+        order = np.argsort(qs, kind="stable")
+        idx, qk = order.astype(np.uint32), qs[order]
+        del order, qs
+        weight_n = dr.gather(mi.Float, weight_n, mi.UInt32(idx))
     # In sample-major order already, so the lookup coordinates are computed once where they are stored.
-    sel = mi.UInt32(idx.astype(np.uint32))
-    q_sample, q_cache = mi.UInt32(qs[idx].astype(np.uint32)), dr.gather(mi.UInt32, q_cache, sel)
+    sel = mi.UInt32(idx)
+    del idx
+    q_sample, q_cache = mi.UInt32(qk), dr.gather(mi.UInt32, q_cache, sel)
+    del qk
     dr.eval(q_cache, weight_n)
-    del qs, idx, sel
+    del sel, q_w
     n_q = dr.gather(mi.Vector3f, n_face, q_sample)
     wo_q = dr.gather(mi.Vector3f, gbuffer.wo, q_sample)
     u_n, v_n, u_r, v_r = lookup_coords(caches, q_cache, n_q, wo_q)
