@@ -21,10 +21,13 @@ fine hit records (kept)     ``T_N (45 + 16 L)``               position 12, shadi
                                                               re-shading reads (kd, ks, alpha are the
                                                               material table's, gathered when shading; a
                                                               textured scene stores them: 28 more)
-fine records, while set up  ``T_N 64``                        geometric and facing normal, UV, distance and
-                                                              the traced BRDF parameters: freed before the
-                                                              pairs, slots and maps below exist, so a cache
-                                                              needs the larger of the two, not their sum
+fine records, while set up  ``T_N 12``                        the facing normal the footprints read, freed
+                                                              before the pairs, slots and maps below exist,
+                                                              so a cache needs the larger of the two, not
+                                                              their sum (traced lean: geometric normal, UV,
+                                                              distance and the untextured BRDF are never
+                                                              stored, the light terms come out of the
+                                                              tracing kernel)
 bounce hit records          ``T_M 109``                       the full record (105) and footprint: the
                                                               iteration and the editor read them all
 bounce pairs                ``T_M (28 k + 8)``                per pair query, cache, weight and four lookup
@@ -87,7 +90,7 @@ SAFETY = 0.8
 _FINE_KEPT = 45
 _TEXTURED = 28
 _PER_LIGHT_TERM = 16
-_FINE_SETUP = 36 + 28
+_FINE_SETUP = 12
 _RECORD = 105
 _FOOTPRINT = 4
 _PAIR = 28

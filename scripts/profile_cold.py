@@ -3,7 +3,8 @@
 
 Renders ``full`` once from a fresh :class:`approx.prc.PRCRenderer` and times, besides the renderer's own
 stages (:class:`matedit.core.timing.StageTimer`), each cold sub-step -- the hit-record tracing, the light
-samples, the footprints, the records' neighbour pairs and slot data, the screen splat pairs -- by wrapping
+samples (inside the tracing kernel), the footprints, the pyramid builders' level matrices (once per process),
+the records' neighbour pairs and slot data, the screen splat pairs -- by wrapping
 those functions for the run (wall time after ``dr.sync_thread``, the Dr.Jit kernels' execution and compile
 time inside it, and the resident memory after it). Writes them as JSON, with the memory estimate of
 :mod:`approx.budget` next to the measured peak.
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
 
     # The sub-steps, wrapped where their callers look them up (module globals and class attributes).
     for mod, name in ((lumitexel, "trace_hit_records"), (lumitexel, "light_samples"), (lumitexel, "footprint_variance"),
-                      (lumitexel, "neighbour_pairs"), (prc, "build_splat_pairs")):
+                      (lumitexel, "neighbour_pairs"), (lumitexel, "_pyramid_builder"), (prc, "build_splat_pairs")):
         setattr(mod, name, timed(name, getattr(mod, name)))
     for cls, name in ((lumitexel.Lumitexels, "_bounce_pairs"), (lumitexel.Lumitexels, "_slot_data"),
                       (splat.CachePairs, "grouped")):
