@@ -266,14 +266,23 @@ def widened_exponent(alpha, variance):
     return dr.rcp(dr.rcp(dr.maximum(alpha, 1e-6)) + variance)
 
 
-@functools.lru_cache(maxsize=8)
 def _pyramid_builder(size: int, levels, rank):
     """:class:`approx.preconvolve.PyramidBuilder` ``(size, levels, rank=rank)``, built once per process.
 
     Its level matrices (numerical lobe integrals, an SVD when ``rank`` is set) depend on nothing but these
     arguments, and a builder is only read after it is made; so a second cold start (a view change, another
-    renderer of the same settings) reuses them instead of integrating them again.
+    renderer of the same settings) reuses them instead of integrating them again. A plan that cannot be a
+    dictionary key is built afresh.
     """
+    try:
+        hash((size, levels, rank))
+    except TypeError:
+        return PyramidBuilder(size, levels, rank=rank)
+    return _cached_pyramid_builder(size, levels, rank)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_pyramid_builder(size: int, levels, rank):
     return PyramidBuilder(size, levels, rank=rank)
 
 
