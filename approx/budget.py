@@ -21,10 +21,13 @@ fine hit records (kept)     ``T_N (45 + 16 L)``               position 12, shadi
                                                               re-shading reads (kd, ks, alpha are the
                                                               material table's, gathered when shading; a
                                                               textured scene stores them: 28 more)
-fine records, while set up  ``T_N 64``                        geometric and facing normal, UV, distance and
-                                                              the traced BRDF parameters: freed before the
-                                                              pairs, slots and maps below exist, so a cache
-                                                              needs the larger of the two, not their sum
+fine records, while set up  ``T_N 12``                        the facing normal the footprints read, freed
+                                                              before the pairs, slots and maps below exist,
+                                                              so a cache needs the larger of the two, not
+                                                              their sum (traced lean: geometric normal, UV,
+                                                              distance and the untextured BRDF are never
+                                                              stored, the light terms come out of the
+                                                              tracing kernel)
 bounce hit records          ``T_M 109``                       the full record (105) and footprint: the
                                                               iteration and the editor read them all
 bounce pairs                ``T_M (28 k + 8)``                per pair query, cache, weight and four lookup
@@ -60,7 +63,7 @@ splat pairs                 ``P (28 + 40) + 5``               ``P = overlap^2 sp
 Fixed: the shadow maps (``faces R^2 4`` bytes per light), the raw-lane chunk of the splat pairs
 (``2^22 x 13`` bytes), the query block of the records' neighbours (``min(2^18, queries) x 8 x 60`` bytes: k-d
 tree indices and distances, weights and cosines in float64 and the Dr.Jit copies), and the numerical integration of the paraboloid grid
-(``1024^2 x 96`` bytes of float64 temporaries, once per map size). Not counted: the interpreter, Mitsuba and
+(``1024^2 x 40`` bytes of float64 temporaries, once per map size). Not counted: the interpreter, Mitsuba and
 the compiled kernels (already resident when the check runs: :func:`available_bytes` is what remains),
 translucent objects (:mod:`approx.translucent_gi`, scene-dependent).
 """
@@ -73,7 +76,7 @@ from dataclasses import asdict, dataclass
 from matedit.core.errors import UserError
 
 from .paraboloid import paraboloid_grid
-from .preconvolve import level_plan
+from .preconvolve import iteration_plan, level_plan
 from .settings import ApproxSettings
 from .shadowmap import _faces_of    # the shadow maps' own rule for how many faces a light has
 
@@ -87,7 +90,7 @@ SAFETY = 0.8
 _FINE_KEPT = 45
 _TEXTURED = 28
 _PER_LIGHT_TERM = 16
-_FINE_SETUP = 36 + 28
+_FINE_SETUP = 12
 _RECORD = 105
 _FOOTPRINT = 4
 _PAIR = 28
@@ -99,7 +102,7 @@ _STAGE_IMAGES = 6
 _PAIR_CHUNK_BYTES = (1 << 22) * 13
 _QUERY_BLOCK = 1 << 18
 _QUERY_BLOCK_BYTES = 8 * 60              # per query: ``search`` = 8 candidates of 60 bytes
-_GRID_TEMP_BYTES = 1024 * 1024 * 96
+_GRID_TEMP_BYTES = 1024 * 1024 * 40
 
 
 def _pyramid_texels(prc) -> int:
@@ -108,7 +111,7 @@ def _pyramid_texels(prc) -> int:
     final = level_plan(n, texels_per_sigma=prc.texels_per_sigma)
     s = min(l.size for l in final if l.raw)
     s_it = int(min(prc.iteration_input, s, m))
-    it = level_plan(m, input_size=s_it)
+    it = iteration_plan(m, s_it)
     return sum(l.size ** 2 for l in final) + sum(l.size ** 2 for l in it), s
 
 

@@ -96,6 +96,8 @@ from .paraboloid import direction_to_map, map_to_direction, paraboloid_grid, tex
 __all__ = [
     "Level",
     "level_plan",
+    "iteration_plan",
+    "ITERATION_INTERPOLATION",
     "conv_size",
     "raw_exponent",
     "effective_exponent",
@@ -258,6 +260,18 @@ def level_plan(size: int, *, texels_per_sigma: float = 1.5, min_size: int = 8, c
 # ---------------------------------------------------------------------------------------------------
 #  Operators (the same for every cache)
 # ---------------------------------------------------------------------------------------------------
+
+
+#: How the bounce iteration's pyramid blends its levels (its plan: :func:`iteration_plan`).
+ITERATION_INTERPOLATION = "log"
+
+
+def iteration_plan(size: int, input_size: int) -> tuple:
+    """The bounce iteration's level plan (:meth:`approx.lumitexel.Lumitexels.solve`): levels a factor 4 apart
+    from the coarse ``input_size`` and no sharp level. The iteration shades the hit records' indirect light,
+    a smooth term read at the records' widened exponents; the gapless default of :func:`level_plan` would
+    double its convolutions for nothing it can resolve. :mod:`approx.budget` counts the same plan."""
+    return level_plan(size, input_size=input_size, ratio=4.0, sharp_blur=0.0)
 
 @dataclass(frozen=True)
 class TexelOperator:
