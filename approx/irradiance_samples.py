@@ -105,8 +105,8 @@ class SamplePatches:
 def _candidates(shape, count: int, rng) -> tuple[np.ndarray, np.ndarray]:
     u = rng.random((2, count)).astype(np.float32)
     ps = shape.sample_position(0.0, mi.Point2f(u[0], u[1]))
-    p = np.array(ps.p, dtype=np.float64).T
-    n = np.array(ps.n, dtype=np.float64).T
+    p = np.asarray(ps.p).astype(np.float64).T       # one copy out of Dr.Jit, then widened (the same values)
+    n = np.asarray(ps.n).astype(np.float64).T
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     ok = np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(n), axis=1) & (norm[:, 0] > 0.5)
     return p[ok], n[ok] / norm[ok]
@@ -150,7 +150,7 @@ def poisson_disk_samples(shape, spacing: float, *, seed: int = 0, candidates_per
     # Voronoi areas, estimated by the nearest sample of many more uniform points (relative noise
     # 1 / sqrt(area_points_per_sample)).
     q, _ = _candidates(shape, area_points_per_sample * len(chosen), rng)
-    _, nearest = cKDTree(sp).query(q)
+    _, nearest = cKDTree(sp).query(q, workers=-1)     # every core: the same nearest samples
     share = np.bincount(nearest, minlength=len(chosen)).astype(np.float64) * (area / len(q))
     if np.sum(np.einsum("ij,ij->i", sp - sp.mean(axis=0), sn) * share) < 0.0:
         sn = -sn                                # inward winding: flip to outward

@@ -114,8 +114,8 @@ class PRCRenderer:
         self._state: LumitexelState | None = None
         self._previous_indirect = None
         self._images: dict = {}
-        # Partial re-shading (:meth:`lumitexel_state`): the one-bounce maps without the translucent
-        # objects' light for the materials they were shaded with, the objects whose BRDF changed since
+        # Partial re-shading (:meth:`lumitexel_state`): the one-bounce maps (with the translucent objects'
+        # light on the texels that see them) for the materials they were shaded with, the objects whose BRDF changed since
         # (None: every object), and every object whose parameters were ever set (what a reset of all
         # objects changes).
         self._direct_plain = None
@@ -172,25 +172,30 @@ class PRCRenderer:
         if self._state1 is None:
             with self.timer("reshade_lumitexels"):
                 dirty, previous = self._dirty_objects, self._direct_plain
+                if dirty is not None:
+                    # The texels that see a translucent object are re-shaded plain, then get the objects'
+                    # current light added (their light depends on every edit through what lights them).
+                    dirty = dirty | self.translucent.object_ids()
                 self._direct_plain = None                 # no reference of ours: scattered in place if unshared
-                plain = lum.direct(materials, previous=previous, objects=dirty)
-                self._direct_plain, self._dirty_objects = plain, set()
-                d = self.add_translucent_light(mi.Float(plain))
-                self._state1 = LumitexelState(direct=d, indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches),
+                d = self.add_translucent_light(lum.direct(materials, previous=previous, objects=dirty))
+                self._direct_plain, self._dirty_objects = d, set()
+                # The state's own reference: the next partial re-shade then writes in place once the
+                # state is dropped, and copies first while someone (an editor's undo) keeps it.
+                self._state1 = LumitexelState(direct=mi.Float(d), indirect=dr.zeros(mi.Float, lum.bounce_size ** 2 * 3 * lum.n_caches),
                                               converged=True)
         if not bounces:
             return self._state1
         if self._state is None:
             with self.timer("iterate_bounces"):
-                d_in = None
-                if self.translucent_renderer() is None:
-                    # The direct maps are the plain ones: their convolution input is updated where they
-                    # changed (with translucent objects their light changes everywhere after any edit).
-                    dirty, previous = self._input_dirty, self._direct_input
-                    self._direct_input = None
-                    self._direct_input = lum.direct_input(self._state1.direct, previous=previous, objects=dirty)
-                    self._input_dirty = set()
-                    d_in = mi.Float(self._direct_input)       # the state's own reference (copy on write)
+                # The convolution input is updated where the direct maps changed: the edited objects'
+                # texels and those that see a translucent object (their light added anew).
+                dirty, previous = self._input_dirty, self._direct_input
+                if dirty is not None:
+                    dirty = dirty | self.translucent.object_ids()
+                self._direct_input = None
+                self._direct_input = lum.direct_input(self._state1.direct, previous=previous, objects=dirty)
+                self._input_dirty = set()
+                d_in = mi.Float(self._direct_input)           # the state's own reference (copy on write)
                 self._state = lum.solve(materials, tolerance=self.prc.tolerance, max_iterations=self.prc.max_iterations,
                                         initial=self._previous_indirect, direct=self._state1.direct, direct_input=d_in)
             self._previous_indirect = self._state.indirect

@@ -108,6 +108,8 @@ class TranslucentRenderer:
         self.sample_terms = SampleRadiance(self.settings.model)
         self._indirect = None           # indirect irradiance per sample (computed, or set_indirect)
         self._indirect_of = None        # the samples it belongs to
+        self._direct = None             # the lights' irradiance per sample (BRDF edits leave it as it is)
+        self._direct_of = None          # the samples it belongs to
 
     @property
     def objects(self) -> list:
@@ -191,8 +193,20 @@ class TranslucentRenderer:
         indirect : mi.Color3f, optional
             Indirect irradiance per sample to use instead of :meth:`indirect_irradiance`.
         """
-        E = direct_irradiance(self.samples, self.scene_data.lights, self.visibility)
-        return E + (self.indirect_irradiance() if indirect is None else indirect)
+        return self.direct_irradiance() + (self.indirect_irradiance() if indirect is None else indirect)
+
+    def direct_irradiance(self) -> "mi.Color3f":
+        """The lights' irradiance at the samples (:func:`approx.irradiance_samples.direct_irradiance`, evaluated).
+
+        It depends on the samples, the lights and ``visibility`` only -- not on any BRDF, nor on the
+        medium's albedo -- so it is computed once per set of samples (a ``sigma_t`` edit gives new ones)
+        and every frame and every BRDF edit reuses it.
+        """
+        if self._direct_of is not self.samples:
+            self._direct = direct_irradiance(self.samples, self.scene_data.lights, self.visibility)
+            dr.eval(self._direct)
+            self._direct_of = self.samples
+        return self._direct
 
     # -- frame ------------------------------------------------------------------------------------
     def render(self, gbuffer) -> TranslucentResult:

@@ -154,6 +154,17 @@ class TranslucentGI:
         mode = self.settings.indirect_with_caches
         return self.base.translucent_renderer("external" if mode in CACHE_SOURCES else mode)
 
+    def object_ids(self) -> set:
+        """Ids of the translucent objects (empty for a scene without any).
+
+        Their lumitexel texels are the only ones :meth:`add_light` writes: a partial re-shade
+        (:meth:`approx.lumitexel.Lumitexels.direct` with ``objects``) that includes them returns their texels
+        to the plain one-bounce light, and :meth:`add_light` adds the objects' current light on top -- the
+        maps a full re-shade plus :meth:`add_light` gives, with no full-size pass.
+        """
+        tr = self.renderer()
+        return set() if tr is None else {int(o.object_id) for o in tr.objects}
+
     # -- cold: once per view and samples ---------------------------------------------------------------
     def source(self, lumitexels: Lumitexels) -> CacheIrradiance | None:
         """Indirect irradiance of the samples from the caches (traced once), or None (another source)."""
@@ -210,9 +221,10 @@ class TranslucentGI:
         Parameters
         ----------
         direct_maps : mi.Float
-            :meth:`approx.lumitexel.Lumitexels.direct` (cache-major ``N x N`` maps). Updated in place (a
-            scatter-add into the texels that see an object; Dr.Jit copies it first if another array shares
-            it) and returned.
+            :meth:`approx.lumitexel.Lumitexels.direct` (cache-major ``N x N`` maps) whose texels that see an
+            object hold their plain one-bounce light (a full re-shade, or a partial one that included
+            :meth:`object_ids`). Updated in place (a scatter-add into those texels only; Dr.Jit copies it
+            first if another array shares it) and returned.
         lumitexels : approx.lumitexel.Lumitexels
 
         Returns

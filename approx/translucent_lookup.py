@@ -103,10 +103,12 @@ class SampleRadiance:
                                         / np.maximum(np.bincount(inv, host.area, level.count), 1e-30)
                                         for a in range(3)], axis=1)
                     margin = math.sqrt(3) * obj.spacing * 2 ** l
-                lists = tree.query_ball_point(centers, level.outer + margin)
-                c_idx = np.repeat(np.arange(len(lists)), [len(x) for x in lists]).astype(np.uint32)
-                r_idx = np.concatenate([np.asarray(x, dtype=np.int64) for x in lists]).astype(np.uint32) \
-                    if len(lists) else np.zeros(0, np.uint32)
+                # Every (cluster, receiver) within reach, from one dual-tree traversal (no per-cluster
+                # lists), cluster-major with the receivers ascending.
+                near = cKDTree(centers).sparse_distance_matrix(tree, level.outer + margin, output_type="ndarray")
+                order = np.argsort(near["i"].astype(np.int64) * obj.count + near["j"])
+                c_idx = near["i"][order].astype(np.uint32)
+                r_idx = near["j"][order].astype(np.uint32)
                 pairs.append(SamplePairs(k, l, mi.UInt32(c_idx), mi.UInt32(r_idx), len(c_idx)))
         self._pairs, self._pairs_of, self._fixed = pairs, hierarchy.samples, None
         return pairs

@@ -520,3 +520,63 @@ def test20_prc_full_on_an_optically_thin_object(tmp_path):
     img, mask = out.image, out.channels["translucent_mask"] > 0.5
     assert np.isfinite(img).all() and img.min() >= 0.0
     assert mask.any() and img[mask].mean() > 0.0
+
+
+def test21_warm_brdf_edit_touches_only_the_edited_and_translucent_texels():
+    """A BRDF edit of an opaque object next to a translucent one: the partial re-shade (the edited object's
+    texels and the texels that see the translucent object, whose light is added anew) gives the maps of a
+    full re-shade plus the objects' light, bit for bit, and so does the partial convolution input; the
+    image lands on a cold renderer's with the same materials.
+
+    The objects' light is the same up to rounding: the samples' diffusion sums are atomic scatter-adds,
+    whose order varies between runs. The translucent light reaches the caches one edit late (``feedback = previous``: the samples are lit
+    through the last frame's converged caches), so both renderers render once more after a no-op edit
+    before the images are compared: then both light the samples through converged caches of the same
+    materials, and differ by the warm-started bounce iteration's tolerance only.
+    """
+    reference.use_variant()
+    scene = reference.load_scene(SCENES / "translucent.xml", res=(32, 32))
+    settings = PRCSettings(caches=400, lumitexel_size=16, bounce_size=16)
+    r = PRCRenderer(scene, prc=settings)
+    r.render("full")
+    lum, materials = r.lumitexels(), r.scene_data.materials
+    ids = r.translucent.object_ids()
+    assert ids == {materials.index("creature")}
+    floor = materials.index("floor")
+    m2 = lum.size ** 2
+
+    def floats(objects):
+        t = np.asarray(lum.object_texels(objects)).astype(np.int64)
+        out = np.zeros(3 * lum.n_caches * m2, dtype=bool)
+        out[((2 * (t // m2) * m2 + t)[:, None] + m2 * np.arange(3)[None]).reshape(-1)] = True
+        return out
+
+    floor_or_object = floats([floor, *ids])
+    assert 0.0 < floats(list(ids)).mean() < 0.2                 # a small set of the texels
+    before = np.asarray(r.lumitexel_state(bounces=False).direct).copy()
+    for edit in (dict(kd=[0.2, 0.3, 0.4]), dict(ks=[0.2, 0.2, 0.2], alpha=40.0), dict(kd=[0.5, 0.4, 0.3])):
+        r.set_material("floor", **edit)
+        state = r.lumitexel_state()
+        got = np.asarray(r.lumitexel_state(bounces=False).direct)
+        full = np.asarray(r.translucent.add_light(lum.direct(materials), lum))      # the full path, same inputs
+        # Bit for bit off the object's texels; on them to rounding (the samples' sums are atomic adds).
+        on_object = floats(list(ids))
+        assert np.array_equal(got[~on_object], full[~on_object])
+        assert np.abs(got - full).max() <= 1e-6 * np.abs(full).max()      # measured 6e-8 of 1.0
+        changed = got != before
+        assert changed[floats([floor])].any() and not changed[~floor_or_object].any()
+        assert np.array_equal(np.asarray(state.direct_input),
+                              np.asarray(lum.builder.convolution_input(mi.Float(got), lum.n_caches)))
+        before = got.copy()
+        r.render("full")
+    current = materials.describe("floor")
+    r.set_material("floor", **current)                           # no-op: feedback from converged caches
+    warm = r.render("full").image
+    cold = PRCRenderer(reference.load_scene(SCENES / "translucent.xml", res=(32, 32)), prc=settings)
+    cold.set_material("floor", **current)
+    cold.render("full")
+    cold.set_material("floor", **current)
+    ref = cold.render("full").image
+    err = relmse(warm, ref)
+    print("warm vs cold relMSE", err)
+    assert err < 1e-5, err          # measured 1.2e-07
