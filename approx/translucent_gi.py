@@ -204,7 +204,7 @@ class TranslucentGI:
 
     def setup(self, lumitexels: Lumitexels) -> None:
         """The cold parts that hang on the samples and the view, timed: the gather rays and pairs, the hit
-        records on the objects."""
+        records on the objects and the profile terms their light sums."""
         if self.renderer() is None:
             return
         if self._source is None and self.settings.indirect_with_caches in CACHE_SOURCES:
@@ -213,6 +213,12 @@ class TranslucentGI:
         if self._records is None:
             with self.timer("translucent_records"):
                 self.records(lumitexels)
+        if self._records.points is not None:
+            with self.timer("translucent_terms"):
+                # The light-independent profile terms the records' light sums (:meth:`add_light`; cached
+                # by their owner until the medium changes): cold work, timed with the set-up.
+                tr = self.renderer()
+                tr.sample_terms.fixed_terms(tr.hierarchy)
 
     # -- warm: per frame --------------------------------------------------------------------------------
     def add_light(self, direct_maps, lumitexels: Lumitexels):
