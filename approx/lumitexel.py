@@ -766,8 +766,9 @@ class Lumitexels:
     def pyramid(self, state: LumitexelState, *, include_raw: bool = True):
         """The pre-convolved levels of the lumitexels ``D + I`` (:class:`approx.preconvolve.Pyramid`).
 
-        ``include_raw=False`` leaves out the raw ``N x N`` level (lookups then stop at the convolution
-        input's raw level): what the iteration uses.
+        ``include_raw=False`` leaves out the raw ``N x N`` level, the alpha -> infinity limit (lookups then
+        stop at the sharpest convolved level, see :func:`approx.preconvolve.level_plan`): what the
+        translucent coupling's gathers use.
         """
         b, m = self.builder, self.bounce_size
         add_input = self._resample(state.indirect, m, b.input_size)
