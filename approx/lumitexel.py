@@ -120,16 +120,6 @@ class HitRecords:
         return dr.width(self.wo)
 
 
-def _cat(parts):
-    """Concatenate the lanes of flat or nested (Vector3f, Color3f, ...) Dr.Jit arrays."""
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    if dr.depth_v(first) > 1:
-        return type(first)(*[dr.concat([p[i] for p in parts]) for i in range(len(first))])
-    return dr.concat(parts)
-
-
 def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
     """Trace every texel of every cache's ``size x size`` map once (evaluated).
 
@@ -142,11 +132,16 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
     d_local = mi.Vector3f(np.ascontiguousarray(dirs.T))
     dr.make_opaque(d_local)
     total = C * T
-    fields = {k: [] for k in ("p", "n", "ng", "uv", "object_id", "valid", "kd", "ks", "alpha")}
-    wo_parts, nf_parts, dist_parts = [], [], []
+    # The chunks' kernels scatter straight into the full-size arrays: no per-chunk copies to concatenate
+    # (which would hold every field twice), and the surface interactions stay in registers.
+    kinds = {"p": mi.Point3f, "n": mi.Vector3f, "ng": mi.Vector3f, "uv": mi.Point2f, "object_id": mi.UInt32,
+             "valid": mi.Bool, "kd": mi.Color3f, "ks": mi.Color3f, "alpha": mi.Float}
+    fields = {k: dr.empty(kind, total) for k, kind in kinds.items()}
+    wo_all, nf_all, dist_all = dr.empty(mi.Vector3f, total), dr.empty(mi.Vector3f, total), dr.empty(mi.Float, total)
+    dr.eval(*fields.values(), wo_all, nf_all, dist_all)
     for start in range(0, total, _TRACE_CHUNK):          # chunks of lanes (memory), not a loop over caches
         count = min(_TRACE_CHUNK, total - start)
-        lane = start + dr.arange(mi.UInt32, count)
+        lane = dr.opaque(mi.UInt32, start) + dr.arange(mi.UInt32, count)   # data: one kernel for every chunk
         c = lane // T
         t = lane - c * T
         dl = dr.gather(mi.Vector3f, d_local, t)
@@ -162,15 +157,14 @@ def trace_hit_records(scene_data, caches, size: int) -> HitRecords:
         wo = dr.select(pts.valid, -d, mi.Vector3f(0.0))
         nf = dr.select(dr.dot(pts.n, wo) < 0.0, -pts.n, pts.n)
         dist = dr.select(pts.valid, si.t, 0.0)
-        dr.eval(pts, wo, nf, dist)
-        for k in fields:
-            fields[k].append(getattr(pts, k))
-        wo_parts.append(wo)
-        nf_parts.append(nf)
-        dist_parts.append(dist)
-    points = SurfacePoints(**{k: _cat(v) for k, v in fields.items()})
-    return HitRecords(size=size, n_caches=C, points=points, wo=_cat(wo_parts), normal=_cat(nf_parts),
-                      distance=_cat(dist_parts))
+        for k in kinds:
+            dr.scatter(fields[k], getattr(pts, k), lane)
+        dr.scatter(wo_all, wo, lane)
+        dr.scatter(nf_all, nf, lane)
+        dr.scatter(dist_all, dist, lane)
+        dr.eval()                                         # one kernel per chunk, writing every field
+    return HitRecords(size=size, n_caches=C, points=SurfacePoints(**fields), wo=wo_all, normal=nf_all,
+                      distance=dist_all)
 
 
 def footprint_variance(records: HitRecords):
@@ -358,8 +352,9 @@ class Lumitexels:
         s_it = int(min(iteration_input, self.builder.input_size, self.bounce_size))
         self.bounce_builder = PyramidBuilder(self.bounce_size, level_plan(self.bounce_size, input_size=s_it))
         self.records = trace_hit_records(scene_data, caches, self.size)
+        # Not evaluated: each light's terms below are computed in one kernel straight from the records, so
+        # the light samples (directions, irradiance, visibility) are never stored.
         self.light = light_samples(self.records.points, self.records.wo, scene_data.lights, visibility)
-        dr.eval(self.light)
         if self.bounce_size == self.size:
             self.bounce_records = self.records
         else:
@@ -390,8 +385,12 @@ class Lumitexels:
                 pts.kd = dr.gather(mi.Color3f, table.base_kd, pts.object_id, pts.valid)
                 pts.ks = dr.gather(mi.Color3f, table.base_ks, pts.object_id, pts.valid)
                 pts.alpha = dr.select(pts.valid, dr.gather(mi.Float, table.base_alpha, pts.object_id, pts.valid), 1.0)
+        # The set-up's temporaries (dropped record fields, pair copies) go back to the system instead of
+        # staying in Dr.Jit's allocation cache, where blocks of their sizes would not be reused.
+        dr.flush_malloc_cache()
         self.pairs = self._bounce_pairs(neighbours, weight, max_normal_deg)
         self._slots = self._slot_data()
+        dr.flush_malloc_cache()
 
     @property
     def n_caches(self) -> int:
@@ -404,11 +403,13 @@ class Lumitexels:
         same caches' maps (the pyramid gathers are the cost of re-shading).
         """
         rec = self.bounce_records
-        valid = np.asarray(rec.points.valid, dtype=bool)
-        q = np.flatnonzero(valid)
-        p = np.asarray(rec.points.p, dtype=np.float64).T[q]
-        n = np.asarray(rec.normal, dtype=np.float64).T[q]
+        q = np.flatnonzero(rec.points.valid.numpy())
+        q_j = mi.UInt32(q.astype(np.uint32))
+        p = dr.gather(mi.Point3f, rec.points.p, q_j).numpy().T        # valid records only, float32 as stored
+        n = dr.gather(mi.Vector3f, rec.normal, q_j).numpy().T
+        del q_j
         cache, w = neighbour_pairs(self.caches, p, n, weight=weight, max_normal_deg=max_normal_deg, k=k)
+        del p, n
         keep = w > 0.0                                        # (Q, k)
         if q.size == 0:
             # No lumitexel ray hit a surface (e.g. a lone plane): one zero-weight pair on record 0 keeps every
@@ -416,19 +417,22 @@ class Lumitexels:
             q = np.zeros(1, dtype=np.int64)
             cache, w = np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1))
             keep = np.ones((1, 1), dtype=bool)
-        # Query slots in the order of their best cache: consecutive lanes read the same caches' maps.
+        # Query slots in the order of their best cache: consecutive lanes read the same caches' maps. The
+        # rows are permuted into slot order before flattening, so the pairs come out grouped by slot (the
+        # order CachePairs.grouped's stable sort gives) and that sort finds them sorted.
         slot_order = np.argsort(cache[:, 0], kind="stable")
         records = q[slot_order]
-        slot_of = np.empty(q.size, dtype=np.int64)
-        slot_of[slot_order] = np.arange(q.size)
-        slot = np.broadcast_to(slot_of[:, None], keep.shape)[keep]
-        rec_of_pair = np.broadcast_to(q[:, None], keep.shape)[keep]
+        keep, cache, w = keep[slot_order], cache[slot_order], w[slot_order]
+        slot = np.broadcast_to(np.arange(q.size)[:, None], keep.shape)[keep]
+        rec_of_pair = np.broadcast_to(records[:, None], keep.shape)[keep]
         c_np, w_np = cache[keep], w[keep]
+        del keep, cache, w
         r_j = mi.UInt32(rec_of_pair.astype(np.uint32))
         c_j = mi.UInt32(c_np.astype(np.uint32))
         nq = dr.gather(mi.Vector3f, rec.normal, r_j)
         woq = dr.gather(mi.Vector3f, rec.wo, r_j)
         u_n, v_n, u_r, v_r = lookup_coords(self.caches, c_j, nq, woq)
+        dr.eval(u_n, v_n, u_r, v_r)                           # one kernel, not one per coordinate
         return CachePairs.grouped(slot, c_j, mi.Float(w_np.astype(np.float32)), u_n, v_n, u_r, v_r, q.size,
                                   order=mi.UInt32(records.astype(np.uint32)))
 
