@@ -61,6 +61,7 @@ References
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import drjit as dr
@@ -72,7 +73,7 @@ from reference.phong import phong_lobes, reflect
 from .direct import light_samples
 from .paraboloid import paraboloid_grid
 from .preconvolve import PyramidBuilder, _jit_operator, apply_operator, level_plan
-from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_pairs
+from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_plan, shading_plan
 from .surface import SurfacePoints
 
 __all__ = ["HitRecords", "trace_hit_records", "footprint_variance", "widened_exponent", "to_maps", "maps_to_numpy", "LumitexelState", "Lumitexels"]
@@ -222,6 +223,30 @@ def footprint_variance(records: HitRecords):
 def widened_exponent(alpha, variance):
     """``alpha'`` with ``1/alpha' = 1/alpha + variance`` (a lobe blurred by the footprint)."""
     return dr.rcp(dr.rcp(dr.maximum(alpha, 1e-6)) + variance)
+
+
+@functools.lru_cache(maxsize=16)
+def _padded_taps(kind: str, in_size: int, out_size: int):
+    """The taps of :func:`approx.preconvolve._jit_operator` ``(kind, in_size, out_size)`` as ``K`` per row:
+    ``(K, col, weight)`` with tap ``j`` of row ``o`` at ``o K + j``. Rows with fewer taps (a box filter's
+    texels at the disk's rim) are padded with their own first column and weight 0, so straight-line code
+    over ``K`` taps computes :meth:`approx.preconvolve._JitOperator.apply`'s sums bit for bit
+    (``fma(0, x, acc) = acc`` for finite ``x``) and reads no texel the row does not."""
+    op = _jit_operator(kind, in_size, out_size)
+    if op.uniform:
+        return op.uniform, op.col, op.weight
+    start, col, w = op.op.row_start, op.op.col, op.op.weight
+    counts = np.diff(start)
+    K = int(counts.max())
+    rows = np.repeat(np.arange(counts.size), counts)
+    slot = np.arange(col.size) - start[rows]
+    pcol = np.repeat(col[np.minimum(start[:-1], col.size - 1)][:, None], K, axis=1)
+    pw = np.zeros((counts.size, K), dtype=np.float32)
+    pcol[rows, slot] = col
+    pw[rows, slot] = w.astype(np.float32)
+    out = (K, mi.UInt32(pcol.reshape(-1).astype(np.uint32)), mi.Float(pw.reshape(-1)))
+    dr.make_opaque(out[1], out[2])
+    return out
 
 
 def _map_lanes(size: int, n_caches: int):
@@ -547,7 +572,7 @@ class Lumitexels:
         """
         b = self.builder
         op = _jit_operator("down", self.size, b.input_size) if b.input_size < self.size else None
-        if previous is None or objects is None or op is None or not op.uniform:
+        if previous is None or objects is None or op is None:
             out = b.convolution_input(maps, self.n_caches)
             dr.eval(out)
             return out
@@ -555,13 +580,14 @@ class Lumitexels:
         parts = []
         for obj in sorted(int(o) for o in objects):          # the objects edited, not data
             if obj not in cache:
-                cache[obj] = self._input_texels(op, self.object_texels([obj]))
+                cache[obj] = self._input_texels(self.object_texels([obj]))
             if cache[obj] is not None:
                 parts.append(cache[obj])
         if not parts:
             return previous
         texels = parts[0] if len(parts) == 1 else dr.concat(parts)
-        n, s2, m2, K = dr.width(texels), b.input_size ** 2, self.size ** 2, op.uniform
+        K, tap_col, tap_w = _padded_taps("down", self.size, b.input_size)
+        n, s2, m2 = dr.width(texels), b.input_size ** 2, self.size ** 2
         lane = dr.arange(mi.UInt32, 3 * n)
         k = lane // n                                         # channel-major: a packet reads one channel
         texel = dr.gather(mi.UInt32, texels, lane - k * n)
@@ -570,19 +596,20 @@ class Lumitexels:
         row = 3 * c + k
         acc = dr.zeros(mi.Float, 3 * n)
         for j in range(K):                                    # approx.preconvolve._JitOperator.apply's taps
-            col = dr.gather(mi.UInt32, op.col, o * K + j)
-            w = dr.gather(mi.Float, op.weight, o * K + j)
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            w = dr.gather(mi.Float, tap_w, o * K + j)
             acc = dr.fma(w, dr.gather(mi.Float, maps, row * m2 + col), acc)
         dr.scatter(previous, acc, row * s2 + o)
         dr.eval(previous)
         return previous
 
-    def _input_texels(self, op, texels):
+    def _input_texels(self, texels):
         """Convolution-input texels ``c S^2 + o`` whose filter taps read one of the map texels ``texels``
         (``c N^2 + o``), or None."""
         if texels is None:
             return None
-        m2, s2, K = self.size ** 2, self.builder.input_size ** 2, op.uniform
+        K, tap_col, _ = _padded_taps("down", self.size, self.builder.input_size)
+        m2, s2 = self.size ** 2, self.builder.input_size ** 2
         mask = dr.zeros(mi.Bool, self.n_caches * m2)
         dr.scatter(mask, True, texels)
         lane = dr.arange(mi.UInt32, self.n_caches * s2)
@@ -590,7 +617,7 @@ class Lumitexels:
         o = lane - c * s2
         hit = mi.Bool(False)
         for j in range(K):
-            hit |= dr.gather(mi.Bool, mask, c * m2 + dr.gather(mi.UInt32, op.col, o * K + j))
+            hit |= dr.gather(mi.Bool, mask, c * m2 + dr.gather(mi.UInt32, tap_col, o * K + j))
         out = dr.compress(hit)
         return out if dr.width(out) else None
 
@@ -656,14 +683,21 @@ class Lumitexels:
         dr.eval(out)
         return out
 
-    def _slot_radiance(self, pyramid, materials):
-        """The bounce records' indirect light from ``pyramid``, per query slot (Color3f, evaluated)."""
+    def _slot_radiance(self, pyramid, materials, plan=None):
+        """The bounce records' indirect light from ``pyramid``, per query slot (Color3f, evaluated);
+        ``plan``: :meth:`_slot_plan` of ``materials``, if already made."""
+        plan = self._slot_plan(pyramid, materials) if plan is None else plan
+        radiance = shade_plan(self._slots.pairs, pyramid, plan)
+        dr.eval(radiance)
+        return radiance
+
+    def _slot_plan(self, pyramid, materials):
+        """The bounce records' :class:`approx.splat.ShadingPlan` for ``materials`` (footprint-widened
+        exponents), for pyramids of :attr:`bounce_builder`: fixed during one :meth:`solve`."""
         sl = self._slots
         kd, ks, alpha = materials.resolve(sl.points)
         alpha = widened_exponent(alpha, sl.footprint)
-        radiance = shade_pairs(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
-        dr.eval(radiance)
-        return radiance
+        return shading_plan(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
 
     def _slot_layout(self):
         """Per query slot: its own texel ``c M^2 + o`` in the ``bounce_size`` maps (where a map made from slots
@@ -698,15 +732,12 @@ class Lumitexels:
         sl, m, s_it = self._slots, self.bounce_size, self.bounce_builder.input_size
         if m == s_it:
             return slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
-        op = _jit_operator("down", m, s_it)
-        if not op.uniform:
-            return self._resample(slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches), m, s_it)
+        K, tap_col, tap_w = _padded_taps("down", m, s_it)
         c, k, o = _map_lanes(s_it, self.n_caches)
         acc = dr.zeros(mi.Float, 3 * s_it * s_it * self.n_caches)
-        K = op.uniform
         for j in range(K):                                       # the taps of a row, unrolled
-            col = dr.gather(mi.UInt32, op.col, o * K + j)
-            w = dr.gather(mi.Float, op.weight, o * K + j)
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            w = dr.gather(mi.Float, tap_w, o * K + j)
             src = dr.gather(mi.UInt32, sl.map_slot, c * (m * m) + col)
             acc = dr.fma(w, _gather_channel(values, src, k, src < sl.n_slots), acc)
         return acc
@@ -796,12 +827,21 @@ class Lumitexels:
         _, texels_per_slot = self._slot_layout()
         n_map = max(dr.width(i0), 1)
         mean_d = float(dr.mean(dr.abs(x_d))[0]) if dr.width(x_d) else 0.0
-        s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
+        # The previous solve's slot values when ``initial`` is its result, untouched since (its maps hold
+        # exactly those values, so this is _slots_from_maps(initial) without the gather).
+        last = self.__dict__.get("_last_solution")
+        if warm and last is not None and last[0] is initial and last[1] == initial.index:
+            s_cur = last[2]
+        else:
+            s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
+        self._last_solution = None
         x = x_d + self._slots_to_input(s_cur) if warm else x_d
-        deltas, s_prev = [], None
+        deltas, s_prev, plan = [], None, None
         for it in range(max_iterations):                  # iterations, not a loop over data
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
-            s_new = self._slot_radiance(pyr, materials)
+            if plan is None:                              # the BRDF is fixed during the solve: one plan
+                plan = self._slot_plan(pyr, materials)
+            s_new = self._slot_radiance(pyr, materials, plan)
             diff = s_new - s_cur
             # Both means' terms in one pass, reduced, then read back (one wait per iteration).
             terms = (texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z)),
@@ -833,7 +873,9 @@ class Lumitexels:
                 s_cur = s_cur + dr.opaque(mi.Float, rho / (1.0 - rho)) * (s_cur - s_prev)   # data: no recompile
                 state.extrapolation = rho / (1.0 - rho)
         state.indirect = slots_to_maps(s_cur, sl.map_slot, sl.n_slots, m, self.n_caches)
-        dr.eval(state.indirect)
+        dr.eval(state.indirect, s_cur)
+        # Kept for the next warm start (12 bytes per bounce query slot).
+        self._last_solution = (state.indirect, state.indirect.index, s_cur)
         return state
 
     def maps(self, state: LumitexelState):

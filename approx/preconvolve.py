@@ -521,11 +521,13 @@ class Pyramid:
         t = dr.clip((key - e_lo) / dr.maximum(e_hi - e_lo, 1e-6), 0.0, 1.0)
         return lo, hi, t
 
-    def lookup_between(self, lo, hi, t, cache, u, v, active=True):
-        """``(1 - t) level_lo + t level_hi`` at ``(u, v)`` (see :meth:`level_weights`)."""
+    def lookup_between(self, lo, hi, t, cache, u, v, active=True, *, may_be_top: bool = True):
+        """``(1 - t) level_lo + t level_hi`` at ``(u, v)`` (see :meth:`level_weights`); ``may_be_top=False``
+        promises that no active lane with ``t > 0`` has ``hi`` the last level (its separate storage is then
+        not read at all)."""
         active = mi.Bool(active)
         a = self._bilinear(lo, cache, u, v, active & (t < 1.0), may_be_top=False)   # lo < the last level
-        b = self._bilinear(hi, cache, u, v, active & (t > 0.0))
+        b = self._bilinear(hi, cache, u, v, active & (t > 0.0), may_be_top=may_be_top)
         return dr.select(t <= 0.0, a, dr.select(t >= 1.0, b, dr.lerp(a, b, t)))
 
     def lookup(self, cache, u, v, alpha, active=True):

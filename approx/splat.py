@@ -64,6 +64,7 @@ from .paraboloid import direction_to_map
 from .settings import SPLAT_WEIGHTS as WEIGHTS
 
 __all__ = ["WEIGHTS", "splat_weight", "splat_weight_numpy", "CachePairs", "lookup_coords", "shade_pairs",
+           "ShadingPlan", "shading_plan", "shade_plan",
            "SplatPairs", "build_splat_pairs", "neighbour_pairs"]
 
 #: Raw (cache, sample) lanes evaluated in one pass of :func:`build_splat_pairs` (bounds its temporaries).
@@ -172,6 +173,97 @@ class CachePairs:
         return pairs
 
 
+@dataclass
+class ShadingPlan:
+    """What :func:`shade_pairs` reads per query slot besides the pyramid's texels, for fixed BRDF parameters.
+
+    The bounce iteration shades the same records with the same parameters in every iteration: it makes the
+    plan once (:func:`shading_plan`) and shades each iteration's pyramid with it (:func:`shade_plan`), so
+    the parameters are gathered, the glossy slots found and their levels chosen once per edit, not once
+    per iteration.
+
+    Attributes
+    ----------
+    target : mi.UInt32 or None
+        The target of each slot (None: slot = target).
+    n_targets : int
+    kd : mi.Color3f
+        Per slot.
+    gloss : mi.Color3f
+        Per slot: ``ks (alpha+2)/(alpha+1) max(cos_o, 0)``, the factor of the glossy sum.
+    ok : mi.Bool
+        Per slot: ``valid`` at its target.
+    diffuse : mi.Bool
+        Per slot: ``ok`` and ``kd > 0`` (the diffuse lookups run there only).
+    glossy : list of tuple
+        ``(slots, lo, hi, t, may_be_top)`` groups of the slots with ``ks > 0``: their levels
+        (:meth:`approx.preconvolve.Pyramid.level_weights`), and whether a lane may read the pyramid's last
+        level (its separate storage; only lanes that may pay for its masked gathers).
+    """
+    target: object
+    n_targets: int
+    kd: object
+    gloss: object
+    ok: object
+    diffuse: object
+    glossy: list
+
+
+def shading_plan(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None) -> ShadingPlan:
+    """The :class:`ShadingPlan` of ``pairs`` for these parameters (arguments as :func:`shade_pairs`;
+    ``pyramid`` gives the level plan only: any pyramid of the same builder shades with it). Evaluated."""
+    slot = dr.arange(mi.UInt32, pairs.n_queries)
+    target = None if pairs.order is None else dr.gather(mi.UInt32, pairs.order, slot)
+    at = slot if target is None else target
+    kd_s, ks_s = dr.gather(mi.Color3f, kd, at), dr.gather(mi.Color3f, ks, at)
+    a_s, c_s = dr.gather(mi.Float, alpha, at), dr.gather(mi.Float, cos_o, at)
+    ok = (dr.full(mi.Bool, True, pairs.n_queries) if valid is None else dr.gather(mi.Bool, valid, at))
+    gloss = ks_s * ((a_s + 2.0) / (a_s + 1.0) * dr.maximum(c_s, 0.0))          # combine_lobes' factor
+    diffuse = ok & (dr.max(kd_s) > 0.0)
+    glossy = ok & (dr.max(ks_s) > 0.0)
+    lo, hi, t = pyramid.level_weights(a_s)
+    top = len(pyramid.levels) - 1
+    if len(pyramid.arrays) > 1 or pyramid.addend is not None:
+        # The last level lies apart (the raw N x N maps plus the iterated term): only the slots whose
+        # upper level is that one read it; the others run the lookups of one buffer.
+        needs_top = glossy & (hi == top) & (t > 0.0)
+        masks = ((glossy & ~needs_top, False), (needs_top, True))
+    else:
+        needs_top = None
+        masks = ((glossy, True),)
+    dr.eval(kd_s, gloss, ok, diffuse, glossy, lo, hi, t, *(m for m, _ in masks))
+    groups = []
+    for mask, may_be_top in masks:                       # two groups at most, not a loop over data
+        g = dr.compress(mask)
+        if dr.width(g):
+            group = (g, dr.gather(mi.UInt32, lo, g), dr.gather(mi.UInt32, hi, g), dr.gather(mi.Float, t, g))
+            dr.eval(*group)
+            groups.append((*group, may_be_top))
+    if target is not None:
+        dr.eval(target)
+    return ShadingPlan(target=target, n_targets=dr.width(kd), kd=kd_s, gloss=gloss, ok=ok, diffuse=diffuse,
+                       glossy=groups)
+
+
+def shade_plan(pairs: CachePairs, pyramid, plan: ShadingPlan):
+    """Indirect radiance of every target of ``pairs`` from ``pyramid`` with a :class:`ShadingPlan`
+    (:func:`shade_pairs`'s gather form; not evaluated)."""
+    slot = dr.arange(mi.UInt32, pairs.n_queries)
+    # The glossy lookups (two levels, bilinear) cost twice the diffuse one: only on the plan's glossy slots.
+    g_sum = dr.zeros(mi.Color3f, pairs.n_queries)
+    for g_slots, lo, hi, t, may_be_top in plan.glossy:  # the plan's groups (two at most)
+        dr.scatter(g_sum, _glossy_sums(pairs, pyramid, g_slots, lo, hi, t, may_be_top), g_slots)
+    d_sum = _diffuse_sums(pairs, pyramid, slot, plan.diffuse)
+    out = plan.kd * d_sum + plan.gloss * g_sum
+    ok = plan.ok & dr.isfinite(out.x) & dr.isfinite(out.y) & dr.isfinite(out.z)
+    out = dr.select(ok, out, mi.Color3f(0.0))
+    if plan.target is None:
+        return out
+    result = dr.zeros(mi.Color3f, plan.n_targets)
+    dr.scatter(result, out, plan.target)
+    return result
+
+
 def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None, mode: str = "gather"):
     """Indirect radiance of every target from its pairs (module docstring formula).
 
@@ -189,10 +281,10 @@ def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None,
         Per target: 0 radiance where False.
     mode : str
         ``gather`` (default): one lane per query slot loops over its pairs and sums (no atomics; the level
-        weights of ``alpha`` are computed once per query). ``scatter``: one lane per pair, accumulated with
-        ``dr.scatter_reduce`` -- splatting as Gautron et al. write it; same result up to float rounding
-        (``tests/test_splat.py``), slower on the CPU (atomics contend where pairs share a target) and not
-        deterministic.
+        weights of ``alpha`` are computed once per query, :func:`shading_plan`). ``scatter``: one lane per
+        pair, accumulated with ``dr.scatter_reduce`` -- splatting as Gautron et al. write it; same result up
+        to float rounding (``tests/test_splat.py``), slower on the CPU (atomics contend where pairs share a
+        target) and not deterministic.
 
     Returns
     -------
@@ -203,27 +295,7 @@ def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None,
         return _shade_scatter(pairs, pyramid, kd, ks, alpha, cos_o, valid)
     if mode != "gather":
         raise ValueError(f"unknown shading mode '{mode}' (use gather or scatter)")
-    slot = dr.arange(mi.UInt32, pairs.n_queries)
-    target = slot if pairs.order is None else dr.gather(mi.UInt32, pairs.order, slot)
-    kd_s, ks_s = dr.gather(mi.Color3f, kd, target), dr.gather(mi.Color3f, ks, target)
-    a_s, c_s = dr.gather(mi.Float, alpha, target), dr.gather(mi.Float, cos_o, target)
-    ok = mi.Bool(True) if valid is None else dr.gather(mi.Bool, valid, target)
-    d_sum = _diffuse_sums(pairs, pyramid, slot, ok & (dr.max(kd_s) > 0.0))
-    # The glossy lookups (two levels, bilinear) cost twice the diffuse one: run them only on the query
-    # slots whose ks is non-zero now (found after every edit by a compress: data, no recompile).
-    glossy = ok & (dr.max(ks_s) > 0.0)
-    dr.eval(glossy)
-    g_slots = dr.compress(glossy)
-    g_sum = dr.zeros(mi.Color3f, pairs.n_queries)
-    if dr.width(g_slots):
-        g_part = _glossy_sums(pairs, pyramid, g_slots, dr.gather(mi.Float, a_s, g_slots))
-        dr.scatter(g_sum, g_part, g_slots)
-    out = combine_lobes(d_sum, g_sum, kd_s, ks_s, a_s, c_s, ok)
-    if pairs.order is None:
-        return out
-    result = dr.zeros(mi.Color3f, dr.width(kd))
-    dr.scatter(result, out, target)
-    return result
+    return shade_plan(pairs, pyramid, shading_plan(pairs, pyramid, kd, ks, alpha, cos_o, valid=valid))
 
 
 @dr.syntax
@@ -242,8 +314,7 @@ def _diffuse_sums(pairs, pyramid, slot, active):
 
 
 @dr.syntax
-def _glossy_sums(pairs, pyramid, slot, alpha):
-    lo, hi, t = pyramid.level_weights(alpha)
+def _glossy_sums(pairs, pyramid, slot, lo, hi, t, may_be_top):
     k = dr.gather(mi.UInt32, pairs.start, slot)
     end = dr.gather(mi.UInt32, pairs.start, slot + 1)
     g_sum = dr.zeros(mi.Color3f, dr.width(slot))            # sum_c w_c P_alpha^c(R(wo))
@@ -251,7 +322,7 @@ def _glossy_sums(pairs, pyramid, slot, alpha):
         c = dr.gather(mi.UInt32, pairs.cache, k)
         w = dr.gather(mi.Float, pairs.weight, k)
         g_sum += w * pyramid.lookup_between(lo, hi, t, c, dr.gather(mi.Float, pairs.u_r, k),
-                                            dr.gather(mi.Float, pairs.v_r, k))
+                                            dr.gather(mi.Float, pairs.v_r, k), may_be_top=may_be_top)
         k += 1
     return g_sum
 
