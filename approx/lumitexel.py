@@ -745,9 +745,18 @@ class Lumitexels:
     def _resample(self, maps, in_size: int, out_size: int):
         if in_size == out_size:
             return maps
-        kind = "up" if out_size > in_size else "down"
-        out = apply_operator(kind, maps, in_size, out_size, self.n_caches)
-        return out
+        if out_size > in_size:
+            return apply_operator("up", maps, in_size, out_size, self.n_caches)
+        # The box filter as straight-line code over padded taps (no loop of a data-dependent length per
+        # lane): apply_operator's sums bit for bit.
+        K, tap_col, tap_w = _padded_taps("down", in_size, out_size)
+        c, k, o = _map_lanes(out_size, self.n_caches)
+        base = (3 * c + k) * (in_size * in_size)
+        acc = dr.zeros(mi.Float, 3 * out_size * out_size * self.n_caches)
+        for j in range(K):                                       # the taps of a row, unrolled
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            acc = dr.fma(dr.gather(mi.Float, tap_w, o * K + j), dr.gather(mi.Float, maps, base + col), acc)
+        return acc
 
     def pyramid(self, state: LumitexelState, *, include_raw: bool = True):
         """The pre-convolved levels of the lumitexels ``D + I`` (:class:`approx.preconvolve.Pyramid`).

@@ -221,22 +221,29 @@ def shading_plan(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None
     gloss = ks_s * ((a_s + 2.0) / (a_s + 1.0) * dr.maximum(c_s, 0.0))          # combine_lobes' factor
     diffuse = ok & (dr.max(kd_s) > 0.0)
     glossy = ok & (dr.max(ks_s) > 0.0)
-    lo, hi, t = pyramid.level_weights(a_s)
-    top = len(pyramid.levels) - 1
-    if len(pyramid.arrays) > 1 or pyramid.addend is not None:
-        # The last level lies apart (the raw N x N maps plus the iterated term): only the slots whose
-        # upper level is that one read it; the others run the lookups of one buffer.
-        needs_top = glossy & (hi == top) & (t > 0.0)
-        masks = ((glossy & ~needs_top, False), (needs_top, True))
-    else:
-        needs_top = None
-        masks = ((glossy, True),)
-    dr.eval(kd_s, gloss, ok, diffuse, glossy, lo, hi, t, *(m for m, _ in masks))
+    dr.eval(kd_s, gloss, ok, diffuse, glossy)
     groups = []
-    for mask, may_be_top in masks:                       # two groups at most, not a loop over data
-        g = dr.compress(mask)
-        if dr.width(g):
-            group = (g, dr.gather(mi.UInt32, lo, g), dr.gather(mi.UInt32, hi, g), dr.gather(mi.Float, t, g))
+    g = dr.compress(glossy)
+    if dr.width(g):
+        # The levels of the glossy slots only (the exponent is read there alone).
+        lo, hi, t = pyramid.level_weights(dr.gather(mi.Float, a_s, g))
+        dr.eval(lo, hi, t)
+        if len(pyramid.arrays) > 1 or pyramid.addend is not None:
+            # The last level lies apart (the raw N x N maps plus the iterated term): only the slots whose
+            # upper level is that one read it; the others run the lookups of one buffer.
+            needs_top = (hi == len(pyramid.levels) - 1) & (t > 0.0)
+            dr.eval(needs_top)
+            parts = ((dr.compress(~needs_top), False), (dr.compress(needs_top), True))
+        else:
+            parts = ((None, True),)
+        for idx, may_be_top in parts:                    # two groups at most, not a loop over data
+            if idx is None:
+                group = (g, lo, hi, t)
+            elif dr.width(idx):
+                group = (dr.gather(mi.UInt32, g, idx), dr.gather(mi.UInt32, lo, idx),
+                         dr.gather(mi.UInt32, hi, idx), dr.gather(mi.Float, t, idx))
+            else:
+                continue
             dr.eval(*group)
             groups.append((*group, may_be_top))
     if target is not None:
