@@ -279,12 +279,38 @@ def to_maps(values, size: int, n_caches: int):
     return _gather_channel(values, c * grid.traced_count + dr.gather(mi.UInt32, fill, o), k)
 
 
+def _texel_lanes(size: int, n_caches: int):
+    """One lane per texel of cache-major maps (all three channels): ``(c, o)`` of lane ``c size^2 + o``."""
+    M2 = size * size
+    idx = dr.arange(mi.UInt32, M2 * n_caches)
+    c = idx // M2
+    return c, idx - c * M2
+
+
+def _rows_from_texels(rgb, size: int, n_caches: int, add=None):
+    """Per-texel Color3f (lanes of :func:`_texel_lanes`) as cache-major maps, ``(3c + k) size^2 + o``, plus
+    ``add`` (maps of the same layout) if given: one scatter per channel (Dr.Jit runs each as its own
+    kernel, which computes only its channel of ``rgb``; still cheaper than one lane per float picking its
+    channel by three masked gathers)."""
+    M2 = size * size
+    c, o = _texel_lanes(size, n_caches)
+    out = dr.empty(mi.Float, 3 * M2 * n_caches)
+    row = 3 * c * M2 + o
+    for k in range(3):                                   # channels
+        v = rgb[k] if add is None else dr.gather(mi.Float, add, row + k * M2) + rgb[k]
+        dr.scatter(out, v, row + k * M2)
+    return out
+
+
 def slots_to_maps(values, map_slot, n_slots: int, size: int, n_caches: int):
     """Per-slot Color3f values to square maps (as :func:`to_maps`), texel ``c M^2 + o`` reading slot
-    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0)."""
-    c, k, o = _map_lanes(size, n_caches)
+    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0).
+
+    One lane per texel reads the slot's three channels at once (a slot lies anywhere in memory: one
+    random read per texel instead of one per float) and writes the three rows."""
+    c, o = _texel_lanes(size, n_caches)
     src = dr.gather(mi.UInt32, map_slot, c * (size * size) + o)
-    return _gather_channel(values, src, k, src < n_slots)
+    return _rows_from_texels(dr.gather(mi.Color3f, values, src, src < n_slots), size, n_caches)
 
 
 @dataclass
@@ -725,22 +751,24 @@ class Lumitexels:
         dr.eval(out)
         return out
 
-    def _slots_to_input(self, values):
-        """``_resample(slots_to_maps(values), bounce_size, S_it)`` in one pass: each texel of the iteration's
-        convolution input gathers its box filter's taps straight from the slots (no ``bounce_size`` maps
-        written). Same taps, weights and order as :func:`approx.preconvolve.apply_operator`."""
+    def _slots_to_input(self, values, add=None):
+        """``add + _resample(slots_to_maps(values), bounce_size, S_it)`` in one pass: each texel of the
+        iteration's convolution input gathers its box filter's taps straight from the slots, all three
+        channels of a tap at once (no ``bounce_size`` maps written). Same taps, weights and order as
+        :func:`approx.preconvolve.apply_operator`, so the same sums bit for bit."""
         sl, m, s_it = self._slots, self.bounce_size, self.bounce_builder.input_size
         if m == s_it:
-            return slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
+            out = slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
+            return out if add is None else add + out
         K, tap_col, tap_w = _padded_taps("down", m, s_it)
-        c, k, o = _map_lanes(s_it, self.n_caches)
-        acc = dr.zeros(mi.Float, 3 * s_it * s_it * self.n_caches)
+        c, o = _texel_lanes(s_it, self.n_caches)
+        acc = mi.Color3f(0.0)
         for j in range(K):                                       # the taps of a row, unrolled
             col = dr.gather(mi.UInt32, tap_col, o * K + j)
             w = dr.gather(mi.Float, tap_w, o * K + j)
             src = dr.gather(mi.UInt32, sl.map_slot, c * (m * m) + col)
-            acc = dr.fma(w, _gather_channel(values, src, k, src < sl.n_slots), acc)
-        return acc
+            acc = dr.fma(w, dr.gather(mi.Color3f, values, src, src < sl.n_slots), acc)
+        return _rows_from_texels(acc, s_it, self.n_caches, add)
 
     def _resample(self, maps, in_size: int, out_size: int):
         if in_size == out_size:
@@ -844,7 +872,7 @@ class Lumitexels:
         else:
             s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
         self._last_solution = None
-        x = x_d + self._slots_to_input(s_cur) if warm else x_d
+        x = self._slots_to_input(s_cur, x_d) if warm else x_d
         deltas, s_prev, plan = [], None, None
         for it in range(max_iterations):                  # iterations, not a loop over data
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
@@ -875,7 +903,7 @@ class Lumitexels:
             if done:
                 state.converged = True
                 break
-            x = x_d + self._slots_to_input(s_cur)
+            x = self._slots_to_input(s_cur, x_d)
         if extrapolate and len(deltas) >= 2 and deltas[-2] > 0:
             rho = deltas[-1] / deltas[-2]
             if 0.0 < rho < 0.95:
