@@ -8,6 +8,10 @@
   filled, no indirect pixel is NaN or black.
 - test04: the gather form of the splat equals the scatter_reduce form.
 - test05: neighbour lists for off-screen points, with the fallback when no zone reaches a point.
+- test06: pruning keeps each sample's weight sum.
+- test07: a shading plan over a pyramid whose last level lies apart (32x32 lumitexels): the glossy samples
+  split into those that may read the last level and those that cannot, and the plan's sums equal the
+  per-pair scatter form (every pair's own level choice and full lookup) at exponents from 1 to 3000.
 """
 from __future__ import annotations
 
@@ -24,8 +28,8 @@ from approx.gbuffer import render_gbuffer
 from approx.lumitexel import Lumitexels
 from approx.scene_data import SceneData
 from approx.shadowmap import build_shadow_maps
-from approx.splat import (WEIGHTS, build_splat_pairs, neighbour_pairs, shade_pairs, splat_weight,
-                          splat_weight_numpy)
+from approx.splat import (WEIGHTS, build_splat_pairs, neighbour_pairs, shade_pairs, shade_plan, shading_plan,
+                          splat_weight, splat_weight_numpy)
 
 from .conftest import SCENES
 
@@ -156,3 +160,29 @@ def test06_prune_keeps_each_samples_weight(small):
     # Every kept pair carries at least 5 % of its sample's (original) weight, up to the rescaling.
     q = np.asarray(pruned.query, dtype=np.int64)
     assert (np.asarray(pruned.weight) >= 0.05 * a[q] - 1e-6).all()
+
+
+def test07_plan_split_top_level(small):
+    """Lanes whose upper level is not the separate raw N x N level skip its storage; the sums stay the
+    per-pair scatter form's at every exponent."""
+    sd, gb, caches = small
+    sp = build_splat_pairs(gb, caches, sd)
+    lum = Lumitexels(sd, caches, build_shadow_maps(sd).visibility, size=32, bounce_size=16)
+    pyr = lum.pyramid(lum.solve(sd.materials, max_iterations=2))
+    assert len(pyr.arrays) == 2 and pyr.addend is not None      # the last level lies apart
+    n = gb.size
+    rng = np.random.default_rng(3)
+    alpha = mi.Float(np.exp(rng.uniform(0.0, math.log(3000.0), n)).astype(np.float32))
+    glossy = rng.random(n) < 0.7
+    ks = mi.Color3f(np.where(glossy[None, :], 0.4, 0.0).repeat(3, axis=0).astype(np.float32))
+    kd = mi.Color3f(np.full((3, n), 0.5, dtype=np.float32))
+    cos_o = dr.abs(dr.dot(gb.points.n, gb.wo))
+    plan = shading_plan(sp.pairs, pyr, kd, ks, alpha, cos_o, valid=gb.points.valid)
+    tops = [int(dr.width(g[0])) for g in plan.glossy if g[4]]
+    near = [int(dr.width(g[0])) for g in plan.glossy if not g[4]]
+    assert tops and near and tops[0] > 0 and near[0] > 0            # both kinds of lane present
+    a = np.asarray(shade_plan(sp.pairs, pyr, plan))
+    b = np.asarray(shade_pairs(sp.pairs, pyr, kd, ks, alpha, cos_o, valid=gb.points.valid, mode="scatter"))
+    assert np.isfinite(a).all() and a.max() > 0
+    err = np.abs(a - b).max() / np.abs(b).max()
+    assert err < 1e-5                                                # measured 6e-8 (float rounding)
