@@ -19,19 +19,24 @@ of the same bins (``reference.cache.cached_reference``, 1024 spp: rendered once,
 - test08: the image after a series of warm edits matches a cold renderer given the same materials.
 - test09: with 32x32 lumitexels, the convolution input of the direct maps is updated only where an edit
   changed them, bit for bit the full filter's, copy on write.
+- test10: the bounce iteration's maps and next convolution input made straight from the query slots (one
+  lane per texel, padded taps) equal the box filter applied to the maps, both as NumPy's dense product and
+  bit for bit as :func:`approx.preconvolve.apply_operator`.
 """
 from __future__ import annotations
 
 import math
 
 import drjit as dr
+import mitsuba as mi
 import numpy as np
 import pytest
 
 import reference
 from approx.caches import place_poisson
-from approx.lumitexel import Lumitexels
+from approx.lumitexel import Lumitexels, slots_to_maps
 from approx.paraboloid import paraboloid_grid
+from approx.preconvolve import apply_operator, downsample_operator
 from approx.prc import PRC_STAGES, PRCRenderer
 from approx.scene_data import SceneData
 from approx.settings import PRCSettings
@@ -234,8 +239,33 @@ def test09_partial_direct_input():
                       ("floor", dict(ks=[0.2, 0.2, 0.2], alpha=20.0))):
         r.set_material(obj, **edit)
         got = np.asarray(r.lumitexel_state().direct_input)
+        assert lum.__dict__.get("_object_inputs")                   # the partial path ran (its texel lists)
         assert np.array_equal(got, np.asarray(lum.builder.convolution_input(lum.direct(materials), lum.n_caches)))
         assert not np.array_equal(got, first)
     assert np.array_equal(np.asarray(snapshot["state"].direct_input), first)
     r.reset_material()
     assert np.array_equal(np.asarray(r.lumitexel_state().direct_input), first)
+
+
+def test10_slot_maps_and_input():
+    reference.use_variant()
+    r = PRCRenderer(reference.load_scene(SCENES / "cornell.xml", res=(32, 32)),
+                    prc=PRCSettings(caches=300, lumitexel_size=32, bounce_size=16))
+    lum = r.lumitexels()
+    sl, m, s_it, C = lum._slots, lum.bounce_size, lum.bounce_builder.input_size, lum.n_caches
+    assert s_it < m
+    rng = np.random.default_rng(5)
+    vals = rng.random((3, sl.n_slots)).astype(np.float32)
+    values = mi.Color3f(vals)
+    maps = slots_to_maps(values, sl.map_slot, sl.n_slots, m, C)
+    # Independent: each texel reads its slot (0 where none), cache-major (3c + k) M^2 + o.
+    ms = np.asarray(sl.map_slot, dtype=np.int64).reshape(C, m * m)
+    padded = np.concatenate([vals, np.zeros((3, 1), np.float32)], axis=1)
+    expect = padded[:, ms].transpose(1, 0, 2).reshape(-1)
+    assert np.array_equal(np.asarray(maps), expect)
+    x = np.asarray(lum._slots_to_input(values))
+    dense = downsample_operator(m, s_it).dense()
+    ref = np.einsum("oi,ri->ro", dense, expect.reshape(3 * C, m * m).astype(np.float64)).reshape(-1)
+    err = np.abs(x - ref).max() / np.abs(ref).max()
+    assert err < 1e-6                                                # measured 8.9e-8 (float32 sums)
+    assert np.array_equal(x, np.asarray(apply_operator("down", mi.Float(expect), m, s_it, C)))
