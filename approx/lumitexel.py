@@ -878,12 +878,12 @@ class Lumitexels:
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
             if plan is None:                              # the BRDF is fixed during the solve: one plan
                 plan = self._slot_plan(pyr, materials)
-            s_new = self._slot_radiance(pyr, materials, plan)
+            s_new = shade_plan(sl.pairs, pyr, plan)
             diff = s_new - s_cur
-            # Both means' terms in one pass, reduced, then read back (one wait per iteration).
+            # Both means' terms in the shading kernel itself, reduced, then read back (one wait per iteration).
             terms = (texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z)),
                      texels_per_slot * (dr.abs(s_new.x) + dr.abs(s_new.y) + dr.abs(s_new.z)))
-            dr.eval(*terms)
+            dr.eval(s_new, *terms)
             sums = tuple(dr.sum(t) for t in terms)
             dr.eval(*sums)
             delta, mean_i = (float(v[0]) / n_map for v in sums)

@@ -209,9 +209,11 @@ class ShadingPlan:
     glossy: list
 
 
-def shading_plan(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None) -> ShadingPlan:
+def shading_plan(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None, keep: bool = True) -> ShadingPlan:
     """The :class:`ShadingPlan` of ``pairs`` for these parameters (arguments as :func:`shade_pairs`;
-    ``pyramid`` gives the level plan only: any pyramid of the same builder shades with it). Evaluated."""
+    ``pyramid`` gives the level plan only: any pyramid of the same builder shades with it). Evaluated;
+    with ``keep=False`` (a plan used once) the per-slot factors ``kd`` and ``gloss`` stay unevaluated, so
+    the shading kernel computes them where it needs them instead of reading them back."""
     slot = dr.arange(mi.UInt32, pairs.n_queries)
     target = None if pairs.order is None else dr.gather(mi.UInt32, pairs.order, slot)
     at = slot if target is None else target
@@ -221,7 +223,9 @@ def shading_plan(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None
     gloss = ks_s * ((a_s + 2.0) / (a_s + 1.0) * dr.maximum(c_s, 0.0))          # combine_lobes' factor
     diffuse = ok & (dr.max(kd_s) > 0.0)
     glossy = ok & (dr.max(ks_s) > 0.0)
-    dr.eval(kd_s, gloss, ok, diffuse, glossy)
+    dr.eval(ok, diffuse, glossy)
+    if keep:
+        dr.eval(kd_s, gloss)
     groups = []
     g = dr.compress(glossy)
     if dr.width(g):
@@ -302,7 +306,7 @@ def shade_pairs(pairs: CachePairs, pyramid, kd, ks, alpha, cos_o, *, valid=None,
         return _shade_scatter(pairs, pyramid, kd, ks, alpha, cos_o, valid)
     if mode != "gather":
         raise ValueError(f"unknown shading mode '{mode}' (use gather or scatter)")
-    return shade_plan(pairs, pyramid, shading_plan(pairs, pyramid, kd, ks, alpha, cos_o, valid=valid))
+    return shade_plan(pairs, pyramid, shading_plan(pairs, pyramid, kd, ks, alpha, cos_o, valid=valid, keep=False))
 
 
 @dr.syntax
