@@ -73,7 +73,7 @@ from reference.phong import phong_lobes, reflect
 from .direct import light_samples
 from .paraboloid import paraboloid_grid
 from .preconvolve import ITERATION_INTERPOLATION, PyramidBuilder, _jit_operator, apply_operator, iteration_plan
-from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_pairs
+from .splat import CachePairs, lookup_coords, neighbour_pairs, shade_plan, shading_plan
 from .surface import SurfacePoints
 
 __all__ = ["HitRecords", "trace_hit_records", "footprint_variance", "widened_exponent", "to_maps", "maps_to_numpy", "LumitexelState", "Lumitexels"]
@@ -286,6 +286,30 @@ def _cached_pyramid_builder(size: int, levels, rank, interpolation: str):
     return PyramidBuilder(size, levels, rank=rank, interpolation=interpolation)
 
 
+@functools.lru_cache(maxsize=16)
+def _padded_taps(kind: str, in_size: int, out_size: int):
+    """The taps of :func:`approx.preconvolve._jit_operator` ``(kind, in_size, out_size)`` as ``K`` per row:
+    ``(K, col, weight)`` with tap ``j`` of row ``o`` at ``o K + j``. Rows with fewer taps (a box filter's
+    texels at the disk's rim) are padded with their own first column and weight 0, so straight-line code
+    over ``K`` taps computes :meth:`approx.preconvolve._JitOperator.apply`'s sums bit for bit
+    (``fma(0, x, acc) = acc`` for finite ``x``) and reads no texel the row does not."""
+    op = _jit_operator(kind, in_size, out_size)
+    if op.uniform:
+        return op.uniform, op.col, op.weight
+    start, col, w = op.op.row_start, op.op.col, op.op.weight
+    counts = np.diff(start)
+    K = int(counts.max())
+    rows = np.repeat(np.arange(counts.size), counts)
+    slot = np.arange(col.size) - start[rows]
+    pcol = np.repeat(col[np.minimum(start[:-1], col.size - 1)][:, None], K, axis=1)
+    pw = np.zeros((counts.size, K), dtype=np.float32)
+    pcol[rows, slot] = col
+    pw[rows, slot] = w.astype(np.float32)
+    out = (K, mi.UInt32(pcol.reshape(-1).astype(np.uint32)), mi.Float(pw.reshape(-1)))
+    dr.make_opaque(out[1], out[2])
+    return out
+
+
 def _map_lanes(size: int, n_caches: int):
     """One lane per float of cache-major maps: ``(c, k, o)`` of lane ``(3c + k) size^2 + o``."""
     M2 = size * size
@@ -316,12 +340,38 @@ def to_maps(values, size: int, n_caches: int):
     return _gather_channel(values, c * grid.traced_count + dr.gather(mi.UInt32, fill, o), k)
 
 
+def _texel_lanes(size: int, n_caches: int):
+    """One lane per texel of cache-major maps (all three channels): ``(c, o)`` of lane ``c size^2 + o``."""
+    M2 = size * size
+    idx = dr.arange(mi.UInt32, M2 * n_caches)
+    c = idx // M2
+    return c, idx - c * M2
+
+
+def _rows_from_texels(rgb, size: int, n_caches: int, add=None):
+    """Per-texel Color3f (lanes of :func:`_texel_lanes`) as cache-major maps, ``(3c + k) size^2 + o``, plus
+    ``add`` (maps of the same layout) if given: one scatter per channel (Dr.Jit runs each as its own
+    kernel, which computes only its channel of ``rgb``; still cheaper than one lane per float picking its
+    channel by three masked gathers)."""
+    M2 = size * size
+    c, o = _texel_lanes(size, n_caches)
+    out = dr.empty(mi.Float, 3 * M2 * n_caches)
+    row = 3 * c * M2 + o
+    for k in range(3):                                   # channels
+        v = rgb[k] if add is None else dr.gather(mi.Float, add, row + k * M2) + rgb[k]
+        dr.scatter(out, v, row + k * M2)
+    return out
+
+
 def slots_to_maps(values, map_slot, n_slots: int, size: int, n_caches: int):
     """Per-slot Color3f values to square maps (as :func:`to_maps`), texel ``c M^2 + o`` reading slot
-    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0)."""
-    c, k, o = _map_lanes(size, n_caches)
+    ``map_slot[c M^2 + o]`` (``n_slots``: no record there, radiance 0).
+
+    One lane per texel reads the slot's three channels at once (a slot lies anywhere in memory: one
+    random read per texel instead of one per float) and writes the three rows."""
+    c, o = _texel_lanes(size, n_caches)
     src = dr.gather(mi.UInt32, map_slot, c * (size * size) + o)
-    return _gather_channel(values, src, k, src < n_slots)
+    return _rows_from_texels(dr.gather(mi.Color3f, values, src, src < n_slots), size, n_caches)
 
 
 @dataclass
@@ -592,7 +642,7 @@ class Lumitexels:
         """
         b = self.builder
         op = _jit_operator("down", self.size, b.input_size) if b.input_size < self.size else None
-        if previous is None or objects is None or op is None or not op.uniform:
+        if previous is None or objects is None or op is None:
             out = b.convolution_input(maps, self.n_caches)
             dr.eval(out)
             return out
@@ -600,13 +650,14 @@ class Lumitexels:
         parts = []
         for obj in sorted(int(o) for o in objects):          # the objects edited, not data
             if obj not in cache:
-                cache[obj] = self._input_texels(op, self.object_texels([obj]))
+                cache[obj] = self._input_texels(self.object_texels([obj]))
             if cache[obj] is not None:
                 parts.append(cache[obj])
         if not parts:
             return previous
         texels = parts[0] if len(parts) == 1 else dr.concat(parts)
-        n, s2, m2, K = dr.width(texels), b.input_size ** 2, self.size ** 2, op.uniform
+        K, tap_col, tap_w = _padded_taps("down", self.size, b.input_size)
+        n, s2, m2 = dr.width(texels), b.input_size ** 2, self.size ** 2
         lane = dr.arange(mi.UInt32, 3 * n)
         k = lane // n                                         # channel-major: a packet reads one channel
         texel = dr.gather(mi.UInt32, texels, lane - k * n)
@@ -615,19 +666,20 @@ class Lumitexels:
         row = 3 * c + k
         acc = dr.zeros(mi.Float, 3 * n)
         for j in range(K):                                    # approx.preconvolve._JitOperator.apply's taps
-            col = dr.gather(mi.UInt32, op.col, o * K + j)
-            w = dr.gather(mi.Float, op.weight, o * K + j)
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            w = dr.gather(mi.Float, tap_w, o * K + j)
             acc = dr.fma(w, dr.gather(mi.Float, maps, row * m2 + col), acc)
         dr.scatter(previous, acc, row * s2 + o)
         dr.eval(previous)
         return previous
 
-    def _input_texels(self, op, texels):
+    def _input_texels(self, texels):
         """Convolution-input texels ``c S^2 + o`` whose filter taps read one of the map texels ``texels``
         (``c N^2 + o``), or None."""
         if texels is None:
             return None
-        m2, s2, K = self.size ** 2, self.builder.input_size ** 2, op.uniform
+        K, tap_col, _ = _padded_taps("down", self.size, self.builder.input_size)
+        m2, s2 = self.size ** 2, self.builder.input_size ** 2
         mask = dr.zeros(mi.Bool, self.n_caches * m2)
         dr.scatter(mask, True, texels)
         lane = dr.arange(mi.UInt32, self.n_caches * s2)
@@ -635,7 +687,7 @@ class Lumitexels:
         o = lane - c * s2
         hit = mi.Bool(False)
         for j in range(K):
-            hit |= dr.gather(mi.Bool, mask, c * m2 + dr.gather(mi.UInt32, op.col, o * K + j))
+            hit |= dr.gather(mi.Bool, mask, c * m2 + dr.gather(mi.UInt32, tap_col, o * K + j))
         out = dr.compress(hit)
         return out if dr.width(out) else None
 
@@ -701,14 +753,21 @@ class Lumitexels:
         dr.eval(out)
         return out
 
-    def _slot_radiance(self, pyramid, materials):
-        """The bounce records' indirect light from ``pyramid``, per query slot (Color3f, evaluated)."""
+    def _slot_radiance(self, pyramid, materials, plan=None):
+        """The bounce records' indirect light from ``pyramid``, per query slot (Color3f, evaluated);
+        ``plan``: :meth:`_slot_plan` of ``materials``, if already made."""
+        plan = self._slot_plan(pyramid, materials) if plan is None else plan
+        radiance = shade_plan(self._slots.pairs, pyramid, plan)
+        dr.eval(radiance)
+        return radiance
+
+    def _slot_plan(self, pyramid, materials):
+        """The bounce records' :class:`approx.splat.ShadingPlan` for ``materials`` (footprint-widened
+        exponents), for pyramids of :attr:`bounce_builder`: fixed during one :meth:`solve`."""
         sl = self._slots
         kd, ks, alpha = materials.resolve(sl.points)
         alpha = widened_exponent(alpha, sl.footprint)
-        radiance = shade_pairs(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
-        dr.eval(radiance)
-        return radiance
+        return shading_plan(sl.pairs, pyramid, kd, ks, alpha, sl.cos_o, valid=sl.points.valid)
 
     def _slot_layout(self):
         """Per query slot: its own texel ``c M^2 + o`` in the ``bounce_size`` maps (where a map made from slots
@@ -736,32 +795,40 @@ class Lumitexels:
         dr.eval(out)
         return out
 
-    def _slots_to_input(self, values):
-        """``_resample(slots_to_maps(values), bounce_size, S_it)`` in one pass: each texel of the iteration's
-        convolution input gathers its box filter's taps straight from the slots (no ``bounce_size`` maps
-        written). Same taps, weights and order as :func:`approx.preconvolve.apply_operator`."""
+    def _slots_to_input(self, values, add=None):
+        """``add + _resample(slots_to_maps(values), bounce_size, S_it)`` in one pass: each texel of the
+        iteration's convolution input gathers its box filter's taps straight from the slots, all three
+        channels of a tap at once (no ``bounce_size`` maps written). Same taps, weights and order as
+        :func:`approx.preconvolve.apply_operator`, so the same sums bit for bit."""
         sl, m, s_it = self._slots, self.bounce_size, self.bounce_builder.input_size
         if m == s_it:
-            return slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
-        op = _jit_operator("down", m, s_it)
-        if not op.uniform:
-            return self._resample(slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches), m, s_it)
-        c, k, o = _map_lanes(s_it, self.n_caches)
-        acc = dr.zeros(mi.Float, 3 * s_it * s_it * self.n_caches)
-        K = op.uniform
+            out = slots_to_maps(values, sl.map_slot, sl.n_slots, m, self.n_caches)
+            return out if add is None else add + out
+        K, tap_col, tap_w = _padded_taps("down", m, s_it)
+        c, o = _texel_lanes(s_it, self.n_caches)
+        acc = mi.Color3f(0.0)
         for j in range(K):                                       # the taps of a row, unrolled
-            col = dr.gather(mi.UInt32, op.col, o * K + j)
-            w = dr.gather(mi.Float, op.weight, o * K + j)
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            w = dr.gather(mi.Float, tap_w, o * K + j)
             src = dr.gather(mi.UInt32, sl.map_slot, c * (m * m) + col)
-            acc = dr.fma(w, _gather_channel(values, src, k, src < sl.n_slots), acc)
-        return acc
+            acc = dr.fma(w, dr.gather(mi.Color3f, values, src, src < sl.n_slots), acc)
+        return _rows_from_texels(acc, s_it, self.n_caches, add)
 
     def _resample(self, maps, in_size: int, out_size: int):
         if in_size == out_size:
             return maps
-        kind = "up" if out_size > in_size else "down"
-        out = apply_operator(kind, maps, in_size, out_size, self.n_caches)
-        return out
+        if out_size > in_size:
+            return apply_operator("up", maps, in_size, out_size, self.n_caches)
+        # The box filter as straight-line code over padded taps (no loop of a data-dependent length per
+        # lane): apply_operator's sums bit for bit.
+        K, tap_col, tap_w = _padded_taps("down", in_size, out_size)
+        c, k, o = _map_lanes(out_size, self.n_caches)
+        base = (3 * c + k) * (in_size * in_size)
+        acc = dr.zeros(mi.Float, 3 * out_size * out_size * self.n_caches)
+        for j in range(K):                                       # the taps of a row, unrolled
+            col = dr.gather(mi.UInt32, tap_col, o * K + j)
+            acc = dr.fma(dr.gather(mi.Float, tap_w, o * K + j), dr.gather(mi.Float, maps, base + col), acc)
+        return acc
 
     def pyramid(self, state: LumitexelState, *, include_raw: bool = True):
         """The pre-convolved levels of the lumitexels ``D + I`` (:class:`approx.preconvolve.Pyramid`).
@@ -842,17 +909,26 @@ class Lumitexels:
         _, texels_per_slot = self._slot_layout()
         n_map = max(dr.width(i0), 1)
         mean_d = float(dr.mean(dr.abs(x_d))[0]) if dr.width(x_d) else 0.0
-        s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
-        x = x_d + self._slots_to_input(s_cur) if warm else x_d
-        deltas, s_prev = [], None
+        # The previous solve's slot values when ``initial`` is its result, untouched since (its maps hold
+        # exactly those values, so this is _slots_from_maps(initial) without the gather).
+        last = self.__dict__.get("_last_solution")
+        if warm and last is not None and last[0] is initial and last[1] == initial.index:
+            s_cur = last[2]
+        else:
+            s_cur = self._slots_from_maps(initial) if warm else dr.zeros(mi.Color3f, sl.n_slots)
+        self._last_solution = None
+        x = self._slots_to_input(s_cur, x_d) if warm else x_d
+        deltas, s_prev, plan = [], None, None
         for it in range(max_iterations):                  # iterations, not a loop over data
             pyr = bb.build(None, self.n_caches, add_input=x, include_raw=False)
-            s_new = self._slot_radiance(pyr, materials)
+            if plan is None:                              # the BRDF is fixed during the solve: one plan
+                plan = self._slot_plan(pyr, materials)
+            s_new = shade_plan(sl.pairs, pyr, plan)
             diff = s_new - s_cur
-            # Both means' terms in one pass, reduced, then read back (one wait per iteration).
+            # Both means' terms in the shading kernel itself, reduced, then read back (one wait per iteration).
             terms = (texels_per_slot * (dr.abs(diff.x) + dr.abs(diff.y) + dr.abs(diff.z)),
                      texels_per_slot * (dr.abs(s_new.x) + dr.abs(s_new.y) + dr.abs(s_new.z)))
-            dr.eval(*terms)
+            dr.eval(s_new, *terms)
             sums = tuple(dr.sum(t) for t in terms)
             dr.eval(*sums)
             delta, mean_i = (float(v[0]) / n_map for v in sums)
@@ -872,14 +948,16 @@ class Lumitexels:
             if done:
                 state.converged = True
                 break
-            x = x_d + self._slots_to_input(s_cur)
+            x = self._slots_to_input(s_cur, x_d)
         if extrapolate and len(deltas) >= 2 and deltas[-2] > 0:
             rho = deltas[-1] / deltas[-2]
             if 0.0 < rho < 0.95:
                 s_cur = s_cur + dr.opaque(mi.Float, rho / (1.0 - rho)) * (s_cur - s_prev)   # data: no recompile
                 state.extrapolation = rho / (1.0 - rho)
         state.indirect = slots_to_maps(s_cur, sl.map_slot, sl.n_slots, m, self.n_caches)
-        dr.eval(state.indirect)
+        dr.eval(state.indirect, s_cur)
+        # Kept for the next warm start (12 bytes per bounce query slot).
+        self._last_solution = (state.indirect, state.indirect.index, s_cur)
         return state
 
     def maps(self, state: LumitexelState):
