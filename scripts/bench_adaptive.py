@@ -60,7 +60,7 @@ def glossy_object(r) -> str:
 def run_one(scene_path: Path, res: int, caches: int, placement: str, ref, *, warm_runs: int, seed: int) -> dict:
     """Cold start, the unedited ``full`` image's error, then timed warm BRDF changes."""
     import drjit as dr
-    from bench_prc import kernels_compiled, load, make_renderer, peak_rss_gib
+    from bench_prc import load, make_renderer, peak_rss_gib, timed_warm_edits
     from matedit.core.metrics import flip, relmse
     scene = load(scene_path, res)
     r = make_renderer(scene, caches=caches, placement=placement, seed=seed)
@@ -82,23 +82,7 @@ def run_one(scene_path: Path, res: int, caches: int, placement: str, ref, *, war
     counts = np.bincount(caches_set.objects, minlength=len(r.scene_data.names))
     out["caches_per_object"] = {n: int(c) for n, c in zip(r.scene_data.names, counts) if c}
     target = glossy_object(r)
-    edits = [dict(kd=[0.2, 0.3, 0.4]), dict(alpha=120.0), dict(kd=[0.3, 0.3, 0.3], alpha=40.0),
-             dict(ks=[0.3, 0.3, 0.3])]
-    warm, compiled = [], []
-    for i in range(warm_runs + 1):                         # the first is a warm-up of the edit path
-        r.set_material(target, **edits[i % len(edits)])
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        r.render("full")
-        dr.sync_thread()
-        dt = time.perf_counter() - t0
-        hist = dr.kernel_history()
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-        if i > 0:
-            warm.append(dt)
-            compiled.append(kernels_compiled(hist))
+    warm, compiled = timed_warm_edits(r, target, warm_runs)
     out.update(edited_object=target, warm_s=float(np.median(warm)), warm_runs_s=warm, warm_kernels_compiled=compiled,
                stats={k: v for k, v in r.stats().items() if k != "changes"}, peak_rss_gib=peak_rss_gib())
     return out

@@ -66,6 +66,34 @@ def make_renderer(scene, **prc):
     return PRCRenderer(scene, prc=PRCSettings(**prc))
 
 
+#: The BRDF changes the warm re-renders cycle through (each changes something, so nothing is cached).
+WARM_EDITS = (dict(kd=[0.2, 0.3, 0.4]), dict(alpha=120.0), dict(kd=[0.3, 0.3, 0.3], alpha=40.0),
+              dict(ks=[0.3, 0.3, 0.3]))
+
+
+def timed_warm_edits(r, target, warm_runs: int):
+    """``warm_runs`` + 1 BRDF changes of ``target`` (:data:`WARM_EDITS`), each followed by a timed ``full``
+    re-render; the first is a warm-up of the edit path and is not kept. Returns (seconds, kernels compiled)
+    per kept re-render."""
+    import drjit as dr
+    warm, compiled = [], []
+    for i in range(warm_runs + 1):
+        r.set_material(target, **WARM_EDITS[i % len(WARM_EDITS)])
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        r.render("full")
+        dr.sync_thread()
+        dt = time.perf_counter() - t0
+        hist = dr.kernel_history()
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+        if i > 0:
+            warm.append(dt)
+            compiled.append(kernels_compiled(hist))
+    return warm, compiled
+
+
 def cold_and_warm(scene_path, res, caches, *, warm_runs=3, **prc):
     """Cold start, first render, then ``warm_runs`` BRDF changes each followed by a full re-render."""
     import drjit as dr
@@ -83,24 +111,7 @@ def cold_and_warm(scene_path, res, caches, *, warm_runs=3, **prc):
     out["cold_breakdown_s"] = {k: v["first_s"] for k, v in cold.items()}
     names = r.scene_data.names
     glossy = "floor" if "floor" in names else names[0]
-    edits = [dict(kd=[0.2, 0.3, 0.4]), dict(alpha=120.0), dict(kd=[0.3, 0.3, 0.3], alpha=40.0),
-             dict(ks=[0.3, 0.3, 0.3])]
-    warm = []
-    compiled = []
-    for i in range(warm_runs + 1):                            # the first is a warm-up of the edit path
-        r.set_material(glossy, **edits[i % len(edits)])
-        dr.set_flag(dr.JitFlag.KernelHistory, True)
-        dr.kernel_history()
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        img = r.render("full").image
-        dr.sync_thread()
-        dt = time.perf_counter() - t0
-        hist = dr.kernel_history()
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
-        if i > 0:
-            warm.append(dt)
-            compiled.append(kernels_compiled(hist))
+    warm, compiled = timed_warm_edits(r, glossy, warm_runs)
     t = r.timings()
     out["warm_s"] = warm
     out["warm_median_s"] = float(np.median(warm))

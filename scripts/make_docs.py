@@ -225,29 +225,32 @@ def _bench_prc_command(d: dict, out: str) -> str:
 # --------------------------------------------------------------------------------------------------------
 
 def _is_profile_prc(d: dict) -> bool:
-    return (isinstance(d.get("kernels"), list) and "stages_last_s" in d
+    return (isinstance(d.get("kernels"), list) and "stages_median_s" in d and isinstance(d.get("edits"), list)
             and all(isinstance(k, dict) and "ms_per_edit" in k for k in d["kernels"]))
 
 
 def _profile_prc(d: dict) -> Section:
-    stages = d.get("stages_last_s") or {}
     s = Section()
-    s.tables.append(Table(f"Warm edit (the floor's kd) at {_res(d.get('res'))}, {num(d.get('caches'))} caches: "
-                          f"stages (bounce iterations per edit: {', '.join(num(i) for i in d.get('iterations') or [])})",
-                          ["stage", "last run (ms)"], [[k, ms(v)] for k, v in stages.items()]))
+    edits = d.get("edits") or []
+    s.notes.append(f"{_scene(d.get('scene'))} at {_res(d.get('res'))}, {num(d.get('caches'))} caches: the bundled edits of "
+                   f"`{d.get('target')}`, warm median {num(d.get('warm_median_s'))} s (cold start {num(d.get('cold_s'))} s)")
+    t = Table("Warm edits", ["edit", "wall (s)", "kernels (ms)", "bounce iterations"])
+    t.rows = [[str(e.get("edit")), num(e.get("wall_s")), num(e.get("kernel_ms")), num(e.get("iterations"))] for e in edits]
+    s.tables.append(t)
+    stages = d.get("stages_median_s") or {}
+    s.tables.append(Table("Stages, median over the edits", ["stage", "ms"], [[k, ms(v)] for k, v in stages.items()]))
     kernels = d.get("kernels") or []
     total = sum(k.get("ms_per_edit") or 0.0 for k in kernels)
-    t = Table(f"Heaviest kernels per edit (type and lanes; all kernels together {num(total)} ms)",
+    k = Table(f"Heaviest kernels per edit (type and lanes; all kernels together {num(total)} ms)",
               ["kernel", "ms per edit", "launches per edit"])
-    t.rows = [[str(k.get("kernel")), num(k.get("ms_per_edit")), num(k.get("launches_per_edit"))] for k in kernels[:12]]
-    s.tables.append(t)
+    k.rows = [[str(x.get("kernel")), num(x.get("ms_per_edit")), num(x.get("launches_per_edit"))] for x in kernels[:12]]
+    s.tables.append(k)
     return s
 
 
 def _profile_prc_command(d: dict, out: str) -> str:
-    edits = len(d.get("iterations") or []) or 3
-    return (f"{_env(d.get('provenance'))}{PY} scripts/profile_prc.py --res {d.get('res')} --caches {d.get('caches')} "
-            f"--edits {edits} -o {out}")
+    return (f"{_env(d.get('provenance'))}{PY} scripts/profile_prc.py --scene {_scene(d.get('scene'))} --res {d.get('res')} "
+            f"--caches {d.get('caches')} --edits {len(d.get('edits') or []) or 6} -o {out}")
 
 
 # --------------------------------------------------------------------------------------------------------
