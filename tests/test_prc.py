@@ -79,8 +79,8 @@ def test01_settings():
 # Measured at 64x64 (reference noise relMSE: indirect1 0.0019, indirect 0.0025, full 0.0012):
 #   indirect1 relMSE 0.0102 (mean 2.9 % low), indirect 0.0093 (0.9 % low), full 0.0058 (0.3 % low).
 # The reference's own noise is a fifth to a quarter of these at this size; the thresholds leave 1.5x.
-# Since the faster Poisson placement (issue #14, another draw of the same density) indirect1 measures 0.0201:
-# a known regression at this small cache count, not yet understood (docs: issue #14's closing note).
+# Since the faster Poisson placement of issue #14 (another draw of the same density) indirect1 measures 0.0201;
+# over seeds 0-3 the old placement averages 0.0124 (0.0099-0.0156), the new 0.0138 (0.0098-0.0201).
 @pytest.mark.slow
 @pytest.mark.parametrize("stage, tol", [("indirect1", 0.024), ("indirect", 0.015), ("full", 0.009)])
 def test02_against_reference(renderer, refs, stage, tol, save_images):
