@@ -3,7 +3,7 @@
 
     .venv/bin/python scripts/make_scene_meshes.py [--data DIR] [--out DIR] [--check]
 
-Meshes written (binary little-endian PLY, float32 positions and vertex normals, int32 triangle indices;
+Meshes written (binary little-endian PLY, float32 positions and vertex normals, int32 triangle indices (16-bit for the gallery's meshes);
 Mitsuba's ``ply`` shape reads them):
 
 ``stanford-bunny.ply``
@@ -67,24 +67,28 @@ DEFAULT_OUT = REPO / "scenes" / "meshes"
 TEXTURES = "../textures"          # relative to --out: scenes/textures
 
 BUNNY_TRIANGLES = 69451
-MAX_BYTES = 3 * 1024 * 1024
+MAX_BYTES = 3_000_000
 
 
 # --------------------------------------------------------------------------------------------------------
 # PLY writer (our own: a fixed, minimal header, so output bytes do not depend on a library version)
 # --------------------------------------------------------------------------------------------------------
-def ply_bytes(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None, comment: str) -> bytes:
+def ply_bytes(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None, comment: str, *,
+              compact: bool = False) -> bytes:
+    """The PLY file's bytes. ``compact``: 16-bit vertex indices where the mesh has fewer than 65,536
+    vertices (the same triangles in 7 bytes instead of 13: the gallery's meshes stay under ``MAX_BYTES``)."""
     v = np.ascontiguousarray(vertices, dtype="<f4")
-    f = np.ascontiguousarray(faces, dtype="<i4")
+    itype, iname = ("<u2", "ushort") if compact and len(v) < 65536 else ("<i4", "int")
+    f = np.ascontiguousarray(faces, dtype=itype)
     header = ["ply", "format binary_little_endian 1.0", f"comment {comment}",
               f"element vertex {len(v)}", "property float x", "property float y", "property float z"]
     cols = [v]
     if normals is not None:
         header += ["property float nx", "property float ny", "property float nz"]
         cols.append(np.ascontiguousarray(normals, dtype="<f4"))
-    header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
+    header += [f"element face {len(f)}", f"property list uchar {iname} vertex_indices", "end_header"]
     vert_rec = np.concatenate(cols, axis=1).astype("<f4")
-    face_rec = np.zeros(len(f), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face_rec = np.zeros(len(f), dtype=[("n", "u1"), ("i", itype, (3,))])
     face_rec["n"] = 3
     face_rec["i"] = f
     return ("\n".join(header) + "\n").encode("ascii") + vert_rec.tobytes() + face_rec.tobytes()
@@ -286,7 +290,7 @@ def make_gallery_mesh(data: Path, name: str) -> tuple[bytes, trimesh.Trimesh]:
             sys.exit(f"error: {name} vertex normals are degenerate")
         normals /= n
     comment = f"{what}, all {n_tri} triangles, merged by position and normalised by scripts/make_scene_meshes.py"
-    return ply_bytes(mesh.vertices, mesh.faces, normals, comment), mesh
+    return ply_bytes(mesh.vertices, mesh.faces, normals, comment, compact=True), mesh
 
 
 # --------------------------------------------------------------------------------------------------------
