@@ -16,7 +16,8 @@ with two profile terms, each *per unit incident power* and already multiplied by
 
 where ``d_r = sqrt(r^2 + z_r^2)``, ``d_v = sqrt(r^2 + z_v^2)``, ``z_r = 1 / sigma_t'`` (the real source one
 mean free path deep), ``s_tr = sqrt(sigma_a / D)`` and ``z_v`` the depth of the mirrored (negative) source.
-The models differ in ``D``, ``z_v`` and the combination weights:
+The dipole models differ in ``D``, ``z_v`` and the combination weights (``pbd``, ``burley`` and ``burley_ss``
+below):
 ==========  ===============================  ======================  ==========================================
 model       D                                z_v (eta = 1: A = 1)    radiance
 ==========  ===============================  ======================  ==========================================
@@ -45,6 +46,41 @@ sources deeper, ``z^2 -> z^2 + c a^2`` (``c = 0.4``, chosen to follow the exact 
 softened profile blurs the peak the samples cannot resolve and conserves energy (``tests/test_dipole.py``
 test02 checks the totals against quadrature).
 
+**Photon beam diffusion** (``pbd``, Habel et al. 2013; pbrt-v4's ``BeamDiffusionMS`` read as a peer): light
+entering at ``xi`` first scatters at depths ``z ~ sigma_t e^{-sigma_t z}`` along the refracted (here: normal)
+beam, and each first-scatter point is a better dipole with its real source at ``z`` (``z_v = z + 4 D``)::
+    (phi, E)(r) = alpha'^2 int_0^inf sigma_t e^{-sigma_t z} kappa(r, z) (phi_1, E_1)(r; z) dz,
+    kappa = 1 - e^{-2 sigma_t (d_r + z)}
+
+(``phi_1``, ``E_1``: the dipole terms of a unit source; ``alpha'^2`` and ``kappa`` leave out the light
+that leaves after one scattering -- it is :func:`single_scattering`, which ``pbd`` adds, so nothing counts
+twice). The depth integral is a fixed ``PBD_NODES``-point Gauss-Laguerre rule, so the profile stays
+straight-line code; each node's dipole is softened by the footprint and rescaled to its own closed-form
+totals, with ``kappa`` at the node's own depth (the softened total then follows the point-source total
+only approximately: ``tests/test_dipole.py`` measures it). Radiance: the directional better-dipole form.
+
+**Normalized diffusion** (``burley``, Christensen & Burley 2015): ``R(r) = A (e^{-r/d} + e^{-r/(3d)}) /
+(8 pi d r)``, Lambertian, plane total ``A``. Their fits of ``A`` and ``d`` were made for a refractive
+boundary; here both are derived for eta = 1 instead:
+- ``A`` is the exact total reflectance of an index-matched isotropic half space under normal incidence,
+  ``1 - H(1) sqrt(1 - alpha)`` (Chandrasekhar's H-function; ``H(1)`` as Hapke's ``3 / (1 + 2 sqrt(1 -
+  alpha))`` times a quartic correction in ``sqrt(1 - alpha)``, fitted to the numerically solved H equation);
+- ``d`` (``_BURLEY_D``, a rational function of ``sqrt(1 - alpha)`` fitted to the median radius of the
+  ``pbd`` + single-scattering exitance profile under normal incidence): the profile's half-energy radius
+  is ``1.552 d``.
+The profile is evaluated at ``sqrt(r^2 + b^2)`` with ``b^2 = 0.4 a^2 + (1e-3 d)^2`` (the footprint softening;
+finite at ``r = 0`` even for a point) and rescaled to its plane total ``A`` in closed form.
+
+``burley_ss``: the same shape for the *multiply* scattered light only -- ``A_ms = A - alpha (1 - ln 2) / 2``
+(the exact total minus the exitance of the single-scattering term at normal incidence), ``d`` fitted to the
+median of ``pbd``'s multiple-scattering profile (``_BURLEY_D_MS``) -- plus the exact single-scattering term
+at the real incidence. In an isotropic half space the multiply scattered exitance hardly depends on the
+incidence (``r(mu_0) - SS(mu_0)`` from Chandrasekhar's H-functions is flat in ``mu_0``), while the single
+scattering carries the incidence and view dependence (``1 / (mu_i + mu_o)``), so the split keeps oblique light
+right without an incidence-dependent profile. Lambertian: the exact multiply scattered radiance of a half
+space under normal incidence, ``(H(mu) H(1) - 1) / (mu + 1)``, is within a few per cent of isotropic near the
+normal and darker only towards grazing views.
+
 Every function takes Dr.Jit arrays (``mi.Float`` or ``mi.Color3f``: per channel) or NumPy arrays, and is
 straight-line vector code (no branches on data). Parameters reach kernels as data, so an edit of
 ``sigma_t`` or ``albedo`` does not recompile.
@@ -58,6 +94,11 @@ References
    ``src/pbrt/bssrdf.cpp`` (``BeamDiffusionMS``) and Mitsuba 0.6 ``src/subsurface/dipole.cpp``, read as peers.
 .. [4] P. Hanrahan, W. Krueger, "Reflection from layered surfaces due to subsurface scattering", SIGGRAPH
    1993 -- the single-scattering term (:func:`single_scattering`).
+.. [5] P. H. Christensen, B. Burley, "Approximate reflectance profiles for efficient subsurface scattering",
+   Pixar technical memo 15-04, 2015 -- the normalized diffusion profile.
+.. [6] S. Chandrasekhar, "Radiative transfer", 1960, ch. IV-V; B. Hapke, "Bidirectional reflectance
+   spectroscopy 1", JGR 86, 1981 -- H-functions of isotropic scattering, the plane albedo
+   ``1 - H(mu_0) sqrt(1 - alpha)`` and the approximation ``H(mu) ~ (1 + 2 mu) / (1 + 2 mu sqrt(1 - alpha))``.
 """
 from __future__ import annotations
 
@@ -68,6 +109,7 @@ import drjit as dr
 import numpy as np
 
 from .settings import DIFFUSION_MODELS as MODELS
+from .settings import SINGLE_SCATTERING_DEFAULT
 
 __all__ = [
     "MODELS",
@@ -81,12 +123,30 @@ __all__ = [
     "total_reflectance",
     "effective_reach",
     "single_scattering",
+    "single_scattering_total",
+    "burley_parameters",
+    "SINGLE_SCATTERING_DEFAULT",
+    "PBD_NODES",
 ]
 
 #: ``c`` of the footprint softening ``z^2 -> z^2 + c a^2`` (module docstring).
 FOOTPRINT_SOFTENING = 0.4
 
 _INV_4PI = 1.0 / (4.0 * math.pi)
+
+#: Gauss-Laguerre nodes of the beam integral of ``pbd``: ``int_0^inf e^{-u} f(u) du ~ sum_k w_k f(u_k)``.
+PBD_NODES = 8
+_PBD_U, _PBD_W = np.polynomial.laguerre.laggauss(PBD_NODES)
+#: Gauss-Laguerre rule of the ``kappa`` share of ``pbd``'s plane totals (along ``d_r``).
+_RADIAL_U, _RADIAL_W = np.polynomial.laguerre.laggauss(24)
+#: ``burley``: ``d sigma_t`` as a rational function of ``x = sqrt(1 - albedo)`` (module docstring).
+_BURLEY_D = (1.34993, 9.24751, -4.86907, 11.95955, 19.28667)
+#: The same for ``burley_ss`` (its multiply scattered part).
+_BURLEY_D_MS = (1.70721, 3.26554, -0.77125, 6.54787, 2.13424)
+#: The Burley-type profiles.
+_BURLEY = ("burley", "burley_ss")
+#: ``H(1) / H_Hapke(1)`` of an isotropic half space as a polynomial in ``x`` (highest power first; 1 at ``x = 1``).
+_H1_CORRECTION = (-0.0590188, 0.2177996, -0.3096051, 0.1751856, 0.9756387)
 
 
 def _lib(*xs):
@@ -112,7 +172,7 @@ class ProfileWeights:
 def profile_weights(model: str) -> ProfileWeights:
     """Radiance weights of a model (module docstring table)."""
     _check_model(model)
-    if model == "jensen":
+    if model in ("jensen",) + _BURLEY:
         return ProfileWeights(0.0, 1.0 / math.pi, 0.0)
     return ProfileWeights(_INV_4PI, 0.0, 3.0 * _INV_4PI)
 
@@ -127,7 +187,8 @@ def dipole_geometry(sigma_t, albedo, model: str = "jensen"):
     albedo : array
         Single-scattering albedo in [0, 1], per channel.
     model : str
-        ``jensen`` or ``better``.
+        ``jensen``, or ``better`` / ``pbd`` (d'Eon's D; ``pbd``'s nominal real source, its beam quadrature in
+        :func:`profile_terms`). ``burley`` has no dipole: its geometry is ``better``'s (only for the reach).
 
     Returns
     -------
@@ -168,13 +229,90 @@ def _phi_total_over_D(z_r, z_v, D, s_tr, exp, maximum, select):
     return select(small, limit, exact)
 
 
-def profile_totals(sigma_t, albedo, model: str = "jensen"):
-    """Plane totals ``(int phi 2 pi r dr, int E 2 pi r dr)`` per unit power (module docstring)."""
+def _dipole_terms(r2, z_r, z_v, D, s_tr, b2, lib):
+    """Unit-power terms ``(phi, E)`` (no albedo) of a real source at ``z_r`` and its mirror at ``-z_v``, both
+    softened by ``b2`` and rescaled to the point sources' plane totals; also the softened real depth."""
+    exp, sqrt, maximum, select = lib
+    zr_s, zv_s = sqrt(z_r * z_r + b2), sqrt(z_v * z_v + b2)
+    E = _INV_4PI * (_flux_term(r2, zr_s, s_tr, sqrt, exp) + _flux_term(r2, zv_s, s_tr, sqrt, exp))
+    phi = _INV_4PI / D * (_fluence_term(r2, zr_s, s_tr, sqrt, exp) - _fluence_term(r2, zv_s, s_tr, sqrt, exp))
+    # Keep each plane total as for point sources (softening only redistributes the light).
+    E_ratio = (exp(-s_tr * z_r) + exp(-s_tr * z_v)) / (exp(-s_tr * zr_s) + exp(-s_tr * zv_s))
+    phi_ratio = (_phi_total_over_D(z_r, z_v, D, s_tr, exp, maximum, select)
+                 / maximum(_phi_total_over_D(zr_s, zv_s, D, s_tr, exp, maximum, select), 1e-30))
+    return phi * phi_ratio, E * E_ratio, zr_s
+
+
+def _unit_totals(z_r, z_v, D, s_tr, lib):
+    """Plane totals ``(int phi 2 pi r dr, int E 2 pi r dr)`` of the unit-power dipole (module docstring)."""
+    exp, sqrt, maximum, select = lib
+    return (_phi_total_over_D(z_r, z_v, D, s_tr, exp, maximum, select),
+            0.5 * (exp(-s_tr * z_r) + exp(-s_tr * z_v)))
+
+
+def _pbd_depths(sigma_t, D):
+    """Beam quadrature: ``(weight, z_r, z_v)`` per node; first-scatter depths ``z = u_k / sigma_t``."""
+    for u, w in zip(_PBD_U, _PBD_W):
+        z = float(u) / sigma_t
+        yield float(w), z, z + 4.0 * D
+
+
+def _kappa(r2, z_r, sigma_t, lib):
+    """Habel et al. 2013's ``kappa = 1 - e^{-2 sigma_t (d_r + z_r)}``: the share of a source's diffusion that has
+    scattered at least once more before leaving (the rest is single scattering, added exactly elsewhere)."""
+    exp, sqrt, _, _ = lib
+    return 1.0 - exp(-2.0 * sigma_t * (sqrt(r2 + z_r * z_r) + z_r))
+
+
+def burley_parameters(sigma_t, albedo, model: str = "burley"):
+    """Christensen & Burley 2015's ``(A, d)`` for an index-matched isotropic medium (module docstring):
+    ``burley`` the whole reflectance, ``burley_ss`` its multiply scattered part."""
     exp, sqrt, maximum, select = _lib(sigma_t, albedo)
+    x = sqrt(maximum(1.0 - albedo, 0.0))
+    k = _H1_CORRECTION
+    h1 = (k[4] + x * (k[3] + x * (k[2] + x * (k[1] + x * k[0])))) * 3.0 / (1.0 + 2.0 * x)
+    A = maximum(1.0 - h1 * x, 0.0)
+    c = _BURLEY_D if model == "burley" else _BURLEY_D_MS
+    d = (c[0] + c[1] * x + c[2] * x * x) / (1.0 + c[3] * x + c[4] * x * x) / sigma_t
+    if model != "burley":
+        A = maximum(A - single_scattering_total(albedo), 0.0)
+    return A, d
+
+
+def _burley_floor(d):
+    """Smallest softening radius of the Burley profile (keeps ``r = 0`` finite for a point footprint)."""
+    return 1e-3 * d
+
+
+def profile_totals(sigma_t, albedo, model: str = "jensen"):
+    """Plane totals ``(int phi 2 pi r dr, int E 2 pi r dr)`` per unit power (module docstring).
+
+    Closed forms for the dipoles and ``burley``; for ``pbd`` the beam quadrature of the dipoles' closed forms
+    minus the ``kappa`` share, integrated by a Gauss-Laguerre rule along ``d_r`` (its integrand decays as
+    ``e^{-2 sigma_t d_r}``).
+    """
+    _check_model(model)
+    lib = _lib(sigma_t, albedo)
+    exp, sqrt, maximum, select = lib
+    if model in _BURLEY:
+        A, _ = burley_parameters(sigma_t, albedo, model)
+        return 0.0 * A, A
     z_r, z_v, D, s_tr = dipole_geometry(sigma_t, albedo, model)
-    t_E = 0.5 * albedo * (exp(-s_tr * z_r) + exp(-s_tr * z_v))
-    t_phi = albedo * _phi_total_over_D(z_r, z_v, D, s_tr, exp, maximum, select)
-    return t_phi, t_E
+    if model != "pbd":
+        t_phi, t_E = _unit_totals(z_r, z_v, D, s_tr, lib)
+        return albedo * t_phi, albedo * t_E
+    t_phi, t_E = 0.0, 0.0
+    for w, zr, zv in _pbd_depths(sigma_t, D):
+        u_phi, u_E = _unit_totals(zr, zv, D, s_tr, lib)
+        c_phi, c_E = 0.0, 0.0               # int e^{-2 sigma_t (d_r + z_r)} (phi, E) 2 pi r dr
+        for v, W in zip(_RADIAL_U, _RADIAL_W):
+            d = zr + float(v) / (2.0 * sigma_t)
+            r2 = d * d - zr * zr
+            phi, E, _ = _dipole_terms(r2, zr, zv, D, s_tr, 0.0, lib)
+            scale = float(W) * exp(-4.0 * sigma_t * zr) * 2.0 * math.pi * d / (2.0 * sigma_t)
+            c_phi, c_E = c_phi + scale * phi, c_E + scale * E
+        t_phi, t_E = t_phi + w * (u_phi - c_phi), t_E + w * (u_E - c_E)
+    return albedo * albedo * t_phi, albedo * albedo * t_E
 
 
 def profile_terms(r, sigma_t, albedo, model: str = "jensen", *, footprint=0.0):
@@ -187,7 +325,7 @@ def profile_terms(r, sigma_t, albedo, model: str = "jensen", *, footprint=0.0):
     sigma_t, albedo : array
         Medium parameters per channel (broadcast against ``r``).
     model : str
-        ``jensen`` or ``better``.
+        One of :data:`MODELS` (module docstring).
     footprint : float or array
         Radius ``a`` of the patch the entering light stands for (0: a point); see the module docstring.
 
@@ -197,31 +335,53 @@ def profile_terms(r, sigma_t, albedo, model: str = "jensen", *, footprint=0.0):
         Fluence and exitance terms (1 / area). Finite for every ``r >= 0`` and ``albedo`` in [0, 1]
         (``E(0) = alpha' / (4 pi) (1/z_r^2 + ...)``; zero albedo gives zero).
     """
-    exp, sqrt, maximum, select = _lib(r, sigma_t, albedo, footprint)
-    z_r, z_v, D, s_tr = dipole_geometry(sigma_t, albedo, model)
+    _check_model(model)
+    lib = _lib(r, sigma_t, albedo, footprint)
+    exp, sqrt, maximum, select = lib
     r2 = r * r
     b2 = FOOTPRINT_SOFTENING * footprint * footprint
-    zr_s, zv_s = sqrt(z_r * z_r + b2), sqrt(z_v * z_v + b2)
-    E = albedo * _INV_4PI * (_flux_term(r2, zr_s, s_tr, sqrt, exp) + _flux_term(r2, zv_s, s_tr, sqrt, exp))
-    phi = albedo * _INV_4PI / D * (_fluence_term(r2, zr_s, s_tr, sqrt, exp)
-                                   - _fluence_term(r2, zv_s, s_tr, sqrt, exp))
-    # Keep each plane total as for point sources (softening only redistributes the light).
-    E_ratio = (exp(-s_tr * z_r) + exp(-s_tr * z_v)) / (exp(-s_tr * zr_s) + exp(-s_tr * zv_s))
-    phi_ratio = (_phi_total_over_D(z_r, z_v, D, s_tr, exp, maximum, select)
-                 / maximum(_phi_total_over_D(zr_s, zv_s, D, s_tr, exp, maximum, select), 1e-30))
-    return phi * phi_ratio, E * E_ratio
+    if model in _BURLEY:
+        A, d = burley_parameters(sigma_t, albedo, model)
+        f = _burley_floor(d)
+        b = sqrt(b2 + f * f)
+        rs = sqrt(r2 + b * b)
+        E = A * (exp(-rs / d) + exp(-rs / (3.0 * d))) / (8.0 * math.pi * d * rs)
+        # int_0^inf R(sqrt(r^2 + b^2)) 2 pi r dr = A (e^{-b/d} + 3 e^{-b/(3d)}) / 4: back to A.
+        E = E * 4.0 / (exp(-b / d) + 3.0 * exp(-b / (3.0 * d)))
+        return 0.0 * E, E
+    z_r, z_v, D, s_tr = dipole_geometry(sigma_t, albedo, model)
+    if model != "pbd":
+        phi, E, _ = _dipole_terms(r2, z_r, z_v, D, s_tr, b2, lib)
+        return albedo * phi, albedo * E
+    phi_sum, E_sum = 0.0, 0.0
+    for w, zr, zv in _pbd_depths(sigma_t, D):
+        phi, E, _ = _dipole_terms(r2, zr, zv, D, s_tr, b2, lib)
+        k = w * _kappa(r2, zr, sigma_t, lib)    # at the node's own depth: softening keeps its share
+        phi_sum, E_sum = phi_sum + k * phi, E_sum + k * E
+    a2 = albedo * albedo
+    return a2 * phi_sum, a2 * E_sum
 
 
-def total_reflectance(sigma_t, albedo, model: str = "jensen"):
+def total_reflectance(sigma_t, albedo, model: str = "jensen", *, single: bool | None = None):
     """Total diffuse reflectance of a half space (hemispherical exitance per unit incident power).
 
-    ``jensen``: ``int E 2 pi r dr``; ``better``: ``int (phi / 4 + E / 2) 2 pi r dr`` (the exitance of the
-    directional radiance).
+    ``jensen``: ``int E 2 pi r dr``; ``better`` and ``pbd``: ``int (phi / 4 + E / 2) 2 pi r dr`` (the exitance of
+    the directional radiance); ``burley``: its ``A`` (the fit holds every order). With ``single`` (default:
+    whether the model adds the single-scattering term, :data:`SINGLE_SCATTERING_DEFAULT`), plus the exitance of
+    :func:`single_scattering` under normal incidence, ``alpha (1 - ln 2) / 2`` (the searchlight
+    configuration every profile's ``Rd`` refers to).
     """
     t_phi, t_E = profile_totals(sigma_t, albedo, model)
-    if model == "jensen":
-        return t_E
-    return 0.25 * t_phi + 0.5 * t_E
+    R = t_E if model in ("jensen",) + _BURLEY else 0.25 * t_phi + 0.5 * t_E
+    if SINGLE_SCATTERING_DEFAULT[model] if single is None else single:
+        R = R + single_scattering_total(albedo)
+    return R
+
+
+def single_scattering_total(albedo):
+    """Hemispherical exitance of :func:`single_scattering` per unit power at normal incidence:
+    ``int_0^1 albedo / (4 pi) / (1 + mu) mu 2 pi dmu = albedo (1 - ln 2) / 2``."""
+    return albedo * (0.5 * (1.0 - math.log(2.0)))
 
 
 def jensen_total_reflectance(albedo, A: float = 1.0):
@@ -235,18 +395,31 @@ def effective_reach(sigma_t, albedo, *, tolerance: float = 1e-3, model: str = "j
     """Radius beyond which the profile carries under ``tolerance`` of its exitance (NumPy, host side).
 
     Found numerically on the slowest-decaying channel: the smallest ``r`` with
-    ``int_r^inf E 2 pi r dr <= tolerance * int_0^inf E 2 pi r dr``. For the dipole the tail is
-    ``alpha'/2 [z_r/d_r e^{-s d_r} + z_v/d_v e^{-s d_v}]`` in closed form.
+    ``int_r^inf E 2 pi r dr <= tolerance * int_0^inf E 2 pi r dr``. For a dipole the tail is
+    ``alpha'/2 [z_r/d_r e^{-s d_r} + z_v/d_v e^{-s d_v}]`` in closed form; ``pbd`` sums it over its beam
+    nodes (``kappa`` is 1 in the tail); ``burley``'s is ``e^{-r/d} / 4 + 3 e^{-r/(3 d)} / 4``.
     """
+    _check_model(model)
     st = np.atleast_1d(np.asarray(sigma_t, dtype=np.float64))
     al = np.atleast_1d(np.asarray(albedo, dtype=np.float64))
     st, al = np.broadcast_arrays(st, al)
     z_r, z_v, D, s_tr = dipole_geometry(st, al, model)
+    _, d_b = burley_parameters(st, al, model if model in _BURLEY else "burley")
     reach = 0.0
     for c in range(st.size):
-        def tail(r):
-            dr_, dv_ = math.hypot(r, z_r[c]), math.hypot(r, z_v[c])
-            return z_r[c] / dr_ * math.exp(-s_tr[c] * dr_) + z_v[c] / dv_ * math.exp(-s_tr[c] * dv_)
+        if model in _BURLEY:
+            def tail(r, d=d_b[c]):
+                return 0.25 * math.exp(-r / d) + 0.75 * math.exp(-r / (3.0 * d))
+        else:
+            if model == "pbd":
+                zr = _PBD_U / st[c]
+                nodes = (_PBD_W, zr, zr + 4.0 * D[c])
+            else:
+                nodes = (np.ones(1), np.array([z_r[c]]), np.array([z_v[c]]))
+
+            def tail(r, w=nodes[0], zr=nodes[1], zv=nodes[2], s=s_tr[c]):
+                dr_, dv_ = np.hypot(r, zr), np.hypot(r, zv)
+                return float(np.sum(w * (zr / dr_ * np.exp(-s * dr_) + zv / dv_ * np.exp(-s * dv_))))
         total = tail(0.0)
         if total <= 0.0:
             continue

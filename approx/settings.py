@@ -25,14 +25,17 @@ from dataclasses import asdict, dataclass, field, replace
 from matedit.core.settings import need as _need
 
 __all__ = ["GBufferSettings", "ShadowSettings", "PRCSettings", "TranslucentSettings", "ApproxSettings",
-           "SPLAT_WEIGHTS", "DIFFUSION_MODELS", "INDIRECT_WITH_CACHES", "PLACEMENTS"]
+           "SPLAT_WEIGHTS", "DIFFUSION_MODELS", "SINGLE_SCATTERING_DEFAULT", "INDIRECT_WITH_CACHES", "PLACEMENTS"]
 
 #: Cache placements (:func:`approx.caches.place_caches`).
 PLACEMENTS = ("poisson", "adaptive", "view")
 #: Splat weights of the radiance caches (:func:`approx.splat.splat_weight`).
 SPLAT_WEIGHTS = ("gautron", "gaussian")
 #: Diffusion profiles of translucent objects (:mod:`approx.dipole`).
-DIFFUSION_MODELS = ("jensen", "better")
+DIFFUSION_MODELS = ("jensen", "better", "pbd", "burley", "burley_ss")
+#: Whether a diffusion model adds the exact single-scattering term by default (:mod:`approx.dipole`): ``pbd``
+#: and ``burley_ss`` leave single scattering out of their profile, the others already hold it.
+SINGLE_SCATTERING_DEFAULT = {"jensen": False, "better": False, "pbd": True, "burley": False, "burley_ss": True}
 #: Indirect sources of translucent samples in the PRC stages; the first two read the radiance caches.
 INDIRECT_WITH_CACHES = ("gather", "lookup", "traced", "path", "none")
 
@@ -305,9 +308,14 @@ class TranslucentSettings:
     Attributes
     ----------
     model : str
-        Diffusion profile: ``jensen`` (classical dipole of Jensen et al. 2001, Lambertian; default: it compares
-        best with volpath, ``tests/test_dipole.py::test09``) or ``better`` (d'Eon 2012's D, directional
-        diffusion radiance).
+        Diffusion profile (:mod:`approx.dipole`): ``burley`` (default: Christensen & Burley 2015's normalized
+        diffusion with the total reflectance of an index-matched half space, every order in the profile),
+        ``burley_ss`` (the same for the multiply scattered light, plus the exact single scattering of the
+        lights: the closest to volpath on isolated objects, but the single scattering of *indirect* light is
+        not modelled, so objects lit mostly by other surfaces come out dark), ``jensen`` (classical dipole of
+        Jensen et al. 2001, Lambertian), ``better`` (d'Eon 2012's D, directional diffusion radiance) or
+        ``pbd`` (photon beam diffusion, Habel et al. 2013: better dipoles along the incident beam, multiple
+        scattering only). ``scripts/bench_profiles.py`` measures them against volpath on isolated objects.
     spacing_mfp : float
         Irradiance-sample spacing in mean free paths of the densest channel (default 1.0).
     sample_count : int or None
@@ -321,10 +329,12 @@ class TranslucentSettings:
         (default 2.0). Larger is more accurate and slower (level-0 footprint grows as its square).
     reach_tolerance : float
         The profile is cut where its tail holds this fraction of its exitance (default 1e-3).
-    single_scattering : bool
-        Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) (default False: the
-        dipole's real source, one mean free path deep, already holds the first scattering, so adding it
-        counts that light twice; ``tests/test_dipole.py`` compares both against volpath on a slab).
+    single_scattering : bool or None
+        Add the single-scattering term of a lit half space (Hanrahan & Krueger 1993) at each visible point.
+        None (default): as the model asks (:data:`SINGLE_SCATTERING_DEFAULT`, :attr:`adds_single_scattering`)
+        -- on for ``pbd``, whose profile leaves single scattering out, off for the others, whose profile
+        already holds it (their real source one mean free path deep stands for the first scattering; adding
+        the term counts that light twice). True/False force it (``scripts/bench_profiles.py`` measures both).
     indirect : str
         Indirect irradiance at the samples in the ``translucent`` stage: ``traced`` (one-bounce gather,
         :func:`approx.irradiance_samples.traced_indirect_irradiance`), ``path`` (path-traced gather with
@@ -352,13 +362,13 @@ class TranslucentSettings:
     seed : int
         Seed of the sample placement and the traced gather (default 0).
     """
-    model: str = "jensen"
+    model: str = "burley"
     spacing_mfp: float = 1.0
     sample_count: int | None = None
     min_samples: int = 1024
     near_spacings: float = 2.0
     reach_tolerance: float = 1e-3
-    single_scattering: bool = False
+    single_scattering: bool | None = None
     indirect: str = "traced"
     indirect_with_caches: str = "gather"
     feedback: str = "previous"
@@ -367,9 +377,18 @@ class TranslucentSettings:
     max_footprint: int = 48
     seed: int = 0
 
+    @property
+    def adds_single_scattering(self) -> bool:
+        """Whether the single-scattering term is added: ``single_scattering``, or the model's default."""
+        if self.single_scattering is None:
+            return SINGLE_SCATTERING_DEFAULT[self.model]
+        return bool(self.single_scattering)
+
     def validate(self) -> "TranslucentSettings":
         _need(self.model in DIFFUSION_MODELS, f"model={self.model}", "unknown diffusion model",
              f"use one of {', '.join(DIFFUSION_MODELS)}")
+        _need(self.single_scattering in (None, True, False), f"single_scattering={self.single_scattering}",
+             "single scattering is on, off or the model's default", "use true, false or leave it out")
         _need(math.isfinite(self.spacing_mfp) and 0.05 <= self.spacing_mfp <= 100, f"spacing_mfp={self.spacing_mfp}",
              "the sample spacing must be 0.05 to 100 mean free paths", "use e.g. 1.0")
         _need(self.sample_count is None or (isinstance(self.sample_count, int) and 16 <= self.sample_count <= 2_000_000),

@@ -240,13 +240,13 @@ class TranslucentRenderer:
             lanes = sums.view.lanes
             mu_o = dr.abs(dr.dot(dr.gather(mi.Vector3f, pts.n, lanes), dr.gather(mi.Vector3f, gbuffer.wo, lanes)))
             dr.scatter(multiple, diffusion_radiance(self.settings.model, sums.s_phi, sums.s_E, mu_o), lanes)
-            if self.settings.single_scattering:
+            if self.settings.adds_single_scattering:
                 single = dr.select(mine, self._single(obj, pts, gbuffer.wo, mine), single)
         radiance = multiple + single
         ok = dr.isfinite(radiance.x) & dr.isfinite(radiance.y) & dr.isfinite(radiance.z)
         radiance = dr.select(mask & ok, dr.maximum(radiance, 0.0), mi.Color3f(0.0))
         dr.eval(radiance, multiple, mask)
-        if self.settings.single_scattering:   # else a literal zero: nothing allocated for it
+        if self.settings.adds_single_scattering:   # else a literal zero: nothing allocated for it
             dr.eval(single)
         dr.sync_thread()
         t2 = time.perf_counter()
