@@ -68,8 +68,9 @@ boundary; here both are derived for eta = 1 instead:
 - ``d`` (``_BURLEY_D``, a rational function of ``sqrt(1 - alpha)`` fitted to the median radius of the
   ``pbd`` + single-scattering exitance profile under normal incidence): the profile's half-energy radius
   is ``1.552 d``.
-The profile is evaluated at ``sqrt(r^2 + b^2)`` with ``b^2 = 0.4 a^2 + (1e-3 d)^2`` (the footprint softening;
-finite at ``r = 0`` even for a point) and rescaled to its plane total ``A`` in closed form.
+The profile is evaluated at ``sqrt(r^2 + b^2)`` with ``b^2 = c a^2 + (1e-3 d)^2`` (the footprint softening,
+``c = BURLEY_SOFTENING``; finite at ``r = 0`` even for a point) and rescaled to its plane total ``A`` in
+closed form.
 
 ``burley_ss``: the same shape for the *multiply* scattered light only -- ``A_ms = A - alpha (1 - ln 2) / 2``
 (the exact total minus the exitance of the single-scattering term at normal incidence), ``d`` fitted to the
@@ -127,10 +128,15 @@ __all__ = [
     "burley_parameters",
     "SINGLE_SCATTERING_DEFAULT",
     "PBD_NODES",
+    "BURLEY_SOFTENING",
 ]
 
 #: ``c`` of the footprint softening ``z^2 -> z^2 + c a^2`` (module docstring).
 FOOTPRINT_SOFTENING = 0.4
+#: ``c`` of the Burley profiles' softening ``r^2 -> r^2 + c a^2``: their ``1/r`` peak is sharper than a dipole's, and
+#: with a softer footprint the sums at the samples (lumitexel lookup) and at the pixels (screen splats) agree
+#: (``tests/test_translucent.py`` test06).
+BURLEY_SOFTENING = 2.0
 
 _INV_4PI = 1.0 / (4.0 * math.pi)
 
@@ -343,7 +349,7 @@ def profile_terms(r, sigma_t, albedo, model: str = "jensen", *, footprint=0.0):
     if model in _BURLEY:
         A, d = burley_parameters(sigma_t, albedo, model)
         f = _burley_floor(d)
-        b = sqrt(b2 + f * f)
+        b = sqrt(BURLEY_SOFTENING / FOOTPRINT_SOFTENING * b2 + f * f)
         rs = sqrt(r2 + b * b)
         E = A * (exp(-rs / d) + exp(-rs / (3.0 * d))) / (8.0 * math.pi * d * rs)
         # int_0^inf R(sqrt(r^2 + b^2)) 2 pi r dr = A (e^{-b/d} + 3 e^{-b/(3d)}) / 4: back to A.

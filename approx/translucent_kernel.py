@@ -7,8 +7,10 @@ pairs of one level ``l`` of the sample hierarchy (:mod:`approx.translucent_hiera
     S_phi(x) = sum_c w_l(d) Phi_c phi(r_c),   S_E(x) = sum_c w_l(d) Phi_c E(r_c),   r_c = sqrt(d^2 + sigma_c^2)
 
 with ``d = |x - c|``, ``w_l`` the level's band weight, ``Phi_c`` the cluster's power, ``sigma_c^2`` its
-spread and ``phi``, ``E`` the dipole's fluence and exitance terms of :func:`approx.dipole.profile_terms`
-(Jensen et al. 2001 eqs. 4-5; d'Eon 2012 for ``better``), softened by the cluster's sample footprint.
+spread and ``phi``, ``E`` the profile's fluence and exitance terms of :func:`approx.dipole.profile_terms`
+(Jensen et al. 2001 eqs. 4-5; d'Eon 2012 for ``better``; Habel et al. 2013 for ``pbd``; Christensen & Burley
+2015 for ``burley`` and ``burley_ss``), softened by the cluster's sample footprint. Every model depends on the
+medium and ``r`` only, so clusters and cached terms serve them all.
 :func:`cluster_terms` evaluates ``w_l``, ``phi`` and ``E`` of pairs, :func:`scatter_terms` adds
 ``Phi_c phi`` and ``Phi_c E`` to the receivers; pairs whose terms do not depend on the light (fixed
 samples, fixed cluster centres) fold ``w_l`` into cached terms (:meth:`ClusterTerms.folded`).
@@ -60,7 +62,7 @@ def cluster_terms(obj: TranslucentObject, level: int, d, *, footprint, spread2=N
     spread2 : mi.Float, optional
         Per pair: the cluster's spread ``sigma_c^2``; None for single samples (evaluated at ``d``).
     model : str
-        Diffusion model (``jensen`` or ``better``).
+        Diffusion model (one of :data:`approx.dipole.MODELS`).
     weight : mi.Float, optional
         The band weight if already computed (pairs selected by it).
     """

@@ -76,7 +76,7 @@ def test02_projection_matches_gbuffer_pixels(write_scene):
 
 
 def _brute_force(tr, gb, mine):
-    """Exact sum over all samples at the pixels' receivers (NumPy), Jensen profile."""
+    """Exact sum over all samples at the pixels' receivers (NumPy), the renderer's (Lambertian) profile."""
     obj = tr.objects[0]
     E = np.array(tr.sample_irradiance()).T * np.array(tr.samples.area)[:, None]
     sp = tr.samples.host[0].p
@@ -91,7 +91,7 @@ def _brute_force(tr, gb, mine):
     for c in range(3):
         for chunk in np.array_split(np.arange(len(rec)), 8):
             d = np.linalg.norm(pos[rec[chunk], None, :] - sp[None, :, :], axis=2)
-            _, Et = dipole.profile_terms(d, obj.medium.sigma_t[c], obj.medium.albedo[c], "jensen",
+            _, Et = dipole.profile_terms(d, obj.medium.sigma_t[c], obj.medium.albedo[c], tr.settings.model,
                                          footprint=np.sqrt(area / np.pi)[None, :])
             out[chunk, c] = (Et * E[None, :, c]).sum(axis=1) / np.pi
     return rec, out
@@ -122,13 +122,15 @@ def test03_hierarchy_matches_brute_force(write_scene):
 
 @pytest.mark.slow
 def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
-    """Uniform irradiance E on a sphere much larger than the profile: Lo = E Rd / pi (Jensen's Rd)."""
+    """Uniform irradiance E on a sphere much larger than the profile: Lo = E Rd / pi (the default profile's Rd:
+    Lambertian, no single-scattering term; Jensen's closed form for ``jensen``)."""
     sd, gb, tr = _setup(write_scene, _medium_sphere(radius=0.9, sigma_t=100.0, center=(0, 0, 0)),
                         indirect="external", res=32)
     tr.visibility = lambda index, p, ng, active=True: dr.zeros(mi.Float, dr.width(p))  # no direct light
     tr.set_indirect(dr.full(mi.Color3f, 1.0, tr.samples.count))
     result = tr.render(gb)
-    rd = dipole.jensen_total_reflectance(0.95)
+    assert dipole.profile_weights(tr.settings.model).w_mu == 0 and not tr.settings.adds_single_scattering
+    rd = dipole.total_reflectance(100.0, 0.95, tr.settings.model)
     L = np.array(result.radiance).T[np.array(result.mask)]
     # Curvature (radius 90 mfp) and the reach cut (1e-3) leave under 2 %.
     assert np.median(L[:, 0]) == pytest.approx(rd / math.pi, rel=0.02)
