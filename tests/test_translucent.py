@@ -132,8 +132,9 @@ def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
     assert dipole.profile_weights(tr.settings.model).w_mu == 0 and not tr.settings.adds_single_scattering
     rd = dipole.total_reflectance(100.0, 0.95, tr.settings.model)
     L = np.array(result.radiance).T[np.array(result.mask)]
-    # Curvature (radius 90 mfp) and the reach cut (1e-3) leave under 2 %.
-    assert np.median(L[:, 0]) == pytest.approx(rd / math.pi, rel=0.02)
+    # Curvature (radius 90 mfp) and the reach cut (1e-3): jensen under 2 %; the default burley -2.4 % (measured:
+    # its 1/r peak puts more of the light near the entry point, where the sphere bends away from the plane).
+    assert np.median(L[:, 0]) == pytest.approx(rd / math.pi, rel=0.03)
 
 
 def test05_finite_and_plausible_for_thin_low_albedo_and_shadowed(write_scene):
