@@ -351,6 +351,17 @@ class TranslucentSettings:
         would otherwise ask for unbounded footprints; beyond it the profile is cut (reported in the result).
     seed : int
         Seed of the sample placement and the traced gather (default 0).
+    view_transmittance : bool
+        A camera ray that hits a translucent object also sees the scene behind it, attenuated by
+        ``exp(-sigma_t chord)`` (:class:`approx.translucent_transmittance.ViewTransmittance`; default True:
+        ``scripts/bench_translucent.py`` sweeps it, it matters below about ten mean free paths across).
+    light_transmittance : bool
+        Lights see through translucent objects, attenuated by ``exp(-sigma_t chord)`` per channel: the
+        shadow maps' translucent layer (:mod:`approx.shadowmap`) and the exact shadow rays of the stage's
+        default visibility (default True; False: translucent objects cast opaque shadows).
+    transmittance_layers : int
+        Translucent surfaces a transmittance ray crosses at most (default 8; beyond them it counts as
+        blocked).
     """
     model: str = "jensen"
     spacing_mfp: float = 1.0
@@ -366,6 +377,9 @@ class TranslucentSettings:
     upsample_sigma: float = 1.0
     max_footprint: int = 48
     seed: int = 0
+    view_transmittance: bool = True
+    light_transmittance: bool = True
+    transmittance_layers: int = 8
 
     def validate(self) -> "TranslucentSettings":
         _need(self.model in DIFFUSION_MODELS, f"model={self.model}", "unknown diffusion model",
@@ -392,6 +406,13 @@ class TranslucentSettings:
              "the upsampling width must be 0.1 to 10 spacings", "use e.g. 1.0")
         _need(isinstance(self.max_footprint, int) and 2 <= self.max_footprint <= 256,
              f"max_footprint={self.max_footprint}", "the footprint cap must be 2 to 256 pixels", "use e.g. 48")
+        _need(isinstance(self.view_transmittance, bool), f"view_transmittance={self.view_transmittance}",
+              "view transmittance is on or off", "use True or False")
+        _need(isinstance(self.light_transmittance, bool), f"light_transmittance={self.light_transmittance}",
+              "light transmittance is on or off", "use True or False")
+        _need(isinstance(self.transmittance_layers, int) and 2 <= self.transmittance_layers <= 64,
+              f"transmittance_layers={self.transmittance_layers}",
+              "a transmittance ray crosses 2 to 64 translucent surfaces", "use e.g. 8")
         return self
 
 

@@ -50,6 +50,7 @@ from .translucent_hierarchy import SampleHierarchy
 from .translucent_kernel import diffusion_radiance
 from .translucent_lookup import LaneLookup, SampleRadiance, SurfaceLookup, prepare_lanes, prepare_points, radiance_at
 from .translucent_screen import ScreenSplats
+from .translucent_transmittance import MediumTable, ViewTransmittance, exact_transmittance_fn
 
 __all__ = ["TranslucentResult", "TranslucentRenderer"]
 
@@ -64,6 +65,9 @@ class TranslucentResult:
         Per G-buffer lane: the translucent objects' outgoing radiance (0 on other surfaces and misses).
     multiple, single : mi.Color3f
         Its diffusion and single-scattering parts.
+    transmitted : mi.Color3f or None
+        Its view-transmittance part (the scene behind the object seen through it,
+        :class:`approx.translucent_transmittance.ViewTransmittance`); None when switched off.
     mask : mi.Bool
         Lanes on translucent objects.
     timings : dict
@@ -75,6 +79,7 @@ class TranslucentResult:
     multiple: mi.Color3f
     single: mi.Color3f
     mask: mi.Bool
+    transmitted: mi.Color3f | None = None
     timings: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
 
@@ -87,8 +92,10 @@ class TranslucentRenderer:
     scene_data : approx.scene_data.SceneData
     settings : TranslucentSettings, optional
     visibility : callable, optional
-        ``visibility(light_index, p, ng, active) -> mi.Float`` for the lights (``ShadowAtlas.visibility``);
-        default exact shadow rays.
+        ``visibility(light_index, p, ng, active) -> mi.Float`` or ``mi.Color3f`` for the lights
+        (``ShadowAtlas.visibility``); default exact shadow rays, through translucent objects
+        (:func:`approx.translucent_transmittance.exact_transmittance_fn`) with
+        ``TranslucentSettings.light_transmittance``.
 
     Notes
     -----
@@ -101,7 +108,13 @@ class TranslucentRenderer:
     def __init__(self, scene_data, settings: TranslucentSettings | None = None, *, visibility=None):
         self.settings = (settings or TranslucentSettings()).validate()
         self.scene_data = scene_data
-        self.visibility = visibility or exact_visibility_fn(scene_data.scene)
+        self.media = MediumTable(scene_data)
+        if visibility is None:
+            visibility = (exact_transmittance_fn(scene_data, self.media, layers=self.settings.transmittance_layers)
+                          if self.settings.light_transmittance else exact_visibility_fn(scene_data.scene))
+        self.visibility = visibility
+        self.view_transmittance = ViewTransmittance(scene_data, self.media, visibility,
+                                                    layers=self.settings.transmittance_layers)
         self.camera = Camera.of(scene_data)
         self.hierarchy = SampleHierarchy(scene_data, self.settings)
         self.screen = ScreenSplats(self.camera, self.settings)
@@ -161,7 +174,14 @@ class TranslucentRenderer:
         UserError
             For an object without a medium, or values outside the model.
         """
-        return self.hierarchy.set_medium(key, albedo=albedo, sigma_t=sigma_t)
+        rebuilt = self.hierarchy.set_medium(key, albedo=albedo, sigma_t=sigma_t)
+        if sigma_t is not None:
+            index = self.scene_data.object_index(key)
+            for obj in self.objects:
+                if obj.object_id == index:
+                    self.media.set_sigma_t(index, obj.medium.sigma_t)
+            self.view_transmittance.invalidate()
+        return rebuilt
 
     # -- irradiance -------------------------------------------------------------------------------
     def set_indirect(self, irradiance) -> None:
@@ -209,12 +229,16 @@ class TranslucentRenderer:
         return self._direct
 
     # -- frame ------------------------------------------------------------------------------------
-    def render(self, gbuffer) -> TranslucentResult:
+    def render(self, gbuffer, behind_indirect=None) -> TranslucentResult:
         """Translucent radiance at the G-buffer samples.
 
         Parameters
         ----------
         gbuffer : approx.gbuffer.GBuffer
+        behind_indirect : callable, optional
+            ``behind_indirect(behind) -> mi.Color3f``: indirect radiance of the surfaces seen through an object
+            (``TranslucentSettings.view_transmittance``; :meth:`approx.translucent_gi.TranslucentGI.radiance`
+            gives the caches'); default their direct light only, as the stage ``translucent`` shows the rest.
 
         Returns
         -------
@@ -231,6 +255,7 @@ class TranslucentRenderer:
         multiple = dr.zeros(mi.Color3f, n_lanes)
         single = dr.zeros(mi.Color3f, n_lanes)
         mask = dr.zeros(mi.Bool, n_lanes)
+        transmitted = dr.zeros(mi.Color3f, n_lanes) if self.settings.view_transmittance else None
         stats = {"samples": self.samples.count, "levels": []}
         for k, obj in enumerate(self.objects):
             mine = pts.valid & (pts.object_id == obj.object_id)
@@ -240,17 +265,23 @@ class TranslucentRenderer:
             lanes = sums.view.lanes
             mu_o = dr.abs(dr.dot(dr.gather(mi.Vector3f, pts.n, lanes), dr.gather(mi.Vector3f, gbuffer.wo, lanes)))
             dr.scatter(multiple, diffusion_radiance(self.settings.model, sums.s_phi, sums.s_E, mu_o), lanes)
+            if transmitted is not None:
+                behind = self.view_transmittance.prepare(gbuffer, lanes, k)
+                extra = behind_indirect(behind) if behind_indirect is not None else None
+                dr.scatter(transmitted, self.view_transmittance.radiance(behind, extra), lanes)
             if self.settings.single_scattering:
                 single = dr.select(mine, self._single(obj, pts, gbuffer.wo, mine), single)
-        radiance = multiple + single
+        radiance = multiple + single if transmitted is None else multiple + single + transmitted
         ok = dr.isfinite(radiance.x) & dr.isfinite(radiance.y) & dr.isfinite(radiance.z)
         radiance = dr.select(mask & ok, dr.maximum(radiance, 0.0), mi.Color3f(0.0))
         dr.eval(radiance, multiple, mask)
         if self.settings.single_scattering:   # else a literal zero: nothing allocated for it
             dr.eval(single)
+        if transmitted is not None:
+            dr.eval(transmitted)
         dr.sync_thread()
         t2 = time.perf_counter()
-        return TranslucentResult(radiance=radiance, multiple=multiple, single=single, mask=mask,
+        return TranslucentResult(radiance=radiance, multiple=multiple, single=single, mask=mask, transmitted=transmitted,
                                  timings={"irradiance_s": t1 - t0, "splat_s": t2 - t1, "total_s": t2 - t0},
                                  stats=stats)
 

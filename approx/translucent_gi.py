@@ -287,8 +287,16 @@ class TranslucentGI:
                 if self.settings.feedback == "previous" and source.method == "gather":
                     # The next edit's lumitexels light the samples through these converged caches.
                     self._previous_pyramid = pyramid.without_raw()
+        behind_indirect = None
+        if tr.settings.view_transmittance:
+            # The surfaces seen through an object get their indirect light from the same caches as the frame.
+            s = self.prc
+
+            def behind_indirect(behind):
+                return tr.view_transmittance.indirect(behind, lumitexels.caches, pyramid, weight=s.weight,
+                                                      max_normal_deg=s.max_normal_deg, neighbours=s.record_neighbours)
         with self.timer("translucent"):
-            return tr.render(gbuffer)
+            return tr.render(gbuffer, behind_indirect)
 
     # -- edits ------------------------------------------------------------------------------------------
     def set_medium(self, obj, *, albedo=None, sigma_t=None) -> int:
