@@ -32,6 +32,7 @@ from .settings import ApproxSettings, TranslucentSettings
 from .shadowmap import ShadowAtlas, build_shadow_maps
 from .translucent import TranslucentRenderer
 from .translucent_medium import translucent_objects
+from .translucent_transmittance import MediumTable
 
 __all__ = ["STAGES", "StageImage", "ApproxRenderer"]
 
@@ -111,8 +112,13 @@ class ApproxRenderer:
     def shadow_maps(self) -> ShadowAtlas:
         """The shadow maps of every light (rendered on first use)."""
         if self._atlas is None:
+            ts = self.translucent_settings
+            # Lights see through translucent objects (TranslucentSettings.light_transmittance): a translucent
+            # layer in the maps, so the direct light, the lumitexels and the objects' samples all see it.
+            table = MediumTable(self.scene_data) if ts.light_transmittance else None
             with self.timer("shadow_maps"):
-                self._atlas = build_shadow_maps(self.scene_data, self.settings.shadow)
+                self._atlas = build_shadow_maps(self.scene_data, self.settings.shadow, translucent=table,
+                                                layers=ts.transmittance_layers)
         return self._atlas
 
     def light_samples(self) -> LightSamples:
@@ -240,10 +246,12 @@ class ApproxRenderer:
         coverage = self._coverage
         if stage == "shadow":
             image = gb.resolve(weighted_visibility(samples))
+            if image.ndim == 2:     # grey (opaque maps); a colour through translucent objects
+                image = np.repeat(image[..., None], 3, axis=2)
             channels = {"coverage": coverage}
             for name, v in zip(_light_names(self.scene_data.lights), samples.visibility):
                 channels[f"visibility.{name}"] = gb.resolve(v)
-            return StageImage(stage, np.repeat(image[..., None], 3, axis=2), channels)
+            return StageImage(stage, image, channels)
         if stage == "translucent":
             # Direct light on opaque surfaces plus the light leaving the translucent objects (their null
             # boundary shades to 0 in the direct stage).

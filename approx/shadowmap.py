@@ -45,6 +45,19 @@ the distance from the light to the receiver's tangent plane at ``p`` along the t
   peter-panning), while the slope-scaled bound keeps curved and grazing receivers (where the tangent plane
   is a poor guess, or edge-on) at the classic bias.
 
+Translucent layer
+-----------------
+With ``build_shadow_maps(..., translucent=table)`` (a scene with translucent objects,
+``TranslucentSettings.light_transmittance``), a texel's ray walks through the translucent objects
+(:func:`approx.translucent_transmittance.trace_through`, in the spirit of Dachsbacher & Stamminger 2003's
+translucent shadow maps): ``depth`` is the first *opaque* surface, and the layer holds the optical depth
+``tau`` (per channel) of the translucent segments before it and the distances ``t_in``, ``t_out`` of its first
+entry and last exit. A point at distance ``d`` then sees the light attenuated by ``exp(-tau f)``, ``f =
+clip((d' - t_in) / (t_out - t_in), 0, 1)`` with ``d' = d`` less the depth bias (the fraction of the span
+in front of it; exact for one convex part, a linear guess inside), bilinear over the four nearest texels,
+times the PCF of the opaque depths: visibility is then an ``mi.Color3f``. Without translucent objects
+nothing changes (``mi.Float``, the same kernels).
+
 Known limitation: at a concave corner (a floor meeting a wall that faces the light) taps beyond the corner
 see the wall in front of the receiver's plane, so PCF darkens the receiver within about ``r + 1`` texels of
 the corner, where exact visibility is 1.
@@ -70,6 +83,7 @@ import numpy as np
 from reference.lights import SpotLight
 
 from .settings import ShadowSettings
+from .translucent_transmittance import MediumTable, trace_through
 
 __all__ = ["FAR", "ShadowAtlas", "ShadowMap", "build_shadow_maps"]
 
@@ -228,7 +242,25 @@ class ShadowMap:
                 weight = wx * wy
                 lit += dr.select(depth >= threshold - nearer, weight, 0.0)
                 total += weight
-        return dr.select(inside, dr.minimum(lit / total, 1.0), 0.0)
+        v = dr.select(inside, dr.minimum(lit / total, 1.0), 0.0)
+        if a.tau is None:
+            return v
+        # Translucent layer (module docstring): bilinear over the four texels nearest to (tx, ty).
+        x1, y1 = dr.floor(tx + 0.5) - 1.0, dr.floor(ty + 0.5) - 1.0     # lower-left of the 2 x 2 block
+        bx, by = tx - x1 - 0.5, ty - y1 - 0.5
+        bx, by = dr.clip(bx, 0.0, 1.0), dr.clip(by, 0.0, 1.0)
+        d_eff = dist - bias0 - 2.0 * bias1
+        T = mi.Color3f(0.0)
+        for ox, oy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            w = (bx if ox else 1.0 - bx) * (by if oy else 1.0 - by)
+            index = mi.UInt32(base + (mi.Int32(y1) + oy) * R + (mi.Int32(x1) + ox))
+            t_in = dr.gather(mi.Float, a.t_in, index, inside)
+            t_out = dr.gather(mi.Float, a.t_out, index, inside)
+            tau = dr.gather(mi.Color3f, a.tau, index, inside)
+            frac = dr.clip((d_eff - t_in) * dr.rcp(dr.maximum(t_out - t_in, 1e-6)), 0.0, 1.0)
+            frac = dr.select(t_in < FAR, frac, 0.0)
+            T += w * dr.exp(-tau * frac)
+        return dr.select(inside, v * T, mi.Color3f(0.0))
 
 
 @dataclass
@@ -254,6 +286,11 @@ class ShadowAtlas:
     maps : list of ShadowMap
         One per light, in ``SceneData.lights`` order.
     settings : ShadowSettings
+    tau : mi.Color3f or None
+        Translucent layer (module docstring): per texel, the optical depth of the translucent segments in
+        front of ``depth``; None without translucent objects (``depth`` is then the first surface).
+    t_in, t_out : mi.Float or None
+        Per texel: distance of the first translucent entry and the last exit (:data:`FAR` where none).
     """
 
     depth: mi.Float
@@ -266,6 +303,9 @@ class ShadowAtlas:
     inv_texel: mi.Float
     maps: list
     settings: ShadowSettings
+    tau: mi.Color3f | None = None
+    t_in: mi.Float | None = None
+    t_out: mi.Float | None = None
 
     @property
     def face_count(self) -> int:
@@ -289,13 +329,19 @@ def _faces_of(light, settings: ShadowSettings):
     return True, [(z, x, y, 1.0) for z, x, y in _CUBE]
 
 
-def build_shadow_maps(scene_data, settings: ShadowSettings | None = None) -> ShadowAtlas:
+def build_shadow_maps(scene_data, settings: ShadowSettings | None = None, *, translucent: MediumTable | None = None,
+                      layers: int = 8) -> ShadowAtlas:
     """Render the shadow maps of every light of the scene, by casting one ray per texel from the light.
 
     Parameters
     ----------
     scene_data : approx.scene_data.SceneData
     settings : ShadowSettings, optional
+    translucent : approx.translucent_transmittance.MediumTable, optional
+        The scene's translucent media: with translucent objects in it, the maps get a translucent layer
+        (module docstring) and visibility becomes a colour; default (or none in the table) opaque maps.
+    layers : int
+        Translucent surfaces a texel's ray crosses at most (default 8).
 
     Returns
     -------
@@ -324,6 +370,7 @@ def build_shadow_maps(scene_data, settings: ShadowSettings | None = None) -> Sha
     tan_lo, inv_texel = mi.Float(table[:, 12].copy()), mi.Float(table[:, 13].copy())
     dr.make_opaque(forward, right, up, origin, tan_lo, inv_texel)
     n_faces = table.shape[0]
+    layered = translucent is not None and bool(translucent.ids)
 
     if n_faces:
         idx = dr.arange(mi.UInt32, n_faces * R * R)
@@ -336,12 +383,22 @@ def build_shadow_maps(scene_data, settings: ShadowSettings | None = None) -> Sha
         d = dr.normalize(dr.gather(mi.Vector3f, forward, face) + u * dr.gather(mi.Vector3f, right, face)
                          + v * dr.gather(mi.Vector3f, up, face))
         ray = mi.Ray3f(dr.gather(mi.Point3f, origin, face), d)
-        pi = scene_data.scene.ray_intersect_preliminary(ray, coherent=True)
-        depth = dr.select(pi.is_valid() & dr.isfinite(pi.t), pi.t, FAR)
+        if layered:
+            walk = trace_through(scene_data, translucent, ray, layers=layers)
+            # A ray still inside the objects after `layers` surfaces is blocked where it stopped.
+            depth = dr.select(walk.found, walk.t_opaque, dr.select(walk.blocked, walk.t_out, FAR))
+            depth = dr.select(dr.isfinite(depth), depth, FAR)
+            tau, t_in, t_out = walk.tau, walk.t_in, walk.t_out
+            dr.eval(tau, t_in, t_out)
+        else:
+            pi = scene_data.scene.ray_intersect_preliminary(ray, coherent=True)
+            depth = dr.select(pi.is_valid() & dr.isfinite(pi.t), pi.t, FAR)
     else:
         depth = dr.zeros(mi.Float, 0)
     dr.eval(depth)
     atlas = ShadowAtlas(depth=depth, resolution=R, forward=forward, right=right, up=up, origin=origin,
-                        tan_lo=tan_lo, inv_texel=inv_texel, maps=[], settings=settings)
+                        tan_lo=tan_lo, inv_texel=inv_texel, maps=[], settings=settings,
+                        tau=tau if layered and n_faces else None, t_in=t_in if layered and n_faces else None,
+                        t_out=t_out if layered and n_faces else None)
     atlas.maps = [ShadowMap(atlas=atlas, light=light, first_face=first, cube=cube) for light, first, cube in maps]
     return atlas

@@ -42,7 +42,10 @@ from .splat import shade_pairs
 from .surface import SurfacePoints
 from .translucent_medium import medium_of
 
-__all__ = ["MediumTable", "TraceResult", "trace_through", "exact_transmittance_fn", "ViewTransmittance"]
+#: Distance stored where a ray meets nothing (as :data:`approx.shadowmap.FAR`).
+FAR = 1.0e30
+
+__all__ = ["FAR", "MediumTable", "TraceResult", "trace_through", "exact_transmittance_fn", "ViewTransmittance"]
 
 
 class MediumTable:
@@ -95,11 +98,19 @@ class TraceResult:
         That opaque surface (valid where ``blocked`` and it was found).
     found : mi.Bool
         ``si`` is the first opaque surface (not a lane that ran out of layers).
+    t_opaque : mi.Float
+        Distance along the ray to that surface (``FAR`` where none).
+    t_in, t_out : mi.Float
+        Distance to the first translucent entry and to the last translucent exit before it (``t_in =
+        t_out = FAR`` where the ray crosses none): the span over which ``tau`` builds up.
     """
     tau: mi.Color3f
     blocked: mi.Bool
     si: object
     found: mi.Bool
+    t_opaque: mi.Float = None
+    t_in: mi.Float = None
+    t_out: mi.Float = None
 
 
 def trace_through(scene_data, table: MediumTable, ray, *, maxt=None, inside_sigma=None, layers: int = 8,
@@ -138,6 +149,10 @@ def trace_through(scene_data, table: MediumTable, ray, *, maxt=None, inside_sigm
     found = dr.zeros(mi.Bool, n)
     going = mi.Bool(active)
     si_out = dr.zeros(mi.SurfaceInteraction3f, n)
+    travelled = dr.zeros(mi.Float, n)
+    t_in = dr.full(mi.Float, FAR, n)
+    t_out = dr.full(mi.Float, FAR, n)
+    t_opaque = dr.full(mi.Float, FAR, n)
     d = mi.Vector3f(ray.d)
     ray = mi.Ray3f(ray)
     for k in range(layers + 1):
@@ -153,17 +168,21 @@ def trace_through(scene_data, table: MediumTable, ray, *, maxt=None, inside_sigm
         blocked |= opaque | (is_tr if last else False)
         found |= opaque
         si_out = dr.select(opaque, si, si_out)
+        t_opaque = dr.select(opaque, travelled + si.t, t_opaque)
+        t_in = dr.select(is_tr & (t_in == FAR), travelled + si.t, t_in)
+        t_out = dr.select(is_tr, travelled + si.t, t_out)
+        travelled = dr.select(is_tr, travelled + si.t, travelled)
         going &= is_tr if not last else False
         entering = dr.dot(d, si.n) < 0.0
         sigma = dr.select(is_tr, dr.gather(mi.Color3f, table.sigma_t, row, is_tr), sigma)
         inside = dr.select(is_tr, entering, inside)
         remaining = dr.select(going, remaining - si.t, remaining)
         ray = dr.select(going, si.spawn_ray(d), ray)
-        dr.eval(tau, blocked, found, going, sigma, inside, remaining, ray)
+        dr.eval(tau, blocked, found, going, sigma, inside, remaining, ray, travelled, t_in, t_out, t_opaque)
         if k < layers and not dr.any(going):
             break
     dr.eval(si_out)
-    return TraceResult(tau=tau, blocked=blocked, si=si_out, found=found)
+    return TraceResult(tau=tau, blocked=blocked, si=si_out, found=found, t_opaque=t_opaque, t_in=t_in, t_out=t_out)
 
 
 def exact_transmittance_fn(scene_data, table: MediumTable | None = None, *, layers: int = 8):

@@ -21,8 +21,11 @@ Writes JSON with
   part switched off: the opaque warm edit), median of ``--edit-repeats`` edits after one warm-up edit, in wall
   and process (CPU, all threads) seconds, with the stage breakdown of the last edit;
 - ``sweeps``: object relMSE against optical thickness (creature height in mean free paths, 0.5 to 50, by
-  scaling sigma_t) and albedo (0.3 to 0.99), at ``--sweep-res``, for the translucent stage with the
-  path-traced gather (the dipole alone) and the PRC ``full`` (``--sweep-caches``).
+  scaling sigma_t) and albedo (0.3 to 0.99), at ``--sweep-res``, per diffusion profile (every name in
+  ``approx.settings.DIFFUSION_MODELS``, or ``--sweep-models``) and with / without the thin-part terms
+  (``TranslucentSettings.view_transmittance`` and ``light_transmittance``), for the translucent stage with
+  the path-traced gather and exact shadow rays (the profile apart from the irradiance) and the PRC ``full``
+  (``--sweep-caches``); a chart ``<output>_sweeps.png`` of both sweeps (matplotlib, if installed).
 """
 from __future__ import annotations
 
@@ -43,7 +46,7 @@ import reference  # noqa: E402  (after the path: the checkout's packages)
 from approx.gbuffer import render_gbuffer  # noqa: E402
 from approx.prc import PRCRenderer  # noqa: E402
 from approx.scene_data import SceneData  # noqa: E402
-from approx.settings import PRCSettings, TranslucentSettings  # noqa: E402
+from approx.settings import DIFFUSION_MODELS, PRCSettings, TranslucentSettings  # noqa: E402
 from approx.shadowmap import build_shadow_maps  # noqa: E402
 from approx.translucent import TranslucentRenderer  # noqa: E402
 from matedit.core.imageio import write_exr, write_json  # noqa: E402
@@ -93,12 +96,13 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
 
 
 def _prc_full(res, ref, *, scene_path=SCENE, caches=PRCSettings.caches, lumitexel_size=PRCSettings.lumitexel_size,
-              indirect="gather", object_light=True, feedback="previous"):
+              indirect="gather", object_light=True, feedback="previous", translucent_kw=None):
     """PRC ``full`` against ``ref``: object / near-object / rest relMSE, translucent timings."""
     scene = reference.load_scene(scene_path, res=(res, res))
     settings = PRCSettings(caches=caches, lumitexel_size=lumitexel_size, bounce_size=min(16, lumitexel_size))
     r = PRCRenderer(scene, prc=settings,
-                    translucent=TranslucentSettings(indirect_with_caches=indirect, feedback=feedback))
+                    translucent=TranslucentSettings(indirect_with_caches=indirect, feedback=feedback,
+                                                    **(translucent_kw or {})))
     if not object_light:
         r.add_translucent_light = lambda maps: maps
     t0 = time.perf_counter()
@@ -114,6 +118,7 @@ def _prc_full(res, ref, *, scene_path=SCENE, caches=PRCSettings.caches, lumitexe
     timings = r.timings()
     keys = [k for k in timings if k.startswith("translucent")] + ["reshade_lumitexels", "iterate_bounces"]
     return {"indirect": indirect, "object_light": object_light, "feedback": feedback, "caches": caches,
+            "translucent": translucent_kw or {},
             "lumitexel_size": lumitexel_size, "relmse": relmse(out.image, ref.image, mask=mask),
             "relmse_near": relmse(out.image, ref.image, mask=near), "relmse_rest": relmse(out.image, ref.image, mask=~mask),
             "relmse_image": relmse(out.image, ref.image), "mean_test": out.image[mask].mean(axis=0).tolist(),
@@ -166,6 +171,102 @@ def _variant_scene(folder: Path, *, scale=None, albedo=None) -> Path:
     return path
 
 
+#: The thin-part terms a sweep switches on and off together (TranslucentSettings fields).
+THIN_TERMS = ("view_transmittance", "light_transmittance")
+
+
+def _sweep_point(path, res_s, args, extra: dict, models, thin_variants) -> list[dict]:
+    """One sweep point: per profile and with/without the thin-part terms, the translucent stage with the
+    path-traced gather (the dipole alone, exact shadow rays) and the PRC ``full`` (the editor's frame)."""
+    r = cached_reference(path, "translucent", res=(res_s, res_s), spp=args.sweep_spp, progress=False)
+    rows = []
+    for model in models:
+        for thin in thin_variants:
+            terms = {k: thin for k in THIN_TERMS}
+            t0 = time.perf_counter()
+            res, _, _ = _object_pixels(res_s, {"indirect": "path", "indirect_rays": args.path_rays, "model": model,
+                                               **terms}, r, scene_path=path, visibility="exact", repeats=1)
+            # "indirect" names the series in the report (matedit.app.report): the translucent stage with the
+            # path-traced gather, and the PRC full frame (final gather through the caches).
+            rows.append({**extra, "model": model, "thin_terms": thin, "indirect": "path", **{k: res[k] for k in (
+                "relmse", "noise_relmse", "mean_test", "mean_ref", "finite", "samples")}})
+            noise = res["noise_relmse"]
+            res, _ = _prc_full(res_s, r, scene_path=path, caches=args.sweep_caches, lumitexel_size=16,
+                               translucent_kw={"model": model, **terms})
+            rows.append({**extra, "model": model, "thin_terms": thin, "indirect": "prc_gather", "noise_relmse": noise,
+                         **{k: res[k] for k in ("relmse", "relmse_near", "relmse_rest", "mean_test", "mean_ref",
+                                                "finite")}})
+            for row in rows[-2:]:
+                ratio = np.mean(row["mean_test"]) / max(np.mean(row["mean_ref"]), 1e-12)
+                print("sweep", extra, model, "thin" if thin else "plain", row["indirect"],
+                      f"relMSE {row['relmse']:.4f} mean/ref {ratio:.3f}", f"({time.perf_counter() - t0:.0f} s)",
+                      flush=True)
+    return rows
+
+
+def run_sweeps(args) -> dict:
+    """Object relMSE against optical thickness and albedo, per profile and with/without the thin-part terms."""
+    models = [m for m in args.sweep_models.split(",")] if args.sweep_models else list(DIFFUSION_MODELS)
+    thin_variants = {"both": (False, True), "on": (True,), "off": (False,)}[args.sweep_thin]
+    folder = ROOT / ".cache" / "sweeps"
+    res_s = args.sweep_res
+    out = {"res": res_s, "spp": args.sweep_spp, "caches": args.sweep_caches, "models": models,
+           "thin_terms": list(THIN_TERMS), "thickness": [], "albedo": []}
+    mfps = [float(x) for x in args.sweep_mfp.split(",")]
+    albedos = [float(x) for x in args.sweep_albedo.split(",")]
+    total = len(mfps) + len(albedos)
+    t0 = time.perf_counter()
+    for i, mfp in enumerate(mfps):
+        scale = round(mfp / THICKNESS, 4)
+        print(f"sweep point {i + 1}/{total}: {mfp} mfp ({time.perf_counter() - t0:.0f} s)", flush=True)
+        out["thickness"] += _sweep_point(_variant_scene(folder, scale=scale), res_s, args,
+                                         {"mfp_across": mfp, "sigma_t": scale}, models, thin_variants)
+    for i, albedo in enumerate(albedos):
+        print(f"sweep point {len(mfps) + i + 1}/{total}: albedo {albedo} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        out["albedo"] += _sweep_point(_variant_scene(folder, albedo=albedo), res_s, args, {"albedo": albedo},
+                                      models, thin_variants)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def chart(sweeps: dict, path: Path) -> str:
+    """relMSE against thickness and against albedo, a line per (profile, thin terms), one panel per series."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return "matplotlib is not installed: no chart"
+    series = ("path", "prc_gather")
+    titles = {"path": "translucent stage, path-traced gather", "prc_gather": "PRC full"}
+    fig, axes = plt.subplots(2, 2, figsize=(12, 9), squeeze=False)
+    for row, (sweep, key, label) in enumerate((("thickness", "mfp_across", "creature height (mean free paths)"),
+                                               ("albedo", "albedo", "single-scattering albedo"))):
+        for col, name in enumerate(series):
+            ax = axes[row][col]
+            rows = [r for r in sweeps[sweep] if r["indirect"] == name]
+            for model in sweeps["models"]:
+                for thin in (False, True):
+                    pts = sorted((r[key], r["relmse"]) for r in rows if r["model"] == model and r["thin_terms"] == thin)
+                    if pts:
+                        x, y = zip(*pts)
+                        ax.plot(x, y, "o-" if thin else "s--", label=f"{model}{' + thin terms' if thin else ''}")
+            if sweep == "thickness":
+                ax.set_xscale("log")
+                ax.axhline(0.1, color="grey", lw=0.8, ls=":")
+                ax.axvline(2.0, color="grey", lw=0.8, ls=":")
+            ax.set_yscale("log")
+            ax.set_xlabel(label)
+            ax.set_ylabel("object relMSE vs volpath")
+            ax.set_title(f"{sweep}: {titles[name]}")
+            ax.grid(True, which="both", alpha=0.3)
+            ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return str(path)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("-o", "--output", default="out/bench_translucent.json", help="JSON output")
@@ -177,6 +278,12 @@ def main(argv=None) -> int:
     p.add_argument("--sweep-spp", type=int, default=256, help="reference spp of the sweeps")
     p.add_argument("--sweep-caches", type=int, default=1500, help="radiance caches of the sweeps' PRC runs")
     p.add_argument("--path-rays", type=int, default=64, help="rays per sample of the path-traced gather")
+    p.add_argument("--sweep-models", default="", help="profiles of the sweeps (comma-separated; default: every "
+                   "name in approx.settings.DIFFUSION_MODELS)")
+    p.add_argument("--sweep-thin", choices=("both", "on", "off"), default="both",
+                   help="sweeps with and/or without the thin-part terms (view and light transmittance)")
+    p.add_argument("--sweep-mfp", default="0.5,1,2,5,10,50", help="thickness sweep: creature height in mfp")
+    p.add_argument("--sweep-albedo", default="0.3,0.5,0.8,0.95,0.99", help="albedo sweep")
     p.add_argument("--edit-res", default="128,512", help="resolutions of the warm-edit part (comma-separated)")
     p.add_argument("--edit-repeats", type=int, default=3, help="timed warm edits (after one warm-up)")
     p.add_argument("--edit-variants", default="object,opaque", help="object (translucent on) and/or opaque")
@@ -251,33 +358,9 @@ def main(argv=None) -> int:
         report["edit"] = edits
 
     if "sweeps" in parts:
-        sweeps = {"thickness": [], "albedo": []}
-        folder = ROOT / ".cache" / "sweeps"
-        res_s = args.sweep_res
-
-        def point(path, **extra):
-            r = cached_reference(path, "translucent", res=(res_s, res_s), spp=args.sweep_spp, progress=False)
-            rows = []
-            res, _, _ = _object_pixels(res_s, {"indirect": "path", "indirect_rays": args.path_rays}, r,
-                                       scene_path=path, repeats=1)
-            # "indirect" names the series in the report (matedit.app.report): the translucent stage with the
-            # path-traced gather (the dipole alone), and the PRC full frame (final gather through the caches).
-            rows.append({**extra, "indirect": "path", **{k: res[k] for k in (
-                "relmse", "noise_relmse", "mean_test", "mean_ref", "finite", "samples")}})
-            noise = res["noise_relmse"]
-            res, _ = _prc_full(res_s, r, scene_path=path, caches=args.sweep_caches, lumitexel_size=16)
-            rows.append({**extra, "indirect": "prc_gather", "noise_relmse": noise, **{k: res[k] for k in (
-                "relmse", "relmse_near", "mean_test", "mean_ref", "finite")}})
-            for row in rows:
-                print(extra, row["indirect"], round(row["relmse"], 4), flush=True)
-            return rows
-
-        for mfp in (0.5, 1, 2, 5, 10, 20, 50):
-            scale = round(mfp / THICKNESS, 4)
-            sweeps["thickness"] += point(_variant_scene(folder, scale=scale), mfp_across=mfp, sigma_t=scale)
-        for albedo in (0.3, 0.5, 0.8, 0.9, 0.95, 0.99):
-            sweeps["albedo"] += point(_variant_scene(folder, albedo=albedo), albedo=albedo)
-        report["sweeps"] = sweeps
+        report["sweeps"] = run_sweeps(args)
+        report["sweeps"]["chart"] = chart(report["sweeps"], out_path.with_name(out_path.stem + "_sweeps.png"))
+        print("chart", report["sweeps"]["chart"], flush=True)
     write_json(out_path, report)
     print(f"wrote {out_path}")
     return 0
