@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import re
+import tempfile
 
 import drjit as dr
 import mitsuba as mi
@@ -25,6 +26,7 @@ from approx.settings import PRCSettings, TranslucentSettings
 from approx.shadowmap import build_shadow_maps
 from approx.translucent import TranslucentRenderer
 from approx.translucent_gi import record_texels
+from approx.translucent_transmittance import MediumTable, exact_transmittance_fn
 from matedit.core.errors import UserError
 from matedit.core.metrics import relmse
 from matedit.core.timing import KernelCounter
@@ -580,3 +582,126 @@ def test21_warm_brdf_edit_touches_only_the_edited_and_translucent_texels():
     err = relmse(warm, ref)
     print("warm vs cold relMSE", err)
     assert err < 1e-5, err          # measured 1.2e-07
+
+
+# --- thin parts: light and view transmittance -------------------------------------------------------------
+def _rgb_sphere(sigma=(0.2, 0.5, 1.0), scale=10.0, radius=0.4, center=(0.0, 0.0, 0.5), albedo="0.9"):
+    x, y, z = center
+    return (f'<shape type="sphere" id="blob"><point name="center" x="{x}" y="{y}" z="{z}"/>'
+            f'<float name="radius" value="{radius}"/><bsdf type="null"/>'
+            f'<medium type="homogeneous" name="interior"><rgb name="albedo" value="{albedo}"/>'
+            f'<rgb name="sigma_t" value="{sigma[0]}, {sigma[1]}, {sigma[2]}"/><float name="scale" value="{scale}"/>'
+            f'<phase type="isotropic"/></medium></shape>')
+
+
+def test22_light_transmittance_through_a_sphere_is_beer_lambert(write_scene):
+    """Floor points lit through a sphere of rgb sigma_t: exact shadow rays and the shadow maps' translucent
+    layer against exp(-sigma_t chord), the chord of the segment point -> light in closed form."""
+    sigma, radius, center, light = np.array([2.0, 5.0, 10.0]), 0.4, np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 2.0])
+    sd = SceneData.from_scene(reference.load_scene(write_scene(scene_xml(_rgb_sphere(tuple(sigma / 10.0), 10.0, radius)))))
+    x = np.linspace(-0.5, 0.5, 41)
+    p = np.stack([x, np.full_like(x, 0.05), np.zeros_like(x)], axis=1)
+    d = light - p
+    L = np.linalg.norm(d, axis=1)
+    u = d / L[:, None]
+    b = np.einsum("ij,ij->i", u, p - center)
+    disc = b * b - (np.sum((p - center) ** 2, axis=1) - radius ** 2)
+    chord = np.where(disc > 0, 2.0 * np.sqrt(np.maximum(disc, 0.0)), 0.0)
+    expected = np.exp(-sigma[None, :] * chord[:, None])
+    P, N = mi.Point3f(np.ascontiguousarray(p.T, dtype=np.float32)), mi.Vector3f(0.0, 0.0, 1.0)
+    exact = np.array(exact_transmittance_fn(sd)(0, P, N, True)).T
+    np.testing.assert_allclose(exact, expected, atol=2e-4, rtol=2e-3)
+    atlas = build_shadow_maps(sd, translucent=MediumTable(sd))
+    assert atlas.tau is not None
+    smap = np.array(atlas.visibility(0, P, N, True)).T
+    err = np.abs(smap - expected).max()
+    print("shadow-map transmittance: max abs error", err, "mean", np.abs(smap - expected).mean())
+    assert err < 0.06                # measured 0.027 (bilinear texels at the sphere's rim)
+    assert np.abs(smap - expected).mean() < 0.01      # measured 0.0033
+    # Without translucent objects the maps are the opaque ones: the same grey visibility as before.
+    plain = build_shadow_maps(sd)
+    assert plain.tau is None
+    v = np.array(plain.visibility(0, P, N, True))
+    assert v.ndim == 1 and np.all(v[np.abs(x) < 0.2] == 0.0)
+
+
+def test23_view_transmittance_of_a_slab_matches_the_closed_form(write_scene):
+    """Camera rays through a slab see the floor behind it by exp(-sigma_t (view chord + light chord)) times
+    the floor's light without the slab: the same pixel of a render of the scene without it (no refraction
+    at an index-matched boundary). Through exact shadow rays and through the shadow maps' layer."""
+    half, scale = 0.05, 10.0                      # 1 mfp thick
+    path = _slab(write_scene, half=half, scale=scale, albedo=0.3, gap=0.6, res=48)
+    light = np.array([0.1, 0.05, 0.3 + half + 0.6])
+    bare = ApproxRenderer(reference.load_scene(write_scene(scene_xml("", width=48, height=48, emitters=(
+        f'<emitter type="point"><point name="position" x="{light[0]}" y="{light[1]}" z="{light[2]}"/>'
+        '<rgb name="intensity" value="0.2"/></emitter>')), name="bare.xml")))
+    L_bare = bare.render("direct").image
+    floor_p = bare.gbuffer().resolve(bare.gbuffer().points.p)        # per pixel: the mean floor point
+    cam = np.array([0.0, 0.0, 4.0])
+    view_cos = np.abs(cam[2] - floor_p[..., 2]) / np.linalg.norm(cam - floor_p, axis=2)
+    light_cos = (light[2] - floor_p[..., 2]) / np.linalg.norm(light - floor_p, axis=2)
+    expected = np.exp(-scale * 2 * half * (1.0 / view_cos + 1.0 / light_cos))[..., None] * L_bare
+    sd = SceneData.from_scene(reference.load_scene(path))
+    gb = render_gbuffer(sd)
+    for name, vis in (("exact", None), ("shadow map", build_shadow_maps(sd, translucent=MediumTable(sd)).visibility)):
+        tr = TranslucentRenderer(sd, TranslucentSettings(indirect="none"), visibility=vis)
+        r = tr.render(gb)
+        got = gb.resolve(r.transmitted)
+        mask = gb.resolve(r.mask) > 0.999
+        inner = mask & (np.abs(floor_p[..., 0]) < 0.4) & (np.abs(floor_p[..., 1]) < 0.4)   # exits through the bottom
+        rel = np.abs(got[inner] - expected[inner]) / expected[inner]
+        print(name, "view transmittance: median / max relative error", np.median(rel), rel.max(), inner.sum())
+        assert inner.sum() > 100 and np.all(np.isfinite(got))
+        assert np.median(rel) < 0.01 and rel.max() < 0.03      # measured exact 0.0027 / 0.0028, shadow map 0.0028 / 0.0058
+    off = TranslucentRenderer(sd, TranslucentSettings(indirect="none", view_transmittance=False)).render(gb)
+    assert off.transmitted is None
+    np.testing.assert_allclose(np.array(off.radiance), np.array(r.multiple), rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("albedo, low, high", [
+    (0.0, 0.95, 1.05),      # nothing scattered: volpath's floor is the unscattered light alone; measured 1.020
+    (0.3, 0.5, 1.0),        # volpath adds the light diffused through the slab onto the floor; measured 0.614
+])
+def test24_floor_lit_through_a_thin_slab_against_volpath(write_scene, albedo, low, high):
+    """The floor in a 2-mfp slab's shadow (light 0.1 above it), seen beside the slab: lit through it by the
+    shadow maps' translucent layer, against volpath; opaque shadow maps leave it black."""
+    path = _slab(write_scene, half=0.05, scale=20.0, albedo=albedo, gap=0.1, res=32)
+    scene = reference.load_scene(path)
+    ref = render_reference(scene, "translucent", ReferenceSettings(spp=256, seed=1), progress=False)
+    out = ApproxRenderer(scene).render("translucent")
+    opaque = ApproxRenderer(scene, translucent=TranslucentSettings(light_transmittance=False)).render("translucent")
+    floor = (out.channels["translucent_mask"] == 0) & (ref.image.mean(axis=2) > 0)
+    ratio = out.image[floor].mean() / ref.image[floor].mean()
+    ratio_opaque = opaque.image[floor].mean() / ref.image[floor].mean()
+    print("albedo", albedo, "floor beside the slab: mean / volpath", ratio, "opaque shadows", ratio_opaque)
+    assert floor.sum() > 100 and np.isfinite(out.image).all()
+    assert low < ratio < high
+    assert ratio_opaque < 0.05          # measured 0.0
+
+
+@pytest.mark.slow
+def test25_thin_creature_at_2_mfp_against_volpath():
+    """The thickness sweep's 2-mfp point (scripts/bench_translucent.py): translucent.xml with sigma_t scaled
+    so that the creature is 2 mean free paths high, PRC ``full`` at 64x64 (1,500 caches) against volpath
+    (256 spp): the thin-part terms bring the object's relMSE under the issue's 0.1."""
+    text = (SCENES / "translucent.xml").read_text()
+    text = text.replace('value="meshes/blob.ply"', f'value="{(SCENES / "meshes" / "blob.ply").as_posix()}"')
+    text = re.sub(r'(<float name="scale" value=")[^"]*(")', r'\g<1>4.6512\g<2>', text)
+    with tempfile.TemporaryDirectory() as folder:
+        path = f"{folder}/thin2.xml"
+        open(path, "w").write(text)
+        scene = reference.load_scene(path, res=(64, 64))
+        ref = render_reference(scene, "translucent", ReferenceSettings(spp=256, seed=0), progress=False)
+        settings = PRCSettings(caches=1500, lumitexel_size=16, bounce_size=16)
+        errs = {}
+        for thin in (True, False):
+            r = PRCRenderer(scene, prc=settings, translucent=TranslucentSettings(view_transmittance=thin,
+                                                                                  light_transmittance=thin))
+            out = r.render("full")
+            mask = out.channels["translucent_mask"] > 0.999
+            errs[thin] = relmse(out.image, ref.image, mask=mask)
+            assert np.isfinite(out.image).all()
+    print("2 mfp object relMSE with / without the thin-part terms", errs)
+    assert errs[True] < 0.1             # measured 0.073
+    assert errs[False] > 0.15           # measured 0.198: the plain dipole
