@@ -147,10 +147,11 @@ def test05_finite_and_plausible_for_thin_low_albedo_and_shadowed(write_scene):
     # Albedo 0 and 1 stay finite.
     for a in ("0", "1"):
         sd, gb, tr = _setup(write_scene, _medium_sphere(albedo=a), indirect="none", res=24)
-        L = np.array(tr.render(gb).radiance)
+        r = tr.render(gb)
+        L = np.array(r.radiance)
         assert np.all(np.isfinite(L))
-        if a == "0":
-            assert L.max() == 0.0
+        if a == "0":            # nothing diffuses; the floor seen through 40 mfp of it is exp(-40) dim
+            assert np.array(r.multiple).max() == 0.0 and L.max() < 1e-9
     # A translucent object the light cannot see (the light is below the floor): finite, zero.
     below = ('<emitter type="point"><point name="position" x="0" y="0" z="-2"/>'
              '<rgb name="intensity" value="5"/></emitter>')
