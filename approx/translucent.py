@@ -14,8 +14,15 @@ with ``Phi_i = E_i A_i`` the power entering irradiance sample ``i`` (:mod:`appro
 - :mod:`approx.translucent_screen` -- the multiresolution screen splats at the G-buffer lanes;
 - :mod:`approx.translucent_lookup` -- the same sums at the samples, interpolated at surface points (for the
   radiance caches, :mod:`approx.translucent_gi`);
-and lights the samples here: the lights through ``visibility``, plus an indirect irradiance
-(``TranslucentSettings.indirect``).
+- :mod:`approx.translucent_transmittance` -- the unscattered light through thin parts: the scene behind an
+  object seen through it (``view_transmittance``) and lights seen through it (``light_transmittance``);
+and lights the samples here: the lights through ``visibility`` (through translucent objects, attenuated,
+where it is the shadow maps' translucent layer or the exact rays of the default), plus an indirect
+irradiance (``TranslucentSettings.indirect``). The pixel of a lane on an object is then::
+
+    L = Lo(diffusion) (+ single scattering) + exp(-sigma_t chord) L_behind
+
+with ``L_behind`` the light of the first opaque surface behind the object along the camera ray.
 
 Ground truth: volumetric path tracing (``reference.render_reference(scene, "translucent")``) on the same
 pixels; ``scripts/bench_translucent.py`` measures accuracy and speed.

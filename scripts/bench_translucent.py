@@ -20,6 +20,9 @@ Writes JSON with
   (default 128 and 512) with ``--caches``, with the object and without it (the same scene, every translucent
   part switched off: the opaque warm edit), median of ``--edit-repeats`` edits after one warm-up edit, in wall
   and process (CPU, all threads) seconds, with the stage breakdown of the last edit;
+- ``thin`` (``--thin-mfp``): where a thin creature's deficit goes -- the stage with each indirect source,
+  shadow maps or exact rays, each thin-part term on and off, the PRC ``full`` with the terms on and off, and
+  volpath's unscattered view transmittance (the scene with albedo 0) as a share of the object's mean;
 - ``sweeps``: object relMSE against optical thickness (creature height in mean free paths, 0.5 to 50, by
   scaling sigma_t) and albedo (0.3 to 0.99), at ``--sweep-res``, per diffusion profile (every name in
   ``approx.settings.DIFFUSION_MODELS``, or ``--sweep-models``) and with / without the thin-part terms
@@ -49,6 +52,7 @@ from approx.scene_data import SceneData  # noqa: E402
 from approx.settings import DIFFUSION_MODELS, PRCSettings, TranslucentSettings  # noqa: E402
 from approx.shadowmap import build_shadow_maps  # noqa: E402
 from approx.translucent import TranslucentRenderer  # noqa: E402
+from approx.translucent_transmittance import MediumTable  # noqa: E402
 from matedit.core.imageio import write_exr, write_json  # noqa: E402
 from matedit.core.metrics import relmse  # noqa: E402
 from matedit.core.provenance import provenance  # noqa: E402
@@ -64,9 +68,12 @@ def _object_pixels(res, settings_kw, ref, *, scene_path=SCENE, visibility="shado
     scene = reference.load_scene(scene_path, res=(res, res))
     sd = SceneData.from_scene(scene)
     gb = render_gbuffer(sd)
-    vis = build_shadow_maps(sd).visibility if visibility == "shadowmap" else None
+    ts = TranslucentSettings(**settings_kw)
+    # The shadow maps as the renderers build them: with the translucent layer where lights see through.
+    table = MediumTable(sd) if ts.light_transmittance else None
+    vis = build_shadow_maps(sd, translucent=table).visibility if visibility == "shadowmap" else None
     t0 = time.perf_counter()
-    tr = TranslucentRenderer(sd, TranslucentSettings(**settings_kw), visibility=vis)
+    tr = TranslucentRenderer(sd, ts, visibility=vis)
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     tr.indirect_irradiance()
@@ -267,6 +274,53 @@ def chart(sweeps: dict, path: Path) -> str:
     return str(path)
 
 
+def run_thin_budget(args) -> list[dict]:
+    """Where the object's deficit at a few mean free paths goes (part ``thin``), at ``--sweep-res``.
+
+    Per ``--thin-mfp`` point: the translucent stage (path-traced / one-bounce / no indirect gather) with the
+    shadow maps or exact shadow rays, each thin-part term on and off; the PRC ``full`` with the terms on and
+    off; and volpath's unscattered view transmittance alone (the same scene with albedo 0: nothing scatters,
+    so the object's pixels show the scene behind it through ``exp(-sigma_t chord)``) as a share of its
+    object mean.
+    """
+    folder = ROOT / ".cache" / "sweeps"
+    res_s = args.sweep_res
+    out = []
+    for mfp in (float(x) for x in args.thin_mfp.split(",")):
+        scale = round(mfp / THICKNESS, 4)
+        path = _variant_scene(folder, scale=scale)
+        ref = cached_reference(path, "translucent", res=(res_s, res_s), spp=args.sweep_spp, progress=False)
+        dark = cached_reference(_variant_scene(folder, scale=scale, albedo=0.0), "translucent", res=(res_s, res_s),
+                                spp=args.sweep_spp, progress=False)
+        rows = []
+        for vis in ("shadowmap", "exact"):
+            for indirect in ("path", "traced", "none"):
+                for view_t, light_t in ((False, False), (True, False), (False, True), (True, True)):
+                    if indirect != "path" and (view_t or light_t) and (view_t != light_t):
+                        continue            # the single terms with the path-traced gather only
+                    kw = {"indirect": indirect, "indirect_rays": args.path_rays, "view_transmittance": view_t,
+                          "light_transmittance": light_t}
+                    res, _, mask = _object_pixels(res_s, kw, ref, scene_path=path, visibility=vis, repeats=1)
+                    row = {"series": "stage", "visibility": vis, "indirect": indirect, "view_transmittance": view_t,
+                           "light_transmittance": light_t, "relmse": res["relmse"],
+                           "mean_ratio": (np.array(res["mean_test"]) / np.array(res["mean_ref"])).tolist()}
+                    rows.append(row)
+                    print("thin", mfp, row, flush=True)
+        for view_t, light_t in ((False, False), (True, False), (False, True), (True, True)):
+            res, _ = _prc_full(res_s, ref, scene_path=path, caches=args.sweep_caches, lumitexel_size=16,
+                               translucent_kw={"view_transmittance": view_t, "light_transmittance": light_t})
+            row = {"series": "prc_gather", "view_transmittance": view_t, "light_transmittance": light_t,
+                   "relmse": res["relmse"], "relmse_rest": res["relmse_rest"],
+                   "mean_ratio": (np.array(res["mean_test"]) / np.array(res["mean_ref"])).tolist()}
+            rows.append(row)
+            print("thin", mfp, row, flush=True)
+        share = (dark.image[mask].mean(axis=0) / ref.image[mask].mean(axis=0)).tolist()
+        print("thin", mfp, "volpath unscattered view-transmittance share of the object mean", share, flush=True)
+        out.append({"mfp_across": mfp, "sigma_t": scale, "res": res_s, "reference_spp": ref.spp,
+                    "volpath_view_transmittance_share": share, "rows": rows})
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("-o", "--output", default="out/bench_translucent.json", help="JSON output")
@@ -284,13 +338,14 @@ def main(argv=None) -> int:
                    help="sweeps with and/or without the thin-part terms (view and light transmittance)")
     p.add_argument("--sweep-mfp", default="0.5,1,2,5,10,50", help="thickness sweep: creature height in mfp")
     p.add_argument("--sweep-albedo", default="0.3,0.5,0.8,0.95,0.99", help="albedo sweep")
+    p.add_argument("--thin-mfp", default="2", help="points of the thin part (creature height in mfp)")
     p.add_argument("--edit-res", default="128,512", help="resolutions of the warm-edit part (comma-separated)")
     p.add_argument("--edit-repeats", type=int, default=3, help="timed warm edits (after one warm-up)")
     p.add_argument("--edit-variants", default="object,opaque", help="object (translucent on) and/or opaque")
     p.add_argument("--prc-variants", default="gather,gather_two_bounce,gather_no_object_light,lookup,traced",
                    help="comma-separated PRC full-frame variants of the prc part")
     p.add_argument("--parts", default="accuracy,prc,timing,sweeps",
-                   help="comma-separated parts to run (default: accuracy,prc,timing,sweeps; also: edit)")
+                   help="comma-separated parts to run (default: accuracy,prc,timing,sweeps; also: edit, thin)")
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
     known = ("gather", "gather_two_bounce", "gather_no_object_light", "lookup", "traced")
@@ -357,6 +412,8 @@ def main(argv=None) -> int:
                 gc.collect()
         report["edit"] = edits
 
+    if "thin" in parts:
+        report["thin"] = run_thin_budget(args)
     if "sweeps" in parts:
         report["sweeps"] = run_sweeps(args)
         report["sweeps"]["chart"] = chart(report["sweeps"], out_path.with_name(out_path.stem + "_sweeps.png"))
