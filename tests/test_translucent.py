@@ -705,4 +705,4 @@ def test25_thin_creature_at_2_mfp_against_volpath():
             assert np.isfinite(out.image).all()
     print("2 mfp object relMSE with / without the thin-part terms", errs)
     assert errs[True] < 0.1             # measured 0.073
-    assert errs[False] > 0.15           # measured 0.198: the plain dipole
+    assert errs[False] > 0.15           # measured 0.221: the plain dipole
