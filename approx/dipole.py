@@ -39,6 +39,19 @@ Totals over the plane, per unit power (closed forms, from ``r dr = d dd``)::
 For ``jensen`` the first is Jensen's total diffuse reflectance ``Rd = alpha'/2 (1 + e^{-4/3 A sqrt(3 (1 -
 alpha'))}) e^{-sqrt(3 (1 - alpha'))}`` (:func:`jensen_total_reflectance`).
 
+**Incidence** (:func:`incidence_weight`): every profile is a radial kernel of one shape whatever direction
+the light came from, and its plane total is (about) the half space's reflectance under *normal* incidence.
+Light arriving obliquely first scatters shallower and more of it returns: the exact total reflectance of an
+index-matched isotropic half space under collimated light at cosine ``mu`` is (Chandrasekhar 1960, ch. IV)::
+    R(mu) = 1 - H(mu) sqrt(1 - alpha)
+
+with Chandrasekhar's H-function (here Hapke 2002's closed approximation, eq. 13, within about 1 % of the
+solved H equation), rising from ``R(1)`` to ``1 - sqrt(1 - alpha)`` at grazing light; under diffuse
+(cosine-weighted) light it is ``R_d = 2 int_0^1 R(mu) mu dmu``. The lights' irradiance at a sample and its
+indirect irradiance are therefore weighted by ``R(mu) / T`` and ``R_d / T`` (``T`` the model's plane total,
+less, for the models that add single scattering for the lights, that term's own exitance at ``mu``): the
+exitance of every sample is then exact for its incidence; the kernel's shape is kept.
+
 **Sample footprint** (:func:`profile_terms`, ``footprint``): an irradiance sample stands for a patch of area
 ``A_i`` (radius ``a = sqrt(A_i / pi)``). The profile averaged over that patch is approximated by pushing both
 sources deeper, ``z^2 -> z^2 + c a^2`` (``c = 0.4``, chosen to follow the exact disk average of the peak for
@@ -126,6 +139,10 @@ __all__ = [
     "single_scattering",
     "single_scattering_total",
     "burley_parameters",
+    "half_space_reflectance",
+    "diffuse_half_space_reflectance",
+    "single_scattering_exitance",
+    "incidence_weight",
     "SINGLE_SCATTERING_DEFAULT",
     "PBD_NODES",
     "BURLEY_SOFTENING",
@@ -388,6 +405,81 @@ def single_scattering_total(albedo):
     """Hemispherical exitance of :func:`single_scattering` per unit power at normal incidence:
     ``int_0^1 albedo / (4 pi) / (1 + mu) mu 2 pi dmu = albedo (1 - ln 2) / 2``."""
     return albedo * (0.5 * (1.0 - math.log(2.0)))
+
+
+#: Gauss-Legendre nodes and weights on [0, 1] of the cosine average of :func:`diffuse_half_space_reflectance`.
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(16)
+_GL_X, _GL_W = 0.5 * (_GL_X + 1.0), 0.5 * _GL_W
+
+
+def _chandrasekhar_h(mu, albedo, lib):
+    """Hapke 2002's approximation (eq. 13) of Chandrasekhar's H-function for isotropic scattering::
+        H(mu) = 1 / (1 - alpha mu (r0 + (1 - 2 r0 mu) / 2 ln((1 + mu) / mu))),  r0 = (1 - g) / (1 + g), g = sqrt(1 - alpha)
+    """
+    exp, sqrt, maximum, select = lib
+    log = dr.log if lib[0] is dr.exp else np.log
+    g = sqrt(maximum(1.0 - albedo, 0.0))
+    r0 = (1.0 - g) / (1.0 + g)
+    m = maximum(mu, 1e-6)
+    return 1.0 / maximum(1.0 - albedo * m * (r0 + (1.0 - 2.0 * r0 * m) * 0.5 * log((1.0 + m) / m)), 1e-6)
+
+
+def half_space_reflectance(albedo, mu):
+    """Total reflectance ``R(mu) = 1 - H(mu) sqrt(1 - alpha)`` of an index-matched isotropic half space under
+    collimated light at cosine ``mu`` with the normal (module docstring, *Incidence*); every order of scattering."""
+    lib = _lib(albedo, mu)
+    exp, sqrt, maximum, select = lib
+    return maximum(1.0 - _chandrasekhar_h(mu, albedo, lib) * sqrt(maximum(1.0 - albedo, 0.0)), 0.0)
+
+
+def diffuse_half_space_reflectance(albedo):
+    """The same under diffuse (cosine-weighted) light: ``R_d = 2 int_0^1 R(mu) mu dmu`` (16-point Gauss-Legendre)."""
+    total = 0.0
+    for x, w in zip(_GL_X, _GL_W):
+        total = total + (2.0 * float(w) * float(x)) * half_space_reflectance(albedo, float(x))
+    return total
+
+
+def single_scattering_exitance(albedo, mu):
+    """Hemispherical exitance of :func:`single_scattering` per unit entering power under light at cosine ``mu``:
+    ``int_0^1 albedo / (4 pi) / (mu + mu_o) mu_o 2 pi dmu_o = albedo / 2 (1 - mu ln((1 + mu) / mu))``."""
+    lib = _lib(albedo, mu)
+    log = dr.log if lib[0] is dr.exp else np.log
+    m = lib[2](mu, 1e-6)
+    return albedo * 0.5 * (1.0 - m * log((1.0 + m) / m))
+
+
+def incidence_weight(sigma_t, albedo, model: str, mu=None):
+    """Weight of entering power that makes a sample's exitance exact for its incidence (module docstring).
+
+    Parameters
+    ----------
+    sigma_t, albedo : array
+        Medium per channel.
+    model : str
+        One of :data:`MODELS`.
+    mu : array or None
+        Cosine of the light with the normal (a delta light), or None for diffuse (indirect) light.
+
+    Returns
+    -------
+    array
+        ``R(mu) / T`` for the lights, ``R_d / T`` for diffuse light, where ``T`` is the profile's plane total
+        (:func:`total_reflectance` without single scattering). For a model that adds single scattering
+        (:data:`SINGLE_SCATTERING_DEFAULT`) the lights' target is ``R(mu)`` less that term's exitance at
+        ``mu`` (:func:`single_scattering_exitance`); diffuse light has no separate single-scattering term, so
+        its target is all of ``R_d``. Zero where the profile carries nothing (albedo 0).
+    """
+    lib = _lib(sigma_t, albedo, mu)
+    exp, sqrt, maximum, select = lib
+    T = total_reflectance(sigma_t, albedo, model, single=False)
+    if mu is None:
+        target = diffuse_half_space_reflectance(albedo)
+    else:
+        target = half_space_reflectance(albedo, mu)
+        if SINGLE_SCATTERING_DEFAULT[model]:
+            target = maximum(target - single_scattering_exitance(albedo, mu), 0.0)
+    return select(T > 1e-8, target / maximum(T, 1e-8), 0.0 * T)
 
 
 def jensen_total_reflectance(albedo, A: float = 1.0):

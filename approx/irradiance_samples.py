@@ -71,6 +71,7 @@ __all__ = [
     "SamplePatches",
     "IrradianceSamples",
     "poisson_disk_samples",
+    "direct_light_terms",
     "direct_irradiance",
     "traced_indirect_irradiance",
     "exact_visibility_fn",
@@ -214,28 +215,39 @@ def exact_visibility_fn(scene):
     return visibility
 
 
-def direct_irradiance(samples: IrradianceSamples, lights, visibility) -> "mi.Color3f":
-    """Irradiance entering each sample from the delta lights (not evaluated).
+def direct_light_terms(samples: IrradianceSamples, lights, visibility) -> list:
+    """Per delta light: ``(E_l, cos_l)``, the irradiance it brings into each sample and the cosine of its
+    direction with the sample's normal (not evaluated).
 
-    ``E = sum_l E_perp,l max(0, n . wi_l) V_l``; zero where a light is behind the surface, outside a spot's
-    cone, or not finite (a light on the surface).
+    ``E_l = E_perp,l max(0, n . wi_l) V_l``; zero where the light is behind the surface, outside a spot's cone,
+    or not finite (a light on the surface). The cosine lets the translucent stage weight each light by the
+    medium's reflectance at that incidence (:func:`approx.dipole.incidence_weight`).
 
     Parameters
     ----------
     samples : IrradianceSamples
     lights : list of reference.lights.PointLight or SpotLight
     visibility : callable
-        ``visibility(light_index, p, ng, active) -> mi.Float`` (``ShadowAtlas.visibility``, or
-        :func:`exact_visibility_fn`).
+        ``visibility(light_index, p, ng, active) -> mi.Float`` (or per channel ``mi.Color3f``:
+        ``ShadowAtlas.visibility``, or :func:`exact_visibility_fn`).
     """
-    E = mi.Color3f(0.0)
+    terms = []
     for index, light in enumerate(lights):
         wi, dist, e_perp = incident_light(light, samples.p)
         cos_i = dr.dot(samples.n, wi)
         e = e_perp * dr.maximum(cos_i, 0.0)
         ok = (cos_i > 0.0) & (dist > 0.0) & dr.isfinite(e.x) & dr.isfinite(e.y) & dr.isfinite(e.z)
         v = visibility(index, samples.p, samples.n, ok)
-        E += dr.select(ok, e * v, mi.Color3f(0.0))
+        terms.append((dr.select(ok, e * v, mi.Color3f(0.0)), dr.clip(cos_i, 0.0, 1.0)))
+    return terms
+
+
+def direct_irradiance(samples: IrradianceSamples, lights, visibility) -> "mi.Color3f":
+    """Irradiance entering each sample from the delta lights (not evaluated): the sum of
+    :func:`direct_light_terms`."""
+    E = mi.Color3f(0.0)
+    for e, _ in direct_light_terms(samples, lights, visibility):
+        E += e
     return E
 
 

@@ -335,6 +335,13 @@ class TranslucentSettings:
         -- on for ``pbd``, whose profile leaves single scattering out, off for the others, whose profile
         already holds it (their real source one mean free path deep stands for the first scattering; adding
         the term counts that light twice). True/False force it (``scripts/bench_profiles.py`` measures both).
+    incidence : str
+        How the power entering a sample meets the profile: ``exact`` (default) -- each light's irradiance
+        weighted by the index-matched half space's total reflectance at its incidence, and the indirect
+        irradiance by the reflectance under diffuse light, over the profile's plane total
+        (:func:`approx.dipole.incidence_weight`, Chandrasekhar's H-function): oblique and diffuse light reflect
+        more than the normal-incidence total every profile is made for; ``profile`` -- unweighted (the
+        classical use of each profile). ``scripts/bench_profiles.py`` and ``tests/test_dipole.py`` measure both.
     indirect : str
         Indirect irradiance at the samples in the ``translucent`` stage: ``traced`` (one-bounce gather,
         :func:`approx.irradiance_samples.traced_indirect_irradiance`), ``path`` (path-traced gather with
@@ -380,6 +387,7 @@ class TranslucentSettings:
     near_spacings: float = 2.0
     reach_tolerance: float = 1e-3
     single_scattering: bool | None = None
+    incidence: str = "exact"
     indirect: str = "traced"
     indirect_with_caches: str = "gather"
     feedback: str = "previous"
@@ -413,6 +421,8 @@ class TranslucentSettings:
              "the near-field radius must be 1 to 8 sample spacings", "use e.g. 2.0")
         _need(1e-6 <= self.reach_tolerance <= 0.1, f"reach_tolerance={self.reach_tolerance}",
              "the reach tolerance must be in [1e-6, 0.1]", "use e.g. 1e-3")
+        _need(self.incidence in ("exact", "profile"), f"incidence={self.incidence}",
+             "unknown incidence weighting of translucent samples", "use exact or profile")
         _need(self.indirect in ("traced", "path", "none", "external"), f"indirect={self.indirect}",
              "unknown indirect source", "use traced, path, none or external")
         _need(self.indirect_with_caches in INDIRECT_WITH_CACHES, f"indirect_with_caches={self.indirect_with_caches}",

@@ -51,7 +51,7 @@ from reference.lights import incident_light
 
 from . import dipole
 from .camera import Camera
-from .irradiance_samples import direct_irradiance, exact_visibility_fn, traced_indirect_irradiance
+from .irradiance_samples import direct_light_terms, exact_visibility_fn, traced_indirect_irradiance
 from .settings import TranslucentSettings
 from .translucent_hierarchy import SampleHierarchy
 from .translucent_kernel import diffusion_radiance
@@ -128,7 +128,8 @@ class TranslucentRenderer:
         self.sample_terms = SampleRadiance(self.settings.model)
         self._indirect = None           # indirect irradiance per sample (computed, or set_indirect)
         self._indirect_of = None        # the samples it belongs to
-        self._direct = None             # the lights' irradiance per sample (BRDF edits leave it as it is)
+        self._direct = None             # per light (irradiance, cosine) at the samples (BRDF and albedo edits keep it)
+        self._direct_sum = None         # their sum
         self._direct_of = None          # the samples it belongs to
 
     @property
@@ -223,17 +224,60 @@ class TranslucentRenderer:
         return self.direct_irradiance() + (self.indirect_irradiance() if indirect is None else indirect)
 
     def direct_irradiance(self) -> "mi.Color3f":
-        """The lights' irradiance at the samples (:func:`approx.irradiance_samples.direct_irradiance`, evaluated).
+        """The lights' irradiance at the samples (the sum of :meth:`direct_light_terms`, evaluated)."""
+        self.direct_light_terms()
+        return self._direct_sum
 
-        It depends on the samples, the lights and ``visibility`` only -- not on any BRDF, nor on the
-        medium's albedo -- so it is computed once per set of samples (a ``sigma_t`` edit gives new ones)
-        and every frame and every BRDF edit reuses it.
+    def direct_light_terms(self) -> list:
+        """Per light ``(E_l, cos_l)`` at the samples (:func:`approx.irradiance_samples.direct_light_terms`, evaluated).
+
+        They depend on the samples, the lights and ``visibility`` only -- not on any BRDF, nor on the
+        medium's albedo -- so they are computed once per set of samples (a ``sigma_t`` edit gives new ones)
+        and every frame and every BRDF or albedo edit reuses them.
         """
         if self._direct_of is not self.samples:
-            self._direct = direct_irradiance(self.samples, self.scene_data.lights, self.visibility)
-            dr.eval(self._direct)
+            self._direct = direct_light_terms(self.samples, self.scene_data.lights, self.visibility)
+            total = mi.Color3f(0.0) if self._direct else dr.zeros(mi.Color3f, self.samples.count)
+            for e, _ in self._direct:
+                total = total + e
+            self._direct_sum = total
+            dr.eval(self._direct, self._direct_sum)
             self._direct_of = self.samples
         return self._direct
+
+    def _sample_media(self):
+        """Per sample: its object's ``(sigma_t, albedo)`` (mi.Color3f each, from the objects' opaque data)."""
+        lane = dr.arange(mi.UInt32, self.samples.count)
+        sigma_t, albedo = mi.Color3f(1.0), mi.Color3f(0.0)
+        for obj in self.objects:                   # objects, not lanes: one select each
+            mine = (lane >= obj.first) & (lane < obj.first + obj.count)
+            sigma_t = dr.select(mine, obj.sigma_t, sigma_t)
+            albedo = dr.select(mine, obj.albedo, albedo)
+        return sigma_t, albedo
+
+    def sample_power(self, indirect=None) -> "mi.Color3f":
+        """Power entering every sample for the profile: ``A_i (sum_l w(mu_l) E_l + w_d E_indirect)`` (not evaluated).
+
+        With ``TranslucentSettings.incidence = exact`` the weights are :func:`approx.dipole.incidence_weight`
+        (the half space's reflectance at each light's incidence, and under diffuse light, over the profile's
+        plane total), so each sample's exitance is right for where its light comes from; with ``profile``
+        they are 1 (the classical use of the profile). The weights read the media's opaque data: an albedo
+        edit recompiles nothing.
+
+        Parameters
+        ----------
+        indirect : mi.Color3f, optional
+            Indirect irradiance per sample to use instead of :meth:`indirect_irradiance`.
+        """
+        E_ind = self.indirect_irradiance() if indirect is None else indirect
+        if self.settings.incidence == "profile" or self.samples.count == 0:
+            return (self.direct_irradiance() + E_ind) * self.samples.area
+        model = self.settings.model
+        sigma_t, albedo = self._sample_media()
+        E = E_ind * dipole.incidence_weight(sigma_t, albedo, model)
+        for e, cos_i in self.direct_light_terms():
+            E = E + e * dipole.incidence_weight(sigma_t, albedo, model, cos_i)
+        return E * self.samples.area
 
     # -- frame ------------------------------------------------------------------------------------
     def render(self, gbuffer, behind_indirect=None) -> TranslucentResult:
@@ -254,8 +298,7 @@ class TranslucentRenderer:
         """
         t0 = time.perf_counter()
         pts, n_lanes = gbuffer.points, gbuffer.size
-        E = self.sample_irradiance()
-        power = E * self.samples.area
+        power = self.sample_power()
         dr.eval(power)
         dr.sync_thread()            # the LLVM backend runs kernels asynchronously: wait before timing
         t1 = time.perf_counter()
@@ -315,13 +358,13 @@ class TranslucentRenderer:
         Parameters
         ----------
         power : mi.Color3f, optional
-            Power entering each sample (default: :meth:`sample_irradiance` times the areas).
+            Power entering each sample (default: :meth:`sample_power`).
         fixed_clusters : bool
             Clusters at their area-weighted centres, with cached, light-independent terms (default False:
             power-weighted; see :mod:`approx.translucent_lookup`).
         """
         if power is None:
-            power = self.sample_irradiance() * self.samples.area
+            power = self.sample_power()
         return self.sample_terms(self.hierarchy, power, fixed_clusters=fixed_clusters)
 
     def prepare_points(self, p, object_id, *, k: int = 4) -> SurfaceLookup:

@@ -246,7 +246,7 @@ class TranslucentGI:
             return direct_maps
         # Nested in the lumitexels' re-shading timer (timers nest): its translucent part.
         with self.timer("translucent_lumitexels"):
-            power = tr.sample_irradiance(self._lumitexel_sample_indirect(tr, direct_maps, lumitexels)) * tr.samples.area
+            power = tr.sample_power(self._lumitexel_sample_indirect(tr, direct_maps, lumitexels))
             terms = tr.sample_radiance(power, fixed_clusters=True)      # linear, cached terms
             L = tr.radiance_at(recs.points, recs.n, recs.wo, terms)
             dr.eval(L)
