@@ -7,7 +7,9 @@ renderer) and keeps the strokes applied (:attr:`Editor.history`):
 - :meth:`Editor.apply` solves a stroke (:class:`edit.strokes.Stroke` or a :class:`edit.paint.Paint`) with
   its own mode, reach, feather and source; the session's current maps are the base of its solve.
 - :meth:`Editor.undo` drops the last strokes and returns the **exact** earlier maps: before each stroke the
-  editor snapshots the session's maps (copies of each :class:`edit.results.ObjectMap`) and writes them back
+  editor snapshots the session's maps (copies of each :class:`edit.results.ObjectMap`) and the translucent
+  objects' media (:attr:`edit.session.EditSession.media`: immutable values, the exact albedo and sigma_t a
+  stroke on a translucent object changed, :mod:`edit.translucent`) and writes them back
   (:meth:`edit.session.EditSession.restore`: objects that had a map get it again, objects that had none
   their unedited BRDF, :meth:`edit.maps.SurfaceMaps.restore`). The renderer's point sets then hold the same
   values as before the stroke.
@@ -51,9 +53,10 @@ __all__ = ["Editor", "AppliedStroke"]
 
 @dataclass
 class _Snapshot:
-    """The session's maps (copies) and, optionally, the renderer's cached state, at one moment."""
+    """The session's maps (copies), media and, optionally, the renderer's cached state, at one moment."""
     maps: dict
     render: dict | None
+    media: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -120,6 +123,12 @@ class Editor:
     def maps(self) -> dict[int, ObjectMap]:
         """The edited objects' maps now, by object id (copies)."""
         return {o: m.copy() for o, m in self.session.maps.items()}
+
+    @property
+    def media(self) -> dict:
+        """The edited translucent objects' media now, by object id
+        (:class:`approx.translucent_medium.TranslucentMedium`, immutable)."""
+        return dict(self.session.media)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -312,10 +321,11 @@ class Editor:
         maps = {o: previous[o] if o in previous and _same_map(previous[o], m) else m.copy()
                 for o, m in self.session.maps.items()}
         self._copies = maps
-        return _Snapshot(maps, self.session.renderer.material_state(lumitexels=lumitexels) if render else None)
+        return _Snapshot(maps, self.session.renderer.material_state(lumitexels=lumitexels) if render else None,
+                         dict(self.session.media))
 
     def _restore(self, snap: _Snapshot) -> None:
-        self.session.restore(snap.maps)
+        self.session.restore(snap.maps, snap.media)
         if snap.render is not None:
             self.session.renderer.restore_material_state(snap.render)
 

@@ -76,12 +76,15 @@ class ObjectEdit:
 
     ``option`` is the solve's (:data:`edit.solve.OPTIONS`: ``diffuse``, ``specular`` or ``joint``, which
     parameters of the map changed), for the indirect edit's sources too (each solved like a direct edit).
+    A medium edit of a translucent object (:mod:`edit.translucent`) has ``mode`` ``translucent``, ``option``
+    ``albedo`` or ``albedo+sigma_t``, ``alpha`` None (no BRDF), and the media before and after in
+    ``info["medium"]``.
     """
     object_id: int
     name: str
     mode: str
     option: str
-    alpha: float
+    alpha: float | None
     painted_pixels: int
     edit_samples: int
     predicted_delta_e_median: float | None   # direct: the linear model's; indirect: None (no prediction)

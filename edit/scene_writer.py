@@ -10,6 +10,15 @@ shape's BSDF replaced by a ``phong`` BSDF whose ``kd``, ``ks`` and ``alpha`` are
   dropped; the subdivided mesh where the map lives on one, :mod:`edit.maps`) with per-vertex attributes
   ``vertex_kd``, ``vertex_ks`` (3 channels) and ``vertex_alpha`` (1) read by ``mesh_attribute`` textures.
 
+For every translucent object whose medium an edit changed (:mod:`edit.translucent`), its ``homogeneous``
+interior gets the new ``albedo`` and ``sigma_t`` (``rgb``, 9 significant digits: the float32 values read
+back exactly); ``sigma_t`` is written per the medium's own ``scale`` (the renderer holds ``sigma_t * scale``),
+which stays as it was while every channel of ``sigma_t / scale`` is at most 1 (Mitsuba's RGB mode reads an
+``rgb`` sigma_t as a spectrum in (0, 1], :mod:`reference.scene`); otherwise the scale becomes the densest
+channel's ``sigma_t`` and ``sigma_t`` the ratio (a ``scale`` that is not a number, e.g. a ``$parameter``,
+is treated as 1). A medium referenced by several shapes is copied into the edited shape, so the
+others keep theirs. One homogeneous medium per object: no spatially varying albedo is written.
+
 Every other asset path is rewritten relative to ``OUTDIR`` (the input's files are referenced, not copied).
 All files are written to a temporary folder beside ``OUTDIR`` and moved into place only when all succeeded.
 """
@@ -100,7 +109,39 @@ def _write_ply(path: str, shape, m) -> None:
     mesh.write_ply(path)
 
 
-def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relative_to=None) -> Path:
+def _medium_node(node: Node, medium) -> Node:
+    """A copy of the ``<medium>`` node ``node`` with ``medium``'s albedo and sigma_t (module docstring)."""
+    out = copy.deepcopy(node)
+    scale_node = out.props().get("scale")
+    try:
+        scale = float(scale_node.get("value")) if scale_node is not None else 1.0
+    except (TypeError, ValueError):
+        scale = 1.0
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"write_edited_scene: medium scale {scale} is not > 0")
+    sigma_t = np.asarray(medium.sigma_t, dtype=np.float64)
+    if np.any(sigma_t / scale > 1.0):
+        scale = float(np.max(sigma_t))
+    if scale_node is None:
+        scale_node = Node("float", {"name": "scale", "value": "1"}, 0)
+        out.children.append(scale_node)
+    scale_node.attrib["value"] = f"{scale:.9g}"
+    values = {"albedo": np.asarray(medium.albedo, dtype=np.float64), "sigma_t": sigma_t / float(f"{scale:.9g}")}
+    for name, v in values.items():
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"write_edited_scene: non-finite medium {name}")
+        new = _constant(name, v)
+        for k, c in enumerate(out.children):
+            if c.get("name") == name:
+                out.children[k] = new
+                break
+        else:
+            out.children.insert(0, new)
+    return out
+
+
+def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relative_to=None,
+                       media: dict | None = None) -> Path:
     """Write the edited scene and its maps into ``outdir`` (module docstring).
 
     Parameters
@@ -116,6 +157,8 @@ def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relativ
     relative_to : str or Path, optional
         The folder the scene will finally live in (asset paths are made relative to it); default
         ``outdir``. A staging folder beside the final one gives the same relative paths.
+    media : dict of str to approx.translucent_medium.TranslucentMedium, optional
+        Edited media by shape id (``sigma_t`` per unit length, the scale applied; module docstring).
 
     Returns
     -------
@@ -159,6 +202,21 @@ def write_edited_scene(description, maps: dict, shapes: dict, outdir, *, relativ
             if c.tag == "ref" and by_id.get(c.get("id")) is not None and by_id[c.get("id")].tag == "bsdf":
                 shape_node.children[k] = bsdf_node(f"{name}_edited_bsdf", m, files)
                 break
+    for name, medium in (media or {}).items():
+        shape_node = by_id[name]
+        for k, c in enumerate(shape_node.children):
+            if c.tag == "medium" and c.get("name") == "interior":
+                shape_node.children[k] = _medium_node(c, medium)
+                break
+            if (c.tag == "ref" and c.get("name") == "interior" and by_id.get(c.get("id")) is not None
+                    and by_id[c.get("id")].tag == "medium"):
+                m = _medium_node(by_id[c.get("id")], medium)
+                m.attrib["name"] = "interior"
+                m.attrib.pop("id", None)
+                shape_node.children[k] = m
+                break
+        else:
+            raise ValueError(f"write_edited_scene: shape '{name}' has no interior medium to edit")
     text = '<?xml version="1.0" encoding="utf-8"?>\n<!-- edited by matedit edit; maps beside this file -->\n' \
         + root.to_xml() + "\n"
     target = outdir / "scene.xml"

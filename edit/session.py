@@ -18,6 +18,12 @@ BRDF-independent result. An edit (:meth:`EditSession.apply_paint`):
 4. refines: the residual of the new render at the painted pixels updates the plans (a Newton step on the
    linear model), ``refine`` times.
 
+A stroke on a **translucent object** (a ``null`` boundary around a homogeneous medium) edits its medium
+instead (:class:`edit.translucent.TranslucentPlan`: the albedo, and the mean free path where the paint asks
+for a change of translucency), solved after the BRDF plans of the same stroke, on the render they left. The
+preview includes the objects' light (:meth:`EditSession.radiance`): the dipole splats lit through the
+radiance caches with PRC (stage ``full``), the ``translucent`` stage's own lighting without.
+
 Timing: :meth:`EditSession.clock` splits an edit into the renderer's part (the approx re-render) and the
 editor's steps (``factors``, ``solve``, ``interpolate``, ``map_write``, ``resolve``, ``metrics``);
 :meth:`EditSession.apply_paint` returns the split in ``EditResult.timings`` and ``scripts/bench_edit.py``
@@ -41,6 +47,7 @@ from approx.prc import PRCRenderer
 from approx.scene_data import INVALID_OBJECT
 from approx.settings import PRCSettings
 from approx.splat import shade_pairs
+from approx.translucent_medium import TranslucentMedium, translucent_objects
 from matedit.core.color import display
 from matedit.core.errors import UserError
 from matedit.core.metrics import delta_e2000
@@ -56,6 +63,8 @@ from .results import EditResult, ObjectMap
 from .settings import (MATERIAL_ALPHA_TOLERANCE, MATERIAL_TOLERANCE, MODES, EditSettings, need_feather,
                        need_reach)
 from .solve import DEFAULT_ALPHAS
+from . import translucent
+from .translucent import TranslucentPlan
 
 __all__ = ["EditSession"]
 
@@ -117,14 +126,22 @@ class EditSession:
         self._ids_image = None                             # each pixel's majority object (cached)
         self._position_image = None                        # each pixel's mean position on it (cached)
         self._clock: dict[str, float] = {}                 # seconds per step since the last clock reset
+        self.report_fn = None                              # report(message): progress of long edit steps
+        self.translucent_ids = list(translucent_objects(self.scene_data))   # objects with a medium
+        self._translucent_image = None                     # without PRC: the translucent light (cached)
+        self._translucent_last = None                      # the translucent light of the last full render
         timer = self.base.timer
         if progress is not None:
             timer.listeners.append(progress)
         try:
             if prc is not None:
                 self.renderer.cold_start()
+                if self.translucent_ids:
+                    self.renderer.translucent_setup()
             else:
                 self.base.light_samples()
+                if self.translucent_ids:
+                    self.base.translucent_renderer()
         finally:
             if progress is not None:
                 timer.listeners.remove(progress)
@@ -133,6 +150,7 @@ class EditSession:
                        if n.tag == "shape" and n.get("id")}
         self.surfaces = SurfaceMaps(self.scene, self.scene_data, shape_types, self.renderer,   # the maps
                                     self.gbuffer.points, self.records, es.map_size)
+        self._media0 = {o: self.medium(o) for o in self.translucent_ids}   # the scene's media
         self.timings = {"cold_s": time.perf_counter() - t0}   # cold start (load, first render)
         if progress is not None:
             progress("ready", "end", self.timings["cold_s"])
@@ -174,11 +192,69 @@ class EditSession:
         return self.renderer.indirect_pyramid(), self.renderer.splat_pairs().pairs
 
     def radiance(self):
-        """Per G-buffer sample: the current radiance (direct + PRC indirect)."""
-        direct = self.base.direct_radiance()
-        if not self.has_indirect:
-            return direct
-        return direct + self.renderer.indirect_radiance()
+        """Per G-buffer sample: the current radiance (direct + PRC indirect + the translucent objects' light,
+        :meth:`translucent_radiance`)."""
+        out = self.base.direct_radiance()
+        if self.has_indirect:
+            out = out + self.renderer.indirect_radiance()
+        light = self.translucent_radiance()
+        return out if light is None else out + light
+
+    def translucent_radiance(self):
+        """Per G-buffer sample: the translucent objects' light now, or None without any. With PRC the
+        objects lit through this frame's converged caches (:meth:`approx.prc.PRCRenderer.translucent_radiance`,
+        the ``full`` stage's); without, the ``translucent`` stage's renderer (the lights through the shadow
+        maps and its own indirect source), re-splatted after a medium edit."""
+        if not self.translucent_ids:
+            return None
+        if self.has_indirect:
+            light = self.renderer.translucent_radiance().radiance
+        else:
+            if self._translucent_image is None:
+                self._translucent_image = self.base.translucent_renderer().render(self.gbuffer).radiance
+            light = self._translucent_image
+        self._translucent_last = light
+        return light
+
+    # -- media -----------------------------------------------------------------------------------------
+
+    @property
+    def translucent_model(self) -> str:
+        """The diffusion model of the translucent objects (``TranslucentSettings.model``)."""
+        return self.base.translucent_settings.model
+
+    def medium(self, obj: int) -> TranslucentMedium | None:
+        """Object ``obj``'s medium now (None: it has none)."""
+        if obj not in self.translucent_ids:
+            return None
+        tr = self.renderer.translucent_renderer() if self.has_indirect else self.base.translucent_renderer()
+        return next(o.medium for o in tr.objects if o.object_id == obj)
+
+    @property
+    def media(self) -> dict[int, TranslucentMedium]:
+        """The edited media now (those that differ from the scene's), by object id."""
+        out = {}
+        for o in self.translucent_ids:
+            m = self.medium(o)
+            if not _same_medium(m, self._media0[o]):
+                out[o] = m
+        return out
+
+    def set_medium(self, obj: int, *, albedo=None, sigma_t=None) -> None:
+        """Give translucent object ``obj`` a new albedo and/or sigma_t (per unit length, scale applied;
+        :meth:`approx.prc.PRCRenderer.set_medium`): the next render re-renders what depends on it (an albedo
+        is data; a sigma_t rebuilds the objects' samples, seconds)."""
+        with self.timed("medium"):
+            if self.has_indirect:
+                self.renderer.set_medium(obj, albedo=albedo, sigma_t=sigma_t)
+            else:
+                self.base.translucent_renderer().set_medium(obj, albedo=albedo, sigma_t=sigma_t)
+            self._translucent_image = self._translucent_last = None
+
+    def report(self, message: str) -> None:
+        """Progress of a long edit step (:attr:`report_fn`, e.g. the CLI's progress lines)."""
+        if self.report_fn is not None:
+            self.report_fn(message)
 
     def alpha_of(self, obj: int) -> float:
         """Object ``obj``'s Phong exponent now."""
@@ -344,7 +420,7 @@ class EditSession:
         """Preview without re-shading the lumitexels: new direct light plus the lumitexels of ``pyramid`` (the
         indirect pyramid of an earlier state; None: direct light only) splatted with the new BRDF (exact on
         the edited surface's own pixels up to its self-interreflection; the reflections of it elsewhere
-        update in :meth:`render`)."""
+        update in :meth:`render`); translucent objects show their light of the last full render."""
         gb = self.gbuffer
         with self.timed("renderer"):
             rad = self.base.direct_radiance()
@@ -352,6 +428,9 @@ class EditSession:
                 kd, ks, alpha = self.scene_data.materials.resolve(gb.points)
                 rad = rad + shade_pairs(self.renderer.splat_pairs().pairs, pyramid, kd, ks, alpha,
                                         dr.abs(dr.dot(gb.points.n, gb.wo)), valid=gb.points.valid)
+            if self.translucent_ids:
+                rad = rad + (self._translucent_last if self._translucent_last is not None
+                             else self.translucent_radiance())
             dr.eval(rad)
         with self.timed("resolve"):
             return gb.resolve(rad)
@@ -374,14 +453,30 @@ class EditSession:
             self.surfaces.write(obj, m)
 
     def reset(self) -> None:
-        """Undo every edit of the session."""
+        """Undo every edit of the session (maps and media)."""
         self.surfaces.reset()
+        self.restore_media({})
 
-    def restore(self, maps: dict[int, ObjectMap]) -> None:
+    def restore_media(self, media: dict[int, TranslucentMedium]) -> None:
+        """Put the media back to ``media`` (a snapshot of :attr:`media`): an object of it whose medium now
+        differs gets it back exactly, an edited object missing from it the scene's medium (a sigma_t that
+        differs rebuilds the samples, deterministically from the seed)."""
+        for o in self.translucent_ids:
+            want = media.get(o, self._media0[o])
+            now = self.medium(o)
+            if _same_medium(now, want):
+                continue
+            st = None if np.array_equal(now.sigma_t, want.sigma_t) else want.sigma_t
+            self.set_medium(o, albedo=want.albedo, sigma_t=st)
+
+    def restore(self, maps: dict[int, ObjectMap], media: dict[int, TranslucentMedium] | None = None) -> None:
         """Put the maps back to ``maps`` (a snapshot of :attr:`maps`, e.g. before a stroke; the stroke log's
         undo, :mod:`edit.editor`): an object of ``maps`` whose map now differs gets it back
         (:meth:`set_map`), an edited object missing from ``maps`` its unedited BRDF
-        (:meth:`edit.maps.SurfaceMaps.restore`); the next render re-shades."""
+        (:meth:`edit.maps.SurfaceMaps.restore`); with ``media`` (a snapshot of :attr:`media`), the media too
+        (:meth:`restore_media`); the next render re-shades."""
+        if media is not None:
+            self.restore_media(media)
         with self.timed("map_write"):
             for obj in [o for o in self.surfaces.maps if o not in maps]:
                 self.surfaces.restore(obj)
@@ -473,11 +568,14 @@ class EditSession:
         background = int((paint.mask & (ids == INVALID_OBJECT)).sum())
         if background:
             notes.append(f"{paint.source}: {background} painted pixel(s) lie on the background and were ignored")
-        plans, claimed = [], set(per_object)
+        plans, media_plans, claimed = [], [], set(per_object)
         for obj, mask in per_object.items():              # objects, each planned for itself
             if not self.scene_data.materials.reflects[obj]:
-                notes.append(f"object '{self.names[obj]}' has no phong BSDF (translucent); its {int(mask.sum())} "
-                             "painted pixel(s) were ignored")
+                # A translucent object: its medium (edit.translucent); refused here before anything changes.
+                media_plans.append(TranslucentPlan.prepare(self, obj, mask))
+                if mode == "indirect":
+                    notes.append(f"object '{self.names[obj]}' is translucent: the stroke edits its medium "
+                                 "(mode indirect applies to phong surfaces)")
                 continue
             sim = self.stroke_similarity(mask, reach, feather)
             plan = None
@@ -496,11 +594,12 @@ class EditSession:
                     notes.append(f"reach material: no other surface shares the BRDF of '{self.names[obj]}'; "
                                  "the stroke reached one object")
             plans.append(plan)
-        if not plans:
+        if not plans and not media_plans:
             raise UserError(paint.source, "no painted pixel lies on an object that can be edited",
-                            "paint over an object with a phong BSDF")
-        edits, previous = [], None
-        for rnd in range(refine + 1):
+                            "paint over an object with a phong BSDF or a translucent object")
+        edits, previous, groups = [], None, []
+        after = before
+        for rnd in range(refine + 1 if plans else 0):
             quick = not full_preview and rnd == refine
             # The quick preview splats the pyramid of the state before this round's change (rendered: cached).
             pyramid = self.indirect_handles()[0] if quick and self.has_indirect else None
@@ -510,6 +609,13 @@ class EditSession:
             after = self.quick_render(pyramid) if quick else self.render()
             previous = after
         edits = [e for group in groups for e in group]
+        if media_plans:                                    # on the render the BRDF plans left
+            for mp in media_plans:
+                e = mp.solve(self, paint, before)
+                edits.append(e)
+                groups.append([e])
+                plans.append(mp)
+            after = self.render()
         with self.timed("metrics"):
             de = np.full((h, w), np.nan)
             de[paint.mask] = delta_e2000(display(after[paint.mask], exposure=es.exposure),
@@ -530,6 +636,20 @@ class EditSession:
         timings["renderer_s"] = steps.get("renderer", 0.0)
         timings["editor_s"] = timings["edit_s"] - timings["renderer_s"]
         for e in edits:
+            if e.mode == "translucent":
+                m = e.info["medium"]
+                if e.info["unreachable_channels"]:
+                    notes.append(f"object '{e.name}': the paint is brighter than its medium can show in channel(s) "
+                                 f"{', '.join(e.info['unreachable_channels'])} (albedo {translucent.ALBEDO_MAX:g} "
+                                 f"there); the closest admissible medium was kept (albedo "
+                                 f"{_rgb(m['after']['albedo'])}; residual of the after-render: median ΔE2000 "
+                                 f"{e.info['residual_delta_e_median']:.2f} in the paint); paint a darker colour to "
+                                 "reach it exactly")
+                if e.info["sigma_t_rule"].get("limited_by_thickness"):
+                    notes.append(f"object '{e.name}': the paint asks for a longer mean free path than the object's "
+                                 f"thickness allows the diffusion profile ({translucent.MIN_THICKNESS_MFP:g} mean "
+                                 "free paths at least); the longest admissible one was kept")
+                continue
             if e.clamped_fraction > 0.01:
                 where = "painted pixels" if e.mode == "direct" else "edit samples (hit records it was solved on)"
                 extra = (f", {e.info['residual_delta_e_median_unreachable']:.2f} on the unreachable pixels"
@@ -542,3 +662,11 @@ class EditSession:
             warnings.warn(n, stacklevel=2)
         return EditResult(edits=edits, warnings=notes, before=before, after=after, timings=timings,
                           painted_delta_e=painted)
+
+
+def _same_medium(a: TranslucentMedium, b: TranslucentMedium) -> bool:
+    return np.array_equal(a.albedo, b.albedo) and np.array_equal(a.sigma_t, b.sigma_t)
+
+
+def _rgb(v) -> str:
+    return "(" + ", ".join(f"{float(c):.4g}" for c in v) + ")"

@@ -15,6 +15,10 @@ asks for:
                        the paint (each half has half the samples, so the full re-render's own ΔE noise is
                        about half of that; a ΔE below it cannot be told from noise)
 ``painted_approx``     ΔE2000 of the approx before- and after-renders against the paint
+``edited_objects``     with ``object_ids``: per edited object (by name with ``names``), over its pixels: the
+                       median ΔE2000 of the approx after-render against the re-render, and of the re-render
+                       against the paint in its painted pixels; ``translucent`` marks a medium edit's object
+                       (a scene with media is re-rendered by ``volpath``)
 ``painted_before``     with a Mitsuba render of the input scene: its ΔE2000 to the paint, and
 ``painted_moved``      how far the edit moved Mitsuba's pixels towards the paint (median ΔE before and
                        after, their difference, the fraction of painted pixels that came closer)
@@ -26,6 +30,7 @@ import numpy as np
 import reference
 from matedit.core.color import display
 from matedit.core.metrics import compare, delta_e2000
+from reference.media import translucent_shapes
 from reference.render import ReferenceSettings, render_reference
 
 from .settings import EditSettings
@@ -77,7 +82,7 @@ def change_stats(before, after, outside: np.ndarray, *, exposure: float = 1.0) -
 
 def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: int = EditSettings.verify_spp,
                 seed: int = 0, exposure: float = 1.0, coverage=None, reference_before=None, object_ids=None,
-                edited=(), progress: bool = False):
+                edited=(), names=None, progress: bool = False):
     """Re-render the edited scene with Mitsuba and measure it (module docstring).
 
     Parameters
@@ -97,7 +102,12 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
     object_ids : numpy.ndarray (H, W), optional
         Each pixel's object id; with ``edited`` (ids of the objects whose BRDF changed), the change outside
         the paint is also split into ``on_edited`` (the rest of the edited surfaces: the change spreading
-        over them, wanted) and ``elsewhere`` (other objects: reflections and colour bleeding of the edit).
+        over them, wanted) and ``elsewhere`` (other objects: reflections and colour bleeding of the edit);
+        and ``edited_objects`` is measured per edited object.
+    names : list of str, optional
+        Object names by id (``edited_objects``' keys; default the ids).
+    progress : bool
+        Show the re-render's progress (:func:`reference.render.render_reference`).
 
     Returns
     -------
@@ -143,6 +153,18 @@ def verify_edit(edited_scene, paint, approx_before, approx_after, *, res, spp: i
         "reference": {"spp": int(result.spp), "seed": int(seed), "method": result.method,
                       "timings": result.timings, "nonfinite": int(result.nonfinite)},
     }
+    if object_ids is not None:
+        ids = np.asarray(object_ids)
+        media = {int(o) for o in translucent_shapes(scene.shapes())}
+        per = {}
+        for o in edited:
+            on = (ids == o) & covered
+            key = names[o] if names is not None else str(o)
+            per[key] = {"pixels": int(on.sum()), "translucent": int(o) in media,
+                        "approx_delta_e_median": float(np.median(de_approx[on])) if on.any() else None,
+                        "painted_delta_e_median": (float(np.median(de_paint[on & scored])) if (on & scored).any()
+                                                   else None)}
+        metrics["edited_objects"] = per
     maps = {"delta_e_paint": de_paint, "delta_e_approx": de_approx, "change_approx": map_a}
     de_paint_approx = delta_e2000(display(np.nan_to_num(approx_before[scored]), exposure=exposure), wanted[scored])
     metrics["painted_approx"] = {"before": _stats(de_paint_approx),

@@ -202,6 +202,7 @@ def run(args) -> int:
              f"{len(remaining)} remaining; {paint.pixel_count} px painted), default mode {settings.mode}, "
              f"reach {settings.reach}"), flush=True)
     session = EditSession(scene_path, settings, res=w_h)
+    session.report_fn = lambda message: print(f"  {message}", flush=True)     # long steps (medium edits)
     print(f"  renderer ready in {session.timings['cold_s']:.1f} s", flush=True)
     editor = Editor(session, source=args.source)
     entries = []
@@ -221,7 +222,9 @@ def run(args) -> int:
         lead = "" if log.single_paint else (f"strokes[{i}]" + ("" if src.endswith(f"strokes[{i}].paint") else
                                                                 f" ({src})") + ": ")
         for e in result.edits:
-            print(f"  {lead}edited '{e.name}' ({e.mode}, {e.option}, alpha {e.alpha:g}); approx median ΔE2000 in the "
+            what = (f"medium: albedo {_rgb(e.info['medium']['after']['albedo'])}, sigma_t "
+                    f"{_rgb(e.info['medium']['after']['sigma_t'])}" if e.mode == "translucent" else f"alpha {e.alpha:g}")
+            print(f"  {lead}edited '{e.name}' ({e.mode}, {e.option}, {what}); approx median ΔE2000 in the "
                   "paint: " + ", ".join(f"{k} {v:.2f}" for k, v in result.painted_delta_e.items()), flush=True)
 
     with warnings.catch_warnings():
@@ -258,7 +261,9 @@ def run(args) -> int:
         image, metrics, dmaps = verify_edit(staging / "scene.xml", paint, before, after, res=w_h,
                                             spp=settings.verify_spp, seed=settings.seed, exposure=settings.exposure,
                                             coverage=coverage, reference_before=ref_before,
-                                            object_ids=session.object_id_image(), edited=list(session.maps))
+                                            object_ids=session.object_id_image(),
+                                            edited=list(session.maps) + list(session.media), names=session.names,
+                                            progress=True)
         write_exr(staging / "verify.exr", image)
         write_png(staging / "verify.png", image, exposure=settings.exposure)
         vmax = {}
@@ -276,6 +281,11 @@ def run(args) -> int:
               + f", noise of the halves {noise or 0:.2f}; approx vs Mitsuba: median ΔE2000 "
               f"{metrics['approx_vs_mitsuba']['delta_e_median_image']:.2f} (image), "
               f"{metrics['approx_vs_mitsuba']['delta_e_median_paint'] or 0:.2f} (paint)", flush=True)
+        for name, o in metrics.get("edited_objects", {}).items():
+            if o.get("translucent"):
+                print(f"  translucent '{name}': Mitsuba (volpath) vs paint median ΔE2000 "
+                      f"{o['painted_delta_e_median'] if o['painted_delta_e_median'] is not None else float('nan'):.2f}"
+                      f", approx vs Mitsuba on the object {o['approx_delta_e_median']:.2f}", flush=True)
         out_m = metrics["outside_paint"].get("mitsuba", metrics["outside_paint"]["approx"])
         reg = out_m["regions"]
         print(f"  change outside the paint ({'Mitsuba' if 'mitsuba' in metrics['outside_paint'] else 'approx'}, "
@@ -299,3 +309,7 @@ def run(args) -> int:
               + " (change before -> after)")
     print(f"  render it again  matedit render {outdir / 'scene.xml'} --method reference --stage full")
     return 0
+
+
+def _rgb(v) -> str:
+    return "(" + ", ".join(f"{float(c):.4g}" for c in v) + ")"

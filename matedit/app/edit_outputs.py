@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import reference
+from approx.translucent_medium import medium_of
 from edit.scene_writer import write_edited_scene
 from edit.session import EditSession
 from matedit.core.color import display
@@ -85,8 +86,9 @@ def write_edit_outputs(outdir, session: EditSession, before: np.ndarray, after: 
     try:
         maps = {session.names[o]: m for o, m in session.maps.items()}
         shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
-        write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir)
-        reference.load_scene(staging / "scene.xml", res=w_h)              # it must load back (validated)
+        media = {session.names[o]: m for o, m in session.media.items()}
+        write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir, media=media)
+        loaded = reference.load_scene(staging / "scene.xml", res=w_h)     # it must load back (validated)
         # ... and render in matedit as the session rendered it: the fast path's direct light of the written
         # scene (maps read back from disk) against the session's own.
         reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
@@ -100,6 +102,16 @@ def write_edit_outputs(outdir, session: EditSession, before: np.ndarray, after: 
             "median_abs": float(np.median(diff[same])) if same.any() else 0.0,
             "max_abs": float(np.max(diff[same])) if same.any() else 0.0,
             "pixels_other_object": int((~same).sum())}
+        if media:
+            # The edited media as Mitsuba reads them back (float32), against the session's.
+            by_id = {sh.id(): sh for sh in loaded.shapes()}
+            back = {n: medium_of(by_id[n]) for n in media}
+            edit_meta["reload_check"]["media_max_rel"] = float(max(
+                np.max(np.abs(np.concatenate([back[n].albedo - m.albedo, (back[n].sigma_t - m.sigma_t) / m.sigma_t])))
+                for n, m in media.items()))
+        edit_meta.setdefault("final", {})["media"] = {
+            n: {"albedo": [float(v) for v in m.albedo], "sigma_t": [float(v) for v in m.sigma_t]}
+            for n, m in media.items()}
         del reloaded
         for name, img in (("before", before), ("after", after)):
             write_exr(staging / f"{name}.exr", img, channels={"coverage": coverage})

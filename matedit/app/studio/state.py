@@ -585,7 +585,9 @@ class StudioState:
         return {"warnings": list(result.warnings),
                 "edits": [{"object": e.name, "mode": e.mode, "option": e.option, "alpha": e.alpha,
                            "clamped_fraction": e.clamped_fraction,
-                           "residual_delta_e_median": result.painted_delta_e.get(e.name)} for e in result.edits],
+                           "residual_delta_e_median": result.painted_delta_e.get(e.name),
+                           **({"medium": e.info["medium"]["after"]} if e.mode == "translucent" else {})}
+                          for e in result.edits],
                 "delta_e": dict(result.painted_delta_e),
                 "timings": {"solve_s": float(result.timings.get("edit_s", 0.0))}}
 
@@ -614,10 +616,11 @@ class StudioState:
         s = self.session
         maps = {s.names[o]: m for o, m in s.maps.items()}
         shapes = {s.names[o]: s.scene_data.shapes[o] for o in s.maps}
-        scene = write_edited_scene(s.description, maps, shapes, folder)
+        scene = write_edited_scene(s.description, maps, shapes, folder,
+                                   media={s.names[o]: m for o, m in s.media.items()})
         return {"scene": Path(scene), "paint": paint, "before": self._before, "after": self._full(),
                 "version": self.version, "res": (self.width, self.height), "exposure": self.edit_settings.exposure,
-                "object_ids": s.object_id_image(), "edited": list(s.maps)}
+                "object_ids": s.object_id_image(), "edited": list(s.maps) + list(s.media)}
 
     def save(self) -> list[str]:
         """Write ``OUTDIR`` as ``matedit edit`` does (:func:`matedit.app.edit_outputs.write_edit_outputs`),

@@ -364,7 +364,11 @@
   function renderEdits() {
     const lines = [];
     for (const e of S.edits || []) {
-      lines.push(`${e.object}: ${e.mode}${e.option ? " (" + e.option + ")" : ""}  alpha ${fmt(e.alpha)}` +
+      // A translucent object's stroke edits its medium (edit/translucent.py): albedo and sigma_t, no BRDF.
+      const what = e.medium
+        ? `albedo ${e.medium.albedo.map((v) => fmt(v, 3)).join(", ")}  sigma_t ${e.medium.sigma_t.map((v) => fmt(v, 1)).join(", ")}`
+        : `alpha ${fmt(e.alpha)}`;
+      lines.push(`${e.object}: ${e.mode}${e.option ? " (" + e.option + ")" : ""}  ${what}` +
         `  clamped ${fmt(100 * e.clamped_fraction, 0)} %  residual ΔE ${fmt(e.residual_delta_e_median)}`);
     }
     if (S.deltaE && typeof S.deltaE === "object") {
