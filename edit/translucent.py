@@ -22,21 +22,27 @@ sees), or the ``translucent`` stage's own lighting with the ``direct`` renderer:
 2. **sigma_t (mean free path), only where the paint asks for a change of translucency** that the albedo
    cannot give. An albedo scales the object's light; translucency changes its *pattern*: a longer mean
    free path carries light from the lit into the unlit parts and flattens the shading, a shorter one
-   sharpens it. After the albedo fit the rule compares the paint's and the render's luminance pattern over
-   the same pixels, by the weighted least-squares fit ``log t_i = c + gamma log r_i``; the translucency is
-   changed when all of:
+   sharpens it. After the albedo fit the rule compares the paint's and the render's luminance pattern at
+   the scale the paint has one: the painted pixels are grouped by their paint colour (8-bit display sRGB:
+   one group per flat dab or stroke colour, one per pixel for a paint made on the render), and the rule
+   reads the groups' weighted mean luminances ``t_g`` (paint) and ``r_g`` (render) -- a flat dab asks for a
+   colour there, not for flat shading inside it. With the weighted least-squares fit
+   ``log t_g = c + gamma log r_g`` over the groups (weights: the groups' summed paint weights), the
+   translucency is changed when all of:
 
-   - the paint itself carries a shading pattern: the weighted standard deviation of ``log t`` is at least
-     :data:`PATTERN_MIN` (a flat colour painted over a shaded object asks for a colour, not for flat
-     shading: it edits the albedo only), and so does the render (``log r`` at least :data:`PATTERN_MIN`);
+   - the paint carries a shading pattern: at least :data:`MIN_PATTERN_GROUPS` groups, and the weighted
+     standard deviation of ``log t_g`` is at least :data:`PATTERN_MIN` (one flat colour asks for a colour:
+     it edits the albedo only), and so does the render's (``log r_g``);
    - ``|gamma - 1| >= GAMMA_TOLERANCE`` (the paint's contrast is not the render's);
    - the fit explains the residual: the weighted variance of ``log t - gamma log r - c`` is at most
      :data:`EXPLAINED` times that of ``log t - log r - c'`` (gamma held at 1).
 
    ``gamma < 1`` (the paint flatter than the render) asks for a longer mean free path, ``gamma > 1`` for a
    shorter one. ``sigma_t`` is scaled by ``s`` (all channels alike: the colour stays the albedo's): one
-   evaluation at ``s = 2^(-+1)``, then the secant of ``gamma`` in ``log s`` towards ``gamma = 1``, within
-   ``[1/8, 8]``; each evaluation re-fits the albedo (a ``sigma_t`` edit rebuilds the samples and the
+   evaluation at ``s = 2^(-+1)``, then the secant of ``gamma`` in ``log s`` towards ``gamma = 1`` (a step
+   of at most a factor 2, and none when gamma moved away from 1), within :data:`SIGMA_SCALE_RANGE` (a
+   denser medium places more samples, one per mean free path squared, so the scale is capped at 2 per
+   stroke); each evaluation re-fits the albedo (a ``sigma_t`` edit rebuilds the samples and the
    hierarchy: seconds; at most :data:`MAX_SIGMA_EVALUATIONS`, reported through the session's progress)
    and the evaluation with the smallest pattern residual is kept (``s = 1`` among them).
 
@@ -79,7 +85,7 @@ from .paint import Paint, over
 from .results import ObjectEdit
 
 __all__ = ["TranslucentPlan", "ALBEDO_MAX", "MIN_THICKNESS_MFP", "PATTERN_MIN", "GAMMA_TOLERANCE", "EXPLAINED",
-           "ALBEDO_TOLERANCE", "MAX_ALBEDO_RENDERS", "MAX_SIGMA_EVALUATIONS", "SIGMA_SCALE_RANGE",
+           "ALBEDO_TOLERANCE", "MAX_ALBEDO_RENDERS", "MAX_SIGMA_EVALUATIONS", "SIGMA_SCALE_RANGE", "MIN_PATTERN_GROUPS",
            "object_thickness", "pattern_fit"]
 
 #: The brightest albedo an edit gives: a non-absorbing medium (albedo 1) has an infinite diffusion length,
@@ -97,8 +103,10 @@ PATTERN_MIN = 0.1
 GAMMA_TOLERANCE = 0.2
 EXPLAINED = 0.5
 #: sigma_t evaluations at most (each rebuilds the samples: seconds), and the range of its scale.
-MAX_SIGMA_EVALUATIONS = 3
-SIGMA_SCALE_RANGE = (0.125, 8.0)
+MAX_SIGMA_EVALUATIONS = 4
+SIGMA_SCALE_RANGE = (0.25, 2.0)
+#: Paint colours (groups) a pattern needs at least.
+MIN_PATTERN_GROUPS = 3
 
 
 #: Rec.709 luminance weights as an array.
@@ -109,7 +117,7 @@ def _weighted_mean(v: np.ndarray, w: np.ndarray) -> np.ndarray:
     return (v * w[:, None]).sum(axis=0) / w.sum() if v.ndim == 2 else float((v * w).sum() / w.sum())
 
 
-def pattern_fit(render_lum: np.ndarray, target_lum: np.ndarray, weight: np.ndarray) -> dict:
+def pattern_fit(render_lum: np.ndarray, target_lum: np.ndarray, weight: np.ndarray, groups=None) -> dict:
     """The luminance-pattern comparison of the sigma_t rule (module docstring).
 
     Parameters
@@ -117,6 +125,9 @@ def pattern_fit(render_lum: np.ndarray, target_lum: np.ndarray, weight: np.ndarr
     render_lum, target_lum : numpy.ndarray (P,)
         Luminance of the render and of the paint's target at the painted pixels (> 0).
     weight : numpy.ndarray (P,)
+    groups : numpy.ndarray of int (P,), optional
+        Each pixel's paint-colour group (default: one group per pixel); the fit reads the groups' weighted
+        mean luminances.
 
     Returns
     -------
@@ -126,6 +137,12 @@ def pattern_fit(render_lum: np.ndarray, target_lum: np.ndarray, weight: np.ndarr
         the rule asks for a change of translucency).
     """
     eps = 1e-8
+    if groups is not None:
+        _, g = np.unique(np.asarray(groups), return_inverse=True)
+        wg = np.bincount(g, weights=weight)
+        render_lum = np.bincount(g, weights=weight * render_lum) / wg
+        target_lum = np.bincount(g, weights=weight * target_lum) / wg
+        weight = wg
     lr, lt = np.log(np.maximum(render_lum, eps)), np.log(np.maximum(target_lum, eps))
     w = weight / weight.sum()
     mr, mt = float((w * lr).sum()), float((w * lt).sum())
@@ -135,9 +152,9 @@ def pattern_fit(render_lum: np.ndarray, target_lum: np.ndarray, weight: np.ndarr
     gamma = cov / var_r if var_r > 0 else 1.0
     res_fit = float((w * (lt - mt - gamma * (lr - mr)) ** 2).sum())
     res_unit = float((w * (lt - mt - (lr - mr)) ** 2).sum())
-    asks = (np.sqrt(var_t) >= PATTERN_MIN and np.sqrt(var_r) >= PATTERN_MIN and abs(gamma - 1.0) >= GAMMA_TOLERANCE
+    asks = (lr.size >= MIN_PATTERN_GROUPS and np.sqrt(var_t) >= PATTERN_MIN and np.sqrt(var_r) >= PATTERN_MIN and abs(gamma - 1.0) >= GAMMA_TOLERANCE
             and res_fit <= EXPLAINED * res_unit)
-    return {"gamma": gamma, "spread_render": float(np.sqrt(var_r)), "spread_paint": float(np.sqrt(var_t)),
+    return {"groups": int(lr.size), "gamma": gamma, "spread_render": float(np.sqrt(var_r)), "spread_paint": float(np.sqrt(var_t)),
             "residual_fit": res_fit, "residual_unit": res_unit, "asks": bool(asks)}
 
 
@@ -189,6 +206,7 @@ class TranslucentPlan:
     before: TranslucentMedium
     info: dict = field(default_factory=dict)
     result: TranslucentMedium | None = None
+    _groups: np.ndarray | None = field(default=None, repr=False)    # paint-colour group of each pixel
 
     @classmethod
     def prepare(cls, session, obj: int, mask: np.ndarray) -> "TranslucentPlan":
@@ -332,7 +350,9 @@ class TranslucentPlan:
         a, m, img, renders, reached = self._fit_albedo(session, target, weight, start, f"'{name}' albedo")
         lum = LUMINANCE
         t_lum = np.maximum(target @ lum, 1e-8)
-        fit = pattern_fit(np.maximum(img @ lum, 1e-8), t_lum, weight)
+        srgb = np.round(np.clip(paint.srgb.reshape(-1, 3)[self.pixels], 0, 1) * 255).astype(np.int64)
+        self._groups = (srgb[:, 0] << 16) | (srgb[:, 1] << 8) | srgb[:, 2]     # one group per paint colour
+        fit = pattern_fit(np.maximum(img @ lum, 1e-8), t_lum, weight, self._groups)
         rule = {"fit": fit, "evaluations": []}
         option = "albedo"
         if fit["asks"]:
@@ -376,14 +396,15 @@ class TranslucentPlan:
             start, _ = self._measure(session, target, weight)
             a, m, img, n, _ = self._fit_albedo(session, target, weight, start, f"'{name}' albedo (sigma_t x{2.0 ** s_log:.3g})")
             renders += n + 1
-            f = pattern_fit(np.maximum(img @ LUMINANCE, 1e-8), t_lum, weight)
+            f = pattern_fit(np.maximum(img @ LUMINANCE, 1e-8), t_lum, weight, self._groups)
             rule["evaluations"].append({"sigma_t_scale": 2.0 ** s_log, "albedo": a.tolist(), "gamma": f["gamma"],
                                         "residual": f["residual_unit"]})
             tried.append((s_log, f["gamma"], f["residual_unit"], session.medium(self.obj), (a, m, img)))
             (s0, g0), (s1, g1) = tried[-2][:2], tried[-1][:2]
-            if abs(g1 - 1.0) < GAMMA_TOLERANCE / 2 or abs(g1 - g0) < 1e-6:
+            # gamma falls as sigma_t grows (a denser medium sharpens the shading): otherwise stop.
+            if abs(g1 - 1.0) < GAMMA_TOLERANCE / 2 or (g1 - g0) * (s1 - s0) >= 0:
                 break
-            s_log = s1 + (1.0 - g1) * (s1 - s0) / (g1 - g0)
+            s_log = s1 + float(np.clip((1.0 - g1) * (s1 - s0) / (g1 - g0), -1.0, 1.0))
         best = min(tried, key=lambda t: t[2])
         rule["kept_sigma_t_scale"] = 2.0 ** best[0]
         if limited and best[0] <= np.log2(lo) + 1e-6:

@@ -93,6 +93,12 @@ def test01_pattern_fit_closed_forms():
     assert not f["asks"] and f["spread_paint"] < 1e-9
     f = pattern_fit(r, r ** 2 * np.exp(rng.normal(0, 0.01, r.size)), w)
     assert abs(f["gamma"] - 2.0) < 0.02 and f["asks"]
+    # Flat dabs whose colours follow the render's mean under each: the same pattern at the dabs' scale.
+    r = np.sort(r)
+    groups = np.arange(r.size) // 50
+    means = np.bincount(groups, weights=r) / 50
+    f = pattern_fit(r, 0.7 * means[groups], w, groups)
+    assert f["groups"] == 10 and abs(f["gamma"] - 1.0) < 1e-9 and not f["asks"]
 
 
 def test02_recovers_known_albedo(session):
@@ -259,8 +265,10 @@ def test08_flatter_paint_lengthens_mean_free_path():
     assert rule["fit"]["asks"] and rule["fit"]["gamma"] < 1.0, rule["fit"]
     assert e.option == "albedo+sigma_t"
     scale = rule["kept_sigma_t_scale"]
-    assert 0.2 < scale < 0.8, rule  # measured (see the rule's evaluations)
-    assert len(rule["evaluations"]) <= 2
+    assert abs(scale - 0.4) < 0.05, rule  # the paint's 0.4; measured 0.391 (rebuilds at 0.5, 0.25, 0.391)
+    assert len(rule["evaluations"]) <= 3
+    assert np.abs(np.array(e.info["medium"]["after"]["albedo"]) - ALBEDO0).max() < 0.005  # measured 8e-5
+    assert result.painted_delta_e["creature"] < 0.5  # measured 0.064
 
 
 @pytest.mark.slow
@@ -268,9 +276,9 @@ def test09_cli_verify_end_to_end(tmp_path, capsys):
     s = EditSession(SCENE, res=RES, caches=0)
     obj = _creature(s)
     mask = s.object_id_image() == obj
-    y, x = _inside(mask, 3)
+    y, x = _inside(mask, 2)
     paint = tmp_path / "p.json"
-    paint.write_text(json.dumps([{"points": [[x + 0.5, y + 0.5]], "radius": 3, "color": "#5a4a40"}]))
+    paint.write_text(json.dumps([{"points": [[x + 0.5, y + 0.5]], "radius": 2, "color": "#5a4a40"}]))
     out = tmp_path / "out"
     assert main(["edit", str(SCENE), "--paint", str(paint), "--res", "48x48", "--caches", "300", "--verify",
                  "--verify-spp", "64", "--no-verify-before", "-o", str(out)]) == 0
