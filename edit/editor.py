@@ -31,7 +31,8 @@ renderer) and keeps the strokes applied (:attr:`Editor.history`):
 
 The renderer's material-dependent state is taken and put back through its public
 ``material_state`` / ``restore_material_state`` (:class:`approx.pipeline.ApproxRenderer`,
-:class:`approx.prc.PRCRenderer`).
+:class:`approx.prc.PRCRenderer`), through the session's (:meth:`edit.session.EditSession.material_state`,
+which adds its own translucent light).
 """
 from __future__ import annotations
 
@@ -321,13 +322,13 @@ class Editor:
         maps = {o: previous[o] if o in previous and _same_map(previous[o], m) else m.copy()
                 for o, m in self.session.maps.items()}
         self._copies = maps
-        return _Snapshot(maps, self.session.renderer.material_state(lumitexels=lumitexels) if render else None,
+        return _Snapshot(maps, self.session.material_state(lumitexels=lumitexels) if render else None,
                          dict(self.session.media))
 
     def _restore(self, snap: _Snapshot) -> None:
         self.session.restore(snap.maps, snap.media)
         if snap.render is not None:
-            self.session.renderer.restore_material_state(snap.render)
+            self.session.restore_material_state(snap.render)
 
 
 def _light(state: dict) -> dict:

@@ -251,6 +251,20 @@ class EditSession:
                 self.base.translucent_renderer().set_medium(obj, albedo=albedo, sigma_t=sigma_t)
             self._translucent_image = self._translucent_last = None
 
+    def material_state(self, *, lumitexels: bool = True) -> dict:
+        """The renderer's state of the current materials and media (:meth:`approx.prc.PRCRenderer.material_state`)
+        plus the session's own translucent light without PRC: what :class:`edit.editor.Editor` keeps for an
+        exact undo (the translucent splats scatter-add, so a re-render may differ in the last bit)."""
+        state = dict(self.renderer.material_state(lumitexels=lumitexels))
+        state["session_translucent"] = self._translucent_image
+        return state
+
+    def restore_material_state(self, state: dict) -> None:
+        """Put back a :meth:`material_state` taken when the materials and media were the ones now set."""
+        self.renderer.restore_material_state(state)
+        self._translucent_image = state.get("session_translucent")
+        self._translucent_last = None
+
     def report(self, message: str) -> None:
         """Progress of a long edit step (:attr:`report_fn`, e.g. the CLI's progress lines)."""
         if self.report_fn is not None:

@@ -308,7 +308,9 @@ class TranslucentPlan:
             guess = np.where(brightest, x_max, guess)
             guess = np.where(ok, x, np.minimum(guess, x_max))
             new_a = np.where(ok, a, a_of(guess))
-            new_a = np.where(guess >= x_max, ALBEDO_MAX, new_a)
+            # Rounded to 1e-6: the renderer's scatter-adds may differ in the last bit between runs, and a log
+            # must replay to the same medium (far below what a paint can ask for).
+            new_a = np.round(np.where(guess >= x_max, ALBEDO_MAX, new_a), 6)
             prev = (x, m)
             a, x = new_a, rd(new_a)
             session.set_medium(self.obj, albedo=a)
@@ -404,7 +406,7 @@ class TranslucentPlan:
             # gamma falls as sigma_t grows (a denser medium sharpens the shading): otherwise stop.
             if abs(g1 - 1.0) < GAMMA_TOLERANCE / 2 or (g1 - g0) * (s1 - s0) >= 0:
                 break
-            s_log = s1 + float(np.clip((1.0 - g1) * (s1 - s0) / (g1 - g0), -1.0, 1.0))
+            s_log = round(s1 + float(np.clip((1.0 - g1) * (s1 - s0) / (g1 - g0), -1.0, 1.0)), 4)
         best = min(tried, key=lambda t: t[2])
         rule["kept_sigma_t_scale"] = 2.0 ** best[0]
         if limited and best[0] <= np.log2(lo) + 1e-6:

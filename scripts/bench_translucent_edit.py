@@ -15,9 +15,10 @@ one warm :class:`edit.editor.Editor` (undone between cases), then re-renders the
 
 **The paint** (deterministic, from ``--seed``): ``--dabs`` round dabs of radius ``--radius`` pixels at
 creature pixels drawn by the seed among those at least ``radius + 1`` pixels inside the creature's
-silhouette (so a dab lies on the creature alone), each of one flat colour: the approx render's colour
-(display sRGB, rounded to ``#rrggbb`` as a painter's colour picker gives it) at the dab's centre when the
-creature's albedo is the case's target. The colours are reachable by construction (an albedo in [0, 1]
+silhouette (so a dab lies on the creature alone), each of one flat colour: the approx render's mean
+radiance over the dab's pixels (display sRGB, rounded to ``#rrggbb`` as a painter's colour picker gives it)
+when the creature's albedo is the case's target -- the dab's typical colour, so that the dabs carry the
+render's pattern at their own scale (:mod:`edit.translucent`'s sigma_t rule reads it per colour). The colours are reachable by construction (an albedo in [0, 1]
 gives them in the editor's own renderer); each dab is flat where the render is shaded, so a dab's own
 shading spread is part of the residual. ``--paint-dir`` writes each case's stroke JSON (usable with
 ``matedit edit scenes/translucent.xml --paint FILE --res WxH``).
@@ -25,7 +26,7 @@ shading spread is part of the residual. ``--paint-dir`` writes each case's strok
 Usage::
 
     .venv/bin/python scripts/bench_translucent_edit.py -o docs/benchmarks/translucent_edit.json
-        [--res 128] [--caches 4000] [--spp 512] [--cases warm,cool] [--paint-dir out/translucent_paint]
+        [--res 128] [--caches 4000] [--spp 256] [--cases warm,cool] [--paint-dir out/translucent_paint]
 
 The JSON holds every number with the settings, the machine and the commit
 (:func:`matedit.core.provenance.provenance`).
@@ -83,9 +84,14 @@ def make_paint(session: EditSession, obj: int, albedo, *, dabs: int, radius: flo
     img = session.render()
     session.set_medium(obj, albedo=before.albedo)
     session.render()
-    shown = to_uint8(display(img, exposure=session.edit_settings.exposure))
-    return [{"points": [[float(x) + 0.5, float(y) + 0.5]], "radius": float(radius),
-             "color": "#%02x%02x%02x" % tuple(int(c) for c in shown[y, x])} for y, x in picks]
+    ys, xs = np.mgrid[0:img.shape[0], 0:img.shape[1]] + 0.5
+    out = []
+    for y, x in picks:
+        dab = (ys - (y + 0.5)) ** 2 + (xs - (x + 0.5)) ** 2 <= radius ** 2     # the rasteriser's footprint
+        shown = to_uint8(display(img[dab].mean(axis=0), exposure=session.edit_settings.exposure))
+        out.append({"points": [[float(x) + 0.5, float(y) + 0.5]], "radius": float(radius),
+                    "color": "#%02x%02x%02x" % tuple(int(c) for c in shown)})
+    return out
 
 
 def run_case(name: str, albedo, editor: Editor, args, obj: int) -> dict:
@@ -145,7 +151,7 @@ def main() -> int:
     ap.add_argument("-o", "--output", default=str(ROOT / "docs" / "benchmarks" / "translucent_edit.json"))
     ap.add_argument("--res", type=int, default=128, help="square resolution (default 128; e.g. 256 or 512)")
     ap.add_argument("--caches", type=int, default=4000, help="PRC radiance caches (0: the direct renderer)")
-    ap.add_argument("--spp", type=int, default=512, help="samples per pixel of the volpath re-render")
+    ap.add_argument("--spp", type=int, default=256, help="samples per pixel of the volpath re-render")
     ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     ap.add_argument("--dabs", type=int, default=4, help="dabs per paint")
     ap.add_argument("--radius", type=float, default=3.0, help="dab radius in pixels (at --res 128)")
@@ -168,22 +174,32 @@ def main() -> int:
     session.report_fn = lambda m: log(f"  {m}")
     editor = Editor(session)
     obj = session.names.index("creature")
-    cases = [run_case(c, CASES[c], editor, args, obj) for c in names]
-    summary = {
-        "volpath_paint_delta_e_median_max": max(c["volpath_paint_delta_e"]["median"] for c in cases),
-        "approx_vs_volpath_delta_e_median_object_max": max(c["approx_vs_volpath_delta_e_median_object"] for c in cases),
-        "approx_vs_volpath_delta_e_median_paint_max": max(c["approx_vs_volpath_delta_e_median_paint"] for c in cases),
-        "solve_s_median": float(np.median([c["solve_s"] for c in cases])),
-        "targets": {"volpath_paint_delta_e_median": 3.0, "approx_vs_volpath_delta_e_median": 3.0},
-    }
-    out = {"what": "paint-driven translucent edits on scenes/translucent.xml, verified by volpath",
-           "settings": {**vars(args), "cases": names, "scene": str(SCENE.relative_to(ROOT)),
-                        "model": session.translucent_model, "cold_s": session.timings["cold_s"]},
-           "machine": {"node": platform.node(), "processor": platform.processor(), "python": platform.python_version(),
-                       "note": "timings contended unless the run was alone on the machine"},
-           "summary": summary, "cases": cases, "total_s": time.perf_counter() - t0,
-           "provenance": provenance(variant)}
-    write_json(args.output, out)
+    cases = []
+
+    def write(final: bool) -> None:
+        summary = {
+            "volpath_paint_delta_e_median_max": max(c["volpath_paint_delta_e"]["median"] for c in cases),
+            "approx_vs_volpath_delta_e_median_object_max": max(c["approx_vs_volpath_delta_e_median_object"]
+                                                               for c in cases),
+            "approx_vs_volpath_delta_e_median_paint_max": max(c["approx_vs_volpath_delta_e_median_paint"]
+                                                              for c in cases),
+            "solve_s_median": float(np.median([c["solve_s"] for c in cases])),
+            "targets": {"volpath_paint_delta_e_median": 3.0, "approx_vs_volpath_delta_e_median": 3.0},
+            "complete": final,
+        }
+        write_json(args.output, {
+            "what": "paint-driven translucent edits on scenes/translucent.xml, verified by volpath",
+            "settings": {**vars(args), "cases": names, "scene": str(SCENE.relative_to(ROOT)),
+                         "model": session.translucent_model, "cold_s": session.timings["cold_s"]},
+            "machine": {"node": platform.node(), "processor": platform.processor(),
+                        "python": platform.python_version(),
+                        "note": "timings contended unless the run was alone on the machine"},
+            "summary": summary, "cases": cases, "total_s": time.perf_counter() - t0,
+            "provenance": provenance(variant)})
+        return summary
+    for c in names:                                     # the JSON after each case: a stopped run keeps its cases
+        cases.append(run_case(c, CASES[c], editor, args, obj))
+        summary = write(c == names[-1])
     log(f"bench_translucent_edit: wrote {args.output} (worst volpath vs paint {summary['volpath_paint_delta_e_median_max']:.2f}, "
         f"worst approx vs volpath on the creature {summary['approx_vs_volpath_delta_e_median_object_max']:.2f})")
     return 0

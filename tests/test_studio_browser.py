@@ -37,6 +37,7 @@ from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
 import reference
+from approx.translucent_medium import medium_of
 from matedit.app.cli import main as cli_main
 from matedit.app.studio.server import WS_OPTIONS, make_app
 from matedit.app.studio.state import StudioConfig, StudioState
@@ -840,3 +841,46 @@ def test_real_state_stroke_undo_verify_save_resume_replay(page, tmp_path, varian
             assert np.max(np.abs(np.asarray(a[k]) - np.asarray(b[k]))) <= 1e-6, f"{name}:{k}"
     ours_final, theirs_final = read_json(outdir / "edit.json")["final"], read_json(replay / "edit.json")["final"]
     assert ours_final["edited_objects"] == theirs_final["edited_objects"]
+
+
+@pytest.mark.slow
+def test_real_state_translucent_stroke(page, tmp_path, variant):
+    """A stroke on scenes/translucent.xml's creature edits its medium (edit/translucent.py): the page shows the
+    medium in the edits box, the render moves toward the paint; an unreachable colour's warning is shown
+    beside the canvas; undo gives the first image back exactly; Save writes the new medium."""
+    outdir = tmp_path / "studio_out"
+    with studio(tmp_path, None, scene=ROOT / "scenes/translucent.xml", outdir=outdir, res=(48, 48), caches=0) as s:
+        open_studio(page, s, timeout=600)
+        first = canvas_rgb(page)
+        colour, radius = "#5a4a40", 2.0
+        pts = [(31.5, 39.5)]                          # inside the creature at 48x48 (its silhouette 2 px around)
+        set_brush(page, color=colour, radius=radius)
+        v0 = hook(page, "version")
+        draw(page, pts, zoom=1)
+        wait_for(page, f"s.version > {v0} && s.queued === 0", 300, "the translucent solve")
+        assert hook(page, "lastError") is None
+        edits = page.find_element(By.ID, "edits").text
+        assert "creature: translucent (albedo)" in edits and "sigma_t" in edits, edits
+        after = canvas_rgb(page)
+        assert np.array_equal(after, expected_bytes(s.state.current().image, hook(page, "exposure")))
+        mask = disc_mask((48, 48), pts, radius - 0.5)
+        d0, d1 = colour_distance(first, mask, colour), colour_distance(after, mask, colour)
+        assert d1 < 0.5 * d0                          # toward the paint colour
+        # White is brighter than any medium shows: the closest admissible one and a warning beside the canvas.
+        set_brush(page, color="#ffffff", radius=radius)
+        v1 = hook(page, "version")
+        draw(page, pts, zoom=1)
+        wait_for(page, f"s.version > {v1} && s.queued === 0", 300, "the unreachable stroke")
+        box = page.find_element(By.ID, "warnings")
+        assert box.is_displayed() and "closest admissible medium" in box.text, box.text
+        v2 = hook(page, "version")
+        page.find_element(By.ID, "undo").click()
+        wait_for(page, f"s.version > {v2} && s.historyLength === 1", 300, "undo")
+        assert np.array_equal(canvas_rgb(page), after)  # the medium of the first stroke, exactly
+        page.find_element(By.ID, "save").click()
+        wait_for(page, "s.saved", 300, "the saved message")
+    final = read_json(outdir / "edit.json")["final"]
+    assert "creature" in final["media"] and final["edited_objects"] == []
+    scene = reference.load_scene(outdir / "scene.xml")
+    (shape,) = [sh for sh in scene.shapes() if sh.id() == "creature"]
+    assert np.abs(medium_of(shape).albedo - final["media"]["creature"]["albedo"]).max() < 1e-6
