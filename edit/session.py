@@ -545,13 +545,14 @@ class EditSession:
         UserError
             Paint of the wrong size, only on the background, on no editable object; an unknown mode, reach or
             source; a negative feather; indirect mode without radiance caches or without a surface lighting
-            the paint.
+            the paint; paint on a translucent object thinner than the diffusion profile allows where painted
+            (:class:`edit.translucent.TranslucentPlan`; nothing is changed then).
 
         Warns
         -----
         UserWarning
-            Painted pixels on the background or on objects without a phong BSDF (ignored), and a paint that
-            is not reachable with an admissible BRDF (the closest admissible one is kept; the message gives
+            Painted pixels on the background (ignored), and a paint that is not reachable with an admissible
+            BRDF or medium (the closest admissible one is kept; the message gives
             the residual ΔE2000 of the after-render in the paint); a ``material`` stroke on a BRDF no other
             surface shares (it reached one object).
         """

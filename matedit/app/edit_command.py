@@ -9,7 +9,8 @@ the first stroke, a paint missing or of the wrong size, a log whose undos leave 
 renderer starts. Writes, into ``OUTDIR``:
 ==================  ==================================================================================
 ``scene.xml``       the edited scene (loads with ``reference.load_scene`` and in Mitsuba via our plugin),
-                    maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``)
+                    maps beside it (``<object>_kd.exr`` ..., or ``<object>.ply``); a stroke on a
+                    translucent object edits its medium's albedo/sigma_t in place (:mod:`edit.translucent`)
 ``before.exr/png``  approx render of the input scene (before the first stroke)
 ``after.exr/png``   approx render after the edit (after the last entry of a log)
 ``edit.json``       what was solved per object, warnings (with residuals), timings (editor / renderer
