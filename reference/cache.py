@@ -16,6 +16,17 @@ one and concurrent writers of the same key just replace each other's identical r
 On a miss for a surface scene, every depth-split stage comes out of the same passes at no extra cost, so
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
 
+**One render per entry.** A miss *claims* the entry before rendering: an exclusive ``flock`` on
+``<key>.lock`` in the cache folder (processes sharing the folder, on one host or a shared file system),
+and on a Dask cluster also the cluster-wide lock of the key (clients of one scheduler). Whoever waited for
+the claim looks again and finds the entry the holder stored; so two clients, or a client and a worker, never
+render the same entry twice. A holder that dies releases both (the kernel drops its ``flock``; the scheduler
+drops a lost client's lock).
+
+**On a cluster** (``cluster=`` or the active one of :func:`matedit.core.cluster.open_cluster`) the passes
+of a miss run as tasks (:func:`reference.distributed.render_reference_stages_on`): the stored image is the
+same, bitwise, as the in-process one, so an entry does not record where it was rendered.
+
 Regenerate from the command line, see where the cache is, or clear it::
 
     python -m reference.cache scenes/cornell.xml --stage full --res 256x256 --spp 1024 --regenerate
@@ -25,6 +36,8 @@ Regenerate from the command line, see where the cache is, or clear it::
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -37,13 +50,14 @@ import numpy as np
 import platformdirs
 
 from matedit.core import stages as stage_table
+from matedit.core.cluster import Cluster, active_cluster
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write
 
+from .distributed import render_reference_stages_on
 from .integrators import INTEGRATOR_VERSION
-from .media import has_media
 from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference_stages
-from .scene import load_scene, parse_resolution, scene_hash
+from .scene import describe_scene, load_scene, parse_resolution, scene_hash
 from .variant import use_variant
 
 __all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "CACHE_FORMAT"]
@@ -81,6 +95,8 @@ def clear_cache() -> tuple[Path, int]:
             removed += 1
         for orphan in folder.glob("*.npz"):
             orphan.unlink(missing_ok=True)
+        for lock in folder.glob("*.lock"):
+            lock.unlink(missing_ok=True)
     return folder, removed
 
 
@@ -149,9 +165,23 @@ def _load_scene(scene_path: Path, res):
     return load_scene(scene_path, res=res)
 
 
+@contextlib.contextmanager
+def claim_entry(folder: Path, key: str, cluster: Cluster | None = None):
+    """Hold the claim of cache entry ``key`` for the ``with`` block (module docstring, "One render per
+    entry"): an exclusive ``flock`` of ``folder/<key>.lock``, and the cluster's lock of the key if given."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f"{key}.lock", "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            with cluster.claim(f"matedit-reference-{key}") if cluster is not None else contextlib.nullcontext():
+                yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp: int, seed: int = 0,
                      variant: str | None = None, regenerate: bool = False, progress: bool = True,
-                     settings: ReferenceSettings | None = None) -> ReferenceResult:
+                     settings: ReferenceSettings | None = None, cluster: Cluster | None = None) -> ReferenceResult:
     """The reference image of a stage, from the cache or rendered (and stored) on a miss.
 
     Parameters
@@ -176,6 +206,9 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
         Other settings (``pass_spp``, ``rr_depth``, ``max_depth``); its ``spp`` and ``seed`` are replaced
         by the arguments. A time budget or noise target is refused: a cached reference must be
         reproducible from its key.
+    cluster : matedit.core.cluster.Cluster, optional
+        Render a miss's passes on this Dask cluster; default the active one
+        (:func:`matedit.core.cluster.active_cluster`), else in-process. The image is the same either way.
 
     Returns
     -------
@@ -200,6 +233,7 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
     shash = scene_hash(scene_path)
 
     folder = cache_dir()
+    cluster = cluster if cluster is not None else active_cluster()
     scene = None
     if res is None:
         scene = _load_scene(scene_path, None)
@@ -211,13 +245,23 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
         if hit is not None:
             return hit
 
-    if scene is None:
-        scene = _load_scene(scene_path, res)
-    stages = [stage] if has_media(scene) or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
-    results = render_reference_stages(scene, stages, settings, progress=progress)
-    for s, result in results.items():
-        s_inputs = _key_inputs(shash, s, res, settings, variant)
-        _store(folder, cache_key(s_inputs), s_inputs, result)
+    with claim_entry(folder, key, cluster):
+        if not regenerate:
+            hit = _load(folder, key)                  # stored by whoever held the claim before us
+            if hit is not None:
+                return hit
+        media = describe_scene(scene_path).has_media
+        stages = [stage] if media or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
+        if cluster is not None:
+            results = render_reference_stages_on(cluster, scene_path, stages, settings, res=res, variant=variant,
+                                                 progress=progress)
+        else:
+            if scene is None:
+                scene = _load_scene(scene_path, res)
+            results = render_reference_stages(scene, stages, settings, progress=progress)
+        for s, result in results.items():
+            s_inputs = _key_inputs(shash, s, res, settings, variant)
+            _store(folder, cache_key(s_inputs), s_inputs, result)
     return results[stage]
 
 

@@ -57,6 +57,12 @@ __all__ = [
     "noise_relmse",
     "pass_seed",
     "growing_passes",
+    "check_stages",
+    "pass_layout",
+    "plan_passes",
+    "PassResult",
+    "render_pass",
+    "PassSums",
 ]
 
 #: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
@@ -300,6 +306,169 @@ def _check_passes(passes, settings: ReferenceSettings) -> list[int]:
     return layout
 
 
+def check_stages(stages) -> list[str]:
+    """The requested stages, de-duplicated in order; :class:`UserError` for none or an unknown one."""
+    stages = list(dict.fromkeys(stages))
+    if not stages:
+        raise UserError("stages", "no stage was asked for", f"give one or more of {', '.join(STAGES)}")
+    for s in stages:
+        if s not in STAGES:
+            raise UserError(f"--stage {s}", "there is no reference for this stage",
+                            f"use one of {', '.join(STAGES)}")
+    return stages
+
+
+def pass_layout(settings: ReferenceSettings, passes=None) -> list[int]:
+    """Samples per pixel of each pass: ``passes`` checked against ``settings.spp``, else ``pass_spp`` each."""
+    return _pass_layout(settings) if passes is None else _check_passes(passes, settings)
+
+
+def plan_passes(scene, stages, settings: ReferenceSettings) -> _Plan:
+    """The integrators of every pass of a render of ``stages`` (validated) and how stage images come from
+    their outputs; :class:`UserError` for content the reference cannot render."""
+    return _plan(scene, check_stages(stages), settings)
+
+
+@dataclass
+class PassResult:
+    """One progressive pass (:func:`render_pass`): each stage's image and what the pass cost.
+
+    Attributes
+    ----------
+    index : int
+        Pass index (its seed is :func:`pass_seed` ``(seed, index)``; its half is ``index % 2``).
+    spp : int
+        Samples per pixel rendered (the scene sampler's count, which may round the one asked for).
+    images : dict
+        stage -> HxWx3 float32 mean of the pass's samples, NaN/Inf replaced by 0.
+    nonfinite : dict
+        stage -> NaN/Inf values replaced.
+    seconds, compiled, compile_s : float, int, float
+        Wall time of the pass, kernels it compiled and their codegen + backend time.
+    """
+    index: int
+    spp: int
+    images: dict
+    nonfinite: dict
+    seconds: float
+    compiled: int = 0
+    compile_s: float = 0.0
+
+
+def render_pass(scene, plan: _Plan, index: int, spp: int, seed: int) -> PassResult:
+    """Render pass ``index`` of ``spp`` samples of a render with ``seed`` (all stages of ``plan``).
+
+    A pure function of the scene, the plan's integrators, ``pass_seed(seed, index)`` and ``spp``: the
+    in-process loop and a cluster worker (:mod:`reference.distributed`) call it alike."""
+    t0 = time.perf_counter()
+    outputs = {}
+    with KernelCounter() as kernels:
+        for name, integrator in plan.integrators.items():
+            img = integrator.render(scene, seed=pass_seed(seed, index), spp=int(spp))
+            outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
+    # The scene's sampler may round the count (stratified/multijitter: to a square): weigh by what was
+    # rendered.
+    spp = int(scene.sensors()[0].sampler().sample_count())
+    seconds = time.perf_counter() - t0
+    compiled, compile_s, _, _ = count_compiled(kernels.entries)
+    images, nonfinite = {}, {}
+    for s, fn in plan.stage_fns.items():
+        img = fn(outputs)
+        bad = ~np.isfinite(img)
+        nonfinite[s] = int(bad.sum())
+        images[s] = np.where(bad, 0.0, img).astype(np.float32) if nonfinite[s] else img
+    return PassResult(index=int(index), spp=spp, images=images, nonfinite=nonfinite, seconds=seconds,
+                      compiled=compiled, compile_s=compile_s)
+
+
+class PassSums:
+    """The running sums of a progressive render, per half (even / odd passes), pass after pass.
+
+    Passes must be added in index order (0, 1, 2, ...): the sums are floating-point additions, so a fixed
+    order is what makes the same passes give the same image bitwise, in-process or from a cluster whose
+    passes finish in any order (:mod:`reference.distributed` buffers them).
+    """
+
+    def __init__(self, stages, settings: ReferenceSettings):
+        self.stages, self.settings = list(stages), settings
+        self.sums = {s: [None, None] for s in self.stages}   # per half: sum over passes of spp * image
+        self.half_spp = [0, 0]
+        self.nonfinite = {s: 0 for s in self.stages}
+        self.pass_times: list[float] = []
+        self.pass_spps: list[int] = []
+        self.first_compiles, self.first_compile_s, self.warm_compiles = 0, 0.0, 0
+
+    @property
+    def passes(self) -> int:
+        return len(self.pass_times)
+
+    @property
+    def spp_done(self) -> int:
+        return sum(self.half_spp)
+
+    def add(self, p: PassResult) -> None:
+        """Add pass ``p`` (the next index)."""
+        if p.index != self.passes:
+            raise ValueError(f"pass {p.index} added after {self.passes} passes: add them in index order")
+        spp = p.spp
+        self.pass_times.append(p.seconds)
+        self.pass_spps.append(spp)
+        if p.index == 0:
+            self.first_compiles, self.first_compile_s = p.compiled, p.compile_s
+        elif spp == self.pass_spps[0]:
+            self.warm_compiles += p.compiled
+        half = p.index % 2
+        self.half_spp[half] += spp
+        for s in self.stages:
+            img = p.images[s]
+            self.nonfinite[s] += p.nonfinite[s]
+            acc = self.sums[s][half]
+            self.sums[s][half] = img.astype(np.float64) * spp if acc is None else acc + img * spp
+
+    def running(self) -> dict:
+        """stage -> the mean of the passes so far (float32), as the result's ``image`` is formed."""
+        return {s: _mean(self.sums[s], self.spp_done) for s in self.stages}
+
+    def below_noise_target(self) -> bool:
+        """After an odd pass: is every stage's noise estimate below ``settings.target_noise_relmse``?"""
+        target = self.settings.target_noise_relmse
+        return (target is not None and self.passes % 2 == 0
+                and all(_noise(self.sums[s], self.half_spp) < target for s in self.stages))
+
+    def results(self, method: str, total_s: float, width: int, height: int) -> dict[str, "ReferenceResult"]:
+        """stage -> :class:`ReferenceResult` of the passes added."""
+        if any(self.nonfinite.values()):
+            print(f"reference: warning: NaN/Inf pixel values replaced by 0 ({method}): "
+                  + ", ".join(f"{s} {n}" for s, n in self.nonfinite.items() if n), file=sys.stderr)
+        spp_done, half_spp, pass_times, pass_spps = self.spp_done, self.half_spp, self.pass_times, self.pass_spps
+        # Warm passes: every pass after the first with the same spp (a shorter last pass is left out).
+        warm = [(t, n) for t, n in zip(pass_times[1:], pass_spps[1:]) if n == pass_spps[0]]
+        warm_s = float(np.mean([t for t, _ in warm])) if warm else float("nan")
+        timings = {
+            "first_pass_s": pass_times[0],
+            "warm_pass_s": warm_s,
+            "total_s": total_s,
+            "samples_per_s": (width * height * pass_spps[0] / warm_s) if warm else float("nan"),
+            "first_compiles": self.first_compiles,
+            "first_compile_s": self.first_compile_s,
+            "warm_compiles": self.warm_compiles,
+            "passes": self.passes,
+        }
+        settings_dict = {**asdict(self.settings), "integrator_version": INTEGRATOR_VERSION, "method": method}
+        results = {}
+        for s in self.stages:
+            a = (self.sums[s][0] / half_spp[0]).astype(np.float32)
+            b = (self.sums[s][1] / half_spp[1]).astype(np.float32)
+            image = _mean(self.sums[s], spp_done)
+            results[s] = ReferenceResult(
+                stage=s, image=image, half_a=a, half_b=b,
+                noise_relmse=noise_relmse(a, b, image, spp_a=half_spp[0], spp_b=half_spp[1]),
+                spp=spp_done, half_spp=(half_spp[0], half_spp[1]), passes=self.passes,
+                nonfinite=self.nonfinite[s], method=method, variant=mi.variant(), timings=dict(timings),
+                settings=dict(settings_dict))
+        return results
+
+
 def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
                             progress: bool = True, on_pass=None, passes=None) -> dict[str, ReferenceResult]:
     """Render reference images of several stages from one set of progressive passes.
@@ -337,27 +506,20 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     UserError
         For an unknown stage, a bad setting, ``translucent`` on a scene without media, or content the
         reference cannot render.
+
+    See Also
+    --------
+    reference.distributed.render_reference_stages_on : the same passes as tasks on a Dask cluster, merged in
+        the same order: the same image bitwise.
     """
     settings = (settings or ReferenceSettings()).validate()
-    stages = list(dict.fromkeys(stages))
-    if not stages:
-        raise UserError("stages", "no stage was asked for", f"give one or more of {', '.join(STAGES)}")
-    for s in stages:
-        if s not in STAGES:
-            raise UserError(f"--stage {s}", "there is no reference for this stage",
-                            f"use one of {', '.join(STAGES)}")
+    stages = check_stages(stages)
     plan = _plan(scene, stages, settings)
-    layout = _pass_layout(settings) if passes is None else _check_passes(passes, settings)
+    layout = pass_layout(settings, passes)
 
-    sums = {s: [None, None] for s in stages}          # per half: sum over passes of spp * image
-    half_spp = [0, 0]
-    nonfinite = {s: 0 for s in stages}
-    pass_times: list[float] = []
-    pass_spps: list[int] = []
-    warm_compiles = 0
+    sums = PassSums(stages, settings)
     stop = False                                        # on_pass asked to stop
     film = scene.sensors()[0].film()
-    sampler = scene.sensors()[0].sampler()
     width, height = (int(v) for v in film.crop_size())
     t_start = time.perf_counter()
     bar = tqdm(total=settings.spp, unit="spp", file=sys.stderr, disable=not progress, leave=False,
@@ -366,78 +528,19 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         for index, spp in enumerate(layout):
             elapsed = time.perf_counter() - t_start
             if settings.time_budget_s is not None and index >= 2:
-                per_sample = float(np.mean([t / n for t, n in zip(pass_times[1:], layout[1:index])]))
+                per_sample = float(np.mean([t / n for t, n in zip(sums.pass_times[1:], layout[1:index])]))
                 if elapsed + per_sample * spp > settings.time_budget_s:
                     break
-            t0 = time.perf_counter()
-            seed = pass_seed(settings.seed, index)
-            outputs = {}
-            with KernelCounter() as kernels:
-                for name, integrator in plan.integrators.items():
-                    img = integrator.render(scene, seed=seed, spp=spp)
-                    outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
-            # The scene's sampler may round the count (stratified/multijitter: to a square): weigh by
-            # what was rendered.
-            spp = int(sampler.sample_count())
-            pass_times.append(time.perf_counter() - t0)
-            pass_spps.append(spp)
-            compiled, compile_s, _, _ = count_compiled(kernels.entries)
-            if index == 0:
-                first_compiles, first_compile_s = compiled, compile_s
-            elif spp == pass_spps[0]:
-                warm_compiles += compiled
-            half = index % 2
-            half_spp[half] += spp
-            for s in stages:
-                img = plan.stage_fns[s](outputs)
-                bad = ~np.isfinite(img)
-                if bad.any():
-                    nonfinite[s] += int(bad.sum())
-                    img = np.where(bad, 0.0, img).astype(np.float32)
-                acc = sums[s][half]
-                sums[s][half] = img.astype(np.float64) * spp if acc is None else acc + img * spp
-            bar.update(spp)
+            p = render_pass(scene, plan, index, spp, settings.seed)
+            sums.add(p)
+            bar.update(p.spp)
             if on_pass is not None:
-                done = sum(half_spp)
-                running = {s: _mean(sums[s], done) for s in stages}
-                stop = on_pass(index, done, settings.spp, running) is False or stop
+                stop = on_pass(index, sums.spp_done, settings.spp, sums.running()) is False or stop
                 if stop and index >= 1:
                     break
-            if (settings.target_noise_relmse is not None and half == 1
-                    and all(_noise(sums[s], half_spp) < settings.target_noise_relmse for s in stages)):
+            if sums.below_noise_target():
                 break
-    total_s = time.perf_counter() - t_start
-
-    if any(nonfinite.values()):
-        print(f"reference: warning: NaN/Inf pixel values replaced by 0 ({plan.method}): "
-              + ", ".join(f"{s} {n}" for s, n in nonfinite.items() if n), file=sys.stderr)
-    spp_done = sum(half_spp)
-    passes = len(pass_times)
-    # Warm passes: every pass after the first with the same spp (a shorter last pass is left out).
-    warm = [(t, n) for t, n in zip(pass_times[1:], pass_spps[1:]) if n == pass_spps[0]]
-    warm_s = float(np.mean([t for t, _ in warm])) if warm else float("nan")
-    timings = {
-        "first_pass_s": pass_times[0],
-        "warm_pass_s": warm_s,
-        "total_s": total_s,
-        "samples_per_s": (width * height * pass_spps[0] / warm_s) if warm else float("nan"),
-        "first_compiles": first_compiles,
-        "first_compile_s": first_compile_s,
-        "warm_compiles": warm_compiles,
-        "passes": passes,
-    }
-    settings_dict = {**asdict(settings), "integrator_version": INTEGRATOR_VERSION, "method": plan.method}
-    results = {}
-    for s in stages:
-        a = (sums[s][0] / half_spp[0]).astype(np.float32)
-        b = (sums[s][1] / half_spp[1]).astype(np.float32)
-        image = _mean(sums[s], spp_done)
-        results[s] = ReferenceResult(
-            stage=s, image=image, half_a=a, half_b=b,
-            noise_relmse=noise_relmse(a, b, image, spp_a=half_spp[0], spp_b=half_spp[1]),
-            spp=spp_done, half_spp=(half_spp[0], half_spp[1]), passes=passes, nonfinite=nonfinite[s],
-            method=plan.method, variant=mi.variant(), timings=dict(timings), settings=dict(settings_dict))
-    return results
+    return sums.results(plan.method, time.perf_counter() - t_start, width, height)
 
 
 def _mean(sums_pair, spp_done: int) -> np.ndarray:

@@ -19,15 +19,17 @@ from approx.prc import PRCRenderer
 from approx.settings import PRCSettings
 from edit.settings import EditSettings
 from matedit.core import stages
+from matedit.core.cluster import active_cluster, open_cluster
 from matedit.core.errors import UserError
 from matedit.core.provenance import provenance
+from reference.distributed import render_reference_stages_on
 from reference.render import ReferenceSettings, render_reference
 from reference.scene import parse_resolution, scene_hash
 
 from . import bench, edit_command, report
 from .compare import compare_stage, output_names
-from .options import (HelpFormatter, add_approx_options, add_common_options, approx_settings_from, nonneg_int,
-                      positive_float, positive_int)
+from .options import (HelpFormatter, add_approx_options, add_cluster_options, add_common_options,
+                      approx_settings_from, cluster_settings_from, nonneg_int, positive_float, positive_int)
 from .outputs import check_outputs, output_paths, write_image_outputs
 from .studio.server import TOKEN_ENV, serve as serve_studio
 from .studio.state import StudioConfig
@@ -60,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("-o", "--output", default=None, metavar="OUT.exr",
                    help="output image (default: out/SCENE_METHOD_STAGE.exr); .png and .json go beside it")
     add_approx_options(r)
+    add_cluster_options(r)
     r.set_defaults(run=cmd_render)
 
     c = sub.add_parser("compare", formatter_class=HelpFormatter,
@@ -77,12 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("-o", "--output", default=None, metavar="DIR",
                    help="output folder (default: out/compare_SCENE_STAGE)")
     add_approx_options(c)
+    add_cluster_options(c)
     c.set_defaults(run=cmd_compare)
 
     edit_command.add_parser(sub)
     _add_studio_parser(sub)
-    report.add_parser(sub)
-    bench.add_parser(sub)
+    add_cluster_options(report.add_parser(sub))
+    add_cluster_options(bench.add_parser(sub))
     return p
 
 
@@ -116,7 +120,13 @@ def cmd_render(args) -> int:
                         "compares two independent halves)", "use --spp 2 or more")
     variant, scene_path, paths, scene, load_s = _open_render(args)
     settings = ReferenceSettings(spp=args.spp, seed=args.seed, time_budget_s=args.time_budget)
-    result = render_reference(scene, args.stage, settings, progress=not args.no_progress)
+    cluster = active_cluster()
+    if cluster is None:
+        result = render_reference(scene, args.stage, settings, progress=not args.no_progress)
+    else:                                       # the same passes as tasks, merged in order: the same image
+        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
+        result = render_reference_stages_on(cluster, scene_path, [args.stage], settings, res=res, variant=variant,
+                                            progress=not args.no_progress)[args.stage]
 
     sidecar = {
         "scene": str(scene_path), "scene_hash": scene_hash(scene_path), "stage": args.stage,
@@ -132,6 +142,9 @@ def cmd_render(args) -> int:
 
 
 def cmd_render_approx(args) -> int:
+    if active_cluster() is not None:
+        raise UserError("--workers/--scheduler", "the approx method renders in one process (it is the fast path)",
+                        "drop --workers/--scheduler, or use --method reference")
     if args.stage not in stages.approx_image_stages():
         raise UserError(f"--stage {args.stage}", "the approx method does not render this stage yet",
                         f"use --stage {', '.join(stages.approx_image_stages())} (or --method reference)")
@@ -253,7 +266,8 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():           # restored on return: callers keep their own warning display
             if os.environ.get("MATEDIT_DEBUG") != "1":
                 warnings.showwarning = _show_warning
-            return args.run(args)
+            with open_cluster(cluster_settings_from(args), progress=not getattr(args, "no_progress", False)):
+                return args.run(args)
     except UserError as exc:
         print(f"matedit: error: {exc}", file=sys.stderr)
         return 2

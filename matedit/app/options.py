@@ -9,9 +9,11 @@ from __future__ import annotations
 import argparse
 
 from approx.settings import PLACEMENTS, ApproxSettings, GBufferSettings, PRCSettings, ShadowSettings
+from matedit.core.cluster import SCHEDULER_ENV, ClusterSettings, cluster_settings
 
 __all__ = ["HelpFormatter", "int_at_least", "positive_int", "nonneg_int", "positive_float",
-           "add_common_options", "add_approx_options", "approx_settings_from"]
+           "add_common_options", "add_approx_options", "approx_settings_from", "add_cluster_options",
+           "cluster_settings_from"]
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -93,3 +95,30 @@ def approx_settings_from(args):
                           shadow=ShadowSettings(resolution=args.shadow_res, pcf_radius=args.pcf_radius)).validate()
 
 
+
+
+def add_cluster_options(p) -> None:
+    """``--workers N | --scheduler ADDRESS`` (DESIGN.md sections 8 and 10): run the command's tasks on Dask."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=positive_int("--workers"), default=None, metavar="N",
+                   help="run reference passes and report sections on a local Dask cluster of N worker processes "
+                        f"of {ClusterSettings.threads_per_worker} thread each, needs pip install '.[distributed]' "
+                        "(default: in-process)")
+    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run them on the Dask scheduler at ADDRESS, e.g. tcp://host:8786 (README: 'Running on a "
+                        f"Dask cluster') (default: ${SCHEDULER_ENV} if set, else in-process)")
+    p.add_argument("--connect-timeout", type=positive_float("--connect-timeout"),
+                   default=ClusterSettings.connect_timeout_s, metavar="SECONDS",
+                   help="with --scheduler: how long to wait for the scheduler and a worker")
+
+
+def cluster_settings_from(args) -> ClusterSettings | None:
+    """The cluster of parsed :func:`add_cluster_options` options (None: in-process). A command without them,
+    or ``render --method approx`` (one fast render), ignores ``$MATEDIT_SCHEDULER``."""
+    if not hasattr(args, "workers"):
+        return None
+    explicit = args.workers is not None or args.scheduler is not None
+    if getattr(args, "method", None) == "approx" and not explicit:
+        return None
+    return cluster_settings(getattr(args, "workers", None), getattr(args, "scheduler", None),
+                            connect_timeout_s=getattr(args, "connect_timeout", ClusterSettings.connect_timeout_s))

@@ -22,3 +22,16 @@ class UserError(Exception):
     def __init__(self, where: str, problem: str, fix: str):
         self.where, self.problem, self.fix = str(where), problem.rstrip("."), fix.rstrip(".")
         super().__init__(f"{self.where}: {self.problem}. Fix: {self.fix}.")
+
+    def __reduce__(self):
+        # Pickled by state, not by __init__'s arguments: a UserError raised in a Dask task (or any other
+        # process) reaches the client as itself, subclasses and their extra fields included.
+        return (_restore, (type(self), self.args, self.__dict__))
+
+
+def _restore(cls, args, state):
+    """Rebuild a pickled :class:`UserError` (see ``UserError.__reduce__``)."""
+    error = Exception.__new__(cls)
+    error.args = args
+    error.__dict__.update(state)
+    return error

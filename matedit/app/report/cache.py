@@ -4,23 +4,31 @@ Every section (one stage of one scene, one speed setting, one stability point, o
 hash of its inputs: the scene's content hash (:func:`reference.scene.scene_hash`), the settings it uses,
 the Mitsuba variant and version, and :func:`code_hash`, the code that computes it. A re-run recomputes only
 what changed. Cached timings are those of the run that measured them (the report says when).
+
+**On a Dask cluster** (the active one of :func:`matedit.core.cluster.open_cluster`),
+:meth:`SectionCache.get_or_compute_many` submits every missing section of a batch as one task: the worker
+computes it into a private folder and returns its record and its PNGs as bytes; the client stores each
+section (images, then its JSON) as soon as it finishes. The cache stays the source of truth: a run that
+crashes or is interrupted keeps every section stored before, and the re-run computes only the others.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import tempfile
 import time
 from pathlib import Path
 
 import mitsuba as mi
 import numpy as np
 
-from matedit.core.imageio import json_safe, write_json, write_png, write_png_uint8
+from matedit.core.cluster import active_cluster
+from matedit.core.imageio import atomic_write, json_safe, write_json, write_png, write_png_uint8
 from matedit.core.metrics import error_map_image
 
 from ..bench import log_progress
 
-__all__ = ["ROOT", "code_hash", "ImageSink", "SectionCache"]
+__all__ = ["ROOT", "code_hash", "ImageSink", "SectionCache", "compute_section"]
 
 #: The checkout: the folder that holds approx/, reference/, edit/, matedit/ and scenes/.
 ROOT = Path(__file__).resolve().parents[3]
@@ -96,6 +104,51 @@ class SectionCache:
     def get_or_compute(self, label: str, inputs: dict, compute) -> dict:
         """The cached result of ``inputs`` or ``compute(sink)`` (stored); ``label`` is for progress lines."""
         key = self.key(inputs)
+        hit = self._read(key, label)
+        if hit is not None:
+            return hit
+        t0 = time.perf_counter()
+        log_progress(f"[report] {label} ...", self.progress)
+        sink = ImageSink(self.out_dir, key, self.exposure)
+        data = compute(sink)
+        return self._store(key, label, data, sink.files, time.perf_counter() - t0)
+
+    def get_or_compute_many(self, items) -> list[dict]:
+        """:meth:`get_or_compute` of each ``(label, inputs, compute)`` of ``items``, results in their order.
+
+        In-process, one after the other. On the active cluster, the misses run as tasks at once (module
+        docstring), each stored when it finishes; ``compute`` and what it refers to are pickled to the
+        worker (it must not hold a loaded scene or renderer: build those on first use)."""
+        cluster = active_cluster()
+        if cluster is None:
+            return [self.get_or_compute(*item) for item in items]
+        out: list = [None] * len(items)
+        missing = []
+        for i, (label, inputs, compute) in enumerate(items):
+            key = self.key(inputs)
+            out[i] = self._read(key, label)
+            if out[i] is None:
+                missing.append((i, label, key, compute))
+        if missing:
+            log_progress(f"[report] {len(missing)} section(s) to compute on {cluster.describe()}", self.progress)
+        futures = [cluster.submit(compute_section, compute, key, self.exposure) for _, _, key, compute in missing]
+        for j, (data, files, seconds) in cluster.as_completed(futures, label="report sections",
+                                                               progress=self.progress):
+            i, label, key, _ = missing[j]
+            for rel, blob in files.items():
+                path = self.out_dir / rel
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_write(path) as tmp:
+                    Path(tmp).write_bytes(blob)
+            out[i] = self._store(key, label, data, list(files), seconds)
+        return out
+
+    def has(self, inputs: dict) -> bool:
+        """Whether the section of ``inputs`` is stored (and would be re-used)."""
+        path = self.folder / f"{self.key(inputs)}.json"
+        return not self.recompute and path.is_file()
+
+    def _read(self, key: str, label: str) -> dict | None:
         path = self.folder / f"{key}.json"
         if not self.recompute and path.is_file():
             try:
@@ -106,14 +159,24 @@ class SectionCache:
                     return data
             except (OSError, ValueError):
                 pass
-        t0 = time.perf_counter()
-        log_progress(f"[report] {label} ...", self.progress)
-        sink = ImageSink(self.out_dir, key, self.exposure)
-        data = compute(sink)
-        data = json_safe({**data, "_files": sink.files, "_computed_s": time.perf_counter() - t0,
+        return None
+
+    def _store(self, key: str, label: str, data: dict, files: list, seconds: float) -> dict:
+        data = json_safe({**data, "_files": list(files), "_computed_s": seconds,
                           "_computed_at": time.strftime("%Y-%m-%d %H:%M:%S"), "_key": key})
         self.folder.mkdir(parents=True, exist_ok=True)
-        write_json(path, data)
+        write_json(self.folder / f"{key}.json", data)
         self.misses += 1
         log_progress(f"[report] {label}: {data['_computed_s']:.1f} s", self.progress)
         return data
+
+
+def compute_section(compute, key: str, exposure: float):
+    """A section's task on a worker: ``compute(sink)`` into a private folder; returns the record, its PNGs
+    (path relative to the report folder -> bytes) and the seconds it took."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="matedit-section-") as tmp:
+        sink = ImageSink(Path(tmp), key, exposure)
+        data = compute(sink)
+        files = {rel: (Path(tmp) / rel).read_bytes() for rel in sink.files}
+    return data, files, time.perf_counter() - t0

@@ -144,16 +144,16 @@ def edit_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSe
                   progress: bool) -> list[dict]:
     """The edit records of one scene's bundled paints (cached or computed)."""
     ctx = _EditContext(scene_path, s)
-    recs = []
+    items = []
     for paint in bundled_paints(scene_path):
         mode, reach = paint_mode(paint, s.edit_mode), paint_reach(paint)
         inputs = {"section": "edit", "scene_hash": shash, "paint": hashlib.sha256(paint.read_bytes()).hexdigest(),
                   "res": list(s.res), "spp": s.edit_spp, "mode": mode, "reach": reach, "caches": s.caches,
                   "lumitexel": s.lumitexel_size, "shadow": s.shadow_res, "seed": s.seed, "exposure": s.exposure}
-        recs.append(cache.get_or_compute(
-            f"edit {scene_path.name} with {paint.name}", inputs,
-            lambda sink, paint=paint, mode=mode, reach=reach: _edit_section(ctx, paint, mode, reach, work, sink,
-                                                                            progress)))
+        items.append((f"edit {scene_path.name} with {paint.name}", inputs,
+                      lambda sink, paint=paint, mode=mode, reach=reach: _edit_section(ctx, paint, mode, reach, work,
+                                                                                      sink, progress)))
+    recs = cache.get_or_compute_many(items)
     ctx.close()
     return recs
 

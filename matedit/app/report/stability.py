@@ -136,10 +136,9 @@ def _sweep_baseline(name: str, points: list[dict], scene_path: Path, s: ReportSe
 
 def stability_sections(cache: SectionCache, scene_path: Path, s: ReportSettings, work: Path, progress: bool) -> list:
     """Every sweep of ``s.stability_sweeps`` on one scene: its points (cached or computed), classified."""
-    sweeps = []
     base_kw = {"caches": s.stability_caches, "lumitexel": s.lumitexel_size, "shadow": s.shadow_res}
+    items, owners = [], []
     for name, values in s.stability_sweeps:
-        points = []
         for v in values:
             kw, path = dict(base_kw), scene_path
             if name == "alpha":
@@ -157,8 +156,13 @@ def stability_sections(cache: SectionCache, scene_path: Path, s: ReportSettings,
                 image, ref = p.pop("image"), p.pop("reference")
                 p["images"] = {"approx": sink.radiance("approx", image), "reference": sink.radiance("reference", ref)}
                 return p
-            p = cache.get_or_compute(f"stability {scene_path.name}: {name} = {v}", inputs, compute)
-            points.append({**p, "value": v})
+            items.append((f"stability {scene_path.name}: {name} = {v}", inputs, compute))
+            owners.append((name, v))
+    # One batch for every sweep (a cluster computes them at once); classified per sweep afterwards.
+    results = cache.get_or_compute_many(items)
+    sweeps = []
+    for name, _ in s.stability_sweeps:
+        points = [{**p, "value": v} for (n, v), p in zip(owners, results) if n == name]
         base = _sweep_baseline(name, points, scene_path, s)
         _classify(points, base)
         sweeps.append({"name": name, "points": points, "baseline_value": base["value"] if base else None})

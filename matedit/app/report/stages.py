@@ -18,10 +18,12 @@ import numpy as np
 
 import reference
 from approx.prc import PRCRenderer
+from matedit.core import stages as stage_table
+from matedit.core.cluster import active_cluster
 from matedit.core.metrics import compare, flip, relmse, relmse_map, robust_max
 from matedit.core.stages import names, stages_for_scene
 from reference.cache import cached_reference
-from reference.render import noise_relmse
+from reference.render import ReferenceSettings, noise_relmse
 from reference.scene import describe_scene
 
 from ..bench import release_memory
@@ -148,9 +150,13 @@ def _stage_section(ctx: _SceneContext, stage: str, sink: ImageSink, progress: bo
 
 
 def stage_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, progress: bool) -> list:
-    """The stage records of one scene (cached or computed), in :data:`STAGE_ORDER`."""
+    """The stage records of one scene (cached or computed), in :data:`STAGE_ORDER`.
+
+    On a cluster (:meth:`SectionCache.get_or_compute_many`) the sections run as tasks at once, after the
+    references they need are rendered into the reference cache as pass tasks (:func:`_prefetch_references`)."""
     ctx = _SceneContext(scene_path, s)
-    recs = []
+    recs: list = []
+    items, slots = [], []
     for st in supported_stages(scene_path):
         if s.stages is not None and st not in s.stages:
             continue
@@ -162,11 +168,28 @@ def stage_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportS
                      {"shadow": s.shadow_res, "caches": s.caches, "lumitexel": s.lumitexel_size})
         inputs = {"section": "stage", "stage": st, "scene_hash": shash, "res": list(s.res),
                   "ref_spp": s.ref_spp, "seed": s.seed, "exposure": s.exposure, **approx_kw}
-        rec = cache.get_or_compute(f"{scene_path.name}: {st}", inputs,
-                                   lambda sink, st=st: _stage_section(ctx, st, sink, progress))
-        recs.append({**rec, "anchor": anchor})
+        items.append((f"{scene_path.name}: {st}", inputs, lambda sink, st=st: _stage_section(ctx, st, sink, progress)))
+        slots.append((len(recs), anchor))
+        recs.append(None)
+    if active_cluster() is not None:
+        _prefetch_references(cache, scene_path, s, items, progress)
+    for (i, anchor), rec in zip(slots, cache.get_or_compute_many(items)):
+        recs[i] = {**rec, "anchor": anchor}
     ctx.close()
     return recs
+
+
+def _prefetch_references(cache: SectionCache, scene_path: Path, s: ReportSettings, items, progress: bool) -> None:
+    """Render the references of the sections ``items`` that miss the section cache, each as pass tasks on the
+    active cluster (through :func:`reference.cache.cached_reference`, so the section tasks then find them in
+    the reference cache), with the arguments :func:`_stage_section` and ``compare_stage`` use."""
+    for label, inputs, _ in items:
+        st = inputs["stage"]
+        if st not in stage_table.reference_image_stages() or cache.has(inputs):
+            continue
+        extra = {"settings": ReferenceSettings(max_depth=2)} if st == "direct" else {}
+        cached_reference(scene_path, st, res=tuple(s.res), spp=s.ref_spp, seed=s.seed, variant=s.variant,
+                         progress=progress, **extra)
 
 
 def _stage_html(rec: dict) -> str:
