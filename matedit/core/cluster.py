@@ -226,7 +226,7 @@ class Cluster:
     def claim(self, name: str, timeout_s: float | None = None):
         """Hold the cluster-wide lock ``name`` (a ``distributed.Lock``) for the ``with`` block: two clients
         of one scheduler do not do the same work at once."""
-        lock = _import_distributed().Lock(name, client=self.client)
+        lock = _import_distributed().Lock(name, scheduler_rpc=self.client.scheduler, loop=self.client.loop)
         if not lock.acquire(timeout=timeout_s):
             raise TimeoutError(f"could not claim {name} within {timeout_s} s")
         try:
