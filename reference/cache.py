@@ -17,7 +17,7 @@ On a miss for a surface scene, every depth-split stage comes out of the same pas
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
 
 **One render per entry.** A miss *claims* the entry before rendering: an exclusive ``flock`` on
-``<key>.lock`` in the cache folder (processes sharing the folder, on one host or a shared file system),
+``<key>.lock`` in the cache folder (present while the entry is being rendered) (processes sharing the folder, on one host or a shared file system),
 and on a Dask cluster also the cluster-wide lock of the key (clients of one scheduler). Whoever waited for
 the claim looks again and finds the entry the holder stored; so two clients, or a client and a worker, never
 render the same entry twice. A holder that dies releases both (the kernel drops its ``flock``; the scheduler
@@ -168,15 +168,28 @@ def _load_scene(scene_path: Path, res):
 @contextlib.contextmanager
 def claim_entry(folder: Path, key: str, cluster: Cluster | None = None):
     """Hold the claim of cache entry ``key`` for the ``with`` block (module docstring, "One render per
-    entry"): an exclusive ``flock`` of ``folder/<key>.lock``, and the cluster's lock of the key if given."""
+    entry"): an exclusive ``flock`` of ``folder/<key>.lock``, and the cluster's lock of the key if given.
+
+    The holder deletes the lock file before it lets go, so an entry stays two files; a waiter that then
+    holds the lock of a deleted file sees that the path is gone or another file and tries again."""
     folder.mkdir(parents=True, exist_ok=True)
-    with open(folder / f"{key}.lock", "a+") as handle:
+    path = folder / f"{key}.lock"
+    while True:
+        handle = open(path, "a+")
         fcntl.flock(handle, fcntl.LOCK_EX)
         try:
-            with cluster.claim(f"matedit-reference-{key}") if cluster is not None else contextlib.nullcontext():
-                yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
+            if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        handle.close()
+    try:
+        with cluster.claim(f"matedit-reference-{key}") if cluster is not None else contextlib.nullcontext():
+            yield
+    finally:
+        path.unlink(missing_ok=True)
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
 
 
 def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp: int, seed: int = 0,

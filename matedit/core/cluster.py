@@ -206,19 +206,24 @@ class Cluster:
 
         A failed task raises its error here (a :class:`UserError` from a worker is the user's error). On
         any exit before the end -- the error, Ctrl-C, the caller breaking off -- the tasks still pending
-        are cancelled."""
+        are cancelled. ``futures`` is a list this call owns: each entry is set to None once its result is
+        yielded, so that the cluster frees the result's memory (passes of a large render add up)."""
         distributed = _import_distributed()
         index = {f.key: i for i, f in enumerate(futures)}
         bar = tqdm(total=len(futures), unit="task", file=sys.stderr, disable=not progress, leave=False,
                    desc=f"{label} ({len(self.workers)} workers)")
         try:
             with bar:
-                for future in distributed.as_completed(futures, loop=self.client.loop):
+                finished = distributed.as_completed(list(futures), loop=self.client.loop)
+                for future in finished:
                     result = future.result()
+                    i = index[future.key]
+                    futures[i] = None
+                    future.release()
                     bar.update(1)
-                    yield index[future.key], result
+                    yield i, result
         finally:
-            pending = [f for f in futures if not f.done()]
+            pending = [f for f in futures if f is not None and not f.done()]
             if pending:
                 self.client.cancel(pending, force=True)
 
