@@ -5,12 +5,13 @@ A reference render is a sequence of progressive passes with distinct seeds (:mod
 on any other pass. :func:`render_reference_stages_on` makes each pass one task:
 
 1. **What is sent.** The client packs the scene file and every asset it references (meshes, textures:
-   :class:`SceneBundle`, the files :func:`reference.scene.scene_hash` hashes) and scatters it to the cluster
+   :class:`SceneBundle`, the files :func:`reference.scene.scene_hash` hashes) and sends it to the cluster
    once; each task gets the bundle, the resolution, the variant, the stages, the settings, its pass index
    and its spp. A worker writes the bundle into a private temporary folder (once per bundle), loads the scene
    and builds the integrators (once per scene and settings), and renders its pass
    (:func:`reference.render.render_pass`). No image is sent to a worker; each task returns its pass's stage
-   images (float32, the pass mean) and its timings.
+   images (float32, the pass mean) and its timings. (The bundle is the result of a task of its own, not
+   scattered data, so that it survives the worker holding it: :meth:`~matedit.core.cluster.Cluster.share`.)
 2. **The merge.** Results arrive in any order; the client buffers them and adds them to
    :class:`reference.render.PassSums` in pass-index order, the order of the in-process loop. Floating-point
    sums in the same order of the same pass images are the same bits, so the image (and both halves, and the
@@ -174,7 +175,7 @@ def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: R
     del scene
 
     t_start = time.perf_counter()
-    remote = cluster.scatter(bundle)
+    remote = cluster.share(bundle, key=f"matedit-scene-{bundle.digest}-{version_fingerprint()['source']}")
     keys = pass_task_keys(bundle.digest, (width, height), variant, stages, settings, layout)
     futures = [cluster.submit(render_pass_task, remote, (width, height), variant, stages, asdict(settings), i, n,
                               key=k) for (i, n), k in zip(enumerate(layout), keys)]

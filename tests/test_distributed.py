@@ -105,12 +105,15 @@ def test02_worker_killed_mid_render(cluster):
     pids = cluster.client.run(os.getpid)
     thread = threading.Thread(target=run)
     thread.start()
-    victim = None
+    victim, seen = None, set()
     deadline = time.monotonic() + 120
     while victim is None and time.monotonic() < deadline and thread.is_alive():
-        done = cluster.client.run_on_scheduler(
-            lambda dask_scheduler: sum(ts.state == "memory" for k, ts in dask_scheduler.tasks.items()
-                                       if str(k).startswith(PASS_PREFIX)))
+        states = cluster.client.run_on_scheduler(
+            lambda dask_scheduler: {str(k): ts.state for k, ts in dask_scheduler.tasks.items()
+                                    if str(k).startswith(PASS_PREFIX)})
+        seen |= set(states)
+        # Finished: in memory, or merged and released already (the client frees each merged pass).
+        done = sum(states.get(k, "memory") == "memory" for k in seen)
         busy = {a: ks for a, ks in cluster.client.processing().items() if any(str(k).startswith(PASS_PREFIX) for k in ks)}
         if done >= 2 and busy:
             victim = sorted(busy)[0]
@@ -123,11 +126,12 @@ def test02_worker_killed_mid_render(cluster):
     assert victim not in cluster.workers                    # it did die (its nanny started a new one)
     assert r.spp == 48 and r.passes == 24 and r.half_spp == (24, 24)   # every pass once
     _assert_same(expected, out["r"])
-    cluster.client.wait_for_workers(2, timeout=60)
+    cluster.client.wait_for_workers(2, timeout=180)   # a restarted worker starts slowly on a busy machine
 
 
 @pytest.mark.slow
 def test03_report_sections_resume(cluster, tmp_path):
+    cluster.client.wait_for_workers(2, timeout=180)   # a restarted worker starts slowly on a busy machine
     out = tmp_path / "report"
 
     def items(fail: bool):

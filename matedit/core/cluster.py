@@ -169,6 +169,10 @@ def _on_worker(fingerprint: dict, fn, args, kwargs):
     return fn(*args, **kwargs)
 
 
+def _identity(data):
+    return data
+
+
 def _worker_fingerprint() -> dict:
     return version_fingerprint()
 
@@ -192,14 +196,19 @@ class Cluster:
     def submit(self, fn, *args, key: str | None = None, **kwargs):
         """Run ``fn(*args, **kwargs)`` as one task (after the worker-side version check); returns its future.
 
-        ``fn`` and its arguments are pickled (cloudpickle) to the worker; a future from :meth:`scatter` in
+        ``fn`` and its arguments are pickled (cloudpickle) to the worker; a future from :meth:`share` in
         ``args`` arrives as its value. Tasks are not pure: each call is its own task (``key`` names it)."""
         extra = {"key": key} if key is not None else {"pure": False}
         return self.client.submit(_on_worker, self.fingerprint, fn, args, kwargs, **extra)
 
-    def scatter(self, data):
-        """Send ``data`` to the cluster once; tasks given the returned future read it where they run."""
-        return self.client.scatter(data, hash=True)
+    def share(self, data, key: str):
+        """Send ``data`` to the cluster once, as the result of a task named ``key``; tasks given the returned
+        future read it where they run (the scheduler moves it between workers).
+
+        A task rather than ``client.scatter``: scattered data lives only on the workers that hold it, and is
+        lost with them, cancelling every task that needs it; a task's result is computed again from its
+        spec, which the scheduler keeps, when the worker that held it dies."""
+        return self.client.submit(_identity, data, key=key, pure=True)
 
     def as_completed(self, futures, *, label: str, progress: bool = True):
         """Yield ``(index, result)`` of ``futures`` as each finishes, with a bar of tasks done / total.
