@@ -28,6 +28,11 @@ or the noise target is reached. All stages of one call come from the same passes
 
 Each result carries two independent halves (even and odd passes) and the estimate of its own noise that
 they give (:func:`noise_relmse`), so every comparison can report its noise floor.
+
+The loop has two public halves, so that a cluster can run them apart (:mod:`reference.distributed`):
+:func:`render_pass` renders one pass (a pure function of the scene, the seed and the spp) and
+:class:`PassSums` adds passes in index order, the order that makes the image the same bits wherever the
+passes ran.
 """
 from __future__ import annotations
 
@@ -60,6 +65,7 @@ __all__ = [
     "check_stages",
     "pass_layout",
     "plan_passes",
+    "PassPlan",
     "PassResult",
     "render_pass",
     "PassSums",
@@ -215,14 +221,14 @@ def noise_relmse(half_a: np.ndarray, half_b: np.ndarray, image: np.ndarray, *,
 
 # --- what to render -----------------------------------------------------------------------------------
 @dataclass
-class _Plan:
-    """The integrators of one pass and how stage images are made from their outputs."""
+class PassPlan:
+    """The integrators of one pass and how stage images are made from their outputs (:func:`plan_passes`)."""
     method: str
     integrators: dict            # name -> mi.Integrator
     stage_fns: dict              # stage -> fn(outputs: dict name -> HxWxC array) -> HxWx3
 
 
-def _plan(scene, stages, settings: ReferenceSettings) -> _Plan:
+def _plan(scene, stages, settings: ReferenceSettings) -> PassPlan:
     if not has_media(scene):
         if "translucent" in stages:
             raise UserError("--stage translucent", "this scene has no translucent object (no medium)",
@@ -243,7 +249,7 @@ def _plan(scene, stages, settings: ReferenceSettings) -> _Plan:
         fns = {"full": lambda o: o["depthsplit"][..., 0:3]}
         for b in BINS:
             fns[b] = (lambda k: (lambda o: o["depthsplit"][..., k:k + 3]))(offset[b])
-        return _Plan("depthsplit", {"depthsplit": integ}, {s: fns[s] for s in stages})
+        return PassPlan("depthsplit", {"depthsplit": integ}, {s: fns[s] for s in stages})
 
     depths = set()
     for s in stages:
@@ -266,7 +272,7 @@ def _plan(scene, stages, settings: ReferenceSettings) -> _Plan:
         "full": lambda o: o["volpath_max"][..., :3],
         "translucent": lambda o: o["volpath_max"][..., :3],
     }
-    return _Plan("volpath", integrators, {s: fns[s] for s in stages})
+    return PassPlan("volpath", integrators, {s: fns[s] for s in stages})
 
 
 def growing_passes(spp: int, first_spp: int, pass_spp: int) -> list[int]:
@@ -323,7 +329,7 @@ def pass_layout(settings: ReferenceSettings, passes=None) -> list[int]:
     return _pass_layout(settings) if passes is None else _check_passes(passes, settings)
 
 
-def plan_passes(scene, stages, settings: ReferenceSettings) -> _Plan:
+def plan_passes(scene, stages, settings: ReferenceSettings) -> PassPlan:
     """The integrators of every pass of a render of ``stages`` (validated) and how stage images come from
     their outputs; :class:`UserError` for content the reference cannot render."""
     return _plan(scene, check_stages(stages), settings)
@@ -355,7 +361,7 @@ class PassResult:
     compile_s: float = 0.0
 
 
-def render_pass(scene, plan: _Plan, index: int, spp: int, seed: int) -> PassResult:
+def render_pass(scene, plan: PassPlan, index: int, spp: int, seed: int) -> PassResult:
     """Render pass ``index`` of ``spp`` samples of a render with ``seed`` (all stages of ``plan``).
 
     A pure function of the scene, the plan's integrators, ``pass_seed(seed, index)`` and ``spp``: the

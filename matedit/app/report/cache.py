@@ -129,8 +129,9 @@ class SectionCache:
             out[i] = self._read(key, label)
             if out[i] is None:
                 missing.append((i, label, key, compute))
-        if missing:
-            log_progress(f"[report] {len(missing)} section(s) to compute on {cluster.describe()}", self.progress)
+        if not missing:
+            return out
+        log_progress(f"[report] {len(missing)} section(s) to compute on {cluster.describe()}", self.progress)
         futures = [cluster.submit(compute_section, compute, key, self.exposure) for _, _, key, compute in missing]
         for j, (data, files, seconds) in cluster.as_completed(futures, label="report sections",
                                                                progress=self.progress):
