@@ -181,6 +181,10 @@ def scale_out(args, probe, report_res) -> dict:
         kinds["stability point"] = n_points
     total_tasks = sum(kinds.values())
     critical = sum(max(b) for b in batches if b)
+    # Without the barriers (every reference of every scene submitted at once, each section after its own
+    # references only): the longest pass plus the longest section plus the longest stability point.
+    ideal = (max(x["projected_pass_s"] for x in scenes) + max(x["projected_section_s"] for x in scenes)
+             + max(batches[-1]))
     projected = {str(w): sum(_makespan(b, w) for b in batches) for w in (1, 2, 16, 64)}
     return {"report_res": list(report_res), "probe_res": list(probe), "ref_spp": s.ref_spp, "pass_spp": 16,
             "scenes": scenes, "tasks": kinds, "task_count": total_tasks,
@@ -190,7 +194,7 @@ def scale_out(args, probe, report_res) -> dict:
             "bytes_per_task": {"sent_mean": float(np.mean(bytes_in)) if bytes_in else 0.0,
                                "returned_mean": float(np.mean(bytes_out)) if bytes_out else 0.0,
                                "scene_bundles_total": sum(x["bundle_bytes"] for x in scenes)},
-            "critical_path_s": critical, "projected_wall_s": projected,
+            "critical_path_s": critical, "critical_path_without_barriers_s": ideal, "projected_wall_s": projected,
             "barriers": "each reference render, each scene's stage sections, the stability batch"}
 
 
