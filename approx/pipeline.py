@@ -153,6 +153,27 @@ class ApproxRenderer:
             self._translucent_lit = {}
         self._radiance = None
 
+    def set_medium(self, obj, *, albedo=None, sigma_t=None) -> bool:
+        """Change a translucent object's medium (:meth:`approx.translucent.TranslucentRenderer.set_medium`, the
+        objects' one owner) and what this renderer derived from it.
+
+        An albedo edit is data. A ``sigma_t`` edit also changes how much light crosses the object: the shadow
+        maps' translucent layer is re-traced **in place** (the same :class:`ShadowAtlas` object, so every
+        ``visibility`` bound to it sees the new optical depths) and the G-buffer's light samples and direct
+        radiance are redone on next use. Returns whether the objects' samples were rebuilt.
+        """
+        rebuilt = self.translucent_renderer().set_medium(obj, albedo=albedo, sigma_t=sigma_t)
+        if sigma_t is not None and self._atlas is not None and self._atlas.tau is not None:
+            ts = self.translucent_settings
+            with self.timer("shadow_maps"):
+                fresh = build_shadow_maps(self.scene_data, self.settings.shadow,
+                                          translucent=self.translucent_renderer().media,   # every edit so far
+                                          layers=ts.transmittance_layers)
+            self._atlas.tau, self._atlas.t_in, self._atlas.t_out = fresh.tau, fresh.t_in, fresh.t_out
+            self._samples = None
+            self._radiance = None
+        return rebuilt
+
     def translucent_renderer(self, indirect: str | None = None) -> TranslucentRenderer:
         """The dipole splatting of the scene's translucent objects (:mod:`approx.translucent`), built once.
 

@@ -314,7 +314,7 @@ class TranslucentGI:
         if tr is None:
             raise UserError(f"object '{obj}'", "the scene has no translucent object", "give a shape with a medium")
         index = self.base.scene_data.object_index(obj)
-        if tr.set_medium(index, albedo=albedo, sigma_t=sigma_t):
+        if self.base.set_medium(index, albedo=albedo, sigma_t=sigma_t):
             self._source = None         # new samples: new gather rays and pairs
             self._records = None        # and new interpolation weights of the hit records
         return index

@@ -248,7 +248,7 @@ class EditSession:
             if self.has_indirect:
                 self.renderer.set_medium(obj, albedo=albedo, sigma_t=sigma_t)
             else:
-                self.base.translucent_renderer().set_medium(obj, albedo=albedo, sigma_t=sigma_t)
+                self.base.set_medium(obj, albedo=albedo, sigma_t=sigma_t)
             self._translucent_image = self._translucent_last = None
 
     def material_state(self, *, lumitexels: bool = True) -> dict:

@@ -229,7 +229,7 @@ def pixel_factors(session, obj: int, pixel_mask: np.ndarray, alphas) -> PixelFac
     alpha_vars = [dr.opaque(mi.Float, a) for a in alphas]        # data, not literals: no recompile per alpha
     for wi_all, e_all, v_all in zip(samples.wi, samples.irradiance, samples.visibility):
         wi = dr.gather(mi.Vector3f, wi_all, lanes)
-        ev = dr.gather(mi.Color3f, e_all, lanes) * dr.gather(mi.Float, v_all, lanes)
+        ev = dr.gather(mi.Color3f, e_all, lanes) * dr.gather(type(v_all), v_all, lanes)
         cos_r = dr.dot(wo, reflect(wi, n))
         diffuse += ev * dr.inv_pi
         for k, a in enumerate(alpha_vars):

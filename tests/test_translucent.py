@@ -80,7 +80,7 @@ def test02_projection_matches_gbuffer_pixels(write_scene):
 def _brute_force(tr, gb, mine):
     """Exact sum over all samples at the pixels' receivers (NumPy), the renderer's (Lambertian) profile."""
     obj = tr.objects[0]
-    E = np.array(tr.sample_irradiance()).T * np.array(tr.samples.area)[:, None]
+    E = np.array(tr.sample_power()).T                                   # entering power, weighted for incidence
     sp = tr.samples.host[0].p
     area = tr.samples.host[0].area
     p = np.array(gb.points.p).T
