@@ -92,6 +92,35 @@ def test02c_burley_albedo_is_the_half_space_total(albedo):
     assert float(dipole.single_scattering_total(albedo)) == pytest.approx(num, rel=1e-9)
 
 
+@pytest.mark.parametrize("albedo", [0.1, 0.5, 0.9, 0.96, 0.99, 0.999])
+def test02d_incidence_weights_make_each_exitance_the_half_space_total(albedo):
+    """R(mu) = 1 - H(mu) sqrt(1 - a) against the solved H equation (Hapke 2002's H is used), its cosine average
+    against quadrature, the single-scattering exitance at oblique light against quadrature, and each model's
+    weight times its plane total equals the target (every order for diffuse light)."""
+    g = math.sqrt(1 - albedo)
+    for mu in (1.0, 0.5, 0.2, 0.05):
+        exact = 1 - _chandrasekhar_h(albedo, mu) * g
+        # measured worst: +1.15 % (albedo 0.5, mu 1), +1.06 % (0.9, mu 1)
+        assert float(dipole.half_space_reflectance(albedo, mu)) == pytest.approx(exact, rel=0.015, abs=2e-4)
+        ss = integrate.quad(lambda mo: dipole.single_scattering(mu, albedo, mu, mo) * mo * 2 * math.pi, 0, 1)[0] / mu
+        assert float(dipole.single_scattering_exitance(albedo, mu)) == pytest.approx(ss, rel=1e-7)
+    rd = integrate.quad(lambda m: 2 * m * (1 - _chandrasekhar_h(albedo, m, 64) * g), 0, 1)[0]
+    assert float(dipole.diffuse_half_space_reflectance(albedo)) == pytest.approx(rd, rel=0.015)
+    # grazing light returns more than normal light, diffuse light in between
+    assert (dipole.half_space_reflectance(albedo, 0.05) > dipole.diffuse_half_space_reflectance(albedo)
+            > dipole.half_space_reflectance(albedo, 1.0))
+    for model in dipole.MODELS:
+        T = float(dipole.total_reflectance(100.0, albedo, model, single=False))
+        for mu in (1.0, 0.3):
+            target = float(dipole.half_space_reflectance(albedo, mu))
+            if dipole.SINGLE_SCATTERING_DEFAULT[model]:
+                target -= float(dipole.single_scattering_exitance(albedo, mu))
+            assert float(dipole.incidence_weight(100.0, albedo, model, mu)) * T == pytest.approx(target, rel=1e-9)
+        w_d = float(dipole.incidence_weight(100.0, albedo, model))
+        assert w_d * T == pytest.approx(float(dipole.diffuse_half_space_reflectance(albedo)), rel=1e-9)
+    assert float(dipole.incidence_weight(100.0, 0.0, "burley", 0.5)) == 0.0      # nothing to carry
+
+
 @pytest.mark.parametrize("model", dipole.MODELS)
 def test03_energy_and_limits(model):
     albedo = np.linspace(0.0, 1.0, 101)
@@ -300,7 +329,9 @@ def test10_profiles_on_an_isolated_sphere_against_volpath(variant, tmp_path):
     gb = render_gbuffer(sd)
     stats = {}
     for model in ("burley_ss", TranslucentSettings().model, "jensen"):
-        tr = TranslucentRenderer(sd, TranslucentSettings(model=model, indirect="none"),
+        # "jensen" here is the classical dipole: its power unweighted by the incidence.
+        incidence = "profile" if model == "jensen" else "exact"
+        tr = TranslucentRenderer(sd, TranslucentSettings(model=model, indirect="none", incidence=incidence),
                                  visibility=exact_visibility_fn(sd.scene))
         r = tr.render(gb)
         img = np.asarray(gb.resolve(r.radiance), dtype=np.float64).reshape(res, res, 3)
