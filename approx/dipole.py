@@ -449,7 +449,7 @@ def single_scattering_exitance(albedo, mu):
     return albedo * 0.5 * (1.0 - m * log((1.0 + m) / m))
 
 
-def incidence_weight(sigma_t, albedo, model: str, mu=None):
+def incidence_weight(sigma_t, albedo, model: str, mu=None, *, single: bool | None = None):
     """Weight of entering power that makes a sample's exitance exact for its incidence (module docstring).
 
     Parameters
@@ -460,6 +460,9 @@ def incidence_weight(sigma_t, albedo, model: str, mu=None):
         One of :data:`MODELS`.
     mu : array or None
         Cosine of the light with the normal (a delta light), or None for diffuse (indirect) light.
+    single : bool, optional
+        Whether the renderer adds the lights' single-scattering term (default: the model's,
+        :data:`SINGLE_SCATTERING_DEFAULT`).
 
     Returns
     -------
@@ -477,7 +480,7 @@ def incidence_weight(sigma_t, albedo, model: str, mu=None):
         target = diffuse_half_space_reflectance(albedo)
     else:
         target = half_space_reflectance(albedo, mu)
-        if SINGLE_SCATTERING_DEFAULT[model]:
+        if SINGLE_SCATTERING_DEFAULT[model] if single is None else single:
             target = maximum(target - single_scattering_exitance(albedo, mu), 0.0)
     return select(T > 1e-8, target / maximum(T, 1e-8), 0.0 * T)
 

@@ -272,11 +272,11 @@ class TranslucentRenderer:
         E_ind = self.indirect_irradiance() if indirect is None else indirect
         if self.settings.incidence == "profile" or self.samples.count == 0:
             return (self.direct_irradiance() + E_ind) * self.samples.area
-        model = self.settings.model
+        model, single = self.settings.model, self.settings.adds_single_scattering
         sigma_t, albedo = self._sample_media()
-        E = E_ind * dipole.incidence_weight(sigma_t, albedo, model)
+        E = E_ind * dipole.incidence_weight(sigma_t, albedo, model, single=single)
         for e, cos_i in self.direct_light_terms():
-            E = E + e * dipole.incidence_weight(sigma_t, albedo, model, cos_i)
+            E = E + e * dipole.incidence_weight(sigma_t, albedo, model, cos_i, single=single)
         return E * self.samples.area
 
     # -- frame ------------------------------------------------------------------------------------

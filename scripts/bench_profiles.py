@@ -118,6 +118,13 @@ def _channel_stats(test, ref, mask) -> tuple[list, list]:
     return ratio, err
 
 
+def _model_key(key: str) -> tuple:
+    """``"burley"`` -> (burley, exact); ``"jensen/profile"`` -> (jensen, profile): a model and its incidence
+    weighting (``TranslucentSettings.incidence``)."""
+    model, _, incidence = key.partition("/")
+    return model, incidence or "exact"
+
+
 def run_config(config: str, albedo_sets, res: int, spp: int, seed: int, models, folder: Path) -> list:
     """Rows of one geometry: per albedo set, every model against volpath (full and single).
 
@@ -139,9 +146,12 @@ def run_config(config: str, albedo_sets, res: int, spp: int, seed: int, models, 
     vis = exact_visibility_fn(sd.scene)
     rows = [{"config": config, "albedo": list(a), "reference_s": ref[2], "models": {}}
             for a, ref in zip(albedo_sets, refs)]
-    for model in models:
+    for key in models:
+        model, incidence = _model_key(key)
         t1 = time.perf_counter()
-        tr = TranslucentRenderer(sd, TranslucentSettings(model=model, indirect="none", single_scattering=True,
+        # Single scattering as the model renders it (the incidence weights assume the model's own choice):
+        # for a model without it, "ss" is zero and "+ss" is the model itself.
+        tr = TranslucentRenderer(sd, TranslucentSettings(model=model, indirect="none", incidence=incidence,
                                                          seed=seed), visibility=vis)
         setup_s = time.perf_counter() - t1
         for albedo, (full, single, _), row in zip(albedo_sets, refs, rows):
@@ -157,12 +167,13 @@ def run_config(config: str, albedo_sets, res: int, spp: int, seed: int, models, 
             out["ms_mean_ratio"], out["ms_relmse"] = _channel_stats(ms, full - single, mask)
             out["ss_mean_ratio"], out["ss_relmse"] = _channel_stats(ss, single, mask)
             out["default_single"] = SINGLE_SCATTERING_DEFAULT[model]
+            out["incidence"] = incidence
             pre = "+ss_" if out["default_single"] else ""
             out["default_mean_ratio"], out["default_relmse"] = out[f"{pre}mean_ratio"], out[f"{pre}relmse"]
             out["render_s"] = time.perf_counter() - t1
-            row["models"][model] = out
+            row["models"][key] = out
             row["volpath_single_share"] = [float(single[mask, c].mean() / full[mask, c].mean()) for c in range(3)]
-            _log(f"{config} albedo {albedo} {model}: default mean ratio "
+            _log(f"{config} albedo {albedo} {key}: default mean ratio "
                  f"{np.round(out['default_mean_ratio'], 3).tolist()} relMSE "
                  f"{np.round(out['default_relmse'], 4).tolist()}")
     return rows
@@ -192,7 +203,10 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1, help="seed of volpath and of the sample placement")
     p.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=CONFIGS)
     p.add_argument("--albedos", nargs="+", default=list(ALBEDO_SETS), choices=list(ALBEDO_SETS))
-    p.add_argument("--models", nargs="+", default=list(dipole.MODELS), choices=list(dipole.MODELS))
+    keys = list(dipole.MODELS) + [f"{m}/profile" for m in dipole.MODELS]
+    p.add_argument("--models", nargs="+", default=list(dipole.MODELS) + ["jensen/profile", "burley/profile"],
+                   choices=keys, help="models, each with the incidence weights (exact) or, as MODEL/profile, "
+                   "without them (the classical use of the profile)")
     args = p.parse_args(argv)
     variant = reference.use_variant()
     t0 = time.perf_counter()
@@ -202,7 +216,7 @@ def main(argv=None) -> int:
         rows += run_config(config, sets, args.res, args.spp, args.seed, args.models, CACHE / "scenes")
     report = {"machine": provenance(variant), "res": args.res, "spp": args.spp, "seed": args.seed,
               "sigma_t": SIGMA_T, "albedo_sets": {k: ALBEDO_SETS[k] for k in args.albedos},
-              "total_reflectance": {m: {str(a): float(dipole.total_reflectance(SIGMA_T, a, m))
+              "total_reflectance": {m: {str(a): float(dipole.total_reflectance(SIGMA_T, a, _model_key(m)[0]))
                                         for a in sorted({v for k in args.albedos for v in ALBEDO_SETS[k]})}
                                     for m in args.models},
               "rows": rows, "summary": summarize(rows, args.models), "seconds": time.perf_counter() - t0}
