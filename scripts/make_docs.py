@@ -65,7 +65,9 @@ class Table:
             return ""
         lines = [f"**{self.title}**", "", "| " + " | ".join(self.headers) + " |",
                  "|" + "|".join("---" for _ in self.headers) + "|"]
-        lines += ["| " + " | ".join(cell.replace("|", "\\|") for cell in row) + " |" for row in self.rows]
+        # A cell a section left as a raw value (None, a number) is written as num() writes it.
+        lines += ["| " + " | ".join((cell if isinstance(cell, str) else num(cell)).replace("|", "\\|") for cell in row)
+                  + " |" for row in self.rows]
         return "\n".join(lines) + "\n"
 
 
