@@ -404,7 +404,7 @@ class TranslucentPlan:
             tried.append((s_log, f["gamma"], f["residual_unit"], session.medium(self.obj), (a, m, img)))
             (s0, g0), (s1, g1) = tried[-2][:2], tried[-1][:2]
             # gamma falls as sigma_t grows (a denser medium sharpens the shading): otherwise stop.
-            if abs(g1 - 1.0) < GAMMA_TOLERANCE / 2 or (g1 - g0) * (s1 - s0) >= 0:
+            if abs(g1 - 1.0) < GAMMA_TOLERANCE / 4 or (g1 - g0) * (s1 - s0) >= 0:
                 break
             s_log = round(s1 + float(np.clip((1.0 - g1) * (s1 - s0) / (g1 - g0), -1.0, 1.0)), 4)
         best = min(tried, key=lambda t: t[2])

@@ -184,6 +184,9 @@ def test04_scheduler_not_answering(tmp_path, capsys):
 @pytest.mark.slow
 def test05_interrupt_cancels_tasks(cluster):
     settings = ReferenceSettings(spp=64, pass_spp=1, seed=7)          # 64 passes of a 64x64 render
+    # A shell's background job (CI's runner may be one) inherits SIGINT ignored: install Python's handler,
+    # as an interactive run has it, so the signal below is the user's Ctrl-C.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:
@@ -191,6 +194,7 @@ def test05_interrupt_cancels_tasks(cluster):
             render_reference_stages_on(cluster, CORNELL, ["full"], settings, res=(64, 64), progress=False)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
 
     def ours(dask_scheduler):
         return [str(k) for k in dask_scheduler.tasks if str(k).startswith(PASS_PREFIX)]

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import re
+from dataclasses import replace
 import tempfile
 
 import drjit as dr
@@ -124,19 +125,24 @@ def test03_hierarchy_matches_brute_force(write_scene):
 
 @pytest.mark.slow
 def test04_uniform_light_on_a_large_sphere_gives_rd_over_pi(write_scene):
-    """Uniform irradiance E on a sphere much larger than the profile: Lo = E Rd / pi (the default profile's Rd:
-    Lambertian, no single-scattering term; Jensen's closed form for ``jensen``)."""
+    """Uniform diffuse irradiance E on a sphere much larger than the profile: Lo = E R_d / pi, R_d the
+    half space's reflectance under diffuse light (Chandrasekhar's H; the incidence weights,
+    ``TranslucentSettings.incidence = exact``), and with ``incidence = profile`` the profile's own plane total
+    (the default profile: Lambertian, no single-scattering term)."""
     sd, gb, tr = _setup(write_scene, _medium_sphere(radius=0.9, sigma_t=100.0, center=(0, 0, 0)),
                         indirect="external", res=32)
     tr.visibility = lambda index, p, ng, active=True: dr.zeros(mi.Float, dr.width(p))  # no direct light
     tr.set_indirect(dr.full(mi.Color3f, 1.0, tr.samples.count))
-    result = tr.render(gb)
     assert dipole.profile_weights(tr.settings.model).w_mu == 0 and not tr.settings.adds_single_scattering
-    rd = dipole.total_reflectance(100.0, 0.95, tr.settings.model)
-    L = np.array(result.radiance).T[np.array(result.mask)]
-    # Curvature (radius 90 mfp) and the reach cut (1e-3): jensen under 2 %; the default burley -2.4 % (measured:
-    # its 1/r peak puts more of the light near the entry point, where the sphere bends away from the plane).
-    assert np.median(L[:, 0]) == pytest.approx(rd / math.pi, rel=0.03)
+    for incidence, rd in (("exact", dipole.diffuse_half_space_reflectance(0.95)),
+                          ("profile", dipole.total_reflectance(100.0, 0.95, tr.settings.model))):
+        tr.settings = replace(tr.settings, incidence=incidence)
+        result = tr.render(gb)
+        L = np.array(result.radiance).T[np.array(result.mask)]
+        # Curvature (radius 90 mfp) and the reach cut (1e-3): jensen under 2 %; the default burley -2.4 %
+        # (profile) and -2.4 % (exact; measured: its 1/r peak puts more of the light near the entry point, where
+        # the sphere bends away from the plane).
+        assert np.median(L[:, 0]) == pytest.approx(float(rd) / math.pi, rel=0.03)
 
 
 def test05_finite_and_plausible_for_thin_low_albedo_and_shadowed(write_scene):
@@ -707,5 +713,6 @@ def test25_thin_creature_at_2_mfp_against_volpath():
             errs[thin] = relmse(out.image, ref.image, mask=mask)
             assert np.isfinite(out.image).all()
     print("2 mfp object relMSE with / without the thin-part terms", errs)
-    assert errs[True] < 0.1             # measured 0.073
-    assert errs[False] > 0.15           # measured 0.221: the plain dipole
+    assert errs[True] < 0.1             # measured 0.042 in the sweep of record (burley, incidence weights)
+    # without the terms: measured 0.141 (0.221 with the classical dipole before the incidence weights)
+    assert errs[False] > 2 * errs[True]

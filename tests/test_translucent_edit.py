@@ -265,7 +265,8 @@ def test08_flatter_paint_lengthens_mean_free_path():
     assert rule["fit"]["asks"] and rule["fit"]["gamma"] < 1.0, rule["fit"]
     assert e.option == "albedo+sigma_t"
     scale = rule["kept_sigma_t_scale"]
-    assert abs(scale - 0.4) < 0.05, rule  # the paint's 0.4; measured 0.391 (rebuilds at 0.5, 0.25, 0.391)
+    # the paint's 0.4; measured 0.389 (evaluations at 0.5, 0.313, 0.389; gamma 0.89, 1.09, 1.01)
+    assert abs(scale - 0.4) < 0.05, rule
     assert len(rule["evaluations"]) <= 3
     assert np.abs(np.array(e.info["medium"]["after"]["albedo"]) - ALBEDO0).max() < 0.005  # measured 8e-5
     assert result.painted_delta_e["creature"] < 0.5  # measured 0.064

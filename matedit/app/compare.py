@@ -45,6 +45,7 @@ from approx.direct import light_samples, weighted_visibility
 from approx.pipeline import ApproxRenderer
 from approx.prc import PRCRenderer
 from approx.settings import ApproxSettings, PRCSettings
+from approx.translucent_transmittance import MediumTable, exact_transmittance_fn
 from matedit.core import stages
 from matedit.core.errors import UserError
 from matedit.core.imageio import all_or_none, write_exr, write_json, write_png, write_png_uint8
@@ -88,13 +89,18 @@ def exact_light_samples(renderer):
     """:class:`approx.direct.LightSamples` of a renderer's G-buffer with *exact* visibility (shadow rays).
 
     Irradiance and directions are those of the approx path (the same code); only visibility differs, so
-    that the two differ by the shadow-map approximation alone. Evaluated.
+    that the two differ by the shadow-map approximation alone. Where the renderer's shadow maps see through
+    translucent objects (``TranslucentSettings.light_transmittance``), so do these rays
+    (:func:`approx.translucent_transmittance.exact_transmittance_fn`, per channel). Evaluated.
     """
     sd = renderer.scene_data
     gb = renderer.gbuffer()
-
-    def visibility(i, p, ng, active):
-        return exact_visibility(sd.scene, sd.lights[i], p, ng, active)
+    atlas = renderer.shadow_maps()
+    if atlas.tau is not None:
+        visibility = exact_transmittance_fn(sd, MediumTable(sd), layers=renderer.translucent_settings.transmittance_layers)
+    else:
+        def visibility(i, p, ng, active):
+            return exact_visibility(sd.scene, sd.lights[i], p, ng, active)
 
     samples = light_samples(gb.points, gb.wo, sd.lights, visibility)
     dr.eval(samples)
@@ -118,6 +124,8 @@ def pixel_visibility(gbuffer, samples) -> tuple[np.ndarray, np.ndarray]:
     """
     vis, lit = [], []
     for e, v in zip(samples.irradiance, samples.visibility):
+        if isinstance(v, mi.Color3f):           # through translucent objects: per channel, here their mean
+            v = (v.x + v.y + v.z) / 3.0
         reaches = dr.max(e) > 0.0
         count = gbuffer.resolve(reaches)
         total = gbuffer.resolve(dr.select(reaches, v, 0.0))
@@ -398,7 +406,9 @@ def compare_stage(scene_path, stage: str, *, res=None, approx_settings=None, ref
         dis = shadow_disagreement(approx_vis, exact_vis)
         extra["shadow_disagreement"] = {k: v for k, v in dis.items() if k != "map"}
     if stage == "shadow":
-        ref_image = np.repeat(gb.resolve(weighted_visibility(exact))[..., None], 3, axis=2)
+        ref_image = gb.resolve(weighted_visibility(exact))
+        if ref_image.ndim == 2:                  # grey visibility (no translucent layer)
+            ref_image = np.repeat(ref_image[..., None], 3, axis=2)
         ref_info = {"method": "exact shadow rays (reference.visibility)", "noise_relmse": 0.0}
     elif stage == "direct":
         # Paths of length 2 only: the direct bin is the same with deeper paths, which would only cost time.
