@@ -183,11 +183,13 @@ def test04_scheduler_not_answering(tmp_path, capsys):
 
 @pytest.mark.slow
 def test05_interrupt_cancels_tasks(cluster):
-    settings = ReferenceSettings(spp=64, pass_spp=1, seed=7)          # 64 passes of a 64x64 render
+    # 1024 one-sample passes of a 64x64 render: far more than the 3 s before the interrupt can finish, even
+    # on a cluster already warm from the tests before (64 passes took under 4 s there).
+    settings = ReferenceSettings(spp=1024, pass_spp=1, seed=7)
     # A shell's background job (CI's runner may be one) inherits SIGINT ignored: install Python's handler,
     # as an interactive run has it, so the signal below is the user's Ctrl-C.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    timer = threading.Timer(4.0, os.kill, (os.getpid(), signal.SIGINT))
+    timer = threading.Timer(3.0, os.kill, (os.getpid(), signal.SIGINT))
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
