@@ -6,8 +6,9 @@ What each test establishes:
   8x8 lumitexels, 500 caches -- the ``full`` image is finite, non-negative and its mean and relMSE stay
   within stated bounds of the reference; scene variants (reference/variants.py) move the light and keep assets.
 - test02: ``matedit report`` at 32x32 writes index.html + report.json with no NaN; in headless Chromium every
-  <img> loads, every chart renders (non-empty SVG boxes with data marks) and the slider script works; nothing
-  is fetched from the network; a re-run re-uses every section.
+  image viewer loads and draws its images and every chart renders (non-empty SVG boxes with data marks);
+  nothing is fetched from the network; a re-run re-uses every section. What the viewer shows (zoom, exposure,
+  values, wipes, error scales) is checked in tests/test_report_browser.py.
 - test03: bad input (missing scene, unknown stage, foreign non-empty folder, unwritable folder, bad sweep file)
   exits 2 with one message and writes nothing.
 - test04: the chart, speedup and comparison helpers on hand-made data.
@@ -103,20 +104,22 @@ def test01b_scene_variant_moves_the_light_and_keeps_assets(tmp_path):
 
 _CHECK = """<script>
 window.addEventListener('load', function () {
-  var imgs = [].slice.call(document.images);
-  var bad = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); })
-                .map(function (i) { return i.getAttribute('src'); });
-  var svgs = [].slice.call(document.querySelectorAll('svg.chart'));
-  var boxes = svgs.map(function (s) { var b = s.getBoundingClientRect(); var g = s.getBBox();
-                                      return [b.width, b.height, g.width, g.height]; });
-  var marks = svgs.map(function (s) { return s.querySelectorAll('circle').length; });
-  var slider = 'none', c = document.querySelector('.cmp');
-  if (c) { var r = c.querySelector('input'); r.value = 20; r.dispatchEvent(new Event('input'));
-           slider = c.querySelector('img.top').style.clipPath; }
-  var pre = document.createElement('pre'); pre.id = 'selfcheck';
-  pre.textContent = JSON.stringify({images: imgs.length, bad: bad, charts: svgs.length, boxes: boxes,
-                                    marks: marks, slider: slider});
-  document.body.appendChild(pre);
+  function report(err) {
+    var imgs = [].slice.call(document.images);
+    var bad = imgs.filter(function (i) { return !(i.complete && i.naturalWidth > 0); })
+                  .map(function (i) { return i.getAttribute('src'); });
+    var svgs = [].slice.call(document.querySelectorAll('svg.chart'));
+    var boxes = svgs.map(function (s) { var b = s.getBoundingClientRect(); var g = s.getBBox();
+                                        return [b.width, b.height, g.width, g.height]; });
+    var marks = svgs.map(function (s) { return s.querySelectorAll('circle').length; });
+    var vs = window.mateditViewer.viewers;
+    var pre = document.createElement('pre'); pre.id = 'selfcheck';
+    pre.textContent = JSON.stringify({images: imgs.length, bad: bad, charts: svgs.length, boxes: boxes, marks: marks,
+      error: err, viewers: vs.length, drawn: vs.filter(function (v) { return v.drawn > 0; }).length,
+      views: vs.reduce(function (n, v) { return n + v.views.length; }, 0)});
+    document.body.appendChild(pre);
+  }
+  window.mateditViewer.loadAll().then(function () { report(null); }, function (e) { report(String(e)); });
 });
 </script>"""
 
@@ -193,13 +196,16 @@ def test02_report_opens_in_chromium_with_every_image_and_chart(ref_cache, tmp_pa
     assert data["edits"], "the bundled Cornell paint must give an edit section"
 
     check = _browser_check(index, tmp_path)
-    assert check["images"] >= 30 and check["bad"] == [], f"images that did not load: {check['bad']}"
+    assert check["bad"] == [], f"images that did not load: {check['bad']}"
+    # every viewer (stages, sweeps, edits) loaded its images and drew them (tests/test_report_browser.py
+    # checks what they show)
+    assert check["error"] is None and check["viewers"] >= 10 and check["drawn"] == check["viewers"], check
+    assert check["views"] >= 30, check
     # speed (2) + computed sweeps (2) + bench_prc file (2) + bench_translucent file (2)
     assert check["charts"] >= 8
     for box, marks in zip(check["boxes"], check["marks"]):
         assert min(box) > 0, f"a chart rendered empty: {box}"
         assert marks > 0, "a chart without data points"
-    assert check["slider"].replace(" ", "") == "inset(0px80%0px0px)", check["slider"]
 
     # A re-run into the same folder re-uses every section.
     capsys.readouterr()

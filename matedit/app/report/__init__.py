@@ -1,17 +1,18 @@
 """``matedit report SCENE... -o DIR``: one self-contained HTML accuracy report.
 
-``DIR/index.html`` opens offline (no network, no JavaScript library; the PNGs lie in ``DIR/img/`` and are
-referenced relatively, the charts are inline SVG). It holds:
+``DIR/index.html`` opens offline, from disk too (no network, no JavaScript library; the images' linear data
+and their EXRs lie in ``DIR/img/`` and are referenced relatively, shown by the page's image viewer,
+:mod:`.viewer`; the charts are inline SVG). It holds:
 
 1. **Stages** (DESIGN.md section 4, :mod:`.stages`): per scene, every stage it supports against its ground
-   truth, with error maps, a slider, relMSE, FLIP, SSIM and the reference's noise floor.
+   truth, with error maps, an approx/reference wipe, relMSE, FLIP, SSIM and the reference's noise floor.
 2. **Speed against accuracy** (:mod:`.speed`): FLIP and relMSE against time for the fast path at several
    settings and for Mitsuba path tracing at rising spp, measured in the same run; the equal-error speedup.
 3. **Stability** (:mod:`.stability`): error against alpha, cache count, lumitexel size, shadow-map size
    and a light close to a surface, computed at a small size and/or read from benchmark JSON; regimes where
    the approximation fails are marked and explained.
 4. **Edits** (:mod:`.edits`): each bundled paint of a scene, before, paint, after, Mitsuba re-render and
-   ΔE2000 maps.
+   ΔE2000 maps, with before/after and paint/re-render wipes.
 
 **Incremental.** Every section is cached in ``DIR/.cache/`` under a hash of its inputs and of the code that
 computes it (:mod:`.cache`). A re-run recomputes only what changed and rewrites ``index.html``; references
@@ -20,7 +21,8 @@ reference cache).
 
 The modules: :mod:`.settings` (what a report depends on), :mod:`.cache` (section cache), :mod:`.stages`,
 :mod:`.speed`, :mod:`.stability`, :mod:`.edits` (the sections: computing and rendering each),
-:mod:`.charts` (inline SVG), :mod:`.html` (page, CSS, script, figure and table helpers), :mod:`.build`
+:mod:`.charts` (inline SVG), :mod:`.viewer` (the images' data and the viewer's script), :mod:`.html` (page,
+CSS, figure and table helpers), :mod:`.build`
 (the driver) and :mod:`.command` (the command line). The driver imports the sections; the sections import
 the cache, the settings and the page helpers; none of those imports a section.
 """

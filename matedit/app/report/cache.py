@@ -1,4 +1,5 @@
-"""The report's section cache: ``DIR/.cache/<key>.json``, the section's images in ``DIR/img/<key>/``.
+"""The report's section cache: ``DIR/.cache/<key>.json``, the section's images in ``DIR/img/<key>/``
+(viewer scripts and EXRs, :class:`ImageSink`).
 
 Every section (one stage of one scene, one speed setting, one stability point, one edit) is stored under a
 hash of its inputs: the scene's content hash (:func:`reference.scene.scene_hash`), the settings it uses,
@@ -7,7 +8,7 @@ what changed. Cached timings are those of the run that measured them (the report
 
 **On a Dask cluster** (the active one of :func:`matedit.core.cluster.open_cluster`),
 :meth:`SectionCache.get_or_compute_many` submits every missing section of a batch as one task: the worker
-computes it into a private folder and returns its record and its PNGs as bytes; the client stores each
+computes it into a private folder and returns its record and its image files as bytes; the client stores each
 section (images, then its JSON) as soon as it finishes. The cache stays the source of truth: a run that
 crashes or is interrupted keeps every section stored before, and the re-run computes only the others.
 """
@@ -23,10 +24,10 @@ import mitsuba as mi
 import numpy as np
 
 from matedit.core.cluster import active_cluster
-from matedit.core.imageio import atomic_write, json_safe, write_json, write_png, write_png_uint8
-from matedit.core.metrics import error_map_image
+from matedit.core.imageio import atomic_write, json_safe, write_exr, write_json
 
 from ..bench import log_progress
+from .viewer import payload_js
 
 __all__ = ["ROOT", "code_hash", "ImageSink", "SectionCache", "compute_section"]
 
@@ -56,33 +57,47 @@ def code_hash() -> str:
 
 
 class ImageSink:
-    """Writes a section's PNGs into ``DIR/img/<key>/`` and returns their paths relative to ``DIR``."""
+    """Writes a section's images into ``DIR/img/<key>/`` and returns their paths relative to ``DIR``.
+
+    Each image is a viewer script ``<name>.js`` (:func:`matedit.app.report.viewer.payload_js`: half-float
+    linear data, or 8 bits for a display image), the path returned; a radiance image also gets
+    ``<name>.exr`` (float32, :func:`matedit.core.imageio.write_exr`) beside it, linked under its view. The
+    display transform and the error maps' colour map are applied by the page (:mod:`.viewer`), so the
+    reader can change the exposure and the error scale."""
 
     def __init__(self, out_dir: Path, key: str, exposure: float):
         self.key, self.exposure = key, exposure
         self.folder = out_dir / "img" / key
         self.files: list[str] = []
 
-    def _path(self, name: str) -> Path:
+    def _path(self, name: str, suffix: str) -> Path:
         self.folder.mkdir(parents=True, exist_ok=True)
-        return self.folder / f"{name}.png"
+        return self.folder / f"{name}{suffix}"
+
+    def _payload(self, name: str, image, kind: str, **meta) -> str:
+        rel = self._rel(name, ".js")
+        with atomic_write(self._path(name, ".js")) as tmp:
+            Path(tmp).write_text(payload_js(rel, image, kind, **meta), encoding="ascii")
+        return rel
 
     def radiance(self, name: str, image) -> str:
-        """Write linear radiance through the display transform."""
-        write_png(self._path(name), np.nan_to_num(np.asarray(image, dtype=np.float32)), exposure=self.exposure)
-        return self._rel(name)
+        """Linear radiance (HxWx3): ``<name>.exr`` and the viewer's ``<name>.js`` (returned)."""
+        a = np.nan_to_num(np.asarray(image, dtype=np.float32))
+        write_exr(self._path(name, ".exr"), a)
+        self._rel(name, ".exr")
+        return self._payload(name, a, "linear", exposure=self.exposure)
 
     def uint8(self, name: str, image) -> str:
-        """Write an 8-bit display image as it is."""
-        write_png_uint8(self._path(name), image)
-        return self._rel(name)
+        """An 8-bit display image (HxWx3 uint8), shown as it is (exposure does not apply)."""
+        return self._payload(name, np.asarray(image), "srgb8")
 
     def error(self, name: str, err, vmax: float) -> str:
-        """An error map through :func:`matedit.core.metrics.error_map_image`."""
-        return self.uint8(name, error_map_image(np.nan_to_num(err), vmax=vmax))
+        """An HxW error map; ``vmax`` is its own colour-map maximum (recorded; the page colour-maps it with
+        the colour map of :func:`matedit.core.metrics.error_map_image` against its group's shared scale)."""
+        return self._payload(name, np.nan_to_num(np.asarray(err, dtype=np.float32)), "error", vmax=vmax)
 
-    def _rel(self, name: str) -> str:
-        rel = f"img/{self.key}/{name}.png"
+    def _rel(self, name: str, suffix: str) -> str:
+        rel = f"img/{self.key}/{name}{suffix}"
         self.files.append(rel)
         return rel
 
@@ -173,7 +188,7 @@ class SectionCache:
 
 
 def compute_section(compute, key: str, exposure: float):
-    """A section's task on a worker: ``compute(sink)`` into a private folder; returns the record, its PNGs
+    """A section's task on a worker: ``compute(sink)`` into a private folder; returns the record, its image files
     (path relative to the report folder -> bytes) and the seconds it took."""
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="matedit-section-") as tmp:

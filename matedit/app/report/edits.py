@@ -25,7 +25,7 @@ from matedit.core.imageio import read_png
 
 from ..bench import release_memory
 from .cache import ROOT, ImageSink, SectionCache
-from .html import img, num, slider, table
+from .html import display_view, error_view, num, radiance_view, table, viewer
 from .settings import ReportSettings
 
 __all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "paint_reach", "edit_sections", "edits_html"]
@@ -170,11 +170,15 @@ def _edit_html(e: dict) -> str:
             ["edited objects", html.escape(", ".join(f'{x["name"]} ({x["mode"]}, {x["option"]})' for x in e["edits"]))]]
     warn = "".join(f'<p class="note warn">{html.escape(w)}</p>' for w in e["warnings"])
     return (f'<h3>{html.escape(Path(e["paint"]).name)} on {html.escape(Path(e["scene"]).name)} '
-            f'(mode {e["mode"]}, reach {e.get("reach", "object")})</h3><div class="row">{img(im["before"], "before (approx)")}'
-            f'{img(im["paint"], "paint")}{img(im["after"], "after (approx)")}{img(im["mitsuba"], "Mitsuba re-render")}'
-            f'{img(im["delta_e_approx"], "ΔE2000 approx vs Mitsuba (0..10)")}'
-            f'{img(im["delta_e_paint"], "ΔE2000 Mitsuba vs paint (0..10)")}{slider(im["after"], im["mitsuba"])}</div>'
-            f'{warn}{table(rows, ["metric", "value"])}')
+            f'(mode {e["mode"]}, reach {e.get("reach", "object")})</h3>'
+            + viewer([radiance_view(im["before"], "before (approx)"), display_view(im["paint"], "paint"),
+                      radiance_view(im["after"], "after (approx)"), radiance_view(im["mitsuba"], "Mitsuba re-render"),
+                      error_view(im["delta_e_approx"], "ΔE2000 approx vs Mitsuba", metric="ΔE2000", vmax=10.0,
+                                 scale="shared by every edit"),
+                      error_view(im["delta_e_paint"], "ΔE2000 Mitsuba vs paint", metric="ΔE2000", vmax=10.0,
+                                 scale="shared by every edit")],
+                     wipes=[(0, 2), (1, 3)])
+            + f'{warn}{table(rows, ["metric", "value"])}')
 
 
 def edits_html(edits: list[dict]) -> str:

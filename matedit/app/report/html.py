@@ -1,8 +1,20 @@
-"""The report page's building blocks: CSS, the slider script, figures, tables, numbers and the page frame.
+"""The report page's building blocks: CSS, the image viewer, figures, tables, numbers and the page frame.
 
-The page is self-contained (no network, no JavaScript library): images are referenced relative to the
-report folder, charts are inline SVG (:mod:`matedit.app.report.charts`) and a few lines of inline script
-drive the approx/reference sliders. The sections render their own parts with these helpers.
+The page is self-contained (no network, no JavaScript library, nothing a CDN serves): the charts are inline
+SVG (:mod:`matedit.app.report.charts`), the images are shown by the viewer of :mod:`.viewer` (its CSS and
+script are inlined here; :func:`viewer` and the ``*_view`` helpers make its markup), and everything it
+loads lies in the report folder, referenced relatively, so the folder can be moved and opened from disk.
+
+**The images' format (why).** Each image ships as its linear data -- IEEE half floats (OpenEXR's HALF,
+per channel, byte-shuffled and zlib-compressed), 8 bits for display images -- inside a small script
+``img/<key>/<name>.js`` that the viewer loads with a ``<script>`` tag when the image comes near the screen,
+plus a float32 EXR of every radiance image, linked under its view. A script because the report must work
+opened from disk: under ``file://`` Chromium treats every file as its own origin, so ``fetch`` of a ``.bin``
+fails and a PNG drawn into a canvas taints it (its pixels cannot be read back, so an RGBE-in-PNG could not be
+decoded either), while a classic script loads and its bytes decode exactly. Half floats because the page
+applies the exposure (in stops) and the error scale itself and reads values back on hover: per-channel
+precision of 2^-11, where RGBE's shared exponent leaves a dim channel of a bright pixel a few bits. The error
+maps are colour-mapped in the page against a scale shared by a scene's stages (see :mod:`.viewer`).
 """
 from __future__ import annotations
 
@@ -10,8 +22,9 @@ import html
 import json
 
 from .charts import format_number
+from .viewer import VIEWER_CSS, VIEWER_JS, display_view, error_view, radiance_view, viewer
 
-__all__ = ["img", "slider", "table", "num", "page"]
+__all__ = ["img", "viewer", "radiance_view", "error_view", "display_view", "table", "num", "page"]
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1400px;padding:0 1em;color:#222}
@@ -21,24 +34,9 @@ figure{margin:0}figcaption{font-size:12px;color:#555;text-align:center}
 img.px{width:240px;height:auto;image-rendering:pixelated;display:block}
 table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #ddd;padding:2px 8px;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}
-.cmp{position:relative;width:240px;display:inline-block;cursor:ew-resize}
-.cmp img{width:240px;image-rendering:pixelated;display:block}
-.cmp img.top{position:absolute;left:0;top:0;clip-path:inset(0 50% 0 0)}
-.cmp input{width:240px;display:block}
 .note{font-size:13px;color:#444;max-width:1000px}.warn{color:#a00}
 .fails{color:#d00000;font-weight:bold}.degraded{color:#b07000}.ok{color:#2a7d2a}
 nav a{margin-right:1em}
-"""
-
-_JS = """
-document.querySelectorAll('.cmp').forEach(function(c){
-  var top=c.querySelector('img.top'), r=c.querySelector('input');
-  function set(v){top.style.clipPath='inset(0 '+(100-v)+'% 0 0)';}
-  r.addEventListener('input',function(){set(r.value);});
-  c.querySelector('button').addEventListener('click',function(){
-    r.value=(Number(r.value)>50)?0:100; set(r.value);});
-  set(r.value);
-});
 """
 
 
@@ -46,14 +44,6 @@ def img(src: str, caption: str) -> str:
     """A captioned image (pixelated when scaled up)."""
     return (f'<figure><img class="px" src="{html.escape(src)}" alt="{html.escape(caption)}">'
             f'<figcaption>{html.escape(caption)}</figcaption></figure>')
-
-
-def slider(a: str, b: str) -> str:
-    """Image ``a`` over image ``b`` with a slider (and a flip button) between them."""
-    return ('<figure><div class="cmp"><img src="{b}" alt="reference"><img class="top" src="{a}" alt="approx">'
-            '<input type="range" min="0" max="100" value="50" aria-label="approx | reference">'
-            '<button type="button">flip</button></div><figcaption>left of the line: approx, right: reference '
-            '(drag, or flip)</figcaption></figure>').format(a=html.escape(a), b=html.escape(b))
 
 
 def table(rows: list[list], header: list[str]) -> str:
@@ -85,8 +75,8 @@ def page(toc: list[str], body: list[str], *, prov: dict, cache: dict, total_s: f
               f'{cache["misses"]} computed in this run ({total_s:.0f} s).</p>'
               f'<details><summary>settings</summary><pre>{settings_json}</pre></details>']
     return ("<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\"><title>matedit accuracy report</title>"
-            f"<style>{_CSS}</style></head><body><h1>matedit accuracy report</h1>"
+            f"<style>{_CSS}{VIEWER_CSS}</style></head><body><h1>matedit accuracy report</h1>"
             f'<p class="note">Commit {html.escape(str(prov.get("git_commit", ""))[:12])}'
             f'{" (dirty)" if prov.get("git_dirty") else ""}, {html.escape(str(prov.get("variant")))} on '
             f'{html.escape(str(prov.get("device")))}, {html.escape(str(prov.get("timestamp")))}.</p>'
-            f'<nav>{"".join(toc)}</nav>{"".join(body)}<script>{_JS}</script></body></html>')
+            f'<nav>{"".join(toc)}</nav>{"".join(body)}<script>{VIEWER_JS}</script></body></html>')

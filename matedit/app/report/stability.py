@@ -29,7 +29,7 @@ from reference.variants import glossy_alphas, scene_variant
 from ..bench import release_memory
 from .cache import SectionCache
 from .charts import svg_chart
-from .html import img, num, table
+from .html import num, radiance_view, table, viewer
 from .settings import ReportSettings, approx_settings, prc_settings
 
 __all__ = ["stability_point", "stability_sections", "read_sweep_file", "stability_html",
@@ -212,11 +212,12 @@ def _sweep_html(sw: dict, scene: str, s: ReportSettings) -> str:
                                                    f'{num(p.get("relmse_vs_base", 0))}x the baseline, mean ratio '
                                                    f'{num(p["mean_ratio"])})' for p in bad) + "."
                if bad else "No point of this sweep fails.")
-    thumbs = "".join(img(p["images"]["approx"], f"{name}={num(p['value'])} approx") for p in pts)
-    thumbs += img(pts[-1]["images"]["reference"], f"{name}={num(pts[-1]['value'])} reference") if pts else ""
+    views = [radiance_view(p["images"]["approx"], f"{name}={num(p['value'])} approx") for p in pts]
+    views += [radiance_view(pts[-1]["images"]["reference"], f"{name}={num(pts[-1]['value'])} reference")] if pts else []
+    thumbs = viewer(views, wipes=[(len(pts) - 1, len(pts))]) if pts else ""
     return (f'<h3>{name}</h3><div class="row">{chart}</div>'
             + table(rows, [name, "relMSE", "FLIP", "mean ratio", "ref. noise", "finite", "min", "status"])
-            + f'<p class="note">{html.escape(verdict)} {html.escape(why)}</p><div class="row">{thumbs}</div>')
+            + f'<p class="note">{html.escape(verdict)} {html.escape(why)}</p>{thumbs}')
 
 
 def _sweep_file_html(f: dict) -> str:

@@ -1,6 +1,7 @@
 """The report's stage sections (DESIGN.md section 4): each stage a scene supports against its ground truth.
 
-Per stage: approx | reference | error maps (relMSE and FLIP) side by side, an approx/reference slider,
+Per stage, in the page's image viewer (:mod:`.viewer`): approx | reference | error maps (relMSE on a scale shared
+by the scene's radiance stages, FLIP) side by side, an approx/reference wipe,
 relMSE, FLIP, SSIM and the reference's noise floor. The stages come from the stage table
 (:mod:`matedit.core.stages`): those whose fast path needs neither the radiance caches nor a medium
 (``gbuffer``, ``shadow``, ``direct``) are compared by :func:`matedit.app.compare.compare_stage`, whose
@@ -29,7 +30,7 @@ from reference.scene import describe_scene
 from ..bench import release_memory
 from ..compare import compare_stage
 from .cache import ImageSink, SectionCache
-from .html import img, num, slider, table
+from .html import error_view, num, radiance_view, table, viewer
 from .settings import ReportSettings
 
 __all__ = ["STAGE_ORDER", "STAGE_NOTES", "supported_stages", "stage_sections", "scene_html"]
@@ -192,7 +193,7 @@ def _prefetch_references(cache: SectionCache, scene_path: Path, s: ReportSetting
                          progress=progress, **extra)
 
 
-def _stage_html(rec: dict) -> str:
+def _stage_html(rec: dict, relmse_vmax: float, relmse_scale: str) -> str:
     if rec.get("per_texel"):
         return (f'<h3 id="{rec["anchor"]}">{rec["stage"]}</h3><p class="note">{html.escape(STAGE_NOTES[rec["stage"]])}.'
                 "</p>")
@@ -220,9 +221,12 @@ def _stage_html(rec: dict) -> str:
     rows.append(["reference", html.escape(f"{ref.get('method', '')}{spp}")])
     rows.append(["approx time (s, this run, first use incl. compile)", num(rec.get("approx_s"))])
     return (f'<h3 id="{rec["anchor"]}">{rec["stage"]}</h3><p class="note">{html.escape(STAGE_NOTES[rec["stage"]])}.</p>'
-            f'<div class="row">{img(im["approx"], "approx")}{img(im["reference"], "reference")}'
-            f'{img(im["error"], "relMSE map (0..{:.2g})".format(rec["error_vmax"]))}{img(im["flip"], "FLIP map (0..1)")}'
-            f'{slider(im["approx"], im["reference"])}</div>{table(rows, ["metric", "value"])}')
+            + viewer([radiance_view(im["approx"], "approx"), radiance_view(im["reference"], "reference"),
+                      error_view(im["error"], "relMSE map", metric="relMSE", vmax=relmse_vmax,
+                                 scale=relmse_scale),
+                      error_view(im["flip"], "FLIP map", metric="FLIP", vmax=1.0, scale="FLIP's range")],
+                     wipes=[(0, 1)])
+            + table(rows, ["metric", "value"]))
 
 
 def scene_html(sc: dict) -> str:
@@ -231,4 +235,17 @@ def scene_html(sc: dict) -> str:
                 num(r["metrics"]["flip"]), num(r["metrics"]["ssim"]), num(r["noise_floor_relmse"]),
                 num(r["converged"])] for r in sc["stages"] if not r.get("per_texel")]
     return (table(summary, ["stage", "relMSE", "FLIP", "SSIM", "ref. noise", "converged"])
-            + "".join(_stage_html(r) for r in sc["stages"]))
+            + "".join(_stage_html(r, *scale) for r, scale in zip(sc["stages"], _relmse_scales(sc))))
+
+
+def _relmse_scales(sc: dict) -> list[tuple[float, str]]:
+    """Each stage's relMSE colour-map maximum and what it is. The stages against a path-traced radiance image
+    share one scale, the largest of their maps' own 99th percentiles (relMSE is relative, so one colour is
+    one relative error across them); ``gbuffer`` (albedo) and ``shadow`` (visibility: a disagreement is an
+    error of 1) keep their own, which would leave the radiance stages' maps black."""
+    radiance = set(stage_table.reference_image_stages())
+    shared = max([r["error_vmax"] for r in sc["stages"] if r["stage"] in radiance and not r.get("per_texel")]
+                 or [1.0])
+    name = Path(sc["scene"]).name
+    return [(shared, f"shared by {name}'s radiance stages") if r["stage"] in radiance else
+            (r.get("error_vmax", 1.0), f"this stage's own: {r['stage']} is not radiance") for r in sc["stages"]]
