@@ -1,7 +1,7 @@
 """The report's image viewer in a real browser: headless Chromium driven by Selenium, the page opened from
 disk (``file://``), as a reviewer opens a report folder.
 
-One small real report (``matedit report scenes/twins.xml`` at 64x64: stages ``shadow``, ``direct`` and ``indirect1``, the
+One small real report (``matedit report scenes/twins.xml`` at 96x64: stages ``shadow``, ``direct`` and ``indirect1``, the
 speed chart at one setting, the bundled twins paint) is built once for the module. What the page shows is
 checked against an independent computation from the report's own EXRs, read here in Python: the canvas
 bytes (``getImageData``) against ``to_uint8(display(half(exr), exposure))`` (the data ships as half floats,
@@ -10,8 +10,9 @@ so the EXR is rounded to half first), and the error views against
 
 - test01: every image and every viewer loads from ``file://``, each canvas is drawn, no script error, and
   the page fetches nothing from the network.
-- test02: zoom 1x/2x/8x shows whole pixels: a 64x64 image at 2x is a 128 px canvas whose every 2x2 block is
-  the source pixel; approx and reference views zoom together.
+- test02: zoom 1x/2x/8x shows whole pixels: a 96x64 image at 2x is a 192x128 px canvas whose every 2x2
+  block is the source pixel; at 8x (768 px, more than a view's 512) dragging one view pans both, and each
+  still shows exactly its source pixels.
 - test03: the exposure slider changes the displayed pixels, to what ``display`` gives at the new exposure.
 - test04: hovering a pixel shows the EXR's linear RGB of approx and reference and the relMSE and FLIP at it.
 - test05: the error maps' colours, the shared relMSE scale of a scene's stages and its colour bar.
@@ -36,7 +37,7 @@ from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
 from matedit.app.cli import main
-from matedit.app.report.viewer import decode_payload
+from matedit.app.report.viewer import VIEWPORT, decode_payload
 from matedit.core.color import display, to_uint8
 from matedit.core.imageio import read_exr
 from matedit.core.metrics import error_map_image, flip, relmse_map
@@ -45,7 +46,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMEDRIVER = Path("/usr/bin/chromedriver")
 TWINS = ROOT / "scenes" / "twins.xml"
-RES = 64
+W, H = 96, 64                  # not square: a transposed width and height would show
 
 pytestmark = [
     pytest.mark.slow,
@@ -54,7 +55,7 @@ pytestmark = [
                               "apt-get install chromium chromium-driver (scripts/setup does)"),
 ]
 
-ARGS = ["--res", f"{RES}x{RES}", "--ref-spp", "16", "--stages", "shadow,direct,indirect1", "--caches", "300",
+ARGS = ["--res", f"{W}x{H}", "--ref-spp", "16", "--stages", "shadow,direct,indirect1", "--caches", "300",
         "--speed-caches", "300", "--speed-base-caches", "300", "--speed-lumitexel", "32", "--speed-shadow", "256",
         "--pt-max-spp", "4", "--pt-max-s", "5", "--warm-runs", "1", "--no-stability", "--edit-spp", "8",
         "--no-progress"]
@@ -178,7 +179,7 @@ def test01_every_image_loads_from_file_url(page, report):
     for v in state["viewers"]:
         assert v["error"] is None and v["drawn"] > 0
         for w, h, lit in v["canvases"]:
-            assert (w, h) == (RES, RES) and lit > 0, f"an empty view: {v}"
+            assert (w, h) == (W, H) and lit > 0, f"an empty view: {v}"
     n_files = sum(len(r["_files"]) for r in data["scenes"][0]["stages"]) + sum(len(e["_files"]) for e in data["edits"])
     js = [f for r in data["scenes"][0]["stages"] for f in r["_files"] if f.endswith(".js")]
     js += [f for e in data["edits"] for f in e["_files"] if f.endswith(".js")]
@@ -188,27 +189,40 @@ def test01_every_image_loads_from_file_url(page, report):
     assert links and all((out / h).is_file() for h in links)
 
 
+def _zoomed(img: np.ndarray, z: int, ox: int, oy: int, cw: int, ch: int) -> np.ndarray:
+    """What a view at zoom ``z`` panned to source pixel (ox, oy) shows in a cw x ch canvas."""
+    return np.repeat(np.repeat(img, z, axis=0), z, axis=1)[oy * z: oy * z + ch, ox * z: ox * z + cw]
+
+
 def test02_zoom_shows_whole_pixels(page, report):
     out, data = report
     rec = _stage(data, "direct")
-    src = rec["images"]["approx"]
-    vi = _viewer_index(page, src)
-    expected = _expected_radiance(out, src, data["settings"]["exposure"])
-    _assert_same(_canvas(page, vi, "approx"), expected, "approx at 1x")
+    ex = data["settings"]["exposure"]
+    vi = _viewer_index(page, rec["images"]["approx"])
+    expected = {k: _expected_radiance(out, rec["images"][k], ex) for k in ("approx", "reference")}
+    _assert_same(_canvas(page, vi, "approx"), expected["approx"], "approx at 1x")
     root = page.find_elements(By.CSS_SELECTOR, ".mv")[vi]
-    for z in (2, 8):
-        root.find_element(By.CSS_SELECTOR, f'button[data-zoom="{z}"]').click()
-        for label in ("approx", "reference"):                # the pair zooms together
+
+    def check(z, what):
+        ox, oy = page.execute_script("var v = window.mateditViewer.viewers[arguments[0]]; return [v.ox, v.oy];", vi)
+        cw, ch = min(W * z, VIEWPORT), min(H * z, VIEWPORT)
+        for label in ("approx", "reference"):                # the pair zooms and pans together
             box = page.execute_script(
                 "var c = window.mateditViewer.viewers[arguments[0]].root.querySelector("
                 "'canvas[data-label=\"' + arguments[1] + '\"]'); var r = c.getBoundingClientRect();"
-                "return [c.width, r.width, r.height];", vi, label)
-            assert box == [RES * z, RES * z, RES * z], f"{label} at {z}x: canvas {box}"
-        shown = _canvas(page, vi, "approx")
-        _assert_same(shown, np.repeat(np.repeat(expected, z, axis=0), z, axis=1), f"approx at {z}x")
-        ref = _expected_radiance(out, rec["images"]["reference"], data["settings"]["exposure"])
-        _assert_same(_canvas(page, vi, "reference"), np.repeat(np.repeat(ref, z, axis=0), z, axis=1),
-                     f"reference at {z}x")
+                "return [c.width, c.height, r.width, r.height];", vi, label)
+            assert box == [cw, ch, cw, ch], f"{label} at {z}x: canvas {box}"
+            _assert_same(_canvas(page, vi, label), _zoomed(expected[label], z, ox, oy, cw, ch), f"{label} {what}")
+        return ox, oy
+
+    for z in (2, 8):
+        root.find_element(By.CSS_SELECTOR, f'button[data-zoom="{z}"]').click()
+        ox, oy = check(z, f"at {z}x")
+    assert (ox, oy) == (W // 2 - VIEWPORT // 16, 0)          # 8x keeps the centre: 64 of 96 columns shown
+    canvas = root.find_element(By.CSS_SELECTOR, 'canvas[data-label="approx"]')
+    page.execute_script("arguments[0].scrollIntoView({block: 'center'});", canvas)
+    ActionChains(page).click_and_hold(canvas).move_by_offset(-80, 0).release().perform()   # drag left 10 pixels
+    assert check(8, "panned at 8x") == (ox + 10, 0)
 
 
 def test03_exposure_slider_changes_the_pixels(page, report):
@@ -223,7 +237,7 @@ def test03_exposure_slider_changes_the_pixels(page, report):
     assert changed > 0.5, f"only {changed:.2%} of the pixels changed"                   # measured 0.97
     _assert_same(after, _expected_radiance(out, src, data["settings"]["exposure"] * 2 ** -1.5), "approx at -1.5 stops")
     wipe = _canvas(page, vi, "approx | reference")                 # the wipe follows the exposure too
-    assert np.array_equal(wipe[:, : RES // 2 - 1, :3], after[:, : RES // 2 - 1, :3])
+    assert np.array_equal(wipe[:, : W // 2 - 1, :3], after[:, : W // 2 - 1, :3])
 
 
 def test04_hover_shows_the_exr_values(page, report):
@@ -238,9 +252,9 @@ def test04_hover_shows_the_exr_values(page, report):
     _, fmap = flip(a, r, exposure=data["settings"]["exposure"])
     canvas = root.find_element(By.CSS_SELECTOR, 'canvas[data-label="reference"]')     # hover the reference view
     page.execute_script("arguments[0].scrollIntoView({block: 'center'});", canvas)
-    for px, py in ((5, 7), (40, 33), (63, 0)):
+    for px, py in ((5, 7), (40, 33), (95, 0), (63, 63)):
         # Selenium offsets are from the element's centre; aim at the middle of the pixel's 4x4 block
-        ActionChains(page).move_to_element_with_offset(canvas, px * 4 + 2 - RES * 2, py * 4 + 2 - RES * 2).perform()
+        ActionChains(page).move_to_element_with_offset(canvas, px * 4 + 2 - W * 2, py * 4 + 2 - H * 2).perform()
         last = page.execute_script("return window.mateditViewer.viewers[arguments[0]].last;", vi)
         assert (last["x"], last["y"]) == (px, py)
         for label, img in (("approx", a), ("reference", r)):
@@ -293,7 +307,7 @@ def test06_wipes_move(page, report):
     wipe = root.find_element(By.CSS_SELECTOR, ".mv-wipe input")
     for pos in (20, 75):
         _set_range(page, wipe, pos)
-        split = round(RES * pos / 100)
+        split = round(W * pos / 100)
         shown = _canvas(page, vi, "approx | reference")
         _assert_same(shown[:, :split], a[:, :split], f"wipe at {pos}: left")
         _assert_same(shown[:, split:], r[:, split:], f"wipe at {pos}: right")
@@ -308,7 +322,7 @@ def test06_wipes_move(page, report):
     wipes = root.find_elements(By.CSS_SELECTOR, ".mv-wipe input")
     assert len(wipes) == 2
     _set_range(page, wipes[0], 30)
-    split = round(RES * 0.3)
+    split = round(W * 0.3)
     shown = _canvas(page, vi, "before (approx) | after (approx)")
     _assert_same(shown[:, :split], before[:, :split], "before | after: left")
     _assert_same(shown[:, split:], after[:, split:], "before | after: right")

@@ -24,26 +24,19 @@ import json
 from .charts import format_number
 from .viewer import VIEWER_CSS, VIEWER_JS, display_view, error_view, radiance_view, viewer
 
-__all__ = ["img", "viewer", "radiance_view", "error_view", "display_view", "table", "num", "page"]
+__all__ = ["viewer", "radiance_view", "error_view", "display_view", "table", "num", "page"]
 
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em auto;max-width:1400px;padding:0 1em;color:#222}
 h2{border-bottom:2px solid #ccc;padding-bottom:.2em;margin-top:2em}
 .row{display:flex;flex-wrap:wrap;gap:10px;align-items:flex-start}
 figure{margin:0}figcaption{font-size:12px;color:#555;text-align:center}
-img.px{width:240px;height:auto;image-rendering:pixelated;display:block}
 table{border-collapse:collapse;font-size:13px;margin:.5em 0}td,th{border:1px solid #ddd;padding:2px 8px;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}
 .note{font-size:13px;color:#444;max-width:1000px}.warn{color:#a00}
 .fails{color:#d00000;font-weight:bold}.degraded{color:#b07000}.ok{color:#2a7d2a}
 nav a{margin-right:1em}
 """
-
-
-def img(src: str, caption: str) -> str:
-    """A captioned image (pixelated when scaled up)."""
-    return (f'<figure><img class="px" src="{html.escape(src)}" alt="{html.escape(caption)}">'
-            f'<figcaption>{html.escape(caption)}</figcaption></figure>')
 
 
 def table(rows: list[list], header: list[str]) -> str:
