@@ -8,6 +8,8 @@ bytes (``getImageData``) against ``to_uint8(display(half(exr), exposure))`` (the
 so the EXR is rounded to half first), and the error views against
 :func:`matedit.core.metrics.error_map_image` of :func:`~matedit.core.metrics.relmse_map` of the two EXRs.
 
+- test00 (no browser): the viewer data's encoding round-trips and refuses NaN; the page's modules are
+  outside the sections' code hash.
 - test01: every image and every viewer loads from ``file://``, each canvas is drawn, no script error, and
   the page fetches nothing from the network.
 - test02: zoom 1x/2x/8x shows whole pixels: a 96x64 image at 2x is a 192x128 px canvas whose every 2x2
@@ -37,7 +39,8 @@ from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
 from matedit.app.cli import main
-from matedit.app.report.viewer import VIEWPORT, decode_payload
+from matedit.app.report.cache import HALF_MAX, decode_payload, hashed_files, payload_js
+from matedit.app.report.viewer import VIEWPORT
 from matedit.core.color import display, to_uint8
 from matedit.core.imageio import read_exr
 from matedit.core.metrics import error_map_image, flip, relmse_map
@@ -48,12 +51,20 @@ CHROMEDRIVER = Path("/usr/bin/chromedriver")
 TWINS = ROOT / "scenes" / "twins.xml"
 W, H = 96, 64                  # not square: a transposed width and height would show
 
-pytestmark = [
+#: Every test but test00 builds the report and drives the browser.
+needs_browser = [
     pytest.mark.slow,
     pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
                        reason=f"needs Debian's chromium and chromium-driver ({CHROMIUM}, {CHROMEDRIVER}): "
                               "apt-get install chromium chromium-driver (scripts/setup does)"),
 ]
+
+
+def browser_test(f):
+    for mark in needs_browser:
+        f = mark(f)
+    return f
+
 
 ARGS = ["--res", f"{W}x{H}", "--ref-spp", "16", "--stages", "shadow,direct,indirect1", "--caches", "300",
         "--speed-caches", "300", "--speed-base-caches", "300", "--speed-lumitexel", "32", "--speed-shadow", "256",
@@ -160,6 +171,33 @@ def _assert_same(shown: np.ndarray, expected: np.ndarray, what: str) -> None:
 # ---------------------------------------------------------------------------------------------------------
 # Tests
 # ---------------------------------------------------------------------------------------------------------
+def test00_viewer_data_round_trips_and_refuses_nan():
+    """The scripts' data decode to the image rounded to half floats (8-bit images exactly); NaN, a wrong
+    shape or kind is refused; the page's own modules are outside the sections' code hash."""
+    rng = np.random.default_rng(0)
+    rad = (rng.random((5, 7, 3)) * 10.0 ** rng.uniform(-6, 5, (5, 7, 3))).astype(np.float32)
+    rad[0, 0] = [1e6, 0.0, 65504.0]                                  # above half's range: clipped to it
+    rec, back = decode_payload(payload_js("img/k/a.js", rad, "linear", exposure=2.0))
+    assert (rec["w"], rec["h"], rec["c"], rec["exposure"]) == (7, 5, 3, 2.0)
+    want = np.minimum(rad, HALF_MAX).astype(np.float16).astype(np.float32)
+    assert back.dtype == np.float32 and np.array_equal(back, want)
+    assert np.allclose(back[1:], rad[1:], rtol=2 ** -11, atol=6e-8)   # half precision (and its subnormals)
+    err = rng.random((4, 3)).astype(np.float32)
+    assert np.array_equal(decode_payload(payload_js("e.js", err, "error", vmax=0.5))[1],
+                          err.astype(np.float16).astype(np.float32))
+    u8 = rng.integers(0, 256, (3, 4, 3), dtype=np.uint8)
+    assert np.array_equal(decode_payload(payload_js("p.js", u8, "srgb8"))[1], u8)
+    bad = rad.copy()
+    bad[1, 1, 1] = np.nan
+    for args in ((bad, "linear"), (err, "linear"), (rad, "error"), (rad, "srgb8"), (rad, "hdr")):
+        with pytest.raises(ValueError):
+            payload_js("x.js", *args)
+    hashed = {p.relative_to(ROOT).as_posix() for p in hashed_files()}
+    assert "matedit/app/report/stages.py" in hashed and "matedit/app/report/cache.py" in hashed
+    assert not hashed & {"matedit/app/report/html.py", "matedit/app/report/viewer.py"}
+
+
+@browser_test
 def test01_every_image_loads_from_file_url(page, report):
     out, data = report
     assert page.current_url.startswith("file://") and page.execute_script("return location.protocol") == "file:"
@@ -194,6 +232,7 @@ def _zoomed(img: np.ndarray, z: int, ox: int, oy: int, cw: int, ch: int) -> np.n
     return np.repeat(np.repeat(img, z, axis=0), z, axis=1)[oy * z: oy * z + ch, ox * z: ox * z + cw]
 
 
+@browser_test
 def test02_zoom_shows_whole_pixels(page, report):
     out, data = report
     rec = _stage(data, "direct")
@@ -225,6 +264,7 @@ def test02_zoom_shows_whole_pixels(page, report):
     assert check(8, "panned at 8x") == (ox + 10, 0)
 
 
+@browser_test
 def test03_exposure_slider_changes_the_pixels(page, report):
     out, data = report
     src = _stage(data, "direct")["images"]["approx"]
@@ -240,6 +280,7 @@ def test03_exposure_slider_changes_the_pixels(page, report):
     assert np.array_equal(wipe[:, : W // 2 - 1, :3], after[:, : W // 2 - 1, :3])
 
 
+@browser_test
 def test04_hover_shows_the_exr_values(page, report):
     out, data = report
     rec = _stage(data, "direct")
@@ -269,6 +310,7 @@ def test04_hover_shows_the_exr_values(page, report):
     assert loupe[0] > 4 * loupe[1] > 0                        # four magnified squares side by side
 
 
+@browser_test
 def test05_error_maps_share_a_scale_with_a_colour_bar(page, report):
     out, data = report
     recs = {s: _stage(data, s) for s in ("shadow", "direct", "indirect1")}
@@ -297,6 +339,7 @@ def test05_error_maps_share_a_scale_with_a_colour_bar(page, report):
         assert off <= 0.002, f"{name}: {off:.2%} off on its own scale"                # measured 0
 
 
+@browser_test
 def test06_wipes_move(page, report):
     out, data = report
     ex = data["settings"]["exposure"]
@@ -333,6 +376,7 @@ def test06_wipes_move(page, report):
     _assert_same(_canvas(page, vi, "paint | Mitsuba re-render"), mitsuba, "flipped to Mitsuba")
 
 
+@browser_test
 def test07_chart_point_labels_do_not_overlap(page):
     boxes = page.execute_script(
         "return [].slice.call(document.querySelectorAll('[id^=\"point-label\"]')).map(function (e) {"
@@ -351,6 +395,7 @@ def test07_chart_point_labels_do_not_overlap(page):
             assert not overlap, f"chart labels overlap: {a[:6]} and {b[:6]}"
 
 
+@browser_test
 def test08_screenshot(page, report, tmp_path):
     out, data = report
     vi = _viewer_index(page, _stage(data, "direct")["images"]["approx"])

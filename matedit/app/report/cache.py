@@ -14,10 +14,12 @@ crashes or is interrupted keeps every section stored before, and the re-run comp
 """
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import mitsuba as mi
@@ -27,39 +29,114 @@ from matedit.core.cluster import active_cluster
 from matedit.core.imageio import atomic_write, json_safe, write_exr, write_json
 
 from ..bench import log_progress
-from .viewer import payload_js
 
-__all__ = ["ROOT", "code_hash", "ImageSink", "SectionCache", "compute_section"]
+__all__ = ["ROOT", "hashed_files", "code_hash", "payload_js", "decode_payload", "ImageSink", "SectionCache", "compute_section"]
 
 #: The checkout: the folder that holds approx/, reference/, edit/, matedit/ and scenes/.
 ROOT = Path(__file__).resolve().parents[3]
 #: The code a section's result depends on: every ``.py`` under these folders (recursively) ...
 _HASHED_FOLDERS = ("approx", "reference", "edit", "matedit/core", "matedit/app/report")
-#: ... and these application modules the sections call.
+#: ... and these application modules the sections call ...
 _HASHED_FILES = ("matedit/app/compare.py", "matedit/app/bench.py")
+#: ... but not the page's own modules: they render the page from the records (rewritten on every run) and
+#: shape no cached result, so a change to the page or its viewer recomputes no section.
+_PAGE_ONLY = ("matedit/app/report/html.py", "matedit/app/report/viewer.py")
 _CODE_HASH: str | None = None
 
 
+def hashed_files() -> list[Path]:
+    """The files :func:`code_hash` reads: :data:`_HASHED_FOLDERS` and :data:`_HASHED_FILES`, less
+    :data:`_PAGE_ONLY`."""
+    files = [p for d in _HASHED_FOLDERS for p in sorted((ROOT / d).rglob("*.py"))
+             if p.relative_to(ROOT).as_posix() not in _PAGE_ONLY]
+    return [p for p in files + [ROOT / f for f in _HASHED_FILES] if p.is_file()]
+
+
 def code_hash() -> str:
-    """Hash of the code the sections' results depend on (:data:`_HASHED_FOLDERS`, :data:`_HASHED_FILES`),
-    computed once per process."""
+    """Hash of the code the sections' results depend on (:func:`hashed_files`), computed once per process."""
     global _CODE_HASH
     if _CODE_HASH is None:
         h = hashlib.sha256(b"matedit-report-sections")
-        files = [p for d in _HASHED_FOLDERS for p in sorted((ROOT / d).rglob("*.py"))]
-        files += [ROOT / f for f in _HASHED_FILES]
-        for p in files:
-            if p.is_file():
-                h.update(p.relative_to(ROOT).as_posix().encode())
-                h.update(p.read_bytes())
+        for p in hashed_files():
+            h.update(p.relative_to(ROOT).as_posix().encode())
+            h.update(p.read_bytes())
         _CODE_HASH = h.hexdigest()[:16]
     return _CODE_HASH
+
+
+#: What a viewer script holds: linear radiance, an error map, an 8-bit display image.
+KINDS = ("linear", "error", "srgb8")
+#: Largest finite half float: larger values are clipped to it.
+HALF_MAX = float(np.finfo(np.float16).max)
+
+
+def payload_js(key: str, image, kind: str, *, exposure: float | None = None, vmax: float | None = None) -> str:
+    """The viewer script that stores ``image`` as ``window.mateditData[key]``: the format of
+    :mod:`matedit.app.report.viewer` (its docstring says why), decoded by its script.
+
+    Parameters
+    ----------
+    key : str
+        The script's own path relative to the report folder (the viewer asks for it by that name).
+    image : array_like
+        ``linear``: HxWx3 radiance; ``error``: HxW non-negative map; ``srgb8``: HxWx3 uint8 display image.
+    kind : str
+        One of ``linear``, ``error``, ``srgb8``.
+    exposure : float, optional
+        The exposure the section was computed at (``linear``: the viewer's starting exposure).
+    vmax : float, optional
+        The map's own colour-map maximum as the section chose it (``error``; recorded, not used for display).
+
+    Raises
+    ------
+    ValueError
+        A wrong shape or dtype, or NaN/Inf (none may reach an output).
+    """
+    if kind not in KINDS:
+        raise ValueError(f"payload_js: kind must be one of {KINDS}, got {kind!r}")
+    a = np.asarray(image)
+    if kind == "srgb8":
+        if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
+            raise ValueError(f"payload_js: an srgb8 image must be HxWx3 uint8, got {a.shape} {a.dtype}")
+        raw, enc = np.ascontiguousarray(np.moveaxis(a, 2, 0)).tobytes(), "u8"
+    else:
+        want = 3 if kind == "linear" else 2
+        if a.ndim != want or (kind == "linear" and a.shape[2] != 3) or a.dtype.kind not in "fiu":
+            raise ValueError(f"payload_js: a {kind} image must be {'HxWx3' if want == 3 else 'HxW'} numeric, "
+                             f"got {a.shape} {a.dtype}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"payload_js: the {kind} image {key} has NaN/Inf values; refusing to write them")
+        planes = a.reshape(a.shape[0], a.shape[1], -1).astype(np.float32)
+        planes = np.clip(np.moveaxis(planes, 2, 0), -HALF_MAX, HALF_MAX).astype("<f2")
+        b = np.ascontiguousarray(planes).reshape(-1).view(np.uint8).reshape(-1, 2)
+        raw, enc = b[:, 0].tobytes() + b[:, 1].tobytes(), "f16"
+    h, w = a.shape[:2]
+    rec = {"w": int(w), "h": int(h), "c": 1 if a.ndim == 2 else 3, "kind": kind, "enc": enc,
+           "exposure": None if exposure is None else float(exposure), "vmax": None if vmax is None else float(vmax),
+           "z": base64.b64encode(zlib.compress(raw, 9)).decode("ascii")}
+    return (f"(window.mateditData=window.mateditData||{{}})[{json.dumps(key)}]="
+            f"{json.dumps(rec, separators=(',', ':'))};\n")
+
+
+def decode_payload(text: str) -> tuple[dict, np.ndarray]:
+    """The record and the image (HxW or HxWx3; float32 or uint8) of a :func:`payload_js` script: what the
+    viewer decodes, for tests and tools."""
+    rec = json.loads(text[text.index("]=") + 2:].rstrip().rstrip(";"))
+    raw = np.frombuffer(zlib.decompress(base64.b64decode(rec["z"])), dtype=np.uint8)
+    h, w, c = rec["h"], rec["w"], rec["c"]
+    if rec["enc"] == "u8":
+        planes = raw.reshape(c, h, w)
+    else:
+        n = h * w * c
+        planes = (raw[:n].astype(np.uint16) | (raw[n:].astype(np.uint16) << 8)).view("<f2").astype(np.float32)
+        planes = planes.reshape(c, h, w)
+    return rec, (planes[0] if c == 1 else np.moveaxis(planes, 0, 2))
 
 
 class ImageSink:
     """Writes a section's images into ``DIR/img/<key>/`` and returns their paths relative to ``DIR``.
 
-    Each image is a viewer script ``<name>.js`` (:func:`matedit.app.report.viewer.payload_js`: half-float
+    Each image is a viewer script ``<name>.js`` (:func:`payload_js`: half-float
     linear data, or 8 bits for a display image), the path returned; a radiance image also gets
     ``<name>.exr`` (float32, :func:`matedit.core.imageio.write_exr`) beside it, linked under its view. The
     display transform and the error maps' colour map are applied by the page (:mod:`.viewer`), so the

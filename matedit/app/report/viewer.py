@@ -1,11 +1,11 @@
 """The report's image viewer: linear image data shipped beside the page, and the script that shows it.
 
 **The data.** Every image of a section is written by :class:`~matedit.app.report.cache.ImageSink` as a
-small script ``img/<key>/<name>.js`` (:func:`payload_js`) that stores one record in
+small script ``img/<key>/<name>.js`` (:func:`~matedit.app.report.cache.payload_js`) that stores one record in
 ``window.mateditData``: width, height, channels, kind (``linear`` radiance, ``error`` map, ``srgb8``
 display image), the exposure the section was computed at, and the pixels as base64 of a zlib stream of
 channel planes. Radiance and error maps are IEEE half floats (OpenEXR's HALF: 10 mantissa bits, relative
-error <= 2^-11, range to 65504, which :func:`payload_js` clips to), byte-shuffled (all low bytes, then all
+error <= 2^-11, range to 65504, which ``payload_js`` clips to), byte-shuffled (all low bytes, then all
 high bytes: the exponent bytes compress, the noisy low bytes do not); display images are 8-bit planes.
 Radiance images also get a float32 EXR beside them (the links under each view).
 
@@ -16,6 +16,8 @@ Chromium, so ``fetch``/XHR of a ``.bin`` fails and a ``file://`` PNG drawn into 
 exact (no colour management, no premultiplied alpha). Half floats rather than RGBE: per-channel precision
 (RGBE's shared exponent leaves a dim channel of a bright pixel with a few bits), read back on hover. The
 scripts load lazily, as a view comes near the screen, so the page opens at once whatever the report's size.
+The encoder lives in :mod:`.cache` (it shapes the cached files); this module is the page's side only, so
+that a change to it re-renders the page without recomputing any section (:func:`~.cache.code_hash`).
 
 **The viewer** (:func:`viewer`, drawn by :data:`VIEWER_JS`): a row of views sharing one zoom (1x, 2x, 4x,
 8x: each source pixel a z x z block of canvas pixels, copied by the script, so the canvas holds exactly the
@@ -36,16 +38,14 @@ stage is added without recomputing or rewriting cached sections, lets the reader
 """
 from __future__ import annotations
 
-import base64
 import html
 import json
-import zlib
 
 import matplotlib
 import numpy as np
 
-__all__ = ["VIEWPORT", "ZOOMS", "COLORMAP", "HALF_MAX", "payload_js", "decode_payload", "radiance_view",
-           "error_view", "display_view", "viewer", "VIEWER_CSS", "VIEWER_JS"]
+__all__ = ["VIEWPORT", "ZOOMS", "COLORMAP", "radiance_view", "error_view", "display_view", "viewer", "VIEWER_CSS",
+           "VIEWER_JS"]
 
 #: Largest width and height (canvas pixels) of one view; a zoomed image larger than this pans.
 VIEWPORT = 512
@@ -53,74 +53,6 @@ VIEWPORT = 512
 ZOOMS = (1, 2, 4, 8)
 #: The colour map of error maps (that of :func:`matedit.core.metrics.error_map_image`).
 COLORMAP = "magma"
-#: Largest finite half float: larger values are clipped to it.
-HALF_MAX = float(np.finfo(np.float16).max)
-
-KINDS = ("linear", "error", "srgb8")
-
-
-def payload_js(key: str, image, kind: str, *, exposure: float | None = None, vmax: float | None = None) -> str:
-    """The script that stores ``image`` as ``window.mateditData[key]`` (module docstring).
-
-    Parameters
-    ----------
-    key : str
-        The script's own path relative to the report folder (the viewer asks for it by that name).
-    image : array_like
-        ``linear``: HxWx3 radiance; ``error``: HxW non-negative map; ``srgb8``: HxWx3 uint8 display image.
-    kind : str
-        One of ``linear``, ``error``, ``srgb8``.
-    exposure : float, optional
-        The exposure the section was computed at (``linear``: the viewer's starting exposure).
-    vmax : float, optional
-        The map's own colour-map maximum as the section chose it (``error``; recorded, not used for display).
-
-    Raises
-    ------
-    ValueError
-        A wrong shape or dtype, or NaN/Inf (none may reach an output).
-    """
-    if kind not in KINDS:
-        raise ValueError(f"payload_js: kind must be one of {KINDS}, got {kind!r}")
-    a = np.asarray(image)
-    if kind == "srgb8":
-        if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
-            raise ValueError(f"payload_js: an srgb8 image must be HxWx3 uint8, got {a.shape} {a.dtype}")
-        raw, enc = np.ascontiguousarray(np.moveaxis(a, 2, 0)).tobytes(), "u8"
-    else:
-        want = 3 if kind == "linear" else 2
-        if a.ndim != want or (kind == "linear" and a.shape[2] != 3) or a.dtype.kind not in "fiu":
-            raise ValueError(f"payload_js: a {kind} image must be {'HxWx3' if want == 3 else 'HxW'} numeric, "
-                             f"got {a.shape} {a.dtype}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"payload_js: the {kind} image {key} has NaN/Inf values; refusing to write them")
-        planes = a.reshape(a.shape[0], a.shape[1], -1).astype(np.float32)
-        planes = np.clip(np.moveaxis(planes, 2, 0), -HALF_MAX, HALF_MAX).astype("<f2")
-        b = np.ascontiguousarray(planes).reshape(-1).view(np.uint8).reshape(-1, 2)
-        raw, enc = b[:, 0].tobytes() + b[:, 1].tobytes(), "f16"
-    h, w = a.shape[:2]
-    rec = {"w": int(w), "h": int(h), "c": 1 if a.ndim == 2 else 3, "kind": kind, "enc": enc,
-           "exposure": None if exposure is None else float(exposure), "vmax": None if vmax is None else float(vmax),
-           "z": base64.b64encode(zlib.compress(raw, 9)).decode("ascii")}
-    return (f"(window.mateditData=window.mateditData||{{}})[{json.dumps(key)}]="
-            f"{json.dumps(rec, separators=(',', ':'))};\n")
-
-
-def decode_payload(text: str) -> tuple[dict, np.ndarray]:
-    """The record and the image (HxW or HxWx3; float32 or uint8) of a :func:`payload_js` script: what the
-    viewer decodes, for tests and tools."""
-    rec = json.loads(text[text.index("]=") + 2:].rstrip().rstrip(";"))
-    raw = np.frombuffer(zlib.decompress(base64.b64decode(rec["z"])), dtype=np.uint8)
-    h, w, c = rec["h"], rec["w"], rec["c"]
-    if rec["enc"] == "u8":
-        planes = raw.reshape(c, h, w)
-    else:
-        n = h * w * c
-        planes = (raw[:n].astype(np.uint16) | (raw[n:].astype(np.uint16) << 8)).view("<f2").astype(np.float32)
-        planes = planes.reshape(c, h, w)
-    return rec, (planes[0] if c == 1 else np.moveaxis(planes, 0, 2))
-
-
 def _colormap_table() -> list[int]:
     """The 256 colours of :data:`COLORMAP` as :func:`~matedit.core.metrics.error_map_image` rounds them."""
     rgb = matplotlib.colormaps[COLORMAP](np.arange(256))[:, :3]
@@ -226,13 +158,15 @@ Viewer.prototype.load = function () {
   var self = this;
   if (!this.loaded) this.loaded = Promise.all(this.views.map(function (v) {
     return loadScript(v.spec.src).then(decode).then(function (im) { v.im = im; }); }))
-    .then(function () { self.build(); self.draw(); return self; },
-          function (err) { self.root.querySelector('.mv-wait').textContent = 'could not show these images: ' + err.message;
-                           self.error = String(err.message); throw err; });
+    .then(function () { self.build(); self.draw(); return self; })
+    .catch(function (err) { self.error = String(err.message);
+      self.root.textContent = 'could not show these images: ' + self.error; throw err; });
   return this.loaded;
 };
 Viewer.prototype.build = function () {
   var self = this, root = this.root, first = this.views[0].im;
+  this.views.forEach(function (v) { if (v.im.w !== first.w || v.im.h !== first.h)
+    throw new Error(v.spec.src + ' is ' + v.im.w + 'x' + v.im.h + ', not ' + first.w + 'x' + first.h); });
   this.W = first.w; this.H = first.h;
   this.exposure = (this.views.filter(function (v) { return v.im.kind === 'linear'; })[0] || {im: {}}).im.exposure || 1;
   root.innerHTML = '';
@@ -288,7 +222,7 @@ Viewer.prototype.build = function () {
     return wipe;
   });
   this.readout = el('div', 'mv-read', root, 'hover a view for the pixel values; drag to pan when zoomed');
-  this.loupe = el('canvas', 'mv-loupe', root);
+  this.loupe = el('canvas', 'mv-loupe', root); this.loupe.width = 0; this.loupe.height = 0;   // drawn on hover
   if (this.spec.caption) el('p', 'note', root, this.spec.caption);
   this.refresh();
 };
