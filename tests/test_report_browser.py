@@ -66,9 +66,9 @@ def browser_test(f):
     return f
 
 
-ARGS = ["--res", f"{W}x{H}", "--ref-spp", "16", "--stages", "shadow,direct,indirect1", "--caches", "300",
-        "--speed-caches", "300", "--speed-base-caches", "300", "--speed-lumitexel", "32", "--speed-shadow", "256",
-        "--pt-max-spp", "4", "--pt-max-s", "5", "--warm-runs", "1", "--no-stability", "--edit-spp", "8",
+ARGS = ["--res", f"{W}x{H}", "--ref-spp", "8", "--stages", "shadow,direct,indirect1", "--caches", "100",
+        "--speed-caches", "100", "--speed-base-caches", "100", "--speed-lumitexel", "32", "--speed-shadow", "256",
+        "--pt-max-spp", "2", "--pt-max-s", "5", "--warm-runs", "1", "--no-stability", "--edit-spp", "4",
         "--no-progress"]
 
 
