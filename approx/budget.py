@@ -70,10 +70,10 @@ translucent objects (:mod:`approx.translucent_gi`, scene-dependent).
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import asdict, dataclass
 
 from matedit.core.errors import UserError
+from matedit.core.limits import SAFETY, available_bytes   # one home: the memory there is (re-exported here)
 
 from .paraboloid import paraboloid_grid
 from .preconvolve import iteration_plan, level_plan
@@ -81,10 +81,7 @@ from .settings import ApproxSettings
 from .shadowmap import _faces_of    # the shadow maps' own rule for how many faces a light has
 
 __all__ = ["MemoryEstimate", "bytes_per_cache", "bytes_per_sample", "fixed_bytes", "estimate", "estimate_bytes",
-           "available_bytes", "check_memory", "SAFETY"]
-
-#: Fraction of the available memory a cold start may plan to use (the rest: allocator slack, other stages).
-SAFETY = 0.8
+           "available_bytes", "check_memory", "check_film_memory", "SAFETY"]
 
 #: Layout constants (bytes), see the module docstring's tables.
 _FINE_KEPT = 45
@@ -231,37 +228,6 @@ def estimate(scene_data, prc, settings=None) -> MemoryEstimate:
                           textured=bool(scene_data.materials.textured.any()))
 
 
-def available_bytes() -> int:
-    """Memory the system can give this process now: ``MemAvailable`` of ``/proc/meminfo`` (Linux), else the
-    free physical pages (``os.sysconf``); a cgroup limit below that counts instead."""
-    avail = None
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    avail = int(line.split()[1]) * 1024
-                    break
-    except OSError:
-        pass
-    if avail is None:
-        try:
-            avail = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        except (ValueError, OSError, AttributeError):
-            return 1 << 62                     # unknown: do not refuse
-    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            with open(path) as f:
-                text = f.read().strip()
-            usage_path = path.replace("memory.max", "memory.current").replace("limit_in_bytes", "usage_in_bytes")
-            with open(usage_path) as f:
-                used = int(f.read().strip())
-            if text.isdigit():
-                avail = min(avail, int(text) - used)
-        except (OSError, ValueError):
-            continue
-    return max(int(avail), 0)
-
-
 def _gib(b: float) -> str:
     return f"{b / 2 ** 30:.1f} GiB"
 
@@ -304,3 +270,29 @@ def check_memory(scene_data, prc, settings=None, *, available: int | None = None
                     f"the cold start needs about {_gib(est.total)} and {_gib(budget)} is available "
                     f"({est.per_sample * spp} bytes per pixel, approx.budget)",
                     f"use --res {side}x{side} or smaller" + (f" with --caches {few}" if est.caches > few else ""))
+
+
+def check_film_memory(scene_data, settings=None, *, available: int | None = None) -> int:
+    """Refuse, before the G-buffer is traced, a film whose per-sample records (G-buffer, light samples, stage
+    images: :func:`bytes_per_sample` without the caches' splat pairs) and shadow maps would not fit; the
+    fast path without radiance caches (``direct``, ``shadow``, ``gbuffer``...). Returns the bytes planned.
+
+    Raises
+    ------
+    matedit.core.errors.UserError
+        Naming ``--res`` and the largest square film that fits.
+    """
+    s = settings or ApproxSettings()
+    spp = s.gbuffer.subpixel ** 2
+    n_lights = len(scene_data.lights)
+    per_px = spp * (_RECORD + _LIGHT_SAMPLE * n_lights + _COLOR * _STAGE_IMAGES)
+    fixed = _shadow_faces(scene_data, s.shadow) * s.shadow.resolution ** 2 * 4
+    total = fixed + scene_data.width * scene_data.height * per_px
+    budget = int(SAFETY * (available_bytes() if available is None else available))
+    if total <= budget:
+        return total
+    side = int(math.sqrt(max(budget - fixed, 0) / per_px))
+    raise UserError(f"--res {scene_data.width}x{scene_data.height}",
+                    f"the fast path needs about {_gib(total)} and {_gib(budget)} is available ({per_px} bytes per "
+                    "pixel, approx.budget)",
+                    f"use --res {side}x{side} or smaller" if side >= 16 else "free memory (other programs) and retry")

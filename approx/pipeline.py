@@ -25,6 +25,7 @@ from matedit.core import stages as stage_table
 from matedit.core.errors import UserError
 from matedit.core.timing import StageTimer
 
+from .budget import check_film_memory
 from .direct import LightSamples, light_samples, shade_direct, weighted_visibility
 from .gbuffer import GBuffer, render_gbuffer
 from .scene_data import SceneData
@@ -91,6 +92,7 @@ class ApproxRenderer:
         self.settings = (settings or ApproxSettings()).validate()
         self.translucent_settings = (translucent or TranslucentSettings()).validate()
         self.scene_data = SceneData.from_scene(scene)
+        check_film_memory(self.scene_data, self.settings)     # before the G-buffer allocates anything
         self.timer = StageTimer()
         self._gbuffer: GBuffer | None = None
         self._atlas: ShadowAtlas | None = None

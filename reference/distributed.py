@@ -43,8 +43,8 @@ from pathlib import Path
 
 from matedit.core.cluster import Cluster, version_fingerprint
 
-from .render import (ReferenceResult, ReferenceSettings, PassSums, check_stages, pass_layout, plan_passes,
-                     render_pass)
+from .render import (ReferenceResult, ReferenceSettings, PassSums, check_memory, check_stages, pass_layout,
+                     plan_passes, render_pass)
 from .scene import describe_scene, load_scene, scene_hash
 from .variant import use_variant
 
@@ -169,8 +169,10 @@ def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: R
     variant = use_variant(variant)
     layout = pass_layout(settings, passes)
     scene = load_scene(scene_path, res=res)                       # bad scene or stage: refused at the door
-    method = plan_passes(scene, stages, settings).method
+    plan = plan_passes(scene, stages, settings)
+    method = plan.method
     width, height = (int(v) for v in scene.sensors()[0].film().crop_size())
+    check_memory(plan, layout, width, height)        # the client's own images; each worker holds one pass
     bundle = bundle_scene(scene_path)
     del scene
 

@@ -46,6 +46,7 @@ import numpy as np
 from tqdm import tqdm
 
 from matedit.core import stages as stage_table
+from matedit.core import limits
 from matedit.core.errors import UserError
 from matedit.core.metrics import RELMSE_EPS
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
@@ -69,6 +70,7 @@ __all__ = [
     "PassResult",
     "render_pass",
     "PassSums",
+    "check_memory",
 ]
 
 #: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
@@ -335,6 +337,16 @@ def plan_passes(scene, stages, settings: ReferenceSettings) -> PassPlan:
     return _plan(scene, check_stages(stages), settings)
 
 
+def check_memory(plan: PassPlan, layout, width: int, height: int, *, available: int | None = None):
+    """Refuse, before the first pass, a render whose largest pass has too many lanes or whose images do not
+    fit in memory (:func:`matedit.core.limits.check_reference`); returns the
+    :class:`~matedit.core.limits.ReferenceNeed`."""
+    pass_spp = max(int(n) for n in layout)
+    need = limits.reference_bytes(width, height, pass_spp=pass_spp, stages=len(plan.stage_fns), method=plan.method,
+                                  integrators=len(plan.integrators))
+    return limits.check_reference(need, pass_spp=pass_spp, available=available)
+
+
 @dataclass
 class PassResult:
     """One progressive pass (:func:`render_pass`): each stage's image and what the pass cost.
@@ -522,11 +534,12 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     stages = check_stages(stages)
     plan = _plan(scene, stages, settings)
     layout = pass_layout(settings, passes)
+    film = scene.sensors()[0].film()
+    width, height = (int(v) for v in film.crop_size())
+    check_memory(plan, layout, width, height)           # before the first pass allocates anything
 
     sums = PassSums(stages, settings)
     stop = False                                        # on_pass asked to stop
-    film = scene.sensors()[0].film()
-    width, height = (int(v) for v in film.crop_size())
     t_start = time.perf_counter()
     bar = tqdm(total=settings.spp, unit="spp", file=sys.stderr, disable=not progress, leave=False,
                desc=f"reference {'+'.join(stages)} ({plan.method})")
