@@ -42,6 +42,9 @@ import hashlib
 import json
 import os
 import sys
+import time
+import warnings
+import zipfile
 from dataclasses import asdict, fields
 from pathlib import Path
 
@@ -52,15 +55,16 @@ import platformdirs
 from matedit.core import stages as stage_table
 from matedit.core.cluster import Cluster, active_cluster
 from matedit.core.errors import UserError
-from matedit.core.imageio import atomic_write
+from matedit.core.imageio import all_or_none, atomic_write, file_sha256, verify_sha256
 
 from .distributed import render_reference_stages_on
 from .integrators import INTEGRATOR_VERSION
-from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference_stages
+from .render import STAGES, PassSums, ReferenceResult, ReferenceSettings, render_reference_stages
 from .scene import describe_scene, load_scene, parse_resolution, scene_hash
 from .variant import use_variant
 
-__all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "CACHE_FORMAT"]
+__all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "claim_entry", "PassCheckpoint",
+           "render_checkpoint", "CACHE_FORMAT"]
 
 #: Bumped when the layout of the stored files changes.
 CACHE_FORMAT = 1
@@ -97,6 +101,8 @@ def clear_cache() -> tuple[Path, int]:
             orphan.unlink(missing_ok=True)
         for lock in folder.glob("*.lock"):
             lock.unlink(missing_ok=True)
+        for partial in folder.glob("*.partial.npz"):
+            partial.unlink(missing_ok=True)
     return folder, removed
 
 
@@ -123,20 +129,23 @@ def _atomic_write(path: Path, write) -> None:
 
 
 def _store(folder: Path, key: str, inputs: dict, result: ReferenceResult) -> None:
+    """Write entry ``key``: the npz, then the JSON holding the npz's SHA-256 (checked by :func:`_load`); a
+    failure of either (a full disk) removes both, so no entry is left half-written."""
     folder.mkdir(parents=True, exist_ok=True)
+    meta = {k: v for k, v in asdict(result).items() if k not in ("image", "half_a", "half_b")}
+    meta["key"], meta["inputs"] = key, inputs
 
     def write_npz(tmp):
         with open(tmp, "wb") as f:
             np.savez(f, image=result.image, half_a=result.half_a, half_b=result.half_b)
-
-    meta = {k: v for k, v in asdict(result).items() if k not in ("image", "half_a", "half_b")}
-    meta["key"], meta["inputs"] = key, inputs
+        meta["npz_sha256"] = file_sha256(tmp)
 
     def write_json(tmp):
         Path(tmp).write_text(json.dumps(meta, indent=2, sort_keys=True, default=_json_default))
 
-    _atomic_write(folder / f"{key}.npz", write_npz)
-    _atomic_write(folder / f"{key}.json", write_json)
+    with all_or_none() as keep:
+        _atomic_write(keep(folder / f"{key}.npz"), write_npz)
+        _atomic_write(keep(folder / f"{key}.json"), write_json)
 
 
 def _json_default(o):
@@ -147,18 +156,111 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def _load(folder: Path, key: str) -> ReferenceResult | None:
+def _load(folder: Path, key: str, *, warn: bool = True) -> ReferenceResult | None:
+    """Entry ``key``, or None for a miss. An entry whose npz does not match the SHA-256 its JSON stores
+    (truncated, a flipped byte), or that cannot be read, is a miss with a warning: it is rendered again and
+    replaced. (Entries written before the checksum existed are read unchecked, as before.)"""
     meta_path, npz_path = folder / f"{key}.json", folder / f"{key}.npz"
+
+    def _corrupted(why: str) -> None:
+        if warn:
+            warnings.warn(f"cached reference {key} is corrupted ({why}); rendering it again", stacklevel=3)
+
     try:
         meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        return None                                  # a miss: no entry
+    except (OSError, ValueError) as exc:
+        _corrupted(f"its JSON is unreadable: {exc}")
+        return None
+    if "npz_sha256" in meta:
+        why = verify_sha256(npz_path, meta["npz_sha256"])
+        if why is not None:
+            _corrupted(why)
+            return None
+    try:
         with np.load(npz_path) as data:
             arrays = {k: data[k].astype(np.float32) for k in ("image", "half_a", "half_b")}
-    except (OSError, ValueError, KeyError):
-        return None  # absent or unreadable: render again
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        _corrupted(f"unreadable data: {type(exc).__name__}")
+        return None
     names = {f.name for f in fields(ReferenceResult)}
     kwargs = {k: v for k, v in meta.items() if k in names}
     kwargs["half_spp"] = tuple(kwargs.get("half_spp", (0, 0)))
     return ReferenceResult(**kwargs, **arrays)
+
+
+class PassCheckpoint:
+    """The completed passes of a reference render, kept beside the cache entries so that an interrupted run
+    (Ctrl-C, SIGTERM, a lost machine) goes on from them (``checkpoint=`` of
+    :func:`reference.render.render_reference_stages`).
+
+    One file, ``<key>.partial.npz`` (``key``: :func:`cache_key` of the render's inputs and its stages),
+    written atomically: the float64 running sums of each stage's halves
+    (:meth:`reference.render.PassSums.state`), and as JSON the pass count, timings and the key's inputs.
+    :meth:`load` takes it only if the inputs, the stages and the sizes of the passes done all match, so the
+    resumed image is the same bits as an uninterrupted render's. The caller deletes it (:meth:`discard`) once
+    the result is stored.
+    """
+
+    def __init__(self, folder: Path, inputs: dict):
+        self.inputs = dict(inputs)
+        self.key = cache_key(self.inputs)
+        self.path = Path(folder) / f"{self.key}.partial.npz"
+        self._warned = False
+
+    def load(self, stages, settings: ReferenceSettings, layout) -> PassSums | None:
+        """The sums of an earlier run of this render, or None (none, another render's, or unreadable)."""
+        try:
+            with np.load(self.path, allow_pickle=False) as data:
+                meta = json.loads(str(data["_meta"]))
+                arrays = {k: data[k] for k in data.files if k != "_meta"}
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+            warnings.warn(f"the checkpoint {self.path.name} of an interrupted render is unreadable "
+                          f"({type(exc).__name__}); rendering from the first pass", stacklevel=2)
+            return None
+        done = len(meta.get("pass_spps", []))
+        if (meta.get("inputs") != self.inputs or meta.get("stages") != list(stages)
+                or meta["pass_spps"] != list(layout[:done]) or not 0 < done < len(layout)):
+            return None
+        return PassSums.restore(settings, arrays, meta)
+
+    def save(self, sums: PassSums) -> None:
+        """Keep ``sums`` (atomically). A checkpoint that cannot be written (a full disk) is skipped with one
+        warning: the render goes on, it only could not be resumed."""
+        arrays, meta = sums.state()
+        meta["inputs"] = self.inputs
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_write(self.path) as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez(f, _meta=np.array(json.dumps(meta, default=_json_default)), **arrays)
+        except (UserError, OSError) as exc:
+            if not self._warned:
+                warnings.warn(f"cannot keep a checkpoint of the render's passes ({exc}); an interrupted run "
+                              "will start again from the first pass", stacklevel=2)
+                self._warned = True
+
+    def discard(self) -> None:
+        """Delete the checkpoint (its render is stored, or written)."""
+        self.path.unlink(missing_ok=True)
+
+
+def _render_inputs(scene_hash: str, stages, res, settings: ReferenceSettings, variant: str) -> dict:
+    inputs = _key_inputs(scene_hash, "", res, settings, variant)
+    del inputs["stage"]
+    return {**inputs, "stages": list(stages), "checkpoint": 1}
+
+
+def render_checkpoint(scene_path, stages, res, settings: ReferenceSettings, variant: str) -> PassCheckpoint | None:
+    """The checkpoint of a render of ``stages`` of the scene at ``scene_path`` (in the cache folder), for
+    renders outside the cache (``matedit render --method reference``); None for a render that stops on a
+    time budget or noise target (which passes it holds depends on the machine, so it cannot be resumed)."""
+    if settings.time_budget_s is not None or settings.target_noise_relmse is not None:
+        return None
+    return PassCheckpoint(cache_dir(), _render_inputs(scene_hash(Path(scene_path)), stages, res, settings, variant))
 
 
 def _load_scene(scene_path: Path, res):
@@ -260,21 +362,29 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
 
     with claim_entry(folder, key, cluster):
         if not regenerate:
-            hit = _load(folder, key)                  # stored by whoever held the claim before us
+            hit = _load(folder, key, warn=False)      # stored by whoever held the claim before us
             if hit is not None:
                 return hit
         media = describe_scene(scene_path).has_media
         stages = [stage] if media or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
+        t0 = time.perf_counter()
+        checkpoint = None
         if cluster is not None:
             results = render_reference_stages_on(cluster, scene_path, stages, settings, res=res, variant=variant,
                                                  progress=progress)
         else:
             if scene is None:
                 scene = _load_scene(scene_path, res)
-            results = render_reference_stages(scene, stages, settings, progress=progress)
+            checkpoint = PassCheckpoint(folder, _render_inputs(shash, stages, res, settings, variant))
+            results = render_reference_stages(scene, stages, settings, progress=progress, checkpoint=checkpoint)
         for s, result in results.items():
             s_inputs = _key_inputs(shash, s, res, settings, variant)
             _store(folder, cache_key(s_inputs), s_inputs, result)
+        if checkpoint is not None:
+            checkpoint.discard()
+        if progress:
+            print(f"reference cache: rendered {key} ({'+'.join(stages)}, {res[0]}x{res[1]}, {settings.spp} spp) in "
+                  f"{time.perf_counter() - t0:.1f} s (pid {os.getpid()})", file=sys.stderr)
     return results[stage]
 
 

@@ -47,7 +47,7 @@ from tqdm import tqdm
 
 from matedit.core import stages as stage_table
 from matedit.core import limits
-from matedit.core.errors import UserError
+from matedit.core.errors import UserError, interrupt_cause
 from matedit.core.metrics import RELMSE_EPS
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
 
@@ -382,7 +382,13 @@ def render_pass(scene, plan: PassPlan, index: int, spp: int, seed: int) -> PassR
     outputs = {}
     with KernelCounter() as kernels:
         for name, integrator in plan.integrators.items():
-            img = integrator.render(scene, seed=pass_seed(seed, index), spp=int(spp))
+            try:
+                img = integrator.render(scene, seed=pass_seed(seed, index), spp=int(spp))
+            except RuntimeError as exc:             # Ctrl-C while Dr.Jit traced the path loop: an interrupt
+                interrupt = interrupt_cause(exc)
+                if interrupt is None:
+                    raise
+                raise interrupt from None
             outputs[name] = np.array(img, dtype=np.float32)  # forces evaluation
     # The scene's sampler may round the count (stratified/multijitter: to a square): weigh by what was
     # rendered.
@@ -443,6 +449,31 @@ class PassSums:
             acc = self.sums[s][half]
             self.sums[s][half] = img.astype(np.float64) * spp if acc is None else acc + img * spp
 
+    def state(self) -> tuple[dict, dict]:
+        """What :meth:`restore` needs to go on from here: ``(arrays, meta)``, arrays the float64 sums
+        (``<stage>.<half>``), meta the counts and timings (JSON types). A checkpoint stores both; restored,
+        the next passes add to the same bits, so a resumed render's image equals an uninterrupted one."""
+        arrays = {f"{s}.{h}": self.sums[s][h] for s in self.stages for h in (0, 1) if self.sums[s][h] is not None}
+        meta = {"stages": self.stages, "half_spp": list(self.half_spp), "nonfinite": dict(self.nonfinite),
+                "pass_times": list(self.pass_times), "pass_spps": list(self.pass_spps),
+                "first_compiles": self.first_compiles, "first_compile_s": self.first_compile_s,
+                "warm_compiles": self.warm_compiles}
+        return arrays, meta
+
+    @classmethod
+    def restore(cls, settings: ReferenceSettings, arrays: dict, meta: dict) -> "PassSums":
+        """The sums of :meth:`state` (its stages), ready for the next pass."""
+        sums = cls(meta["stages"], settings)
+        for s in sums.stages:
+            sums.sums[s] = [arrays.get(f"{s}.0"), arrays.get(f"{s}.1")]
+        sums.half_spp = [int(v) for v in meta["half_spp"]]
+        sums.nonfinite = {s: int(meta["nonfinite"][s]) for s in sums.stages}
+        sums.pass_times = [float(t) for t in meta["pass_times"]]
+        sums.pass_spps = [int(n) for n in meta["pass_spps"]]
+        sums.first_compiles, sums.first_compile_s = int(meta["first_compiles"]), float(meta["first_compile_s"])
+        sums.warm_compiles = int(meta["warm_compiles"])
+        return sums
+
     def running(self) -> dict:
         """stage -> the mean of the passes so far (float32), as the result's ``image`` is formed."""
         return {s: _mean(self.sums[s], self.spp_done) for s in self.stages}
@@ -488,7 +519,8 @@ class PassSums:
 
 
 def render_reference_stages(scene, stages, settings: ReferenceSettings | None = None, *,
-                            progress: bool = True, on_pass=None, passes=None) -> dict[str, ReferenceResult]:
+                            progress: bool = True, on_pass=None, passes=None,
+                            checkpoint=None) -> dict[str, ReferenceResult]:
     """Render reference images of several stages from one set of progressive passes.
 
     Parameters
@@ -513,6 +545,14 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         Samples per pixel of each pass, adding up to ``settings.spp`` (e.g. :func:`growing_passes`);
         default ``pass_spp`` each. Pass ``i`` uses :func:`pass_seed` ``(seed, i)`` whatever its size, so
         the same layout, spp and seed give the same image.
+    checkpoint : object, optional
+        Keeps the completed passes of a render that may be interrupted (e.g.
+        :class:`reference.cache.PassCheckpoint`): ``checkpoint.load(stages, settings, layout)`` returns the
+        :class:`PassSums` of an earlier, interrupted run of the same render (or None), which this one goes on
+        from; ``checkpoint.save(sums)`` is called after a pass when the time since the last save is ten times
+        what a save takes (so saving costs at most a tenth of the render), and on an interrupt
+        (``KeyboardInterrupt``, the CLI's SIGTERM too) before it propagates. The image is the same bits as an
+        uninterrupted render's. Only for renders of a fixed spp (no time budget, noise target or ``on_pass``).
 
     Returns
     -------
@@ -538,28 +578,64 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     width, height = (int(v) for v in film.crop_size())
     check_memory(plan, layout, width, height)           # before the first pass allocates anything
 
-    sums = PassSums(stages, settings)
+    if checkpoint is not None and (settings.time_budget_s is not None or settings.target_noise_relmse is not None
+                                   or on_pass is not None):
+        raise ValueError("render_reference_stages: a checkpoint needs a fixed spp and no on_pass")
+    sums = checkpoint.load(stages, settings, layout) if checkpoint is not None else None
+    if sums is not None:
+        print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
+              file=sys.stderr)
+    sums = sums or PassSums(stages, settings)
+    saver = _Saver(checkpoint, sums.passes)
     stop = False                                        # on_pass asked to stop
-    t_start = time.perf_counter()
-    bar = tqdm(total=settings.spp, unit="spp", file=sys.stderr, disable=not progress, leave=False,
-               desc=f"reference {'+'.join(stages)} ({plan.method})")
-    with bar:
-        for index, spp in enumerate(layout):
-            elapsed = time.perf_counter() - t_start
-            if settings.time_budget_s is not None and index >= 2:
-                per_sample = float(np.mean([t / n for t, n in zip(sums.pass_times[1:], layout[1:index])]))
-                if elapsed + per_sample * spp > settings.time_budget_s:
+    t_start = time.perf_counter() - sum(sums.pass_times)
+    bar = tqdm(total=settings.spp, initial=sums.spp_done, unit="spp", file=sys.stderr, disable=not progress,
+               leave=False, desc=f"reference {'+'.join(stages)} ({plan.method})")
+    try:
+        with bar:
+            for index, spp in enumerate(layout):
+                if index < sums.passes:
+                    continue                            # restored from the checkpoint
+                elapsed = time.perf_counter() - t_start
+                if settings.time_budget_s is not None and index >= 2:
+                    per_sample = float(np.mean([t / n for t, n in zip(sums.pass_times[1:], layout[1:index])]))
+                    if elapsed + per_sample * spp > settings.time_budget_s:
+                        break
+                p = render_pass(scene, plan, index, spp, settings.seed)
+                sums.add(p)
+                bar.update(p.spp)
+                saver.after_pass(sums, last=index == len(layout) - 1)
+                if on_pass is not None:
+                    stop = on_pass(index, sums.spp_done, settings.spp, sums.running()) is False or stop
+                    if stop and index >= 1:
+                        break
+                if sums.below_noise_target():
                     break
-            p = render_pass(scene, plan, index, spp, settings.seed)
-            sums.add(p)
-            bar.update(p.spp)
-            if on_pass is not None:
-                stop = on_pass(index, sums.spp_done, settings.spp, sums.running()) is False or stop
-                if stop and index >= 1:
-                    break
-            if sums.below_noise_target():
-                break
+    except KeyboardInterrupt:
+        saver.save(sums)                                # the passes done so far: a re-run goes on from them
+        raise
     return sums.results(plan.method, time.perf_counter() - t_start, width, height)
+
+
+class _Saver:
+    """When to save a checkpoint (:func:`render_reference_stages`): after a pass once ten times the last
+    save's duration has passed since it (not after the last pass: the result is stored then), and on demand."""
+
+    def __init__(self, checkpoint, saved_passes: int):
+        self.checkpoint, self.saved = checkpoint, saved_passes
+        self.last_end, self.cost = time.perf_counter(), 0.0
+
+    def save(self, sums: PassSums) -> None:
+        if self.checkpoint is None or sums.passes <= self.saved:
+            return
+        t0 = time.perf_counter()
+        self.checkpoint.save(sums)
+        self.saved, self.last_end = sums.passes, time.perf_counter()
+        self.cost = self.last_end - t0
+
+    def after_pass(self, sums: PassSums, *, last: bool) -> None:
+        if self.checkpoint is not None and not last and time.perf_counter() - self.last_end >= 10 * self.cost:
+            self.save(sums)
 
 
 def _mean(sums_pair, spp_done: int) -> np.ndarray:
@@ -575,7 +651,7 @@ def _noise(sums_pair, half_spp) -> float:
 
 
 def render_reference(scene, stage: str, settings: ReferenceSettings | None = None, *,
-                     progress: bool = True) -> ReferenceResult:
+                     progress: bool = True, checkpoint=None) -> ReferenceResult:
     """Render the reference image of one stage; see :func:`render_reference_stages`.
 
     Examples
@@ -587,4 +663,4 @@ def render_reference(scene, stage: str, settings: ReferenceSettings | None = Non
     >>> r.image.shape, r.noise_relmse                                        # doctest: +SKIP
     ((64, 64, 3), 1.2e-05)
     """
-    return render_reference_stages(scene, [stage], settings, progress=progress)[stage]
+    return render_reference_stages(scene, [stage], settings, progress=progress, checkpoint=checkpoint)[stage]

@@ -7,8 +7,11 @@ Every sub-command validates its inputs before any work, writes its outputs atomi
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -20,8 +23,9 @@ from approx.settings import PRCSettings
 from edit.settings import EditSettings
 from matedit.core import stages
 from matedit.core.cluster import active_cluster, open_cluster
-from matedit.core.errors import UserError
+from matedit.core.errors import UserError, interrupt_cause
 from matedit.core.provenance import provenance
+from reference.cache import render_checkpoint
 from reference.distributed import render_reference_stages_on
 from reference.render import ReferenceSettings, render_reference
 from reference.scene import parse_resolution, scene_hash
@@ -121,8 +125,11 @@ def cmd_render(args) -> int:
     variant, scene_path, paths, scene, load_s = _open_render(args)
     settings = ReferenceSettings(spp=args.spp, seed=args.seed, time_budget_s=args.time_budget)
     cluster = active_cluster()
-    if cluster is None:
-        result = render_reference(scene, args.stage, settings, progress=not args.no_progress)
+    checkpoint = None
+    if cluster is None:                         # an interrupted render's passes are kept for the re-run
+        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
+        checkpoint = render_checkpoint(scene_path, [args.stage], res, settings, variant)
+        result = render_reference(scene, args.stage, settings, progress=not args.no_progress, checkpoint=checkpoint)
     else:                                       # the same passes as tasks, merged in order: the same image
         res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
         result = render_reference_stages_on(cluster, scene_path, [args.stage], settings, res=res, variant=variant,
@@ -136,6 +143,8 @@ def cmd_render(args) -> int:
         **provenance(variant),
     }
     write_image_outputs(paths, result.image, sidecar, exposure=args.exposure)
+    if checkpoint is not None:
+        checkpoint.discard()
     print(f"wrote {paths['exr']} (+ .png, .json): {args.stage}, {result.spp} spp, "
           f"{result.timings.get('total_s', 0):.1f} s, noise relMSE {result.noise_relmse:.2e}")
     return 0
@@ -259,11 +268,39 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"matedit: warning: {message}", file=file or sys.stderr)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised by :func:`main`'s handler: a ``KeyboardInterrupt`` so that it takes Ctrl-C's clean way
+    out (partial outputs removed, a render's passes kept for a re-run, a cluster's tasks cancelled)."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _stop_signals():
+    """For the command's duration: SIGTERM raises :class:`Terminated`, and SIGINT raises ``KeyboardInterrupt``
+    even where it was inherited ignored (a shell's background job); the previous handlers come back on
+    return. Only in the main thread (Python delivers signals there alone)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    if previous[signal.SIGINT] in (signal.SIG_IGN, signal.SIG_DFL, None):
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with warnings.catch_warnings():           # restored on return: callers keep their own warning display
+        with _stop_signals(), warnings.catch_warnings():   # both restored on return
             if os.environ.get("MATEDIT_DEBUG") != "1":
                 warnings.showwarning = _show_warning
             with open_cluster(cluster_settings_from(args), progress=not getattr(args, "no_progress", False)):
@@ -271,15 +308,18 @@ def main(argv=None) -> int:
     except UserError as exc:
         print(f"matedit: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("matedit: interrupted; nothing was written", file=sys.stderr)
-        return 130
-    except Exception as exc:  # internal error
-        if os.environ.get("MATEDIT_DEBUG") == "1":
-            raise
-        print(f"matedit: internal error: {type(exc).__name__}: {exc} (set MATEDIT_DEBUG=1 for the traceback)",
+    except (KeyboardInterrupt, Exception) as caught:
+        exc = interrupt_cause(caught)           # also one that Dr.Jit wrapped while it traced a loop
+        if exc is None:
+            if os.environ.get("MATEDIT_DEBUG") == "1":
+                raise
+            print(f"matedit: internal error: {type(caught).__name__}: {caught} (set MATEDIT_DEBUG=1 for the "
+                  "traceback)", file=sys.stderr)
+            return 1
+        name, code = ("SIGTERM", 128 + signal.SIGTERM) if isinstance(exc, Terminated) else ("Ctrl-C", 130)
+        print(f"matedit: interrupted ({name}); nothing was written (a re-run goes on from the cached passes)",
               file=sys.stderr)
-        return 1
+        return code
 
 
 if __name__ == "__main__":

@@ -35,3 +35,18 @@ def _restore(cls, args, state):
     error.args = args
     error.__dict__.update(state)
     return error
+
+
+def interrupt_cause(exc: BaseException) -> KeyboardInterrupt | None:
+    """The ``KeyboardInterrupt`` (Ctrl-C, or the CLI's SIGTERM) behind ``exc``, or None.
+
+    A signal that arrives while Dr.Jit traces a loop body in Python (``dr.while_loop``, Mitsuba's integrators)
+    reaches the caller as a ``RuntimeError`` ("dr.while_loop(): encountered an exception") whose cause is the
+    interrupt; whoever handles interrupts looks through such wrappers with this."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None

@@ -11,13 +11,16 @@ Conventions: radiance is HxWx3 float32 linear Rec.709; PNGs hold display sRGB (:
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import dataclasses
 import enum
 import errno
+import hashlib
 import json
 import math
 import os
 import secrets
+import shutil
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -30,6 +33,9 @@ from .errors import UserError
 
 __all__ = [
     "atomic_write",
+    "all_or_none",
+    "file_sha256",
+    "verify_sha256",
     "write_exr",
     "read_exr",
     "read_exr_channels",
@@ -53,14 +59,42 @@ def _os_reason(exc: OSError) -> str:
     return exc.strerror or type(exc).__name__
 
 
+_NO_SPACE_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+_NO_SPACE_TEXTS = ("No space left on device", "Disk quota exceeded")
+
+
+def _no_space(exc: BaseException) -> bool:
+    """Whether a failed write ran out of disk space: an ``OSError`` with ENOSPC/EDQUOT, or a library's own
+    error that says so (OpenEXR raises ``RuntimeError("... No space left on device.")``)."""
+    if isinstance(exc, OSError) and exc.errno in _NO_SPACE_ERRNOS:
+        return True
+    return isinstance(exc, (OSError, RuntimeError, ValueError)) and any(t in str(exc) for t in _NO_SPACE_TEXTS)
+
+
+def _no_space_error(target: Path, exc: BaseException) -> UserError:
+    folder = target.parent
+    try:
+        free = f"{shutil.disk_usage(folder).free / 2 ** 20:.1f} MiB free"
+    except OSError:
+        free = "free space unknown"
+    return UserError(target, f"no space left on {folder} ({free}; nothing was written, an earlier file there is "
+                     "unchanged)", "free space there or choose another -o / output folder")
+
+
+#: The writes of the innermost :func:`all_or_none` block, committed when it ends: (tmp, target, overwrite).
+_PENDING: contextvars.ContextVar = contextvars.ContextVar("matedit_pending_writes", default=None)
+
+
 @contextlib.contextmanager
 def all_or_none() -> Iterator:
-    """Write several outputs as one: all of them, or none.
+    """Write several outputs as one: all of them, or none, and an earlier set in their place kept intact.
 
     Yields ``keep(path) -> path``; pass it the path of every file written inside the block (the writers of
-    this module return it). If the block raises, every kept file is removed before the error propagates,
-    so a failed command leaves no partial set of outputs. Each file is still written atomically on its
-    own (:func:`atomic_write`).
+    this module return it). Inside the block, :func:`atomic_write` only writes each file's temporary copy;
+    the renames onto the targets happen together when the block ends without error. If the block raises
+    (a full disk, an interrupt), every temporary copy is removed and the targets are untouched: an earlier
+    output of the same names survives whole. A kept file written some other way is removed. A block inside
+    another joins it (committed with the outer one).
 
     Examples
     --------
@@ -68,16 +102,45 @@ def all_or_none() -> Iterator:
     ...     keep(write_exr(out / "a.exr", img))
     ...     keep(write_json(out / "a.json", meta))
     """
+    outer = _PENDING.get()
+    pending = outer if outer is not None else []
+    start = len(pending)
+    token = _PENDING.set(pending) if outer is None else None
     written: list[Path] = []
 
     def keep(path):
         written.append(Path(path))
         return path
 
+    def drop(entries) -> None:
+        for tmp, _, _ in entries:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
+
     try:
         yield keep
     except BaseException:
+        mine = pending[start:]
+        del pending[start:]
+        drop(mine)
+        deferred = {target for _, target, _ in mine}
         for p in written:
+            if p not in deferred:
+                p.unlink(missing_ok=True)
+        raise
+    finally:
+        if token is not None:
+            _PENDING.reset(token)
+    if outer is not None:
+        return
+    committed: list[Path] = []
+    try:
+        for i, (tmp, target, overwrite) in enumerate(pending):
+            _commit(tmp, target, overwrite=overwrite)
+            committed.append(target)
+    except BaseException:
+        drop(pending[len(committed):])
+        for p in committed:
             p.unlink(missing_ok=True)
         raise
 
@@ -109,6 +172,8 @@ def atomic_write(path: PathLike, *, overwrite: bool = True) -> Iterator[str]:
     Notes
     -----
     If the body raises, the temporary file is removed and the exception propagates; ``path`` is untouched.
+    A write that runs out of disk space is a :class:`UserError` ("no space left on FOLDER"), the earlier
+    ``path`` intact. Inside :func:`all_or_none` the rename waits for the end of that block.
     With ``overwrite=False`` the final step is a hard link, which fails if another process created
     ``path`` meanwhile (plain rename where the file system has no hard links). Atomic with respect to
     readers and to failures of this process; no ``fsync``, so not against power loss.
@@ -137,14 +202,22 @@ def atomic_write(path: PathLike, *, overwrite: bool = True) -> Iterator[str]:
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 & ~umask, like open()
         os.close(fd)
     except OSError as exc:
+        if _no_space(exc):
+            raise _no_space_error(target, exc) from exc
         raise UserError(target, f"cannot write in the folder {str(folder)!r} ({_os_reason(exc)})",
                         "choose a folder you can write to, or fix its permissions") from exc
     try:
         yield str(tmp)
+        pending = _PENDING.get()
+        if pending is not None:                 # inside all_or_none: renamed with the others when it ends
+            pending.append((tmp, target, overwrite))
+            return
         _commit(tmp, target, overwrite=overwrite)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if not isinstance(exc, UserError) and _no_space(exc):
+            raise _no_space_error(target, exc) from exc         # a full disk is the user's to fix
         raise
 
 
@@ -170,6 +243,34 @@ def _commit(tmp: Path, target: Path, *, overwrite: bool) -> None:
     except OSError as exc:
         raise UserError(target, f"cannot write this file ({_os_reason(exc)})",
                         "check the path and its permissions, or choose another output path") from exc
+
+
+def file_sha256(path: PathLike) -> str:
+    """SHA-256 (hex) of a file's bytes, read in blocks: the checksum a cache stores beside its data files."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def verify_sha256(path: PathLike, expected: str | None) -> str | None:
+    """Why the file at ``path`` does not hold the bytes whose SHA-256 is ``expected``, or None if it does.
+
+    A cache entry stores :func:`file_sha256` of its data file when it is written and checks it with this on
+    every read, so a truncated file or a flipped byte (a full disk, a crash of the file system, a bad copy)
+    is found and the entry is computed again rather than read wrong. Returns ``"missing"``,
+    ``"unreadable (...)"``, ``"no checksum stored"`` or ``"hash mismatch"``.
+    """
+    if not expected:
+        return "no checksum stored"
+    try:
+        actual = file_sha256(path)
+    except FileNotFoundError:
+        return "missing"
+    except OSError as exc:
+        return f"unreadable ({_os_reason(exc)})"
+    return None if actual == expected else "hash mismatch"
 
 
 # --------------------------------------------------------------------------------------------------------
