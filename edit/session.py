@@ -569,6 +569,10 @@ class EditSession:
         if paint.shape != (h, w):
             raise UserError(paint.source, f"the paint is {paint.shape[1]}x{paint.shape[0]}, the render is {w}x{h}",
                             f"paint at {w}x{h}")
+        if not self.scene_data.lights:
+            raise UserError(paint.source, "the scene has no light, so no material can show the painted colour "
+                            "(every render of it is black)", "add a <emitter type=\"point\"> or \"spot\" to the "
+                            "scene, then paint on its render")
         if mode == "indirect" and not self.has_indirect:
             raise UserError("--mode indirect", "the indirect edit needs the PRC indirect light (caches > 0)",
                             f"run with --caches N (e.g. {PRCSettings.caches}) or use --mode direct")
@@ -650,6 +654,9 @@ class EditSession:
         timings["steps_s"] = steps
         timings["renderer_s"] = steps.get("renderer", 0.0)
         timings["editor_s"] = timings["edit_s"] - timings["renderer_s"]
+        whole = _unreachable_paint_note(paint, plans, after, es.exposure)
+        if whole is not None:
+            notes.append(whole)                            # one note for the paint, not one per object
         for e in edits:
             if e.mode == "translucent":
                 m = e.info["medium"]
@@ -665,7 +672,7 @@ class EditSession:
                                  f"thickness allows the diffusion profile ({translucent.MIN_THICKNESS_MFP:g} mean "
                                  "free paths at least); the longest admissible one was kept")
                 continue
-            if e.clamped_fraction > 0.01:
+            if e.clamped_fraction > 0.01 and whole is None:
                 where = "painted pixels" if e.mode == "direct" else "edit samples (hit records it was solved on)"
                 extra = (f", {e.info['residual_delta_e_median_unreachable']:.2f} on the unreachable pixels"
                          if e.mode == "direct" else "")
@@ -677,6 +684,32 @@ class EditSession:
             warnings.warn(n, stacklevel=2)
         return EditResult(edits=edits, warnings=notes, before=before, after=after, timings=timings,
                           painted_delta_e=painted)
+
+
+def _unreachable_paint_note(paint: Paint, plans, after: np.ndarray, exposure: float) -> str | None:
+    """The warning of a paint that is unreachable on every pixel it paints, or None.
+
+    Only direct edits decide per pixel whether the paint is reachable (:meth:`DirectPlan.unreachable_pixels`:
+    no BRDF with kd + ks <= 1 at an admissible exponent shows the painted colour there, and the closest one is
+    visibly off, ΔE2000 > 1); a stroke with an indirect or translucent edit is judged by those edits' own
+    notes. The note names the paint, the colour it asks for and the nearest colour reachable -- what the
+    after-render shows there (medians over the painted pixels, display sRGB)."""
+    if not plans or not all(isinstance(p, DirectPlan) for p in plans):
+        return None
+    painted = np.concatenate([p.factors.pixels for p in plans])
+    unreachable = np.concatenate([p.unreachable_pixels() for p in plans])
+    if painted.size == 0 or np.setdiff1d(painted, unreachable).size:
+        return None
+    asked = np.median(paint.srgb.reshape(-1, 3)[painted], axis=0)
+    nearest = np.median(display(after.reshape(-1, 3)[painted], exposure=exposure), axis=0)
+    return (f"{paint.source}: the paint is unreachable on every painted pixel: it asks for {_hex(asked)} (median), "
+            f"brighter or more saturated than any BRDF with kd + ks <= 1 shows under this scene's light; the "
+            f"nearest reachable colour, kept, is {_hex(nearest)} (median of the after-render); paint that colour "
+            "or a darker, less saturated one (or brighten the light) to reach it")
+
+
+def _hex(srgb) -> str:
+    return "#" + "".join(f"{int(round(255 * min(max(float(c), 0.0), 1.0))):02x}" for c in srgb)
 
 
 def _same_medium(a: TranslucentMedium, b: TranslucentMedium) -> bool:

@@ -30,6 +30,7 @@ import numpy as np
 from matedit.core.errors import UserError
 
 from . import phong
+from .diagnostics import warn_unlit
 from .lights import PointLight, scene_lights
 from .variant import use_variant
 
@@ -584,6 +585,7 @@ def load_scene(path, *, res: tuple[int, int] | None = None, validate: bool = Tru
         if not scene.emitters():
             warnings.warn(f"{desc.path}: the scene has no light, so every render of it is black "
                           "(add a <emitter type=\"point\"> or \"spot\")", UserWarning, stacklevel=2)
+        warn_unlit(scene, desc.path, desc.lines_by_id)     # a light aimed at nothing
     return scene
 
 

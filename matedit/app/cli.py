@@ -268,6 +268,17 @@ def _show_warning(message, category, filename, lineno, file=None, line=None) -> 
     print(f"matedit: warning: {message}", file=file or sys.stderr)
 
 
+def _once(show):
+    """``show`` for each warning text the first time only (the command's several loads of one scene)."""
+    shown: set = set()
+
+    def once(message, category, filename, lineno, file=None, line=None):
+        if str(message) not in shown:
+            shown.add(str(message))
+            show(message, category, filename, lineno, file, line)
+    return once
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised by :func:`main`'s handler: a ``KeyboardInterrupt`` so that it takes Ctrl-C's clean way
     out (partial outputs removed, a render's passes kept for a re-run, a cluster's tasks cancelled)."""
@@ -302,7 +313,7 @@ def main(argv=None) -> int:
     try:
         with _stop_signals(), warnings.catch_warnings():   # both restored on return
             if os.environ.get("MATEDIT_DEBUG") != "1":
-                warnings.showwarning = _show_warning
+                warnings.showwarning = _once(_show_warning)         # a scene loaded thrice warns once
             with open_cluster(cluster_settings_from(args), progress=not getattr(args, "no_progress", False)):
                 return args.run(args)
     except UserError as exc:

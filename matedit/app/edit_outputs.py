@@ -13,6 +13,7 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -88,10 +89,12 @@ def write_edit_outputs(outdir, session: EditSession, before: np.ndarray, after: 
         shapes = {session.names[o]: session.scene_data.shapes[o] for o in session.maps}
         media = {session.names[o]: m for o, m in session.media.items()}
         write_edited_scene(session.description, maps, shapes, staging, relative_to=outdir, media=media)
-        loaded = reference.load_scene(staging / "scene.xml", res=w_h)     # it must load back (validated)
-        # ... and render in matedit as the session rendered it: the fast path's direct light of the written
-        # scene (maps read back from disk) against the session's own.
-        reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
+        with warnings.catch_warnings():     # the input scene's warnings were shown; not again for its copy
+            warnings.simplefilter("ignore")
+            loaded = reference.load_scene(staging / "scene.xml", res=w_h)     # it must load back (validated)
+            # ... and render in matedit as the session rendered it: the fast path's direct light of the written
+            # scene (maps read back from disk) against the session's own.
+            reloaded = EditSession(staging / "scene.xml", settings, res=w_h, caches=0)
         diff = np.abs(reloaded.render() - gb.resolve(session.base.direct_radiance())).max(axis=-1)
         # A mesh written subdivided (edit.maps) gets a new ray-tracing structure: a ray grazing an edge of the
         # room may land on the neighbouring surface. Those pixels are counted apart, not compared.
