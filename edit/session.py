@@ -654,7 +654,7 @@ class EditSession:
         timings["steps_s"] = steps
         timings["renderer_s"] = steps.get("renderer", 0.0)
         timings["editor_s"] = timings["edit_s"] - timings["renderer_s"]
-        whole = _unreachable_paint_note(paint, plans, after, es.exposure)
+        whole = _unreachable_paint_note(paint, plans, after, de, es.exposure)
         if whole is not None:
             notes.append(whole)                            # one note for the paint, not one per object
         for e in edits:
@@ -686,14 +686,15 @@ class EditSession:
                           painted_delta_e=painted)
 
 
-def _unreachable_paint_note(paint: Paint, plans, after: np.ndarray, exposure: float) -> str | None:
+def _unreachable_paint_note(paint: Paint, plans, after: np.ndarray, de: np.ndarray, exposure: float) -> str | None:
     """The warning of a paint that is unreachable on every pixel it paints, or None.
 
     Only direct edits decide per pixel whether the paint is reachable (:meth:`DirectPlan.unreachable_pixels`:
     no BRDF with kd + ks <= 1 at an admissible exponent shows the painted colour there, and the closest one is
     visibly off, ΔE2000 > 1); a stroke with an indirect or translucent edit is judged by those edits' own
     notes. The note names the paint, the colour it asks for and the nearest colour reachable -- what the
-    after-render shows there (medians over the painted pixels, display sRGB)."""
+    after-render shows there (medians over the painted pixels, display sRGB) -- and the residual ``de`` (the
+    after-render's ΔE2000 to the paint, HxW)."""
     if not plans or not all(isinstance(p, DirectPlan) for p in plans):
         return None
     painted = np.concatenate([p.factors.pixels for p in plans])
@@ -702,10 +703,12 @@ def _unreachable_paint_note(paint: Paint, plans, after: np.ndarray, exposure: fl
         return None
     asked = np.median(paint.srgb.reshape(-1, 3)[painted], axis=0)
     nearest = np.median(display(after.reshape(-1, 3)[painted], exposure=exposure), axis=0)
-    return (f"{paint.source}: the paint is unreachable on every painted pixel: it asks for {_hex(asked)} (median), "
+    residual = float(np.median(de.reshape(-1)[painted]))
+    return (f"{paint.source}: the paint is not reachable on any painted pixel: it asks for {_hex(asked)} (median), "
             f"brighter or more saturated than any BRDF with kd + ks <= 1 shows under this scene's light; the "
-            f"nearest reachable colour, kept, is {_hex(nearest)} (median of the after-render); paint that colour "
-            "or a darker, less saturated one (or brighten the light) to reach it")
+            f"nearest reachable colour, kept, is {_hex(nearest)} (median; residual of the after-render: median "
+            f"ΔE2000 {residual:.2f} in the paint); paint that colour or a darker, less saturated one (or brighten "
+            "the light) to reach it")
 
 
 def _hex(srgb) -> str:

@@ -9,9 +9,24 @@ or changing any of these, misses the cache; nothing has to be invalidated by han
 Each entry is two files in the cache folder (:func:`cache_dir`: ``$MATEDIT_CACHE`` if set; in a source
 checkout ``<checkout>/.cache/references``, gitignored; for an installed package the user's cache folder,
 ``platformdirs.user_cache_dir("matedit")/references``, e.g. ``~/.cache/matedit/references`` on Linux): ``<key>.npz`` (``image``, ``half_a``, ``half_b``, float32 HxWx3) and ``<key>.json`` (the
-result's metadata and the key's inputs). Both are written atomically (a temporary file in the same folder,
-then ``os.replace``), the JSON last: an entry exists once its JSON does, so a reader never sees a partial
-one and concurrent writers of the same key just replace each other's identical result.
+result's metadata, the key's inputs and ``npz_sha256``, the SHA-256 of the npz). Both are written atomically
+(a temporary file in the same folder, then ``os.replace``), the JSON last: an entry exists once its JSON
+does, so a reader never sees a partial one and concurrent writers of the same key just replace each other's
+identical result. A write that fails (a full disk) leaves neither file.
+
+**Corruption.** Every read checks the npz against ``npz_sha256``
+(:func:`matedit.core.imageio.verify_sha256`); a truncated file or a flipped byte, or an entry that cannot
+be read, is a miss with a warning ("cached reference KEY is corrupted (hash mismatch); rendering it
+again"), and the entry is rendered and replaced. (Entries written before the checksum existed are read
+unchecked.)
+
+**Interrupted renders.** A miss rendered in-process keeps its completed passes in ``<key>.partial.npz``
+(:class:`PassCheckpoint`; ``key`` of the render's inputs and stages): after a pass (as often as saving
+costs at most a tenth of the render) and on Ctrl-C / SIGTERM. The next run of the same render -- whoever
+holds the claim next -- goes on from them, and its image is the same bits as an uninterrupted one (the
+float64 sums of the passes are restored and the next passes added in order). The checkpoint is deleted once
+the entry is stored. ``matedit render --method reference`` keeps its passes the same way
+(:func:`render_checkpoint`). Passes rendered on a cluster are not checkpointed.
 
 On a miss for a surface scene, every depth-split stage comes out of the same passes at no extra cost, so
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.

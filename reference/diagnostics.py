@@ -16,8 +16,9 @@ does: the light reaches nothing. With 4096 rays, a surface that a light sees und
 
 :func:`unlit_translucent_objects` finds the translucent objects (a shape with an interior medium) that no
 light reaches directly: rays from each light *to* :data:`OBJECT_POINTS` seeded points on the object's surface
-(``Shape.sample_position``), inside a spot light's cone only, whose first hit is another object for every
-point and light. Such an object shows only the light other surfaces bounce into it (often black in the
+(``Shape.sample_position``), inside a spot light's cone only, whose first hit is an opaque object for every
+point and light (a translucent object met first passes light on through its medium, so it does not count as
+hiding). Such an object shows only the light other surfaces bounce into it (often black in the
 fast path's translucent stage), legal but rarely meant. Aiming at the object's own points makes the test
 independent of how small it looks from the light.
 """
@@ -94,6 +95,8 @@ def unlit_translucent_objects(scene, *, points: int = OBJECT_POINTS, seed: int =
     if not objects or not lights:
         return [shapes[i].id() or f"unnamed {shapes[i].class_name()}" for i in objects]
     rng = np.random.default_rng(seed)
+    # A translucent boundary met first lets the light on (through its medium): it does not hide the object.
+    media = np.array([int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shapes[i]))[0]) for i in objects])
     out = []
     for i in objects:
         shape = shapes[i]
@@ -115,8 +118,7 @@ def unlit_translucent_objects(scene, *, points: int = OBJECT_POINTS, seed: int =
             ray.maxt = mi.Float(dist * (1 + 1e-3))
             si = scene.ray_intersect(ray)
             hit = dr.reinterpret_array(mi.UInt32, si.shape).numpy()
-            own = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape))[0])
-            if np.any(inside & np.asarray(si.is_valid().numpy(), dtype=bool) & (hit == own)):
+            if np.any(inside & np.asarray(si.is_valid().numpy(), dtype=bool) & np.isin(hit, media)):
                 reached = True
                 break
         if not reached:

@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 
 from matedit.app.cli import main
+from matedit.core.errors import UserError
 from matedit.core.imageio import read_exr
 
 from .conftest import ROOT, scene_xml
@@ -203,6 +204,14 @@ def test05_full_disk_fails_cleanly_and_keeps_the_earlier_output(small_disk, tmp_
     assert f"no space left on {small_disk}" in lines[0] and "choose another -o" in lines[0], err
     assert {p.name: p.read_bytes() for p in small_disk.iterdir() if p.name != "filler"} == earlier
     assert _leftovers(small_disk) == []
+    # The reference cache on that disk: the entry cannot be stored; neither of its files is left.
+    from reference.cache import cached_reference
+    monkeypatch.setenv("MATEDIT_CACHE", str(small_disk / "cache"))
+    with pytest.warns(UserWarning, match="cannot keep a checkpoint"), \
+            pytest.raises(UserError, match=f"no space left on {small_disk / 'cache'}"):
+        cached_reference(CORNELL, "direct", res=(64, 64), spp=4, progress=False)
+    assert [p.name for p in (small_disk / "cache").iterdir() if not p.name.endswith(".lock")] == []
+    assert {p.name: p.read_bytes() for p in small_disk.iterdir() if p.name not in ("filler", "cache")} == earlier
 
 
 _FILL = r"""

@@ -122,11 +122,11 @@ def test04_a_paint_unreachable_on_every_pixel(color, exposure, warns, tmp_path, 
     code, _, err = _run(["edit", ROOT / "scenes" / "cornell.xml", "--paint", paint, "--res", "32x32", "--caches", "0",
                          "--exposure", exposure, "-o", tmp_path / "e"], capsys)
     assert code == 0, err
-    whole = [ln for ln in _warnings(err) if "unreachable on every painted pixel" in ln]
+    whole = [ln for ln in _warnings(err) if "not reachable on any painted pixel" in ln]
     if warns:
         assert len(whole) == 1 and str(paint) in whole[0] and "asks for #ffffff" in whole[0], err
         nearest = re.search(r"nearest reachable colour, kept, is (#[0-9a-f]{6})", whole[0]).group(1)
         assert nearest != "#ffffff"
-        assert not [ln for ln in _warnings(err) if "not reachable with kd + ks <= 1" in ln], err   # once, not per object
+        assert not [ln for ln in _warnings(err) if "not reachable with kd + ks <= 1 on" in ln], err   # once, not per object
     else:
         assert whole == [], err
