@@ -26,7 +26,7 @@ costs at most a tenth of the render) and on Ctrl-C / SIGTERM. The next run of th
 holds the claim next -- goes on from them, and its image is the same bits as an uninterrupted one (the
 float64 sums of the passes are restored and the next passes added in order). The checkpoint is deleted once
 the entry is stored. ``matedit render --method reference`` keeps its passes the same way
-(:func:`render_checkpoint`). Passes rendered on a cluster are not checkpointed.
+(:func:`render_checkpoint`), on a cluster too (the passes merged in order are what is kept).
 
 On a miss for a surface scene, every depth-split stage comes out of the same passes at no extra cost, so
 all four (``direct``, ``indirect1``, ``indirect``, ``full``) are stored.
@@ -383,20 +383,18 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
         media = describe_scene(scene_path).has_media
         stages = [stage] if media or stage not in _DEPTHSPLIT_STAGES else list(_DEPTHSPLIT_STAGES)
         t0 = time.perf_counter()
-        checkpoint = None
+        checkpoint = PassCheckpoint(folder, _render_inputs(shash, stages, res, settings, variant))
         if cluster is not None:
             results = render_reference_stages_on(cluster, scene_path, stages, settings, res=res, variant=variant,
-                                                 progress=progress)
+                                                 progress=progress, checkpoint=checkpoint)
         else:
             if scene is None:
                 scene = _load_scene(scene_path, res)
-            checkpoint = PassCheckpoint(folder, _render_inputs(shash, stages, res, settings, variant))
             results = render_reference_stages(scene, stages, settings, progress=progress, checkpoint=checkpoint)
         for s, result in results.items():
             s_inputs = _key_inputs(shash, s, res, settings, variant)
             _store(folder, cache_key(s_inputs), s_inputs, result)
-        if checkpoint is not None:
-            checkpoint.discard()
+        checkpoint.discard()
         if progress:
             print(f"reference cache: rendered {key} ({'+'.join(stages)}, {res[0]}x{res[1]}, {settings.spp} spp) in "
                   f"{time.perf_counter() - t0:.1f} s (pid {os.getpid()})", file=sys.stderr)

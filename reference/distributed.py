@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -43,8 +44,8 @@ from pathlib import Path
 
 from matedit.core.cluster import Cluster, version_fingerprint
 
-from .render import (ReferenceResult, ReferenceSettings, PassSums, check_memory, check_stages, pass_layout,
-                     plan_passes, render_pass)
+from .render import (PassSaver, ReferenceResult, ReferenceSettings, PassSums, check_memory, check_stages,
+                     pass_layout, plan_passes, render_pass)
 from .scene import describe_scene, load_scene, scene_hash
 from .variant import use_variant
 
@@ -135,7 +136,7 @@ def pass_task_keys(digest: str, res, variant: str, stages, settings: ReferenceSe
 
 def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: ReferenceSettings | None = None, *,
                                res: tuple[int, int] | None = None, variant: str | None = None,
-                               progress: bool = True, passes=None) -> dict[str, ReferenceResult]:
+                               progress: bool = True, passes=None, checkpoint=None) -> dict[str, ReferenceResult]:
     """:func:`reference.render.render_reference_stages` of the scene file at ``scene_path``, its passes run as
     tasks on ``cluster`` and merged in pass order: the same result, bitwise (module docstring).
 
@@ -152,6 +153,9 @@ def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: R
         Mitsuba variant of the client and every worker (default as :func:`reference.use_variant`).
     progress : bool
         A bar of passes done / total.
+    checkpoint : object, optional
+        As :func:`reference.render.render_reference_stages`: the passes an interrupted run kept are not
+        submitted again, the merged ones are kept as they come (and on an interrupt); the same image bitwise.
 
     Returns
     -------
@@ -176,28 +180,40 @@ def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: R
     bundle = bundle_scene(scene_path)
     del scene
 
-    t_start = time.perf_counter()
+    if checkpoint is not None and (settings.time_budget_s is not None or settings.target_noise_relmse is not None):
+        raise ValueError("render_reference_stages_on: a checkpoint needs a fixed spp")
+    sums = checkpoint.load(stages, settings, layout) if checkpoint is not None else None
+    if sums is not None:
+        print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
+              file=sys.stderr)
+    sums = sums or PassSums(stages, settings)
+    saver = PassSaver(checkpoint, sums.passes)
+    t_start = time.perf_counter() - sum(sums.pass_times)
     remote = cluster.share(bundle, key=f"matedit-scene-{bundle.digest}-{version_fingerprint()['source']}")
     keys = pass_task_keys(bundle.digest, (width, height), variant, stages, settings, layout)
     futures = [cluster.submit(render_pass_task, remote, (width, height), variant, stages, asdict(settings), i, n,
-                              key=k) for (i, n), k in zip(enumerate(layout), keys)]
-    sums = PassSums(stages, settings)
+                              key=k) for (i, n), k in zip(enumerate(layout), keys) if i >= sums.passes]
     waiting: dict = {}
     result_bytes = 0
     done = False
-    for index, p in cluster.as_completed(futures, label=f"reference {'+'.join(stages)} passes",
+    try:
+        for _, p in cluster.as_completed(futures, label=f"reference {'+'.join(stages)} passes",
                                          progress=progress):
-        waiting[index] = p
-        result_bytes += sum(img.nbytes for img in p.images.values())
-        while sums.passes in waiting:                              # merge in pass order only
-            sums.add(waiting.pop(sums.passes))
-            over_budget = (settings.time_budget_s is not None and sums.passes >= 2
-                           and time.perf_counter() - t_start > settings.time_budget_s)
-            if sums.below_noise_target() or over_budget:
-                done = True
+            waiting[p.index] = p
+            result_bytes += sum(img.nbytes for img in p.images.values())
+            while sums.passes in waiting:                              # merge in pass order only
+                sums.add(waiting.pop(sums.passes))
+                saver.after_pass(sums, last=sums.passes == len(layout))
+                over_budget = (settings.time_budget_s is not None and sums.passes >= 2
+                               and time.perf_counter() - t_start > settings.time_budget_s)
+                if sums.below_noise_target() or over_budget:
+                    done = True
+                    break
+            if done:
                 break
-        if done:
-            break
+    except KeyboardInterrupt:
+        saver.save(sums)                                # the passes merged so far: a re-run goes on from them
+        raise
     results = sums.results(method, time.perf_counter() - t_start, width, height)
     info = {"workers": len(cluster.workers), "tasks": len(futures), "passes_merged": sums.passes,
             "bundle_bytes": bundle.nbytes, "result_bytes_per_task": result_bytes // max(1, len(futures))}

@@ -71,6 +71,7 @@ __all__ = [
     "render_pass",
     "PassSums",
     "check_memory",
+    "PassSaver",
 ]
 
 #: Stages with a reference image, in pipeline order (from the stage table, :mod:`matedit.core.stages`).
@@ -586,7 +587,7 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
               file=sys.stderr)
     sums = sums or PassSums(stages, settings)
-    saver = _Saver(checkpoint, sums.passes)
+    saver = PassSaver(checkpoint, sums.passes)
     stop = False                                        # on_pass asked to stop
     t_start = time.perf_counter() - sum(sums.pass_times)
     bar = tqdm(total=settings.spp, initial=sums.spp_done, unit="spp", file=sys.stderr, disable=not progress,
@@ -617,7 +618,7 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     return sums.results(plan.method, time.perf_counter() - t_start, width, height)
 
 
-class _Saver:
+class PassSaver:
     """When to save a checkpoint (:func:`render_reference_stages`): after a pass once ten times the last
     save's duration has passed since it (not after the last pass: the result is stored then), and on demand."""
 

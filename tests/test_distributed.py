@@ -14,6 +14,8 @@ A local cluster of 2 single-threaded worker processes (``processes=True``), as o
 - test05: an interrupted client (SIGINT, i.e. Ctrl-C) cancels its submitted passes on the scheduler.
 - test06: a worker with other code is refused, at connection and per task.
 - test07: two clients missing the same reference-cache entry at once render it once (the claim).
+- test08: the passes an interrupted in-process render kept are resumed on the cluster: only the rest are
+  submitted, and the image is the uninterrupted one, bitwise.
 """
 from __future__ import annotations
 
@@ -237,3 +239,24 @@ def test07_cache_claim_renders_once(tmp_path, monkeypatch):
         t.join()
     assert len(calls) == 1 and len(results) == 2
     assert np.array_equal(results[0].image, results[1].image)
+
+
+@pytest.mark.slow
+def test08_checkpoint_resumed_on_the_cluster(cluster, tmp_path, monkeypatch):
+    from reference import render
+    res, settings = (24, 24), ReferenceSettings(spp=12, pass_spp=2, seed=5)
+    stages = ["direct", "indirect1", "indirect", "full"]
+    whole = _in_process(CORNELL, stages, settings, res)
+    monkeypatch.setenv("MATEDIT_CACHE", str(tmp_path / "cache"))          # the client's checkpoint only
+    checkpoint = ref_cache.render_checkpoint(CORNELL, stages, res, settings, reference.use_variant())
+    real = render.render_pass
+    monkeypatch.setattr(render, "render_pass", lambda scene, plan, index, spp, seed: (
+        (_ for _ in ()).throw(KeyboardInterrupt) if index == 3 else real(scene, plan, index, spp, seed)))
+    with pytest.raises(KeyboardInterrupt):
+        render.render_reference_stages(reference.load_scene(CORNELL, res=res), stages, settings, progress=False,
+                                       checkpoint=checkpoint)
+    monkeypatch.setattr(render, "render_pass", real)
+    resumed = render_reference_stages_on(cluster, CORNELL, stages, settings, res=res, progress=False,
+                                         checkpoint=checkpoint)
+    assert resumed["full"].timings["cluster"]["tasks"] == 3              # passes 3, 4, 5 of 6
+    _assert_same(whole, resumed)

@@ -125,15 +125,13 @@ def cmd_render(args) -> int:
     variant, scene_path, paths, scene, load_s = _open_render(args)
     settings = ReferenceSettings(spp=args.spp, seed=args.seed, time_budget_s=args.time_budget)
     cluster = active_cluster()
-    checkpoint = None
-    if cluster is None:                         # an interrupted render's passes are kept for the re-run
-        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
-        checkpoint = render_checkpoint(scene_path, [args.stage], res, settings, variant)
+    res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
+    checkpoint = render_checkpoint(scene_path, [args.stage], res, settings, variant)   # kept for a re-run
+    if cluster is None:
         result = render_reference(scene, args.stage, settings, progress=not args.no_progress, checkpoint=checkpoint)
     else:                                       # the same passes as tasks, merged in order: the same image
-        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
         result = render_reference_stages_on(cluster, scene_path, [args.stage], settings, res=res, variant=variant,
-                                            progress=not args.no_progress)[args.stage]
+                                            progress=not args.no_progress, checkpoint=checkpoint)[args.stage]
 
     sidecar = {
         "scene": str(scene_path), "scene_hash": scene_hash(scene_path), "stage": args.stage,
