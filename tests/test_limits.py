@@ -111,3 +111,17 @@ def test05_reference_estimate_bounds_the_measured_peak():
     slope = (large["growth"] - small["growth"]) / (512 ** 2 - 256 ** 2)
     assert abs(large["per_pixel"] / slope - 1) < 0.25              # measured: 680 vs 639 bytes per pixel
     assert small["growth"] <= small["estimate"] and large["growth"] <= large["estimate"]  # measured 53/112, 179/245 MB
+
+
+def test06_cache_count_refused_through_the_cli_with_the_count_that_fits(tmp_path, monkeypatch, capsys):
+    """The fast path's radiance caches (approx.budget's layout estimate) read the same available memory: with
+    2 GiB, 200,000 caches are refused before the cold start, naming the count that fits."""
+    from approx import budget
+    monkeypatch.setenv(limits.MEMORY_ENV, "2G")
+    assert budget.available_bytes() == 2 << 30
+    code = main(["render", str(CORNELL), "--method", "approx", "--stage", "full", "--res", "32x32",
+                 "--caches", "200000", "-o", str(tmp_path / "f.exr")])
+    line = _one_error_line(capsys.readouterr().err)
+    assert code == 2 and line.startswith("matedit: error: --caches 200000:"), line
+    fit = int(line.split("use --caches ")[1].split(" ")[0])
+    assert 100 <= fit < 200000 and list(tmp_path.iterdir()) == []
