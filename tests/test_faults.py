@@ -271,3 +271,35 @@ def test07_a_corrupted_entry_is_found_said_and_rendered_again(damage, tmp_path, 
     assert again.image.tobytes() == first.image.tobytes()      # rendered again: the same seed, the same image
     assert cache.cached_reference(scene, "direct", res=(16, 16), spp=4, progress=False) is not None
     assert calls == [1]                                        # the replaced entry is whole again: a hit
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "delete"])
+def test08_a_corrupted_report_section_is_said_and_computed_again(damage, tmp_path):
+    """The report's section cache checks each image file against the SHA-256 stored with the section: a
+    damaged file is said and the section computed again (never shown wrong); an intact one is re-used."""
+    from matedit.app.report.cache import SectionCache
+
+    calls = []
+
+    def compute(sink):
+        calls.append(1)
+        img = np.linspace(0.0, 1.0, 8 * 8 * 3, dtype=np.float32).reshape(8, 8, 3)
+        return {"image": sink.radiance("approx", img)}
+
+    inputs = {"section": "fault-test", "damage": damage}
+    first = SectionCache(tmp_path, recompute=False, progress=False, exposure=1.0).get_or_compute("t", inputs, compute)
+    again = SectionCache(tmp_path, recompute=False, progress=False, exposure=1.0).get_or_compute("t", inputs, compute)
+    assert len(calls) == 1 and again["image"] == first["image"]            # intact: re-used
+    files = [tmp_path / f for f in first["_files"]]
+    assert files and all(f.is_file() for f in files)
+    victim = files[0]
+    blob = victim.read_bytes()
+    if damage == "truncate":
+        victim.write_bytes(blob[: len(blob) // 2])
+    elif damage == "flip":
+        victim.write_bytes(blob[:10] + bytes([blob[10] ^ 0x01]) + blob[11:])
+    else:
+        victim.unlink()
+    with pytest.warns(UserWarning, match="corrupted"):
+        SectionCache(tmp_path, recompute=False, progress=False, exposure=1.0).get_or_compute("t", inputs, compute)
+    assert len(calls) == 2 and victim.read_bytes() == blob                 # computed again, the same bytes

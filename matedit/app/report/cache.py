@@ -11,6 +11,11 @@ what changed. Cached timings are those of the run that measured them (the report
 computes it into a private folder and returns its record and its image files as bytes; the client stores each
 section (images, then its JSON) as soon as it finishes. The cache stays the source of truth: a run that
 crashes or is interrupted keeps every section stored before, and the re-run computes only the others.
+
+**Checked on read.** A section's JSON stores the SHA-256 of each of its image files
+(:func:`matedit.core.imageio.file_sha256`); a read verifies them (:func:`~matedit.core.imageio.verify_sha256`),
+so a truncated or altered file (a full disk, a bad copy of the folder) is said, and the section is computed
+again rather than shown wrong. The JSON itself is written atomically; an unreadable one is a miss too.
 """
 from __future__ import annotations
 
@@ -19,6 +24,7 @@ import hashlib
 import json
 import tempfile
 import time
+import warnings
 import zlib
 from pathlib import Path
 
@@ -26,7 +32,7 @@ import mitsuba as mi
 import numpy as np
 
 from matedit.core.cluster import active_cluster
-from matedit.core.imageio import atomic_write, json_safe, write_exr, write_json
+from matedit.core.imageio import atomic_write, file_sha256, json_safe, verify_sha256, write_exr, write_json
 
 from ..bench import log_progress
 
@@ -246,16 +252,25 @@ class SectionCache:
         if not self.recompute and path.is_file():
             try:
                 data = json.loads(path.read_text())
-                if all((self.out_dir / f).is_file() for f in data.get("_files", [])):
-                    self.hits += 1
-                    log_progress(f"[report] {label}: cached", self.progress)
-                    return data
-            except (OSError, ValueError):
-                pass
+            except (OSError, ValueError) as exc:
+                warnings.warn(f"report section {label}: the cached section {path.name} is unreadable ({exc}); "
+                          "computing it again")
+                return None
+            sums = data.get("_sha256") or {}
+            for f in data.get("_files", []):
+                reason = verify_sha256(self.out_dir / f, sums.get(f))
+                if reason is not None:
+                    warnings.warn(f"report section {label}: the cached section's file {f} is corrupted ({reason}); "
+                                  "computing it again")
+                    return None
+            self.hits += 1
+            log_progress(f"[report] {label}: cached", self.progress)
+            return data
         return None
 
     def _store(self, key: str, label: str, data: dict, files: list, seconds: float) -> dict:
-        data = json_safe({**data, "_files": list(files), "_computed_s": seconds,
+        sums = {f: file_sha256(self.out_dir / f) for f in files}
+        data = json_safe({**data, "_files": list(files), "_sha256": sums, "_computed_s": seconds,
                           "_computed_at": time.strftime("%Y-%m-%d %H:%M:%S"), "_key": key})
         self.folder.mkdir(parents=True, exist_ok=True)
         write_json(self.folder / f"{key}.json", data)
