@@ -47,7 +47,7 @@ from tqdm import tqdm
 
 from matedit.core import stages as stage_table
 from matedit.core.errors import UserError
-from matedit.core.metrics import RELMSE_EPS
+from matedit.core.metrics import RELMSE_EPS, halves_relmse
 from matedit.core.timing import KernelCounter, count_compiled  # the relMSE regulariser, DESIGN.md section 5
 
 from .integrators import BINS, INTEGRATOR_VERSION, unsupported_content
@@ -193,30 +193,9 @@ def pass_seed(seed: int, index: int) -> int:
 
 def noise_relmse(half_a: np.ndarray, half_b: np.ndarray, image: np.ndarray, *,
                  spp_a: int = 1, spp_b: int = 1, eps: float = RELMSE_EPS) -> float:
-    """Estimated relMSE of ``image`` (the mean of both halves) against its expectation.
-
-    Per pixel and channel, the halves are independent means of ``n_a`` and ``n_b`` samples of variance
-    ``s^2``, and ``image = (n_a a + n_b b) / n`` with ``n = n_a + n_b``. Then ``E[(a - b)^2] =
-    s^2 (1/n_a + 1/n_b) = s^2 n / (n_a n_b)`` and ``Var(image) = s^2 / n``, hence
-
-        Var(image) = E[(a - b)^2] * n_a n_b / n^2           (= E[(a - b)^2] / 4 for equal halves),
-
-    and the estimate is ``mean((a - b)^2 n_a n_b / n^2 / (image^2 + eps))``: the relMSE of DESIGN.md
-    section 5, ``(t - r)^2 / (r^2 + eps)``, with the full image as ``r`` (less noisy than either half).
-
-    Parameters
-    ----------
-    half_a, half_b, image : ndarray
-        Arrays of the same shape.
-    spp_a, spp_b : int
-        Samples in each half (only their ratio matters; default equal).
-    eps : float
-        The relMSE regulariser (0.01).
-    """
-    n = spp_a + spp_b
-    a, b, r = (np.asarray(x, dtype=np.float64) for x in (half_a, half_b, image))
-    var = (a - b) ** 2 * (spp_a * spp_b / n ** 2)
-    return float(np.mean(var / (r ** 2 + eps)))
+    """Estimated relMSE of ``image`` (the mean of both halves) against its expectation: the relMSE noise
+    floor, :func:`matedit.core.metrics.halves_relmse` (its one home; the derivation is there)."""
+    return halves_relmse(half_a, half_b, image, spp_a=spp_a, spp_b=spp_b, eps=eps)
 
 
 # --- what to render -----------------------------------------------------------------------------------

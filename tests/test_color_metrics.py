@@ -327,3 +327,49 @@ def test19_error_map_image():
         metrics.error_map_image(np.array([[np.nan, 0.0]]))
     with pytest.raises(ValueError, match="HxW map"):
         metrics.error_map_image(np.zeros((3, 3, 3)))
+
+
+# --------------------------------------------------------------------------------------------------------
+# Noise floors
+# --------------------------------------------------------------------------------------------------------
+
+def _estimates(mu, sigma, spp, count, rng):
+    """``count`` independent Monte Carlo means of ``spp`` samples each, per pixel N(mu, sigma^2)."""
+    return [np.clip(mu + rng.standard_normal(mu.shape) * sigma / np.sqrt(spp), 0, None) for _ in range(count)]
+
+
+def test20_noise_floor_against_independent_estimates():
+    """The relMSE floor from two halves of n/2 samples is the relMSE an exact image scores against their
+    mean, and half what an independent n-sample estimate scores; FLIP/SSIM of the halves bound what an
+    independent n-sample estimate scores (closed form + independent draws, not the halves themselves)."""
+    rng = np.random.default_rng(7)
+    yy, xx = np.mgrid[0:64, 0:64] / 64.0
+    mu = np.stack([0.2 + 0.6 * xx, 0.3 + 0.4 * yy, 0.5 + 0 * xx], axis=2)
+    sigma, n = 0.3, 64
+    a, b, other = _estimates(mu, sigma, n // 2, 2, rng) + _estimates(mu, sigma, n, 1, rng)
+    ref = (a + b) / 2
+    fl = metrics.noise_floor(a, b, spp_a=n // 2, spp_b=n // 2)
+    assert set(fl) == set(metrics.compare(ref, ref))
+    expected = float(np.mean(sigma ** 2 / n / (mu ** 2 + metrics.RELMSE_EPS)))    # closed form of Var(ref)/(mu^2+eps)
+    assert abs(fl["relmse"] / expected - 1) < 0.05                                 # measured ratio 1.005
+    exact = metrics.relmse(mu, ref)                                                # an exact image against ref
+    assert abs(exact / fl["relmse"] - 1) < 0.1                                     # measured 1.06 (ref in the denominator)
+    pt = metrics.compare(other, ref)                                               # path tracing at the ref's spp
+    assert abs(pt["relmse"] / fl["relmse"] - 2) < 0.2                              # measured 2.07
+    assert pt["flip"] <= fl["flip"] and pt["ssim"] >= fl["ssim"]                   # measured 0.094 <= 0.121, 0.45 >= 0.31
+    assert metrics.at_floor("flip", pt["flip"], fl["flip"]) and metrics.at_floor("ssim", pt["ssim"], fl["ssim"])
+    assert abs(fl["rmse"] ** 2 / float(np.mean(sigma ** 2 / n)) - 1) < 0.05        # measured 0.984
+    # Unequal halves: the n_a n_b / n^2 weight keeps the estimate of Var(ref) unbiased.
+    a3, = _estimates(mu, sigma, n // 4, 1, rng)
+    b3, = _estimates(mu, sigma, 3 * n // 4, 1, rng)
+    fl3 = metrics.noise_floor(a3, b3, spp_a=n // 4, spp_b=3 * n // 4)
+    assert abs(fl3["relmse"] / expected - 1) < 0.08                                # measured 1.03
+
+
+def test21_at_floor_rule():
+    assert metrics.at_floor("relmse", 1.9e-3, 1e-3) and not metrics.at_floor("relmse", 2.1e-3, 1e-3)
+    assert metrics.at_floor("ssim", 0.985, 0.99) and not metrics.at_floor("ssim", 0.97, 0.99)
+    assert not metrics.at_floor("flip", 0.01, 0.0) and not metrics.at_floor("flip", 0.01, None)
+    assert not metrics.at_floor("flip", 0.01, float("nan"))
+    with pytest.raises(ValueError, match="spp_a"):
+        metrics.halves_relmse(np.ones((2, 2)), np.ones((2, 2)), np.ones((2, 2)), spp_a=0)

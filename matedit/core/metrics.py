@@ -38,11 +38,18 @@ __all__ = [
     "robust_max",
     "error_map_image",
     "compare",
+    "halves_relmse",
+    "noise_floor",
+    "at_floor",
+    "FLOOR_FACTOR",
     "RELMSE_EPS",
 ]
 
 #: The ε of relMSE, DESIGN.md §5: keeps dark reference pixels from dominating.
 RELMSE_EPS = 0.01
+
+#: A metric within this factor of its noise floor is "at floor" (:func:`at_floor`).
+FLOOR_FACTOR = 2.0
 
 #: SSIM window (scikit-image's default, uniform 7x7); images must be at least this large.
 _SSIM_WIN = 7
@@ -387,3 +394,102 @@ def compare(test, ref, *, mask=None, exposure: float = 1.0) -> dict[str, float]:
         "ssim": ssim(t, r, exposure=exposure, mask=mask),
         "flip": flip(t, r, exposure=exposure, mask=mask)[0],
     }
+
+
+# --------------------------------------------------------------------------------------------------------
+# Noise floors: what a metric shows of the reference's own noise
+# --------------------------------------------------------------------------------------------------------
+
+def halves_relmse(half_a, half_b, image, *, spp_a: int = 1, spp_b: int = 1, eps: float = RELMSE_EPS) -> float:
+    """Estimated relMSE of ``image`` (the mean of two independent halves) against its expectation.
+
+    Per pixel and channel, the halves are independent means of ``n_a`` and ``n_b`` samples of variance
+    ``s^2`` and ``image = (n_a a + n_b b) / n``, ``n = n_a + n_b``. Then ``E[(a - b)^2] = s^2 (1/n_a +
+    1/n_b) = s^2 n / (n_a n_b)`` and ``Var(image) = s^2 / n``, hence
+
+        Var(image) = E[(a - b)^2] * n_a n_b / n^2           (= E[(a - b)^2] / 4 for equal halves),
+
+    and the estimate is ``mean((a - b)^2 n_a n_b / n^2 / (image^2 + eps))``: the relMSE of DESIGN.md
+    section 5 with the full image as the denominator's ``r`` (less noisy than either half).
+
+    Parameters
+    ----------
+    half_a, half_b, image : array_like
+        Arrays of the same shape.
+    spp_a, spp_b : int
+        Samples in each half (only their ratio matters; default equal).
+    eps : float
+        The relMSE regulariser.
+    """
+    if spp_a <= 0 or spp_b <= 0:
+        raise ValueError(f"spp_a and spp_b must be > 0, got {spp_a}, {spp_b}.")
+    n = spp_a + spp_b
+    a, b, r = (np.asarray(x, dtype=np.float64) for x in (half_a, half_b, image))
+    if not a.shape == b.shape == r.shape or a.size == 0:
+        raise ValueError(f"halves and image must be non-empty and of one shape, got {a.shape}, {b.shape}, {r.shape}.")
+    var = (a - b) ** 2 * (spp_a * spp_b / n ** 2)
+    return float(np.mean(var / (r ** 2 + eps)))
+
+
+def noise_floor(half_a, half_b, *, spp_a: int = 1, spp_b: int = 1, exposure: float = 1.0,
+                mask=None) -> dict[str, float]:
+    """The noise floor of every metric of :func:`compare` against a reference made of two independent halves.
+
+    Any image judged against a noisy reference ``r = mu + e`` (``mu`` its expectation, ``e`` its noise) sees
+    that noise: for a test ``t`` independent of ``e``, ``E[(t - r)^2] = (t - mu)^2 + Var(r)``. So
+
+    * ``relmse``: ``Var(r) / (r^2 + eps)`` estimated from the halves (:func:`halves_relmse`: their squared
+      difference times ``n_a n_b / n^2``, a quarter for equal halves, since the halves differ with 4x the
+      variance of the full estimate against its expectation). It is scaled to the full sample count: the
+      relMSE an exact image would score against this reference. Path tracing with the reference's own spp
+      (independent samples) is expected at twice it; an approximation whose error is ``b`` (bias) scores
+      about ``b + floor``.
+    * ``rmse``: the same scaling on the squared error, ``sqrt(mean((a - b)^2) n_a n_b / n^2)``.
+    * ``flip`` and ``ssim``: FLIP and SSIM of one half against the other. They are not linear in the noise's
+      variance, so there is no sound scaling to the full count: each half holds half the samples, so the value
+      is an *upper bound* (for SSIM a lower bound) of what two independent images with the reference's spp
+      would score, i.e. of what path tracing at the reference's spp scores against it.
+
+    Parameters
+    ----------
+    half_a, half_b : array_like
+        HxWx3 linear radiance, the reference's two independent halves.
+    spp_a, spp_b : int
+        Samples in each half.
+    exposure : float
+        Display exposure of FLIP and SSIM.
+    mask : ndarray of bool, optional
+        HxW pixels to score.
+
+    Returns
+    -------
+    dict
+        ``{"relmse", "rmse", "flip", "ssim"}`` (the keys of :func:`compare`).
+    """
+    a, b = _check_pair(half_a, half_b, rgb=True)
+    m = _check_mask(mask, a.shape)
+    n = spp_a + spp_b
+    image = (spp_a * a + spp_b * b) / n
+    scale = spp_a * spp_b / n ** 2
+    if m is None:
+        rel = halves_relmse(a, b, image, spp_a=spp_a, spp_b=spp_b)
+    else:
+        m3 = np.repeat(m[..., None], 3, axis=2)
+        rel = halves_relmse(a[m3], b[m3], image[m3], spp_a=spp_a, spp_b=spp_b)
+    return {
+        "relmse": rel,
+        "rmse": float(np.sqrt(np.mean(_pixels((a - b) ** 2, m)) * scale)),
+        "flip": flip(a, b, exposure=exposure, mask=mask)[0],
+        "ssim": ssim(a, b, exposure=exposure, mask=mask),
+    }
+
+
+def at_floor(metric: str, value: float, floor: float | None, *, factor: float = FLOOR_FACTOR) -> bool:
+    """Whether ``value`` of ``metric`` lies within ``factor`` of its noise floor (:func:`noise_floor`): the
+    metric then says more about the reference's noise than about the image judged. SSIM, a similarity, is
+    compared as ``1 - SSIM``. False where there is no floor (None or not finite) or the floor is 0."""
+    if floor is None or not np.isfinite(floor) or value is None or not np.isfinite(value):
+        return False
+    if metric == "ssim":
+        return bool(1.0 - value <= factor * max(1.0 - floor, 0.0)) and floor < 1.0
+    return bool(floor > 0 and value <= factor * floor)
