@@ -30,6 +30,9 @@ import pytest
 from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries, speedup_lines, speedups
 from matedit.app.cli import main
 from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
+from matedit.app.report.charts import chart_figure
+from matedit.app.report.settings import ReportSettings
+from matedit.app.report.speed import speed_configs, speed_series
 from reference.scene import describe_scene
 from reference.variants import scene_variant
 
@@ -245,11 +248,21 @@ def test03_bad_input_exits_2_and_writes_nothing(bad, tmp_path, capsys):
 # --------------------------------------------------------------------------------------------------------
 
 def test04_chart_speedup_and_sweep_spec():
-    svg = svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0]},
+    svg = svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0], "point_labels": ["p", "q", "r"]},
                      {"label": "b", "x": [2, 20], "y": [float("nan"), 3e-3], "status": ["ok", "fails"]}],
-                    title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")], notes=["n"])
-    assert svg.startswith('<svg class="chart"') and svg.count("<circle") == 2 + 1 + 1   # two a, one b + its ring
+                    title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")], bands=[(1e-3, 2e-3, "at floor")],
+                    notes=["n"])
+    assert svg.startswith('<svg class="chart"') and "<?xml" not in svg and "<metadata" not in svg
     assert "nan" not in svg.lower() and "inf" not in svg.lower()
+    # text stays text (svg.fonttype none); the zero and the NaN are left out: two labels, p and q
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    for t in ("t", "x", "y", "floor", "at floor", "n", "a", "b", "fails (ring)"):
+        assert t in texts, (t, texts)
+    assert len(re.findall(r'<g id="point-label-[0-9a-f]{8}-\d+">', svg)) == 2
+    assert svg == svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0], "point_labels": ["p", "q", "r"]},
+                             {"label": "b", "x": [2, 20], "y": [float("nan"), 3e-3], "status": ["ok", "fails"]}],
+                            title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")],
+                            bands=[(1e-3, 2e-3, "at floor")], notes=["n"]), "the chart's SVG must be deterministic"
     assert "no data" in svg_chart([{"x": [], "y": []}], title="t", xlabel="x", ylabel="y")
 
     curve = [{"spp": 1, "s": 1.0, "relmse": 1.0, "flip": 0.3}, {"spp": 4, "s": 4.0, "relmse": 0.25, "flip": 0.2}]
@@ -267,6 +280,42 @@ def test04_chart_speedup_and_sweep_spec():
         "equal-relMSE speedup, per edit (warm)", "equal-FLIP speedup, per edit (warm)",
         "equal-relMSE speedup, first frame (cold start included)", "equal-FLIP speedup, first frame (cold start included)"]
     assert parse_sweeps("alpha:1,100 light") == (("alpha", (1, 100)), ("light", (0.3, 0.1, 0.01, 0.001)))
+
+
+def _speed_data():
+    """A speed section shaped as the 256x256 Cornell run's: the default settings' points, whose three shadow-map
+    variations (4000/32/512, /1024, /2048) lie within 5 % of each other in time and 0.5 % in error (where the
+    hand-drawn chart printed their labels on top of each other), and a path-tracing curve 1..1024 spp."""
+    cfgs = speed_configs(ReportSettings())
+    warm = {(12000, 32, 256): 2.34, (1000, 32, 256): 0.9, (4000, 32, 256): 1.5, (4000, 16, 256): 1.2,
+            (4000, 32, 512): 1.52, (4000, 32, 1024): 1.55, (4000, 32, 2048): 1.6}
+    err = {(12000, 32, 256): 0.0460, (1000, 32, 256): 0.052, (4000, 32, 256): 0.0480, (4000, 16, 256): 0.049,
+           (4000, 32, 512): 0.0478, (4000, 32, 1024): 0.0477, (4000, 32, 2048): 0.0476}
+    pts = [{"config": {"caches": c, "lumitexel": n, "shadow": r}, "warm_s": warm[(c, n, r)], "cold_s": 26 + warm[(c, n, r)],
+            "compile_s": 10.0, "relmse": 0.06 * err[(c, n, r)], "flip": err[(c, n, r)], "warm_compiled": [0]}
+           for c, n, r in cfgs]
+    path = [{"spp": 2 ** k, "s": 0.045 * 2 ** k, "relmse": 0.3 / 2 ** k, "flip": 0.5 / 2 ** (k / 2.5)} for k in range(11)]
+    return {"scene": "scenes/cornell.xml", "res": [256, 256], "points": pts, "path": path,
+            "speedup": speedups(path, pts[0]),
+            "reference": {"spp": 1024, "noise_relmse": 1.1e-3, "floors": {"relmse": 1.1e-3, "flip": 0.029}}}
+
+
+def test04c_point_labels_do_not_overlap():
+    """The speed chart's point labels, measured with matplotlib's renderer as drawn: no two boxes meet and
+    each lies inside the axes; every label has its point-label gid."""
+    sp = _speed_data()
+    for metric in ("flip", "relmse"):
+        fig, labels = chart_figure(**speed_series(sp, metric))
+        renderer = fig.canvas.get_renderer()
+        boxes = [t.get_window_extent(renderer) for t in labels]
+        assert len(labels) == len(sp["points"]) + len(sp["path"])
+        assert {t.get_text() for t in labels} >= {"4000/32/512", "4000/32/1024", "4000/32/2048", "1024"}
+        assert all(t.get_gid().startswith("point-label-") for t in labels)
+        hits = [(labels[i].get_text(), labels[j].get_text()) for i in range(len(boxes)) for j in range(i)
+                if boxes[i].overlaps(boxes[j])]
+        assert hits == [], f"{metric}: overlapping point labels {hits}"
+        axes = fig.axes[0].get_window_extent(renderer)
+        assert all(axes.x0 <= b.x0 and b.x1 <= axes.x1 and axes.y0 <= b.y0 and b.y1 <= axes.y1 for b in boxes)
 
 
 def test04b_bench_entries_compare():

@@ -12,7 +12,7 @@ import html
 import math
 from pathlib import Path
 
-from matedit.core.metrics import flip, relmse
+from matedit.core.metrics import FLOOR_FACTOR, at_floor, flip, noise_floor, relmse
 from reference.cache import cached_reference
 
 from ..bench import measure_approx, measure_path_tracing, release_memory, speedup_lines, speedups
@@ -21,7 +21,7 @@ from .charts import svg_chart
 from .html import num, table
 from .settings import ReportSettings
 
-__all__ = ["speed_configs", "speed_sections", "speed_html"]
+__all__ = ["speed_configs", "speed_sections", "speed_series", "speed_html", "reference_floors"]
 
 
 def speed_configs(s: ReportSettings) -> list[tuple[int, int, int]]:
@@ -33,6 +33,12 @@ def speed_configs(s: ReportSettings) -> list[tuple[int, int, int]]:
     cfg = [own] + [(c, own[1], own[2]) for c in s.speed_caches] + [(base, n, own[2]) for n in s.speed_lumitexel]
     cfg += [(base, own[1], r) for r in s.speed_shadow]
     return list(dict.fromkeys(cfg))
+
+
+def reference_floors(ref, exposure: float) -> dict:
+    """The noise floor of every metric against reference ``ref`` (:func:`matedit.core.metrics.noise_floor`
+    of its two halves)."""
+    return noise_floor(ref.half_a, ref.half_b, spp_a=ref.half_spp[0], spp_b=ref.half_spp[1], exposure=exposure)
 
 
 def _speed_point(scene_path, s: ReportSettings, cfg, ref_image, warm_runs: int) -> dict:
@@ -67,35 +73,67 @@ def speed_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportS
                                                     spp_list=spp_list, max_total_s=s.pt_max_s, seed=s.seed,
                                                     exposure=s.exposure, stop_below=rounded, progress=progress)})
     default = points[0]
+    floors = reference_floors(ref, s.exposure)
+    at_ref = [p for p in pt["curve"] if p["spp"] == ref.spp]
+    check = ({"spp": ref.spp, "flip": at_ref[0]["flip"], "flip_floor": floors["flip"],
+              "within": bool(at_ref[0]["flip"] <= floors["flip"]),
+              "relmse_over_floor": at_ref[0]["relmse"] / floors["relmse"] if floors["relmse"] > 0 else None}
+             if at_ref else None)
+    for p in points + pt["curve"]:
+        p["at_floor"] = {m: at_floor(m, p[m], floors[m]) for m in ("relmse", "flip")}
     return {"scene": str(scene_path), "points": points, "path": pt["curve"], "speedup": speedups(pt["curve"], default),
-            "reference": {"spp": ref.spp, "noise_relmse": ref.noise_relmse}, "res": list(s.res)}
+            "reference": {"spp": ref.spp, "noise_relmse": ref.noise_relmse, "floors": floors,
+                          "path_at_reference_spp": check}, "res": list(s.res)}
+
+
+def _lab(c) -> str:
+    return f'{c["caches"]}/{c["lumitexel"]}/{c["shadow"]}'
+
+
+def speed_series(sp: dict, metric: str) -> dict:
+    """The arguments of :func:`~matedit.app.report.charts.svg_chart` for one metric (``flip`` or ``relmse``)
+    of a speed section: approx warm and cold points, the path-tracing curve, the reference's noise floor (a
+    dashed line) and the band within :data:`~matedit.core.metrics.FLOOR_FACTOR` of it."""
+    pts, path = sp["points"], sp["path"]
+    name = {"flip": "FLIP", "relmse": "relMSE"}[metric]
+    floor = (sp["reference"].get("floors") or {}).get(metric)
+    if floor is None and metric == "relmse":
+        floor = sp["reference"]["noise_relmse"]
+    series = [{"label": "approx, warm re-render (an edit)", "x": [p["warm_s"] for p in pts],
+               "y": [p[metric] for p in pts], "line": False, "point_labels": [_lab(p["config"]) for p in pts]},
+              {"label": "approx cold (first image)", "x": [p["cold_s"] for p in pts], "y": [p[metric] for p in pts],
+               "line": False, "color": "#aaaaaa"},
+              {"label": "Mitsuba path tracing (spp)", "x": [p["s"] for p in path], "y": [p[metric] for p in path],
+               "point_labels": [f"{p['spp']}" for p in path], "color": "#d62728"}]
+    what = "halves' FLIP, upper bound" if metric == "flip" else "an exact image's relMSE"
+    hl = [(floor, f"noise floor ({what})", "#444444")] if floor else []
+    bands = [(floor, FLOOR_FACTOR * floor, f"at floor (within {FLOOR_FACTOR:g}x)", "#2ca02c")] if floor else []
+    return {"series": series, "title": f"{name} against time, {Path(sp['scene']).name} {sp['res'][0]}x{sp['res'][1]}",
+            "xlabel": "time (s, log)", "ylabel": f"{name} (log)", "hlines": hl, "bands": bands,
+            "notes": [line for line in speedup_lines(sp["speedup"]) if name in line], "notes_at": "lower left"}
 
 
 def speed_html(sp: dict) -> str:
-    """The two charts (FLIP, relMSE against time) and the table of every point."""
+    """The two charts (FLIP, relMSE against time) and the table of every point, each value beside its floor."""
     pts, path = sp["points"], sp["path"]
     base = pts[0]["config"]
+    lab = _lab
+    charts = [svg_chart(**speed_series(sp, m)) for m in ("flip", "relmse")]
+    floors = sp["reference"].get("floors") or {"relmse": sp["reference"]["noise_relmse"]}
 
-    def lab(c):
-        return f'{c["caches"]}/{c["lumitexel"]}/{c["shadow"]}'
-
-    lines = speedup_lines(sp["speedup"])
-    charts = []
-    for m, name in (("flip", "FLIP"), ("relmse", "relMSE")):
-        series = [{"label": "approx, warm re-render after a BRDF change", "x": [p["warm_s"] for p in pts],
-                   "y": [p[m] for p in pts], "line": False, "point_labels": [lab(p["config"]) for p in pts]},
-                  {"label": "approx cold (first image)", "x": [p["cold_s"] for p in pts], "y": [p[m] for p in pts],
-                   "line": False, "color": "#aaaaaa"},
-                  {"label": "Mitsuba path tracing", "x": [p["s"] for p in path], "y": [p[m] for p in path],
-                   "point_labels": [f"{p['spp']}" for p in path], "color": "#d62728"}]
-        hl = [(sp["reference"]["noise_relmse"], "reference noise floor")] if m == "relmse" else []
-        charts.append(svg_chart(series, title=f"{name} against time, {Path(sp['scene']).name} "
-                                f"{sp['res'][0]}x{sp['res'][1]}", xlabel="time (s, log)", ylabel=f"{name} (log)",
-                                hlines=hl, notes=[line for line in lines if name in line]))
+    def val(p, m):
+        mark = " (at floor)" if (p.get("at_floor") or {}).get(m) else ""
+        return f"{num(p[m])}{mark}"
     rows = [[html.escape(lab(p["config"])) + (" (report's)" if i == 0 else ""), num(p["warm_s"]), num(p["cold_s"]),
-             num(p["compile_s"]), num(p["relmse"]), num(p["flip"]), html.escape(str(p["warm_compiled"]))]
+             num(p["compile_s"]), val(p, "relmse"), val(p, "flip"), html.escape(str(p["warm_compiled"]))]
             for i, p in enumerate(pts)]
-    rows += [[f"path tracing {p['spp']} spp", num(p["s"]), "", "", num(p["relmse"]), num(p["flip"]), ""] for p in path]
+    rows += [[f"path tracing {p['spp']} spp", num(p["s"]), "", "", val(p, "relmse"), val(p, "flip"), ""] for p in path]
+    rows.append(["noise floor of the reference", "", "", "", num(floors.get("relmse")), num(floors.get("flip")), ""])
+    chk = sp["reference"].get("path_at_reference_spp")
+    check = (f'Check: path tracing at the reference\'s own {chk["spp"]} spp scores FLIP {num(chk["flip"])} against '
+             f'it, {"within" if chk["within"] else "ABOVE"} the FLIP floor {num(chk["flip_floor"])}; its relMSE is '
+             f'{num(chk["relmse_over_floor"])}x the relMSE floor (2 expected: both images carry the same noise). '
+             if chk else "")
     when = min(p.get("_computed_at", "") for p in pts)
     return (f'<div class="row">{charts[0]}{charts[1]}</div>'
             + table(rows, ["setting", "warm s", "cold s", "compile s", "relMSE", "FLIP", "warm kernels compiled"])
@@ -104,4 +142,8 @@ def speed_html(sp: dict) -> str:
               f'<code>full</code> after a BRDF change (what an edit costs); cold: new renderer to first image, '
               f'compilation included. Path tracing: Mitsuba <code>path</code>/<code>volpath</code>, same machine and '
               f'variant, after a compile warm-up. Errors against the cached reference ({sp["reference"]["spp"]} spp), '
-              f'whose own noise bounds how low path tracing can go. Measured {html.escape(when)}.</p>')
+              f'whose own noise bounds how low anything can go: the dashed line is that noise floor (for relMSE, '
+              f'the relMSE an exact image would score, from the squared difference of the reference\'s two '
+              f'independent halves over 4; for FLIP, the FLIP of one half against the other, an upper bound since '
+              f'each half has half the samples) and the shaded band reaches {FLOOR_FACTOR:g}x above it: a point in '
+              f'the band is "at floor", its error is mostly the reference\'s. {check}Measured {html.escape(when)}.</p>')
