@@ -60,7 +60,7 @@ from .render import STAGES, ReferenceResult, ReferenceSettings, render_reference
 from .scene import describe_scene, load_scene, parse_resolution, scene_hash
 from .variant import use_variant
 
-__all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "CACHE_FORMAT"]
+__all__ = ["cache_dir", "clear_cache", "cache_key", "cached_reference", "find_cached_reference", "CACHE_FORMAT"]
 
 #: Bumped when the layout of the stored files changes.
 CACHE_FORMAT = 1
@@ -192,6 +192,37 @@ def claim_entry(folder: Path, key: str, cluster: Cluster | None = None):
         handle.close()
 
 
+def _entry(scene_path, stage, res, spp, seed, variant, settings):
+    """Check the arguments of :func:`cached_reference` and compute its entry's key (the scene is loaded only
+    when ``res`` is None, to read its film size)."""
+    if stage not in STAGES:
+        raise UserError(f"--stage {stage}", "there is no reference for this stage",
+                        f"use one of {', '.join(STAGES)}")
+    variant = use_variant(variant)
+    base = settings or ReferenceSettings()
+    if base.time_budget_s is not None or base.target_noise_relmse is not None:
+        raise UserError("settings", "a cached reference cannot stop on a time budget or noise target",
+                        "give a fixed spp (and no time_budget_s / target_noise_relmse)")
+    settings = ReferenceSettings(**{**asdict(base), "spp": int(spp), "seed": int(seed)}).validate()
+    scene_path = Path(scene_path)
+    shash = scene_hash(scene_path)
+    scene = None
+    if res is None:
+        scene = _load_scene(scene_path, None)
+        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
+    inputs = _key_inputs(shash, stage, res, settings, variant)
+    return variant, settings, scene_path, shash, scene, res, inputs, cache_key(inputs)
+
+
+def find_cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp: int, seed: int = 0,
+                          variant: str | None = None, settings: ReferenceSettings | None = None,
+                          ) -> ReferenceResult | None:
+    """The entry :func:`cached_reference` would return with these arguments if it is in the cache, else None
+    (nothing is rendered: for a caller that chooses among cached sample counts)."""
+    *_, key = _entry(scene_path, stage, res, spp, seed, variant, settings)
+    return _load(cache_dir(), key)
+
+
 def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp: int, seed: int = 0,
                      variant: str | None = None, regenerate: bool = False, progress: bool = True,
                      settings: ReferenceSettings | None = None, cluster: Cluster | None = None) -> ReferenceResult:
@@ -233,26 +264,10 @@ def cached_reference(scene_path, stage: str, *, res: tuple[int, int] | None, spp
     UserError
         For a bad scene, stage or setting.
     """
-    if stage not in STAGES:
-        raise UserError(f"--stage {stage}", "there is no reference for this stage",
-                        f"use one of {', '.join(STAGES)}")
-    variant = use_variant(variant)
-    base = settings or ReferenceSettings()
-    if base.time_budget_s is not None or base.target_noise_relmse is not None:
-        raise UserError("settings", "a cached reference cannot stop on a time budget or noise target",
-                        "give a fixed spp (and no time_budget_s / target_noise_relmse)")
-    settings = ReferenceSettings(**{**asdict(base), "spp": int(spp), "seed": int(seed)}).validate()
-    scene_path = Path(scene_path)
-    shash = scene_hash(scene_path)
-
+    variant, settings, scene_path, shash, scene, res, inputs, key = _entry(scene_path, stage, res, spp, seed, variant,
+                                                                           settings)
     folder = cache_dir()
     cluster = cluster if cluster is not None else active_cluster()
-    scene = None
-    if res is None:
-        scene = _load_scene(scene_path, None)
-        res = tuple(int(v) for v in scene.sensors()[0].film().crop_size())
-    inputs = _key_inputs(shash, stage, res, settings, variant)
-    key = cache_key(inputs)
     if not regenerate:
         hit = _load(folder, key)
         if hit is not None:

@@ -18,18 +18,20 @@ import reference
 from matedit.core.errors import UserError
 from matedit.core.imageio import atomic_write, write_json
 from matedit.core.provenance import provenance
+from reference.cache import find_cached_reference
 from reference.scene import describe_scene, scene_hash
 
 from ..bench import log_progress
 from .cache import SectionCache
+from .converge import RefBudget, format_minutes, ladder, reference_settings, render_seconds
 from .edits import edit_sections, edits_html
 from .html import page
 from .settings import ReportSettings
 from .speed import speed_html, speed_sections
 from .stability import read_sweep_file, stability_html, stability_sections
-from .stages import scene_html, stage_sections, supported_stages
+from .stages import LADDER_STAGES, cached_ladder, scene_html, stage_sections, supported_stages
 
-__all__ = ["MARKER", "check_output_dir", "build_report", "render_html"]
+__all__ = ["MARKER", "check_output_dir", "render_plan", "build_report", "render_html"]
 
 #: Marker file of a report folder (a re-run may reuse a folder that has it).
 MARKER = ".matedit-report"
@@ -49,6 +51,64 @@ def check_output_dir(out: Path, *, overwrite: bool) -> None:
     if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
         raise UserError(out, f"cannot be written ({probe} is not a writable folder)",
                         "choose an output folder you can write to")
+
+
+def render_plan(paths, s: ReportSettings) -> dict:
+    """What the report will render before any section, from the reference cache alone: per scene and stage of
+    :data:`~matedit.app.report.stages.LADDER_STAGES`, the ladder spp already cached, or the pilot (``ref_spp``)
+    it must render and its estimated time (from the warm rate of any cached reference of the scene; stages one
+    depth-split render makes together are counted once). The 10x rule may ask for more once the approximation
+    is measured against them (with ``--ref-budget``, printed again, stage by stage, before rendering).
+
+    Returns ``{"scenes": [{"scene", "stages": {stage: {"cached": [spp...]} | {"render_spp", "estimate_s"}}}],
+    "total_s"}`` (``total_s`` None when some time is unknown)."""
+    out, total, unknown = [], 0.0, False
+    for p in paths:
+        shown = [st for st in supported_stages(p) if st in LADDER_STAGES and (s.stages is None or st in s.stages)]
+        rates, stages, renders = [], {}, set()
+        media = describe_scene(p).has_media
+        for st in shown:
+            have = cached_ladder(p, st, s)
+            stages[st] = {"cached": have}
+            for n in have:
+                r = find_cached_reference(p, st, res=tuple(s.res), spp=n, seed=s.seed, variant=s.variant,
+                                          settings=reference_settings(st))
+                rates.append((r.timings or {}).get("samples_per_s"))
+        rate = min((r for r in rates if r and r == r), default=None)         # the slowest: errs long
+        for st, info in stages.items():
+            if info["cached"]:
+                continue
+            group = st if media or st == "direct" else "depthsplit"            # one render for the depth split
+            est = render_seconds(s.ref_spp, s.res, rate) if group not in renders else 0.0
+            renders.add(group)
+            stages[st] = {"render_spp": s.ref_spp, "estimate_s": est, "shared_render": est == 0.0}
+            if est is None:
+                unknown = True
+            else:
+                total += est
+        out.append({"scene": str(p), "stages": stages})
+    return {"scenes": out, "total_s": None if unknown else total}
+
+
+def _print_plan(plan: dict, s: ReportSettings, progress: bool) -> None:
+    for sc in plan["scenes"]:
+        parts = []
+        for st, info in sc["stages"].items():
+            if info.get("cached"):
+                parts.append(f"{st} cached at {', '.join(map(str, info['cached']))} spp")
+            elif info.get("shared_render"):
+                parts.append(f"{st} from the same render")
+            else:
+                parts.append(f"{st} to render at {info['render_spp']} spp ({format_minutes(info['estimate_s'])})")
+        log_progress(f"[report] {Path(sc['scene']).name} references: " + ("; ".join(parts) or "none needed"), progress)
+    t = plan["total_s"]
+    missing = any("render_spp" in i for sc in plan["scenes"] for i in sc["stages"].values())
+    log_progress(f"[report] references to render before the sections: "
+                 + (f"{format_minutes(t)} in all" if missing else "none (all cached)")
+                 + (f"; then up to {s.ref_budget_s:.0f} s more (--ref-budget) for stages not converged by the 10x "
+                    f"rule (ladder {', '.join(map(str, ladder(s.ref_spp)[:4]))} ... spp)" if s.ref_budget_s > 0 else
+                    "; stages not converged by the 10x rule will say what converging takes (--ref-budget to render)"),
+                 progress)
 
 
 def build_report(scenes, out_dir, settings: ReportSettings | None = None, *, recompute: bool = False,
@@ -106,14 +166,22 @@ def build_report(scenes, out_dir, settings: ReportSettings | None = None, *, rec
     cache = SectionCache(out, recompute=recompute, progress=progress, exposure=s.exposure)
     work = out / ".cache" / "work"
     data: dict = {"scenes": [], "settings_obj": s, "settings": asdict(s)}
+    plan = render_plan(paths, s)
+    _print_plan(plan, s, progress)
+    data["render_plan"] = plan
+    budget = RefBudget(s.ref_budget_s)
 
     for p in paths:
         shash = scene_hash(p)
         data["scenes"].append({"scene": str(p), "scene_hash": shash,
-                               "stages": stage_sections(cache, p, shash, s, progress)})
+                               "stages": stage_sections(cache, p, shash, s, progress, budget)})
+    data["ref_budget"] = {"total_s": budget.total, "spent_s": budget.spent}
     sp = Path(s.speed_scene) if s.speed_scene else paths[0]
     if s.speed:
-        data["speed"] = speed_sections(cache, sp, scene_hash(sp), s, progress)
+        # Against the same (converged where it could be) full reference as the scene's full stage row.
+        full = [r for sc in data["scenes"] if Path(sc["scene"]) == sp for r in sc["stages"] if r["stage"] == "full"]
+        ref_spp = full[0]["ref_spp"] if full and full[0].get("ref_spp") else None
+        data["speed"] = speed_sections(cache, sp, scene_hash(sp), s, progress, ref_spp=ref_spp)
     if s.stability and s.stability_sweeps:
         data["stability"] = [{"scene": str(sp), "sweeps": stability_sections(cache, sp, s, work / "scenes", progress)}]
     data["sweep_files"] = sweep_files

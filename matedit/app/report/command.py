@@ -53,6 +53,9 @@ def add_parser(subparsers):
     p.add_argument("--res", default=f"{d.res[0]}x{d.res[1]}", metavar="WxH", help="film size")
     p.add_argument("--ref-spp", type=int_at_least("--ref-spp", 2), default=d.ref_spp,
                    help="samples per pixel of the (cached) references")
+    p.add_argument("--ref-budget", type=float, default=d.ref_budget_s, metavar="SECONDS",
+                   help="seconds to spend rendering references beyond the cached ones until each stage's is "
+                        "converged by the 10x rule (total, noisiest stages first; printed before starting)")
     p.add_argument("--stages", default=None, help="comma-separated stages (default: all each scene supports)")
     p.add_argument("--caches", type=int_at_least("--caches", 8), default=d.caches, help="approx: radiance caches")
     p.add_argument("--lumitexel", type=int, default=d.lumitexel_size, help="approx: lumitexel size (8/16/32/64)")
@@ -104,7 +107,7 @@ def run(args) -> int:
     """Run ``matedit report`` with parsed arguments (UserError propagates to the CLI)."""
     stages = tuple(x.strip() for x in args.stages.split(",") if x.strip()) if args.stages else None
     settings = ReportSettings(
-        res=parse_resolution(args.res), ref_spp=args.ref_spp, stages=stages, caches=args.caches,
+        res=parse_resolution(args.res), ref_spp=args.ref_spp, ref_budget_s=args.ref_budget, stages=stages, caches=args.caches,
         lumitexel_size=args.lumitexel, shadow_res=args.shadow_res, exposure=args.exposure, seed=args.seed,
         variant=args.variant, speed=not args.no_speed, speed_scene=args.speed_scene,
         speed_caches=_ints(args.speed_caches, "--speed-caches"),

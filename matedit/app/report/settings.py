@@ -6,6 +6,7 @@ otherwise. Validation is :func:`matedit.core.settings.need`, before any work.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from approx.settings import ApproxSettings, PRCSettings, ShadowSettings
@@ -46,7 +47,11 @@ class ReportSettings:
     res : (int, int)
         Film size of the stage comparisons, the speed chart and the edits.
     ref_spp : int
-        Samples per pixel of the cached references (stages, speed chart).
+        Samples per pixel of the pilot references, the bottom of the ladder ``ref_spp * 4^k`` each stage's
+        reference climbs until converged (:mod:`matedit.app.report.converge`).
+    ref_budget_s : float
+        Seconds the report may spend rendering references beyond the cached ones to converge them (total;
+        0: none, the stage rows say what converging would take).
     stages : tuple of str or None
         Stages to show (None: every stage each scene supports).
     caches, lumitexel_size, shadow_res : int
@@ -84,6 +89,7 @@ class ReportSettings:
     """
     res: tuple = (256, 256)
     ref_spp: int = 1024
+    ref_budget_s: float = 0.0
     stages: tuple | None = None
     caches: int = PRCSettings.caches
     lumitexel_size: int = PRCSettings.lumitexel_size
@@ -123,6 +129,8 @@ class ReportSettings:
         need(self.ref_spp >= 2 and self.stability_spp >= 2 and self.edit_spp >= 2,
              "--ref-spp/--stability-spp/--edit-spp", "a reference needs at least 2 samples per pixel (its noise "
              "estimate compares two halves)", "use 2 or more")
+        need(math.isfinite(self.ref_budget_s) and self.ref_budget_s >= 0, f"--ref-budget {self.ref_budget_s}",
+             "the reference budget must be 0 or more seconds", "give e.g. --ref-budget 3600 (or leave it out)")
         known = names()
         for s in self.stages or ():
             need(s in known, f"--stages {s}", "unknown stage", f"use some of {', '.join(known)}")

@@ -51,11 +51,15 @@ def _speed_point(scene_path, s: ReportSettings, cfg, ref_image, warm_runs: int) 
     return out
 
 
-def speed_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, progress: bool) -> dict:
-    """Every point of the chart (cached or measured) and the equal-error speedups of the report's setting."""
-    ref = cached_reference(scene_path, "full", res=tuple(s.res), spp=s.ref_spp, seed=s.seed, variant=s.variant,
+def speed_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, progress: bool,
+                   ref_spp: int | None = None) -> dict:
+    """Every point of the chart (cached or measured) and the equal-error speedups of the report's setting,
+    against the ``full`` reference of ``ref_spp`` (default the report's ``ref_spp``; the driver passes the spp
+    the scene's ``full`` stage converged at)."""
+    ref_spp = int(ref_spp or s.ref_spp)
+    ref = cached_reference(scene_path, "full", res=tuple(s.res), spp=ref_spp, seed=s.seed, variant=s.variant,
                            progress=progress)
-    common = {"scene_hash": shash, "res": list(s.res), "ref_spp": s.ref_spp, "seed": s.seed, "exposure": s.exposure}
+    common = {"scene_hash": shash, "res": list(s.res), "ref_spp": ref_spp, "seed": s.seed, "exposure": s.exposure}
     points = []
     for cfg in speed_configs(s):
         label = f"speed {scene_path.name}: approx caches={cfg[0]} lumitexel={cfg[1]} shadow={cfg[2]}"
