@@ -36,6 +36,17 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
     can reach exactly, pixel by pixel (the reflection darkens and warms down the sphere, so one colour per
     stroke would not be), with ``--mode indirect``. Renderer-dependent too.
 
+``gallery_spot_blue.json`` and ``gallery_floor_reflection_spot_blue.png`` (``--recolour`` only)
+    256x256, for ``scenes/gallery.xml``, the complex scene's pair: one sculpture's colour and the glossy floor's
+    reflection of it. Both come from the approx render (``full``, 12,000 caches, seed 0) of the gallery with
+    the white Spot cow's ``kd`` changed to :data:`SPOT_BLUE_KD`. The stroke JSON is one stroke across the cow's
+    body (:data:`SPOT_BODY_STROKE`) in the median display colour of its pixels in that render (a colour the
+    cow's BRDF shows; ``--mode direct --reach object``). The PNG paints the floor pixels within
+    :data:`SPOT_REFLECTION_BOX` whose display colour that change moves by more than
+    :data:`REFLECTION_MIN_DELTA_E` ΔE2000 -- the cow's blurry reflection in the parquet -- each in its colour
+    in that render: a paint the cow reaches pixel by pixel with ``--mode indirect`` (the cow is edited, the
+    floor keeps its BRDF).
+
 Everything else here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
 script writes the same pixels. ``--check`` only compares the paint already in ``--out`` with a freshly
 generated one (exit 1 if they differ).
@@ -43,6 +54,7 @@ generated one (exit 1 if they differ).
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -54,6 +66,7 @@ from edit.session import EditSession
 from edit.settings import EditSettings
 from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_png, write_png_uint8
+from matedit.core.metrics import delta_e2000
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,6 +77,14 @@ FLOOR_DOT_COLOR = "#5a7a4a"
 TWIN_RECOLOUR = (0.5, 1.2, 1.6)
 #: The floor's specular colour in the render the glossy-source paint is taken from.
 GOLD_FLOOR_KS = (0.5, 0.25, 0.06)
+#: The gallery's Spot cow recoloured (``kd``) in the render its two paints are taken from.
+SPOT_BLUE_KD = (0.22, 0.36, 0.62)
+#: The stroke across the cow's body (pixel coordinates at 256x256).
+SPOT_BODY_STROKE = {"points": [[48, 172], [64, 180]], "radius": 5}
+#: Where the floor reflection paint may lie: (x0, y0, x1, y1), pixels at 256x256 (below and around the cow).
+SPOT_REFLECTION_BOX = (30, 180, 80, 230)
+#: The smallest ΔE2000 the recolour must move a floor pixel by for it to be painted.
+REFLECTION_MIN_DELTA_E = 2.0
 #: The glossy-source paint's strokes (pixel coordinates at 256x256): thin lines across the sphere's bottom.
 SPHERE_BOTTOM_STROKES = [{"points": [[81, 213.5 + 3 * i], [95, 213.5 + 3 * i]], "radius": 1.5} for i in range(3)]
 
@@ -103,13 +124,37 @@ def recolour(scene: Path, strokes: list, factor=(1.0, 1.0, 1.0), res: int = 256,
     return out
 
 
+def gallery_paints(res: int = 256, caches: int = 12000) -> dict:
+    """The gallery's pair (module docstring): ``{"gallery_spot_blue.json": [stroke], "gallery_floor_reflection_
+    spot_blue.png": RGBA uint8}``."""
+    session = EditSession(ROOT / "scenes" / "gallery.xml", res=(res, res), caches=caches, seed=0)
+    before = to_uint8(display(session.render()))
+    ids = session.gbuffer.object_id_image()
+    session.renderer.set_material(session.names.index("spot"), kd=SPOT_BLUE_KD)
+    after = to_uint8(display(session.render()))
+    mask, _ = rasterize_strokes([{**SPOT_BODY_STROKE, "color": "#000000"}], res, res)
+    body = mask & (ids == session.names.index("spot"))
+    colour = "#" + "".join(f"{int(v):02x}" for v in np.median(after[body], axis=0).round())
+    x0, y0, x1, y1 = SPOT_REFLECTION_BOX
+    box = np.zeros((res, res), dtype=bool)
+    box[y0:y1, x0:x1] = True
+    moved = delta_e2000(before / 255.0, after / 255.0) > REFLECTION_MIN_DELTA_E
+    floor = box & moved & (ids == session.names.index("floor"))
+    png = np.zeros((res, res, 4), dtype=np.uint8)
+    png[floor, :3] = after[floor]
+    png[floor, 3] = 255
+    return {"gallery_spot_blue.json": [{**SPOT_BODY_STROKE, "color": colour}],
+            "gallery_floor_reflection_spot_blue.png": png}
+
+
 def recolours() -> dict[str, np.ndarray]:
     """The renderer-made paints (``--recolour``; the module docstring describes each)."""
     return {"twins_left_sphere_material.png": recolour(ROOT / "scenes" / "twins.xml",
                                                        [{"points": [[64, 186], [74, 176]], "radius": 6}],
                                                        TWIN_RECOLOUR),
             "cornell_sphere_floor_reflection_gold.png": recolour(ROOT / "scenes" / "cornell.xml", SPHERE_BOTTOM_STROKES,
-                                                                 materials={"floor": {"ks": GOLD_FLOOR_KS}})}
+                                                                 materials={"floor": {"ks": GOLD_FLOOR_KS}}),
+            **gallery_paints()}
 
 
 def paints() -> dict[str, np.ndarray]:
@@ -124,16 +169,26 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="compare the paints in --out with fresh ones only")
     ap.add_argument("--recolour", action="store_true",
                     help="write the paints made from a render instead (renderer-dependent; not checked)")
+    ap.add_argument("--only", nargs="+", default=None, metavar="NAME",
+                    help="with --recolour: write only these paints (e.g. the gallery's, which take minutes)")
     args = ap.parse_args(argv)
     bad = 0
     if args.recolour:
         reference.use_variant()
-    for name, img in (recolours() if args.recolour and not args.check else paints()).items():
+    made = paints()
+    if args.recolour and not args.check:
+        made = gallery_paints() if args.only and all(n.startswith("gallery_") for n in args.only) else recolours()
+    for name, img in made.items():
+        if args.only and name not in args.only:
+            continue
         path = args.out / name
         if args.check:
             same = path.is_file() and np.array_equal(np.rint(read_png(path) * 255.0).astype(np.uint8), img)
             print(f"{'ok' if same else 'DIFFERS'}  {path}")
             bad += not same
+        elif path.suffix == ".json":                     # a stroke paint
+            path.write_text(json.dumps(img) + "\n")
+            print(f"wrote {path}: {len(img)} stroke(s), colour {img[0]['color']}")
         else:
             write_png_uint8(path, img)
             alpha, t = img[..., 3] / 255.0, EditSettings.paint_alpha_threshold

@@ -27,12 +27,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries, speedup_lines, speedups
+from matedit.app.bench import (compare_entries, equal_error_speedup, flatten_entries, measure_path_tracing,
+                               speedup_lines, speedups)
 from matedit.app.cli import main
 from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
 from matedit.app.report.charts import chart_figure
 from matedit.app.report.settings import ReportSettings
-from matedit.app.report.speed import speed_configs, speed_series
+from matedit.app.report.speed import reference_floors, speed_configs, speed_series
+from reference.cache import cached_reference
 from reference.scene import describe_scene
 from reference.variants import scene_variant
 
@@ -316,6 +318,24 @@ def test04c_point_labels_do_not_overlap():
         assert hits == [], f"{metric}: overlapping point labels {hits}"
         axes = fig.axes[0].get_window_extent(renderer)
         assert all(axes.x0 <= b.x0 and b.x1 <= axes.x1 and axes.y0 <= b.y0 and b.y1 <= axes.y1 for b in boxes)
+
+
+def test04d_path_tracing_at_the_reference_spp_lies_within_the_drawn_floor(ref_cache):
+    """Path tracing with the reference's own spp (independent seeds) against the reference: its FLIP is at most
+    the FLIP floor the speed chart draws (the halves' FLIP, each of half the samples), and its relMSE about
+    twice the relMSE floor (both images carry the same noise) -- the floors measure the reference's noise."""
+    res, spp = (32, 32), 64
+    ref = cached_reference(CORNELL, "full", res=res, spp=spp, seed=0, progress=False)
+    curve = measure_path_tracing(CORNELL, res=res, reference_image=ref.image, spp_list=[16, spp], max_total_s=120,
+                                 seed=0, progress=False)
+    floors = reference_floors(ref, 1.0)
+    sp = {**_speed_data(), "res": list(res), "path": curve,
+          "reference": {"spp": spp, "noise_relmse": ref.noise_relmse, "floors": floors}}
+    drawn = speed_series(sp, "flip")["hlines"][0][0]
+    assert drawn == floors["flip"]
+    assert curve[-1]["flip"] <= drawn, (curve[-1]["flip"], drawn)          # measured 0.090 <= 0.105
+    assert curve[0]["flip"] > drawn                                       # 16 spp: above it, measured 0.122
+    assert 1.4 < curve[-1]["relmse"] / floors["relmse"] < 3.0             # measured 2.08
 
 
 def test04b_bench_entries_compare():

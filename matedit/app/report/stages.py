@@ -371,7 +371,7 @@ def _stage_html(rec: dict) -> str:
 def scene_html(sc: dict) -> str:
     """A scene's summary table and its stage sections (below the scene's heading)."""
     summary = [[f'<a href="#{r["anchor"]}">{r["stage"]}</a>', _with_floor(r, "relmse"), _with_floor(r, "flip"),
-                _with_floor(r, "ssim"), num(r.get("ref_spp") if (r.get("reference") or {}).get("spp") else None),
+                _with_floor(r, "ssim"), str(r["ref_spp"]) if (r.get("reference") or {}).get("spp") else "–",
                 html.escape(converged_text(r))] for r in sc["stages"] if not r.get("per_texel")]
     return (table(summary, ["stage", "relMSE (floor)", "FLIP (floor)", "SSIM (floor)", "ref. spp", "converged"])
             + f'<p class="note">{html.escape(FLOORS_NOTE)}</p>' + "".join(_stage_html(r) for r in sc["stages"]))
