@@ -38,7 +38,8 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
 
 ``gallery_spot_blue.json`` and ``gallery_floor_reflection_spot_blue.png`` (``--recolour`` only)
     256x256, for ``scenes/gallery.xml``, the complex scene's pair: one sculpture's colour and the glossy floor's
-    reflection of it. Both come from the approx render (``full``, 12,000 caches, seed 0) of the gallery with
+    reflection of it. Both come from the approx render (``full``, 4,000 caches -- 12,000 on the gallery's 384,914
+    triangles need over 4 GiB --, seed 0) of the gallery with
     the white Spot cow's ``kd`` changed to :data:`SPOT_BLUE_KD`. The stroke JSON is one stroke across the cow's
     body (:data:`SPOT_BODY_STROKE`) in the median display colour of its pixels in that render (a colour the
     cow's BRDF shows; ``--mode direct --reach object``). The PNG paints the floor pixels within
@@ -78,7 +79,7 @@ TWIN_RECOLOUR = (0.5, 1.2, 1.6)
 #: The floor's specular colour in the render the glossy-source paint is taken from.
 GOLD_FLOOR_KS = (0.5, 0.25, 0.06)
 #: The gallery's Spot cow recoloured (``kd``) in the render its two paints are taken from.
-SPOT_BLUE_KD = (0.22, 0.36, 0.62)
+SPOT_BLUE_KD = (0.08, 0.25, 0.70)
 #: The stroke across the cow's body (pixel coordinates at 256x256).
 SPOT_BODY_STROKE = {"points": [[48, 172], [64, 180]], "radius": 5}
 #: Where the floor reflection paint may lie: (x0, y0, x1, y1), pixels at 256x256 (below and around the cow).
@@ -124,7 +125,7 @@ def recolour(scene: Path, strokes: list, factor=(1.0, 1.0, 1.0), res: int = 256,
     return out
 
 
-def gallery_paints(res: int = 256, caches: int = 12000) -> dict:
+def gallery_paints(res: int = 256, caches: int = 4000) -> dict:
     """The gallery's pair (module docstring): ``{"gallery_spot_blue.json": [stroke], "gallery_floor_reflection_
     spot_blue.png": RGBA uint8}``."""
     session = EditSession(ROOT / "scenes" / "gallery.xml", res=(res, res), caches=caches, seed=0)

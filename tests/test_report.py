@@ -34,7 +34,8 @@ from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sw
 from matedit.app.report.charts import chart_figure
 from matedit.app.report.settings import ReportSettings
 from matedit.app.report.speed import reference_floors, speed_configs, speed_series
-from reference.cache import cached_reference
+from matedit.app.report.converge import converged, ladder, needed_spp, render_seconds
+from reference.cache import cached_reference, find_cached_reference
 from reference.scene import describe_scene
 from reference.variants import scene_variant
 
@@ -394,3 +395,44 @@ def test_paint_modes_of_the_bundled_paints(tmp_path):
     (tmp_path / "x.json").write_text("[]")
     assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
     assert paint_reach(tmp_path / "x.json") == "local"
+
+
+# --------------------------------------------------------------------------------------------------------
+# test06: converged references by the 10x rule
+# --------------------------------------------------------------------------------------------------------
+
+def test06a_needed_spp_closed_form():
+    """Noise falls as 1/spp: with pilot noise n at spp p and approx error e (its relMSE minus n), the rule
+    n p / N <= (e + n p / N) / 10 gives N = 9 n p / e, rounded up the ladder p * 4^k."""
+    n = needed_spp(1024, 1.1e-3, 3.0e-3, 1024)                  # e = 1.9e-3: N = 9 * 1.1e-3 * 1024 / 1.9e-3
+    assert n["estimate"] == math.ceil(9 * 1.1e-3 * 1024 / 1.9e-3) and n["spp"] == 16384
+    assert needed_spp(4096, 1e-5, 1e-2, 1024)["spp"] == 1024     # already far below: the bottom rung
+    assert needed_spp(1024, 1e-3, 1e-3, 1024)["approx_error"] == pytest.approx(2.5e-4)   # at the noise: e = relMSE/4
+    assert ladder(16)[:4] == [16, 64, 256, 1024]
+    assert converged(1e-4, 1e-3) and not converged(1.1e-4, 1e-3)
+    assert render_seconds(4096, (256, 256), 5e5) == pytest.approx(256 * 256 * 4096 / 5e5)
+    assert render_seconds(4096, (256, 256), 5e5, workers=4) == pytest.approx(256 * 256 * 4096 / 5e5 / 4)
+
+
+@pytest.mark.slow
+def test06b_report_converges_its_references_within_the_budget(ref_cache, tmp_path, capsys):
+    """Without a budget a stage whose pilot reference is not converged says what converging would take; with
+    one, the ``full`` reference climbs the ladder until its noise, read back from the reference cache, is at
+    most a tenth of the approx's relMSE against it (the plan printed before)."""
+    args = ["report", str(CORNELL), "--res", "16x16", "--ref-spp", "4", "--caches", "100", "--seed", "5",
+            "--stages", "full", "--no-speed", "--no-stability", "--no-edits"]
+    assert main([*args, "-o", str(tmp_path / "pilot")]) == 0
+    pilot = json.loads((tmp_path / "pilot" / "report.json").read_text())["scenes"][0]["stages"]
+    p = [r for r in pilot if r["stage"] == "full"][0]
+    assert p["ref_spp"] == 4 and not p["converged"] and p["convergence"]["needs_spp"] > 4
+    text = (tmp_path / "pilot" / "index.html").read_text(encoding="utf-8")
+    assert "no — needs" in text and "(floor " in text and "Noise floors:" in text
+    capsys.readouterr()
+    out = tmp_path / "r"
+    assert main([*args, "-o", str(out), "--ref-budget", "120"]) == 0
+    err = capsys.readouterr().err
+    assert "references to render before the sections" in err and "references short of the 10x rule" in err
+    full = [r for r in json.loads((out / "report.json").read_text())["scenes"][0]["stages"] if r["stage"] == "full"][0]
+    assert full["converged"] and full["ref_spp"] in ladder(4) and full["ref_spp"] > 4
+    ref = find_cached_reference(CORNELL, "full", res=(16, 16), spp=full["ref_spp"], seed=5)
+    assert ref.noise_relmse <= full["metrics"]["relmse"] / 10                 # the rule, from the cache's entry

@@ -1,10 +1,13 @@
 """``matedit report SCENE... -o DIR``: one self-contained HTML accuracy report.
 
 ``DIR/index.html`` opens offline (no network, no JavaScript library; the PNGs lie in ``DIR/img/`` and are
-referenced relatively, the charts are inline SVG). It holds:
+referenced relatively, the charts are matplotlib figures inlined as SVG). It holds:
 
 1. **Stages** (DESIGN.md section 4, :mod:`.stages`): per scene, every stage it supports against its ground
-   truth, with error maps, a slider, relMSE, FLIP, SSIM and the reference's noise floor.
+   truth, with error maps, a slider, relMSE, FLIP, SSIM, each beside its noise floor (the metric between the
+   reference's two halves, :func:`matedit.core.metrics.noise_floor`), against a reference converged by the
+   10x rule where one is cached or ``--ref-budget`` allows, else with the time converging would take
+   (:mod:`.converge`).
 2. **Speed against accuracy** (:mod:`.speed`): FLIP and relMSE against time for the fast path at several
    settings and for Mitsuba path tracing at rising spp, measured in the same run; the equal-error speedup.
 3. **Stability** (:mod:`.stability`): error against alpha, cache count, lumitexel size, shadow-map size
@@ -20,7 +23,8 @@ reference cache).
 
 The modules: :mod:`.settings` (what a report depends on), :mod:`.cache` (section cache), :mod:`.stages`,
 :mod:`.speed`, :mod:`.stability`, :mod:`.edits` (the sections: computing and rendering each),
-:mod:`.charts` (inline SVG), :mod:`.html` (page, CSS, script, figure and table helpers), :mod:`.build`
+:mod:`.converge` (the 10x rule, the spp ladder, time estimates), :mod:`.charts` (matplotlib, inline SVG),
+:mod:`.html` (page, CSS, script, figure and table helpers), :mod:`.build`
 (the driver) and :mod:`.command` (the command line). The driver imports the sections; the sections import
 the cache, the settings and the page helpers; none of those imports a section.
 """

@@ -10,7 +10,8 @@ from reference.scene import parse_resolution
 
 from ..options import HelpFormatter, int_at_least, positive_float
 from .build import build_report
-from .settings import SWEEPS, ReportSettings
+from .cache import ROOT
+from .settings import BUNDLED_SCENES, SWEEPS, ReportSettings
 
 __all__ = ["parse_sweeps", "add_parser", "run"]
 
@@ -48,7 +49,8 @@ def add_parser(subparsers):
         description="Write DIR/index.html (self-contained, opens offline): every stage of each scene against its "
                     "ground truth, a speed-against-accuracy chart, stability sweeps and the bundled edits. "
                     "Re-runs into the same DIR recompute only what changed.")
-    p.add_argument("scenes", metavar="SCENE", nargs="+", help="scene XML files (e.g. scenes/cornell.xml)")
+    p.add_argument("scenes", metavar="SCENE", nargs="*",
+                   help="scene XML files (default: the bundled scenes, " + ", ".join(BUNDLED_SCENES) + ")")
     p.add_argument("-o", "--output", default="out/report", metavar="DIR", help="output folder")
     p.add_argument("--res", default=f"{d.res[0]}x{d.res[1]}", metavar="WxH", help="film size")
     p.add_argument("--ref-spp", type=int_at_least("--ref-spp", 2), default=d.ref_spp,
@@ -117,7 +119,8 @@ def run(args) -> int:
         stability_sweeps=parse_sweeps(args.stability_sweeps),
         stability_res=args.stability_res, stability_spp=args.stability_spp, stability_caches=args.stability_caches,
         sweep_files=tuple(args.sweeps), edits=not args.no_edits, edit_spp=args.edit_spp, edit_mode=args.edit_mode)
-    index = build_report(args.scenes, Path(args.output), settings, recompute=args.recompute, overwrite=args.overwrite,
+    scenes = args.scenes or [ROOT / p for p in BUNDLED_SCENES]
+    index = build_report(scenes, Path(args.output), settings, recompute=args.recompute, overwrite=args.overwrite,
                          progress=not args.no_progress)
     print(f"wrote {index}")
     return 0

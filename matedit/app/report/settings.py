@@ -14,7 +14,10 @@ from edit.session import MODES
 from matedit.core.settings import need
 from matedit.core.stages import names
 
-__all__ = ["ReportSettings", "SWEEPS", "approx_settings", "prc_settings"]
+__all__ = ["ReportSettings", "SWEEPS", "BUNDLED_SCENES", "approx_settings", "prc_settings"]
+
+#: The scenes ``matedit report`` shows when given none (paths from the checkout; the complex scene last).
+BUNDLED_SCENES = ("scenes/cornell.xml", "scenes/bunny.xml", "scenes/translucent.xml", "scenes/gallery.xml")
 
 #: The stability sweeps the report can compute, with their default values (``--stability-sweeps``).
 SWEEPS = {

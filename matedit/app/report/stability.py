@@ -21,7 +21,7 @@ import reference
 from approx.prc import PRCRenderer
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_json
-from matedit.core.metrics import flip, relmse
+from matedit.core.metrics import FLOOR_FACTOR, flip, relmse
 from reference.cache import cached_reference
 from reference.scene import scene_hash
 from reference.variants import glossy_alphas, scene_variant
@@ -203,7 +203,8 @@ def _sweep_html(sw: dict, scene: str, s: ReportSettings) -> str:
                "dash": True, "color": "#555"}]
     noise = float(np.median([p["ref_noise_relmse"] for p in pts]))
     chart = svg_chart(series, title=f"{name} sweep, {scene} {s.stability_res}x{s.stability_res}", xlabel=what,
-                      ylabel="error (log)", hlines=[(noise, "reference noise (median)")],
+                      ylabel="error (log)", hlines=[(noise, "relMSE noise floor (median)")],
+                      bands=[(noise, FLOOR_FACTOR * noise, f"relMSE at floor (within {FLOOR_FACTOR:g}x)")],
                       notes=["rings: orange degraded, red fails"])
     rows = [[num(p["value"]), num(p["relmse"]), num(p["flip"]), num(p["mean_ratio"]), num(p["ref_noise_relmse"]),
              num(p["finite"]), num(p["min"]), f'<span class="{p["status"]}">{p["status"]}</span>'] for p in pts]
@@ -232,7 +233,7 @@ def _sweep_file_html(f: dict) -> str:
             bad = [p for p in pts if not p.get("finite", True) or p.get("black_surface_fraction", 0) > 0.01]
             hl = [(float(np.median([p["ref_noise"] for p in pts])), "reference noise")] if "ref_noise" in pts[0] else []
             out.append(svg_chart(series, title=f"{key} sweep ({sw.get('res', '?')} px, bench_prc)", xlabel=what,
-                                 ylabel="error (log)", hlines=hl))
+                                 ylabel="error (log)", hlines=hl, bands=_floor_bands(hl)))
             if bad:
                 out.append(f'<p class="note fails">non-finite or black surface pixels at {key} = '
                            f'{", ".join(str(p[xkey]) for p in bad)}</p>')
@@ -249,11 +250,17 @@ def _sweep_file_html(f: dict) -> str:
                                "y": [p["relmse"] for p in sel]})
             hl = [(float(np.median([p["noise_relmse"] for p in pts])), "reference noise")] if "noise_relmse" in pts[0] else []
             out.append(svg_chart(series, title=f"translucent: {key} sweep (bench_translucent)", xlabel=what,
-                                 ylabel="relMSE on the object (log)", logx=(key == "thickness"), hlines=hl))
+                                 ylabel="relMSE on the object (log)", logx=(key == "thickness"), hlines=hl,
+                                 bands=_floor_bands(hl)))
         out.append('<p class="note">The dipole assumes a semi-infinite, optically thick medium: it degrades as the '
                    'object becomes thin (few mean free paths across: light goes through instead of diffusing) and '
                    'as the albedo falls (little multiple scattering; single scattering dominates).</p>')
     return "".join(out)
+
+
+def _floor_bands(hlines) -> list:
+    """The "at floor" band above each relMSE noise line (within FLOOR_FACTOR of it)."""
+    return [(v, FLOOR_FACTOR * v, f"at floor (within {FLOOR_FACTOR:g}x)") for v, *_ in hlines]
 
 
 def stability_html(stability: list[dict], sweep_files: list[dict], s: ReportSettings) -> str:
