@@ -81,7 +81,7 @@ GOLD_FLOOR_KS = (0.5, 0.25, 0.06)
 #: The gallery's Spot cow recoloured (``kd``) in the render its two paints are taken from.
 SPOT_BLUE_KD = (0.08, 0.25, 0.70)
 #: The stroke across the cow's body (pixel coordinates at 256x256).
-SPOT_BODY_STROKE = {"points": [[48, 172], [64, 180]], "radius": 5}
+SPOT_BODY_STROKE = {"points": [[51, 175], [62, 179]], "radius": 4}
 #: Where the floor reflection paint may lie: (x0, y0, x1, y1), pixels at 256x256 (below and around the cow).
 SPOT_REFLECTION_BOX = (30, 180, 80, 230)
 #: The smallest ΔE2000 the recolour must move a floor pixel by for it to be painted.
@@ -135,6 +135,8 @@ def gallery_paints(res: int = 256, caches: int = 4000) -> dict:
     after = to_uint8(display(session.render()))
     mask, _ = rasterize_strokes([{**SPOT_BODY_STROKE, "color": "#000000"}], res, res)
     body = mask & (ids == session.names.index("spot"))
+    if (mask & ~body).any():                            # a stroke off the cow would edit what it touches too
+        raise SystemExit(f"SPOT_BODY_STROKE paints {int((mask & ~body).sum())} pixels off the cow: move it")
     colour = "#" + "".join(f"{int(v):02x}" for v in np.median(after[body], axis=0).round())
     x0, y0, x1, y1 = SPOT_REFLECTION_BOX
     box = np.zeros((res, res), dtype=bool)

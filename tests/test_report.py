@@ -392,6 +392,10 @@ def test_paint_modes_of_the_bundled_paints(tmp_path):
     assert paint_mode(paints["cornell_back_wall_reflection_red.json"], "auto") == "auto"
     assert paint_reach(paints["cornell_left_wall_red.json"]) == "object"   # Figure 2: the whole wall
     assert paint_reach(paints["cornell_floor_soft_dot.png"]) == "local"    # a plain mode entry: the default reach
+    gallery = {p.name: p for p in bundled_paints(ROOT / "scenes" / "gallery.xml")}   # the complex scene's pair
+    assert paint_mode(gallery["gallery_spot_blue.json"]) == "direct"
+    assert paint_mode(gallery["gallery_floor_reflection_spot_blue.png"]) == "indirect"
+    assert paint_reach(gallery["gallery_floor_reflection_spot_blue.png"]) == "object"
     (tmp_path / "x.json").write_text("[]")
     assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
     assert paint_reach(tmp_path / "x.json") == "local"
