@@ -36,17 +36,17 @@ Paint written (8-bit RGBA PNG, straight alpha, RGB 0 where alpha is 0, as image 
     can reach exactly, pixel by pixel (the reflection darkens and warms down the sphere, so one colour per
     stroke would not be), with ``--mode indirect``. Renderer-dependent too.
 
-``gallery_spot_blue.json`` and ``gallery_floor_reflection_spot_blue.png`` (``--recolour`` only)
-    256x256, for ``scenes/gallery.xml``, the complex scene's pair: one sculpture's colour and the glossy floor's
-    reflection of it. Both come from the approx render (``full``, 4,000 caches -- 12,000 on the gallery's 384,914
-    triangles need over 4 GiB --, seed 0) of the gallery with
-    the white Spot cow's ``kd`` changed to :data:`SPOT_BLUE_KD`. The stroke JSON is one stroke across the cow's
-    body (:data:`SPOT_BODY_STROKE`) in the median display colour of its pixels in that render (a colour the
-    cow's BRDF shows; ``--mode direct --reach object``). The PNG paints the floor pixels within
-    :data:`SPOT_REFLECTION_BOX` whose display colour that change moves by more than
-    :data:`REFLECTION_MIN_DELTA_E` ΔE2000 -- the cow's blurry reflection in the parquet -- each in its colour
-    in that render: a paint the cow reaches pixel by pixel with ``--mode indirect`` (the cow is edited, the
-    floor keeps its BRDF).
+``gallery_spot_blue.json`` and ``gallery_floor_reflection_left_wall_green.png`` (``--recolour`` only)
+    256x256, for ``scenes/gallery.xml``, the complex scene's pair: a sculpture's colour, and a wall's colour
+    painted on its reflection in the glossy floor. Both come from approx renders (``full``, 4,000 caches --
+    12,000 on the gallery's 384,914 triangles need over 4 GiB --, seed 0). The stroke JSON is one stroke across
+    the white Spot cow's body (:data:`SPOT_BODY_STROKE`, every pixel on the cow) in the median display colour
+    of its pixels with the cow's ``kd`` :data:`SPOT_BLUE_KD` (a colour the cow's BRDF shows; ``--mode direct
+    --reach object``). The PNG paints the floor pixels within :data:`REFLECTION_BOX`, at least
+    :data:`REFLECTION_MARGIN` pixels from any other object, whose display colour moves by more than
+    :data:`REFLECTION_MIN_DELTA_E` ΔE2000 when the left wall's ``kd`` is :data:`LEFT_WALL_GREEN_KD` -- the
+    wall's reflection in the parquet --, each in its colour in that render: a paint the left wall reaches
+    pixel by pixel with ``--mode indirect --source left_wall`` (the wall is edited, the floor keeps its BRDF).
 
 Everything else here is integer pixel arithmetic and one rounding per pixel (no random numbers), so rerunning the
 script writes the same pixels. ``--check`` only compares the paint already in ``--out`` with a freshly
@@ -60,6 +60,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from scipy.ndimage import binary_erosion
 
 import reference
 from edit.paint import rasterize_strokes
@@ -82,10 +83,15 @@ GOLD_FLOOR_KS = (0.5, 0.25, 0.06)
 SPOT_BLUE_KD = (0.08, 0.25, 0.70)
 #: The stroke across the cow's body (pixel coordinates at 256x256).
 SPOT_BODY_STROKE = {"points": [[51, 175], [62, 179]], "radius": 4}
-#: Where the floor reflection paint may lie: (x0, y0, x1, y1), pixels at 256x256 (below and around the cow).
-SPOT_REFLECTION_BOX = (30, 180, 80, 230)
+#: The gallery's left wall recoloured (``kd``) in the render its floor-reflection paint is taken from.
+LEFT_WALL_GREEN_KD = (0.18, 0.50, 0.28)
+#: Where the floor reflection paint may lie: (x0, y0, x1, y1), pixels at 256x256 (the floor by the left wall).
+REFLECTION_BOX = (0, 150, 60, 256)
+#: Painted floor pixels keep this many pixels from any other object (so that the report's resampling of the
+#: paint to 128 or 64 pixels still paints the floor only).
+REFLECTION_MARGIN = 4
 #: The smallest ΔE2000 the recolour must move a floor pixel by for it to be painted.
-REFLECTION_MIN_DELTA_E = 2.0
+REFLECTION_MIN_DELTA_E = 4.0
 #: The glossy-source paint's strokes (pixel coordinates at 256x256): thin lines across the sphere's bottom.
 SPHERE_BOTTOM_STROKES = [{"points": [[81, 213.5 + 3 * i], [95, 213.5 + 3 * i]], "radius": 1.5} for i in range(3)]
 
@@ -126,28 +132,33 @@ def recolour(scene: Path, strokes: list, factor=(1.0, 1.0, 1.0), res: int = 256,
 
 
 def gallery_paints(res: int = 256, caches: int = 4000) -> dict:
-    """The gallery's pair (module docstring): ``{"gallery_spot_blue.json": [stroke], "gallery_floor_reflection_
-    spot_blue.png": RGBA uint8}``."""
+    """The gallery's pair (module docstring): ``{"gallery_spot_blue.json": [stroke],
+    "gallery_floor_reflection_left_wall_green.png": RGBA uint8}``."""
     session = EditSession(ROOT / "scenes" / "gallery.xml", res=(res, res), caches=caches, seed=0)
     before = to_uint8(display(session.render()))
     ids = session.gbuffer.object_id_image()
-    session.renderer.set_material(session.names.index("spot"), kd=SPOT_BLUE_KD)
+    spot, wall, floor_id = (session.names.index(n) for n in ("spot", "left_wall", "floor"))
+    session.renderer.set_material(spot, kd=SPOT_BLUE_KD)
     after = to_uint8(display(session.render()))
     mask, _ = rasterize_strokes([{**SPOT_BODY_STROKE, "color": "#000000"}], res, res)
-    body = mask & (ids == session.names.index("spot"))
+    body = mask & (ids == spot)
     if (mask & ~body).any():                            # a stroke off the cow would edit what it touches too
         raise SystemExit(f"SPOT_BODY_STROKE paints {int((mask & ~body).sum())} pixels off the cow: move it")
     colour = "#" + "".join(f"{int(v):02x}" for v in np.median(after[body], axis=0).round())
-    x0, y0, x1, y1 = SPOT_REFLECTION_BOX
+    session.renderer.reset_material(spot)
+    session.renderer.set_material(wall, kd=LEFT_WALL_GREEN_KD)
+    green = to_uint8(display(session.render()))
+    x0, y0, x1, y1 = REFLECTION_BOX
     box = np.zeros((res, res), dtype=bool)
     box[y0:y1, x0:x1] = True
-    moved = delta_e2000(before / 255.0, after / 255.0) > REFLECTION_MIN_DELTA_E
-    floor = box & moved & (ids == session.names.index("floor"))
+    inner = binary_erosion(ids == floor_id, structure=np.ones((2 * REFLECTION_MARGIN + 1,) * 2, dtype=bool))
+    moved = delta_e2000(before / 255.0, green / 255.0) > REFLECTION_MIN_DELTA_E
+    paint = box & moved & inner
     png = np.zeros((res, res, 4), dtype=np.uint8)
-    png[floor, :3] = after[floor]
-    png[floor, 3] = 255
+    png[paint, :3] = green[paint]
+    png[paint, 3] = 255
     return {"gallery_spot_blue.json": [{**SPOT_BODY_STROKE, "color": colour}],
-            "gallery_floor_reflection_spot_blue.png": png}
+            "gallery_floor_reflection_left_wall_green.png": png}
 
 
 def recolours() -> dict[str, np.ndarray]:

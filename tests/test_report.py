@@ -32,6 +32,7 @@ from matedit.app.bench import (compare_entries, equal_error_speedup, flatten_ent
 from matedit.app.cli import main
 from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
 from matedit.app.report.charts import chart_figure
+from matedit.app.report.edits import paint_source
 from matedit.app.report.settings import ReportSettings
 from matedit.app.report.speed import reference_floors, speed_configs, speed_series
 from matedit.app.report.converge import converged, ladder, needed_spp, render_seconds
@@ -394,8 +395,9 @@ def test_paint_modes_of_the_bundled_paints(tmp_path):
     assert paint_reach(paints["cornell_floor_soft_dot.png"]) == "local"    # a plain mode entry: the default reach
     gallery = {p.name: p for p in bundled_paints(ROOT / "scenes" / "gallery.xml")}   # the complex scene's pair
     assert paint_mode(gallery["gallery_spot_blue.json"]) == "direct"
-    assert paint_mode(gallery["gallery_floor_reflection_spot_blue.png"]) == "indirect"
-    assert paint_reach(gallery["gallery_floor_reflection_spot_blue.png"]) == "object"
+    assert paint_mode(gallery["gallery_floor_reflection_left_wall_green.png"]) == "indirect"
+    assert paint_source(gallery["gallery_floor_reflection_left_wall_green.png"]) == "left_wall"
+    assert paint_source(paints["cornell_back_wall_reflection_red.json"]) is None
     (tmp_path / "x.json").write_text("[]")
     assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
     assert paint_reach(tmp_path / "x.json") == "local"

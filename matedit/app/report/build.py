@@ -99,12 +99,16 @@ def _print_plan(plan: dict, s: ReportSettings, progress: bool) -> None:
             elif info.get("shared_render"):
                 parts.append(f"{st} from the same render")
             else:
-                parts.append(f"{st} to render at {info['render_spp']} spp ({format_minutes(info['estimate_s'])})")
+                t = info["estimate_s"]
+                parts.append(f"{st} to render at {info['render_spp']} spp ("
+                             + (format_minutes(t) if t is not None else "time unknown: no cached reference of the "
+                                "scene to take the rate from") + ")")
         log_progress(f"[report] {Path(sc['scene']).name} references: " + ("; ".join(parts) or "none needed"), progress)
     t = plan["total_s"]
     missing = any("render_spp" in i for sc in plan["scenes"] for i in sc["stages"].values())
     log_progress(f"[report] references to render before the sections: "
-                 + (f"{format_minutes(t)} in all" if missing else "none (all cached)")
+                 + ((f"{format_minutes(t)} in all" if t is not None else "some of unknown time") if missing
+                    else "none (all cached)")
                  + (f"; then up to {s.ref_budget_s:.0f} s more (--ref-budget) for stages not converged by the 10x "
                     f"rule (ladder {', '.join(map(str, ladder(s.ref_spp)[:4]))} ... spp)" if s.ref_budget_s > 0 else
                     "; stages not converged by the 10x rule will say what converging takes (--ref-budget to render)"),

@@ -28,11 +28,13 @@ from .cache import ROOT, ImageSink, SectionCache
 from .html import img, num, slider, table
 from .settings import ReportSettings
 
-__all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "paint_reach", "edit_sections", "edits_html"]
+__all__ = ["PAINT_MODES", "bundled_paints", "paint_mode", "paint_reach", "paint_source", "edit_sections",
+           "edits_html"]
 
 #: Beside the paint files: the edit mode (and reach) each bundled paint is meant for: ``{"file.json":
 #: "indirect"}`` or ``{"file.json": {"mode": "direct", "reach": "object"}}`` (reach: ``EditSettings.reach``
-#: where not given).
+#: where not given); an indirect paint may name its ``source`` (the object to edit, as ``matedit edit
+#: --source``; default the one that lights the painted region most).
 PAINT_MODES = "modes.json"
 
 
@@ -66,6 +68,12 @@ def paint_reach(paint_path) -> str:
     """The reach the paint is meant for (``scenes/paint/modes.json``), else ``EditSettings.reach``."""
     reach = _paint_entry(paint_path).get("reach")
     return reach if reach in REACHES else EditSettings.reach
+
+
+def paint_source(paint_path) -> str | None:
+    """The object an indirect paint is meant to edit (``scenes/paint/modes.json``'s ``source``), else None."""
+    src = _paint_entry(paint_path).get("source")
+    return str(src) if src else None
 
 
 def _scaled_paint(paint_path: Path, res, native, exposure: float):
@@ -109,15 +117,16 @@ class _EditContext:
         release_memory()
 
 
-def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, reach: str, work: Path, sink: ImageSink,
-                  progress: bool) -> dict:
+def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, reach: str, source: str | None, work: Path,
+                  sink: ImageSink, progress: bool) -> dict:
     scene_path, s = ctx.scene_path, ctx.settings
     film = reference.load_scene(scene_path).sensors()[0].film().crop_size()
     paint = _scaled_paint(paint_path, tuple(s.res), (int(film[0]), int(film[1])), s.exposure)
     session = ctx.session()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        result = session.apply_paint(paint, mode=mode, reach=reach)   # refine: EditSettings.refine, as matedit edit
+        result = session.apply_paint(paint, mode=mode, reach=reach,   # refine: EditSettings.refine, as matedit edit
+                                     source=source if mode != "direct" else None)
     folder = work / f"edit_{sink.key}"
     folder.mkdir(parents=True, exist_ok=True)
     maps = {session.names[o]: m for o, m in session.maps.items()}
@@ -134,7 +143,8 @@ def _edit_section(ctx: _EditContext, paint_path: Path, mode: str, reach: str, wo
               "after": sink.radiance("after", result.after), "mitsuba": sink.radiance("mitsuba", image),
               "delta_e_approx": sink.error("delta_e_approx", dmaps["delta_e_approx"], 10.0),
               "delta_e_paint": sink.error("delta_e_paint", dmaps["delta_e_paint"], 10.0)}
-    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "reach": reach, "images": images,
+    return {"scene": str(scene_path), "paint": str(paint_path), "mode": mode, "reach": reach, "source": source,
+            "images": images,
             "metrics": metrics, "edits": [{k: v for k, v in e.__dict__.items() if k != "info"} for e in result.edits],
             "warnings": result.warnings, "approx_painted_delta_e_median": result.painted_delta_e,
             "timings": result.timings}
@@ -146,13 +156,14 @@ def edit_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSe
     ctx = _EditContext(scene_path, s)
     items = []
     for paint in bundled_paints(scene_path):
-        mode, reach = paint_mode(paint, s.edit_mode), paint_reach(paint)
+        mode, reach, source = paint_mode(paint, s.edit_mode), paint_reach(paint), paint_source(paint)
         inputs = {"section": "edit", "scene_hash": shash, "paint": hashlib.sha256(paint.read_bytes()).hexdigest(),
-                  "res": list(s.res), "spp": s.edit_spp, "mode": mode, "reach": reach, "caches": s.caches,
+                  "res": list(s.res), "spp": s.edit_spp, "mode": mode, "reach": reach, "source": source,
+                  "caches": s.caches,
                   "lumitexel": s.lumitexel_size, "shadow": s.shadow_res, "seed": s.seed, "exposure": s.exposure}
         items.append((f"edit {scene_path.name} with {paint.name}", inputs,
-                      lambda sink, paint=paint, mode=mode, reach=reach: _edit_section(ctx, paint, mode, reach, work,
-                                                                                      sink, progress)))
+                      lambda sink, paint=paint, mode=mode, reach=reach, source=source: _edit_section(
+                          ctx, paint, mode, reach, source, work, sink, progress)))
     recs = cache.get_or_compute_many(items)
     ctx.close()
     return recs
