@@ -116,7 +116,7 @@ window.addEventListener('load', function () {
   var svgs = [].slice.call(document.querySelectorAll('svg.chart'));
   var boxes = svgs.map(function (s) { var b = s.getBoundingClientRect(); var g = s.getBBox();
                                       return [b.width, b.height, g.width, g.height]; });
-  var marks = svgs.map(function (s) { return s.querySelectorAll('circle').length; });
+  var marks = svgs.map(function (s) { return s.querySelectorAll('circle, [id^="series-"] use').length; });
   var slider = 'none', c = document.querySelector('.cmp');
   if (c) { var r = c.querySelector('input'); r.value = 20; r.dispatchEvent(new Event('input'));
            slider = c.querySelector('img.top').style.clipPath; }

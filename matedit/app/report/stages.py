@@ -315,6 +315,9 @@ def converged_text(rec: dict) -> str:
     if rec.get("converged"):
         return "yes"
     c = rec.get("convergence") or {}
+    if rec.get("stage") == "gbuffer":
+        return (f"no (an AOV reference of {rec.get('ref_spp')} spp: its noise lies on silhouettes only, where "
+                "the table's interior rows leave it out)")
     if "needs_spp" not in c:
         return "no"
     est = c.get("estimate_s")
