@@ -23,7 +23,7 @@ from reference.scene import describe_scene, scene_hash
 
 from ..bench import log_progress
 from .cache import SectionCache
-from .converge import RefBudget, format_minutes, ladder, reference_settings, render_seconds
+from .converge import RefBudget, format_minutes, ladder, reference_settings, render_group, render_seconds
 from .edits import edit_sections, edits_html
 from .html import page
 from .settings import ReportSettings
@@ -78,7 +78,7 @@ def render_plan(paths, s: ReportSettings) -> dict:
         for st, info in stages.items():
             if info["cached"]:
                 continue
-            group = st if media or st == "direct" else "depthsplit"            # one render for the depth split
+            group = render_group(st, media)                                   # one render for the depth split
             est = render_seconds(s.ref_spp, s.res, rate) if group not in renders else 0.0
             renders.add(group)
             stages[st] = {"render_spp": s.ref_spp, "estimate_s": est, "shared_render": est == 0.0}

@@ -25,7 +25,7 @@ import math
 
 from reference.render import ReferenceSettings
 
-__all__ = ["RULE", "LADDER_STEPS", "ladder", "reference_settings", "converged", "needed_spp", "render_seconds",
+__all__ = ["RULE", "LADDER_STEPS", "ladder", "reference_settings", "render_group", "converged", "needed_spp", "render_seconds",
            "RefBudget", "format_minutes"]
 
 #: A reference is converged when its noise is at most 1/RULE of the approximation's relMSE against it.
@@ -43,6 +43,13 @@ def reference_settings(stage: str) -> ReferenceSettings | None:
     """The reference settings of a stage's cached reference (``direct``: paths of length 2, as
     :func:`matedit.app.compare.compare_stage` renders it; otherwise the defaults)."""
     return ReferenceSettings(max_depth=2) if stage == "direct" else None
+
+
+def render_group(stage: str, has_media: bool) -> str:
+    """Which render makes a stage's reference: on a surface scene ``indirect1``, ``indirect`` and ``full``
+    come out of one depth-split render (``reference.cache`` stores them together); ``direct`` (paths of length
+    2) and every stage of a scene with media are renders of their own. Estimates count a render once."""
+    return stage if has_media or stage == "direct" else "depthsplit"
 
 
 def converged(noise: float, relmse: float) -> bool:

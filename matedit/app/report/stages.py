@@ -30,7 +30,7 @@ from ..bench import log_progress, release_memory
 from ..compare import compare_stage
 from .cache import ImageSink, SectionCache
 from .converge import (LADDER_STEPS, RULE, RefBudget, converged, format_minutes, ladder, needed_spp,
-                       reference_settings, render_seconds)
+                       reference_settings, render_group, render_seconds)
 from .html import img, num, slider, table
 from .settings import ReportSettings
 
@@ -268,11 +268,15 @@ def _converge(cache, ctx, scene_path: Path, shash: str, s: ReportSettings, recs:
             return
         plan = sorted(need, key=lambda st: -recs[st]["noise_floor_relmse"])    # where the noise is: first
         est = {st: recs[st]["convergence"]["estimate_s"] for st in plan}
+        media = describe_scene(scene_path).has_media
+        renders = {}                                 # (render, spp) -> seconds: a shared render counted once
+        for st in plan:
+            renders[(render_group(st, media), recs[st]["convergence"]["needs_spp"])] = est[st] or 0.0
         log_progress(f"[report] {scene_path.name}: references short of the {RULE:g}x rule (budget left "
                      f"{budget.left:.0f} s of {budget.total:.0f} s): " + "; ".join(
                          f"{st} needs {recs[st]['convergence']['needs_spp']} spp, {format_minutes(est[st])}"
-                         for st in plan) + f"; in all at most {format_minutes(sum(v or 0 for v in est.values()))}",
-                     progress)
+                         for st in plan) + f"; in all {format_minutes(sum(renders.values()))} "
+                     f"({len(renders)} render(s))", progress)
         moved = False
         for st in plan:
             spp = recs[st]["convergence"]["needs_spp"]
