@@ -28,9 +28,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from matedit.app.bench import compare_entries, equal_error_speedup, flatten_entries, speedup_lines, speedups
+from matedit.app.bench import (compare_entries, equal_error_speedup, flatten_entries, measure_path_tracing,
+                               speedup_lines, speedups)
 from matedit.app.cli import main
 from matedit.app.report import bundled_paints, paint_mode, paint_reach, parse_sweeps, stability_point, svg_chart
+from matedit.app.report.charts import chart_figure
+from matedit.app.report.edits import paint_source
+from matedit.app.report.settings import ReportSettings
+from matedit.app.report.speed import reference_floors, speed_configs, speed_series
+from matedit.app.report.converge import converged, ladder, needed_spp, render_seconds
+from reference.cache import cached_reference, find_cached_reference
 from reference.scene import describe_scene
 from reference.variants import scene_variant
 
@@ -111,7 +118,7 @@ window.addEventListener('load', function () {
     var svgs = [].slice.call(document.querySelectorAll('svg.chart'));
     var boxes = svgs.map(function (s) { var b = s.getBoundingClientRect(); var g = s.getBBox();
                                         return [b.width, b.height, g.width, g.height]; });
-    var marks = svgs.map(function (s) { return s.querySelectorAll('circle').length; });
+    var marks = svgs.map(function (s) { return s.querySelectorAll('circle, [id^="series-"] use').length; });
     var vs = window.mateditViewer.viewers;
     var pre = document.createElement('pre'); pre.id = 'selfcheck';
     pre.textContent = JSON.stringify({images: imgs.length, bad: bad, charts: svgs.length, boxes: boxes, marks: marks,
@@ -251,11 +258,21 @@ def test03_bad_input_exits_2_and_writes_nothing(bad, tmp_path, capsys):
 # --------------------------------------------------------------------------------------------------------
 
 def test04_chart_speedup_and_sweep_spec():
-    svg = svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0]},
+    svg = svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0], "point_labels": ["p", "q", "r"]},
                      {"label": "b", "x": [2, 20], "y": [float("nan"), 3e-3], "status": ["ok", "fails"]}],
-                    title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")], notes=["n"])
-    assert svg.startswith('<svg class="chart"') and svg.count("<circle") == 2 + 1 + 1   # two a, one b + its ring
+                    title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")], bands=[(1e-3, 2e-3, "at floor")],
+                    notes=["n"])
+    assert svg.startswith('<svg class="chart"') and "<?xml" not in svg and "<metadata" not in svg
     assert "nan" not in svg.lower() and "inf" not in svg.lower()
+    # text stays text (svg.fonttype none); the zero and the NaN are left out: two labels, p and q
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    for t in ("t", "x", "y", "floor", "at floor", "n", "a", "b", "fails (ring)"):
+        assert t in texts, (t, texts)
+    assert len(re.findall(r'<g id="point-label-[0-9a-f]{8}-\d+">', svg)) == 2
+    assert svg == svg_chart([{"label": "a", "x": [1, 10, 100], "y": [1e-1, 1e-2, 0.0], "point_labels": ["p", "q", "r"]},
+                             {"label": "b", "x": [2, 20], "y": [float("nan"), 3e-3], "status": ["ok", "fails"]}],
+                            title="t", xlabel="x", ylabel="y", hlines=[(1e-3, "floor")],
+                            bands=[(1e-3, 2e-3, "at floor")], notes=["n"]), "the chart's SVG must be deterministic"
     assert "no data" in svg_chart([{"x": [], "y": []}], title="t", xlabel="x", ylabel="y")
 
     curve = [{"spp": 1, "s": 1.0, "relmse": 1.0, "flip": 0.3}, {"spp": 4, "s": 4.0, "relmse": 0.25, "flip": 0.2}]
@@ -273,6 +290,60 @@ def test04_chart_speedup_and_sweep_spec():
         "equal-relMSE speedup, per edit (warm)", "equal-FLIP speedup, per edit (warm)",
         "equal-relMSE speedup, first frame (cold start included)", "equal-FLIP speedup, first frame (cold start included)"]
     assert parse_sweeps("alpha:1,100 light") == (("alpha", (1, 100)), ("light", (0.3, 0.1, 0.01, 0.001)))
+
+
+def _speed_data():
+    """A speed section shaped as the 256x256 Cornell run's: the default settings' points, whose three shadow-map
+    variations (4000/32/512, /1024, /2048) lie within 5 % of each other in time and 0.5 % in error (where the
+    hand-drawn chart printed their labels on top of each other), and a path-tracing curve 1..1024 spp."""
+    cfgs = speed_configs(ReportSettings())
+    warm = {(12000, 32, 256): 2.34, (1000, 32, 256): 0.9, (4000, 32, 256): 1.5, (4000, 16, 256): 1.2,
+            (4000, 32, 512): 1.52, (4000, 32, 1024): 1.55, (4000, 32, 2048): 1.6}
+    err = {(12000, 32, 256): 0.0460, (1000, 32, 256): 0.052, (4000, 32, 256): 0.0480, (4000, 16, 256): 0.049,
+           (4000, 32, 512): 0.0478, (4000, 32, 1024): 0.0477, (4000, 32, 2048): 0.0476}
+    pts = [{"config": {"caches": c, "lumitexel": n, "shadow": r}, "warm_s": warm[(c, n, r)], "cold_s": 26 + warm[(c, n, r)],
+            "compile_s": 10.0, "relmse": 0.06 * err[(c, n, r)], "flip": err[(c, n, r)], "warm_compiled": [0]}
+           for c, n, r in cfgs]
+    path = [{"spp": 2 ** k, "s": 0.045 * 2 ** k, "relmse": 0.3 / 2 ** k, "flip": 0.5 / 2 ** (k / 2.5)} for k in range(11)]
+    return {"scene": "scenes/cornell.xml", "res": [256, 256], "points": pts, "path": path,
+            "speedup": speedups(path, pts[0]),
+            "reference": {"spp": 1024, "noise_relmse": 1.1e-3, "floors": {"relmse": 1.1e-3, "flip": 0.029}}}
+
+
+def test04c_point_labels_do_not_overlap():
+    """The speed chart's point labels, measured with matplotlib's renderer as drawn: no two boxes meet and
+    each lies inside the axes; every label has its point-label gid."""
+    sp = _speed_data()
+    for metric in ("flip", "relmse"):
+        fig, labels = chart_figure(**speed_series(sp, metric))
+        renderer = fig.canvas.get_renderer()
+        boxes = [t.get_window_extent(renderer) for t in labels]
+        assert len(labels) == len(sp["points"]) + len(sp["path"])
+        assert {t.get_text() for t in labels} >= {"4000/32/512", "4000/32/1024", "4000/32/2048", "1024"}
+        assert all(t.get_gid().startswith("point-label-") for t in labels)
+        hits = [(labels[i].get_text(), labels[j].get_text()) for i in range(len(boxes)) for j in range(i)
+                if boxes[i].overlaps(boxes[j])]
+        assert hits == [], f"{metric}: overlapping point labels {hits}"
+        axes = fig.axes[0].get_window_extent(renderer)
+        assert all(axes.x0 <= b.x0 and b.x1 <= axes.x1 and axes.y0 <= b.y0 and b.y1 <= axes.y1 for b in boxes)
+
+
+def test04d_path_tracing_at_the_reference_spp_lies_within_the_drawn_floor(ref_cache):
+    """Path tracing with the reference's own spp (independent seeds) against the reference: its FLIP is at most
+    the FLIP floor the speed chart draws (the halves' FLIP, each of half the samples), and its relMSE about
+    twice the relMSE floor (both images carry the same noise) -- the floors measure the reference's noise."""
+    res, spp = (32, 32), 64
+    ref = cached_reference(CORNELL, "full", res=res, spp=spp, seed=0, progress=False)
+    curve = measure_path_tracing(CORNELL, res=res, reference_image=ref.image, spp_list=[16, spp], max_total_s=120,
+                                 seed=0, progress=False)
+    floors = reference_floors(ref, 1.0)
+    sp = {**_speed_data(), "res": list(res), "path": curve,
+          "reference": {"spp": spp, "noise_relmse": ref.noise_relmse, "floors": floors}}
+    drawn = speed_series(sp, "flip")["hlines"][0][0]
+    assert drawn == floors["flip"]
+    assert curve[-1]["flip"] <= drawn, (curve[-1]["flip"], drawn)          # measured 0.090 <= 0.105
+    assert curve[0]["flip"] > drawn                                       # 16 spp: above it, measured 0.122
+    assert 1.4 < curve[-1]["relmse"] / floors["relmse"] < 3.0             # measured 2.08
 
 
 def test04b_bench_entries_compare():
@@ -328,6 +399,52 @@ def test_paint_modes_of_the_bundled_paints(tmp_path):
     assert paint_mode(paints["cornell_back_wall_reflection_red.json"], "auto") == "auto"
     assert paint_reach(paints["cornell_left_wall_red.json"]) == "object"   # Figure 2: the whole wall
     assert paint_reach(paints["cornell_floor_soft_dot.png"]) == "local"    # a plain mode entry: the default reach
+    gallery = {p.name: p for p in bundled_paints(ROOT / "scenes" / "gallery.xml")}   # the complex scene's pair
+    assert paint_mode(gallery["gallery_spot_blue.json"]) == "direct"
+    assert paint_mode(gallery["gallery_floor_reflection_left_wall_green.png"]) == "indirect"
+    assert paint_source(gallery["gallery_floor_reflection_left_wall_green.png"]) == "left_wall"
+    assert paint_source(paints["cornell_back_wall_reflection_red.json"]) is None
     (tmp_path / "x.json").write_text("[]")
     assert paint_mode(tmp_path / "x.json") == "direct"                 # no table beside it
     assert paint_reach(tmp_path / "x.json") == "local"
+
+
+# --------------------------------------------------------------------------------------------------------
+# test06: converged references by the 10x rule
+# --------------------------------------------------------------------------------------------------------
+
+def test06a_needed_spp_closed_form():
+    """Noise falls as 1/spp: with pilot noise n at spp p and approx error e (its relMSE minus n), the rule
+    n p / N <= (e + n p / N) / 10 gives N = 9 n p / e, rounded up the ladder p * 4^k."""
+    n = needed_spp(1024, 1.1e-3, 3.0e-3, 1024)                  # e = 1.9e-3: N = 9 * 1.1e-3 * 1024 / 1.9e-3
+    assert n["estimate"] == math.ceil(9 * 1.1e-3 * 1024 / 1.9e-3) and n["spp"] == 16384
+    assert needed_spp(4096, 1e-5, 1e-2, 1024)["spp"] == 1024     # already far below: the bottom rung
+    assert needed_spp(1024, 1e-3, 1e-3, 1024)["approx_error"] == pytest.approx(2.5e-4)   # at the noise: e = relMSE/4
+    assert ladder(16)[:4] == [16, 64, 256, 1024]
+    assert converged(1e-4, 1e-3) and not converged(1.1e-4, 1e-3)
+    assert render_seconds(4096, (256, 256), 5e5) == pytest.approx(256 * 256 * 4096 / 5e5)
+    assert render_seconds(4096, (256, 256), 5e5, workers=4) == pytest.approx(256 * 256 * 4096 / 5e5 / 4)
+
+
+@pytest.mark.slow
+def test06b_report_converges_its_references_within_the_budget(ref_cache, tmp_path, capsys):
+    """Without a budget a stage whose pilot reference is not converged says what converging would take; with
+    one, the ``full`` reference climbs the ladder until its noise, read back from the reference cache, is at
+    most a tenth of the approx's relMSE against it (the plan printed before)."""
+    args = ["report", str(CORNELL), "--res", "16x16", "--ref-spp", "4", "--caches", "100", "--seed", "5",
+            "--stages", "full", "--no-speed", "--no-stability", "--no-edits"]
+    assert main([*args, "-o", str(tmp_path / "pilot")]) == 0
+    pilot = json.loads((tmp_path / "pilot" / "report.json").read_text())["scenes"][0]["stages"]
+    p = [r for r in pilot if r["stage"] == "full"][0]
+    assert p["ref_spp"] == 4 and not p["converged"] and p["convergence"]["needs_spp"] > 4
+    text = (tmp_path / "pilot" / "index.html").read_text(encoding="utf-8")
+    assert "no — needs" in text and "(floor " in text and "Noise floors:" in text
+    capsys.readouterr()
+    out = tmp_path / "r"
+    assert main([*args, "-o", str(out), "--ref-budget", "120"]) == 0
+    err = capsys.readouterr().err
+    assert "references to render before the sections" in err and "references short of the 10x rule" in err
+    full = [r for r in json.loads((out / "report.json").read_text())["scenes"][0]["stages"] if r["stage"] == "full"][0]
+    assert full["converged"] and full["ref_spp"] in ladder(4) and full["ref_spp"] > 4
+    ref = find_cached_reference(CORNELL, "full", res=(16, 16), spp=full["ref_spp"], seed=5)
+    assert ref.noise_relmse <= full["metrics"]["relmse"] / 10                 # the rule, from the cache's entry

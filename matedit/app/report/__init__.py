@@ -2,10 +2,13 @@
 
 ``DIR/index.html`` opens offline, from disk too (no network, no JavaScript library; the images' linear data
 and their EXRs lie in ``DIR/img/`` and are referenced relatively, shown by the page's image viewer,
-:mod:`.viewer`; the charts are inline SVG). It holds:
+:mod:`.viewer`; the charts are matplotlib figures inlined as SVG). It holds:
 
 1. **Stages** (DESIGN.md section 4, :mod:`.stages`): per scene, every stage it supports against its ground
-   truth, with error maps, an approx/reference wipe, relMSE, FLIP, SSIM and the reference's noise floor.
+   truth, with error maps, an approx/reference wipe, relMSE, FLIP, SSIM, each beside its noise floor (the
+   metric between the reference's two halves, :func:`matedit.core.metrics.noise_floor`), against a reference
+   converged by the 10x rule where one is cached or ``--ref-budget`` allows, else with the time converging
+   would take (:mod:`.converge`).
 2. **Speed against accuracy** (:mod:`.speed`): FLIP and relMSE against time for the fast path at several
    settings and for Mitsuba path tracing at rising spp, measured in the same run; the equal-error speedup.
 3. **Stability** (:mod:`.stability`): error against alpha, cache count, lumitexel size, shadow-map size
@@ -21,8 +24,9 @@ reference cache).
 
 The modules: :mod:`.settings` (what a report depends on), :mod:`.cache` (section cache), :mod:`.stages`,
 :mod:`.speed`, :mod:`.stability`, :mod:`.edits` (the sections: computing and rendering each),
-:mod:`.charts` (inline SVG), :mod:`.viewer` (the images' data and the viewer's script), :mod:`.html` (page,
-CSS, figure and table helpers), :mod:`.build`
+:mod:`.converge` (the 10x rule, the spp ladder, time estimates), :mod:`.charts` (matplotlib, inline SVG),
+:mod:`.viewer` (the images' data and the viewer's script), :mod:`.html` (page, CSS, figure and table
+helpers), :mod:`.build`
 (the driver) and :mod:`.command` (the command line). The driver imports the sections; the sections import
 the cache, the settings and the page helpers; none of those imports a section.
 """

@@ -10,7 +10,8 @@ from reference.scene import parse_resolution
 
 from ..options import HelpFormatter, int_at_least, positive_float
 from .build import build_report
-from .settings import SWEEPS, ReportSettings
+from .cache import ROOT
+from .settings import BUNDLED_SCENES, SWEEPS, ReportSettings
 
 __all__ = ["parse_sweeps", "add_parser", "run"]
 
@@ -48,11 +49,15 @@ def add_parser(subparsers):
         description="Write DIR/index.html (self-contained, opens offline): every stage of each scene against its "
                     "ground truth, a speed-against-accuracy chart, stability sweeps and the bundled edits. "
                     "Re-runs into the same DIR recompute only what changed.")
-    p.add_argument("scenes", metavar="SCENE", nargs="+", help="scene XML files (e.g. scenes/cornell.xml)")
+    p.add_argument("scenes", metavar="SCENE", nargs="*",
+                   help="scene XML files (default: the bundled scenes, " + ", ".join(BUNDLED_SCENES) + ")")
     p.add_argument("-o", "--output", default="out/report", metavar="DIR", help="output folder")
     p.add_argument("--res", default=f"{d.res[0]}x{d.res[1]}", metavar="WxH", help="film size")
     p.add_argument("--ref-spp", type=int_at_least("--ref-spp", 2), default=d.ref_spp,
                    help="samples per pixel of the (cached) references")
+    p.add_argument("--ref-budget", type=float, default=d.ref_budget_s, metavar="SECONDS",
+                   help="seconds to spend rendering references beyond the cached ones until each stage's is "
+                        "converged by the 10x rule (total, noisiest stages first; printed before starting)")
     p.add_argument("--stages", default=None, help="comma-separated stages (default: all each scene supports)")
     p.add_argument("--caches", type=int_at_least("--caches", 8), default=d.caches, help="approx: radiance caches")
     p.add_argument("--lumitexel", type=int, default=d.lumitexel_size, help="approx: lumitexel size (8/16/32/64)")
@@ -104,7 +109,7 @@ def run(args) -> int:
     """Run ``matedit report`` with parsed arguments (UserError propagates to the CLI)."""
     stages = tuple(x.strip() for x in args.stages.split(",") if x.strip()) if args.stages else None
     settings = ReportSettings(
-        res=parse_resolution(args.res), ref_spp=args.ref_spp, stages=stages, caches=args.caches,
+        res=parse_resolution(args.res), ref_spp=args.ref_spp, ref_budget_s=args.ref_budget, stages=stages, caches=args.caches,
         lumitexel_size=args.lumitexel, shadow_res=args.shadow_res, exposure=args.exposure, seed=args.seed,
         variant=args.variant, speed=not args.no_speed, speed_scene=args.speed_scene,
         speed_caches=_ints(args.speed_caches, "--speed-caches"),
@@ -114,7 +119,8 @@ def run(args) -> int:
         stability_sweeps=parse_sweeps(args.stability_sweeps),
         stability_res=args.stability_res, stability_spp=args.stability_spp, stability_caches=args.stability_caches,
         sweep_files=tuple(args.sweeps), edits=not args.no_edits, edit_spp=args.edit_spp, edit_mode=args.edit_mode)
-    index = build_report(args.scenes, Path(args.output), settings, recompute=args.recompute, overwrite=args.overwrite,
+    scenes = args.scenes or [ROOT / p for p in BUNDLED_SCENES]
+    index = build_report(scenes, Path(args.output), settings, recompute=args.recompute, overwrite=args.overwrite,
                          progress=not args.no_progress)
     print(f"wrote {index}")
     return 0
