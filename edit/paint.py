@@ -36,7 +36,6 @@ naming the file and the fix.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,11 +44,11 @@ import numpy as np
 from approx.scene_data import INVALID_OBJECT
 from matedit.core.color import display, display_inverse, parse_hex_color
 from matedit.core.errors import UserError
-from matedit.core.imageio import read_png
+from matedit.core.imageio import read_json, read_png
 
 from .settings import EditSettings
 
-__all__ = ["Paint", "BASE_TOLERANCE", "over", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
+__all__ = ["Paint", "BASE_TOLERANCE", "MAX_POINTS", "MAX_COORDINATE", "over", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
            "paint_from_strokes", "paint_on_base", "painted_objects"]
 
 #: Paint on the flattened render (``--base``): a pixel is painted where some channel differs from the base by
@@ -172,6 +171,13 @@ BRUSH_KEYS = ("hardness", "exposure")
 
 #: A soft brush's fall-off ends where its opacity drops below one 8-bit level: fainter pixels are not painted.
 MIN_BRUSH_WEIGHT = 1.0 / 255.0
+#: Points of one stroke at most (the studio's messages have the same limit): each segment of the polyline
+#: is rasterised over the stroke's bounding box, so a stroke of hundreds of thousands of points would take
+#: minutes; a longer drag is several strokes.
+MAX_POINTS = 4096
+#: A point coordinate's and a radius' magnitude at most (pixels): far outside any render (16384 a side at
+#: most), and small enough that the bounding box of a stroke is a finite whole number.
+MAX_COORDINATE = 1e6
 
 
 def _stroke_coverage(strokes, width: int, height: int, where: str):
@@ -200,9 +206,18 @@ def _stroke_coverage(strokes, width: int, height: int, where: str):
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
             raise UserError(label, "'points' must be a non-empty list of [x, y] pixel coordinates",
                             "write e.g. \"points\": [[40, 120], [60, 130]]")
+        if len(pts) > MAX_POINTS:
+            raise UserError(label, f"'points' holds {len(pts):,} points, more than the {MAX_POINTS:,} a stroke may have",
+                            f"split the stroke into strokes of at most {MAX_POINTS:,} points, or drop every "
+                            "other point of a densely sampled drag")
+        if np.abs(pts).max() > MAX_COORDINATE:
+            raise UserError(label, f"a point of 'points' lies {np.abs(pts).max():.3g} pixels from the image, "
+                            f"beyond the {MAX_COORDINATE:g} allowed", "give pixel coordinates of the render "
+                            "(origin at its top-left corner)")
         radius = stroke["radius"]
-        if not _finite_number(radius) or radius <= 0:
-            raise UserError(label, f"'radius' = {radius!r} is not a number > 0", "give the brush radius in pixels, e.g. 8")
+        if not _finite_number(radius) or not 0 < radius <= MAX_COORDINATE:
+            raise UserError(label, f"'radius' = {radius!r} is not a number > 0 and <= {MAX_COORDINATE:g}",
+                            "give the brush radius in pixels, e.g. 8")
         hardness = stroke.get("hardness", 1.0)
         if not _finite_number(hardness) or not 0.0 <= hardness <= 1.0:
             raise UserError(f"{label}.hardness", f"{hardness!r} is not a number in [0, 1]",
@@ -384,11 +399,7 @@ def paint_from_strokes(strokes, width: int, height: int, *, source: str = "<stro
 
 def _strokes_paint(path: Path, width: int, height: int, exposure: float) -> Paint:
     """The loader of a stroke list (JSON)."""
-    try:
-        strokes = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(path, f"not valid JSON ({exc})", "write the strokes as a JSON list") from None
-    return paint_from_strokes(strokes, width, height, source=str(path), exposure=exposure)
+    return paint_from_strokes(read_json(path), width, height, source=str(path), exposure=exposure)
 
 
 def _rgba_paint(path: Path, width: int, height: int, exposure: float, alpha_threshold: float) -> Paint:

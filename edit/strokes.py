@@ -40,7 +40,6 @@ naming the log, the item (``strokes[2]``) and the field.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -48,6 +47,7 @@ import numpy as np
 
 from approx.settings import PRCSettings
 from matedit.core.errors import UserError
+from matedit.core.imageio import read_json
 
 from .paint import Paint, load_paint, paint_from_arrays, paint_from_strokes
 from .settings import MODES, REACHES, EditSettings
@@ -154,7 +154,7 @@ class Stroke:
             if not isinstance(self.paint, Path):
                 return paint_from_strokes(self.paint, width, height, source=self.label, exposure=exposure)
             if self.paint.suffix.lower() == ".json":
-                if self.paint.is_file() and is_log(_read_json(self.paint)):
+                if self.paint.is_file() and is_log(read_json(self.paint)):
                     raise UserError(self.paint, "a stroke's paint is itself a stroke log",
                                     "give a single paint (stroke JSON or PNG), or merge the logs")
                 return load_paint(self.paint, width=width, height=height, exposure=exposure)
@@ -316,13 +316,6 @@ def _number(v, *, lo: float) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v)) and v >= lo
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(path, f"not valid JSON ({exc})", "write the log or the strokes as JSON") from None
-
-
 def is_log(data) -> bool:
     """Whether parsed JSON is a stroke log rather than a stroke list (module docstring): an object whose
     ``strokes`` is a list of objects that each have ``paint`` or ``undo``."""
@@ -345,7 +338,7 @@ def load_log(path) -> StrokeLog:
     if not p.is_file():
         raise UserError(p, "paint file not found", "check the path (demo paint files and logs are in scenes/paint/)")
     if p.suffix.lower() == ".json":
-        data = _read_json(p)
+        data = read_json(p)
         if is_log(data):
             return StrokeLog.from_json(data, source=str(p), root=p.parent)
         if isinstance(data, dict) and isinstance(data.get("strokes"), list) and not data["strokes"]:

@@ -63,6 +63,13 @@ INSIDE_MAX_CROSSINGS = 64
 INSIDE_FRACTION = 0.9
 #: Largest film side, from the scene file or ``--res`` (a 16384^2 RGB float film is 3 GiB).
 MAX_RESOLUTION = 16384
+#: Largest magnitude of a scene number: the renderers compute in single precision, so a larger value
+#: (``1e39``) would turn into Inf on loading.
+MAX_NUMBER = float(np.finfo(np.float32).max)
+#: Largest distance (scene units) of a shape's bounds, a light or the camera from the origin. Single
+#: precision has a spacing of 64 units there already, and squared distances and areas of larger scenes
+#: overflow it (a surface area of Inf makes the radiance caches' placement fail).
+MAX_EXTENT = 1e9
 #: Property elements whose attributes hold numbers, and those attributes.
 _NUMERIC = {"float": ("value",), "integer": ("value",), "rgb": ("value",), "spectrum": ("value",),
             "point": ("value", "x", "y", "z"), "vector": ("value", "x", "y", "z"),
@@ -261,6 +268,10 @@ def _check_finite(node: Node, r: _Resolver) -> None:
         if not np.all(np.isfinite(v)):
             raise UserError(r.where(node), f"<{node.tag} name=\"{name}\"> has {key}=\"{text}\", which is not a "
                             "finite number", "write finite numbers (no nan or inf)")
+        if np.any(np.abs(v) > MAX_NUMBER):
+            raise UserError(r.where(node), f"<{node.tag} name=\"{name}\"> has {key}=\"{text}\", beyond the "
+                            f"largest single-precision number ({MAX_NUMBER:.3g}) the renderers compute with",
+                            f"write numbers of magnitude at most {MAX_NUMBER:.3g}")
         if node.tag == "integer" and v.size == 1 and v[0] != int(v[0]):
             raise UserError(r.where(node), f"<integer name=\"{name}\"> has value=\"{text}\", not a whole number",
                             "write a whole number, or use <float> for this parameter")
@@ -379,7 +390,35 @@ def closed_mesh_defects(positions: np.ndarray, faces: np.ndarray, *, rel_tol: fl
     return int(np.sum(counts == 1)), int(np.sum(counts > 2))
 
 
+def _check_extent(scene, desc: SceneDescription) -> None:
+    """Every shape's bounds, every light and the camera lie within :data:`MAX_EXTENT` of the origin (a
+    transform that scales or moves them farther is refused by the element that holds it)."""
+    def where(sid):
+        return f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)
+
+    fix = (f"keep the scene within {MAX_EXTENT:g} units of the origin (check the transform's scale and "
+           "translation, or change the scene's unit)")
+    for shape in scene.shapes():
+        b = shape.bbox()
+        corners = np.array([list(b.min), list(b.max)], dtype=np.float64)
+        area = float(np.asarray(shape.surface_area()).reshape(-1)[0]) if shape.surface_area() is not None else 0.0
+        if not (np.all(np.isfinite(corners)) and np.abs(corners).max() <= MAX_EXTENT and np.isfinite(area)):
+            sid = shape.id()
+            raise UserError(where(sid), f"shape '{sid}' reaches {np.abs(corners).max():.3g} units from the origin "
+                            f"(surface area {area:.3g}), beyond the {MAX_EXTENT:g} single precision can place", fix)
+    for light in scene_lights(scene):
+        if not np.abs(light.position).max() <= MAX_EXTENT:
+            raise UserError(where(light.id), f"light '{light.id}' lies {np.abs(light.position).max():.3g} units from "
+                            f"the origin, beyond {MAX_EXTENT:g}", fix)
+    cam = np.array(scene.sensors()[0].world_transform().matrix, dtype=np.float64).reshape(4, 4)[:3, 3]
+    if not np.abs(cam).max() <= MAX_EXTENT:
+        sensor = scene.sensors()[0].id()
+        raise UserError(where(sensor), f"the camera lies {np.abs(cam).max():.3g} units from the origin, beyond "
+                        f"{MAX_EXTENT:g}", fix)
+
+
 def _check_loaded(scene, desc: SceneDescription) -> None:
+    _check_extent(scene, desc)
     for shape in scene.shapes():
         sid = shape.id()
         where = f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)

@@ -400,6 +400,9 @@ def read_png(path: PathLike) -> np.ndarray:
                 return np.repeat(g[..., None], 3, axis=2).astype(np.float32)
             has_alpha = im.mode in ("RGBA", "LA", "PA", "La", "RGBa") or "transparency" in im.info
             a = np.asarray(im.convert("RGBA" if has_alpha else "RGB"))
+    except Image.DecompressionBombError as exc:   # a header claiming billions of pixels: refused before decoding
+        raise UserError(p, f"the image is too large to read ({exc})",
+                        "give an image of the render's size (a PNG of at most a few thousand pixels a side)") from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:
         raise UserError(p, f"not a readable image ({exc})", "give a PNG file (8-bit RGB or RGBA)") from exc
     return a.astype(np.float32) / np.float32(255.0)
@@ -517,3 +520,6 @@ def read_json(path: PathLike) -> Any:
     except json.JSONDecodeError as exc:
         raise UserError(f"{p}:{exc.lineno}", f"invalid JSON ({exc.msg}, column {exc.colno})",
                         "fix the JSON syntax at that line") from exc
+    except RecursionError:                 # arrays/objects nested deeper than Python's parser can follow
+        raise UserError(p, "the JSON is nested too deeply to read", "write it with at most a few hundred "
+                        "levels of nested lists and objects") from None

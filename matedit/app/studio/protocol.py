@@ -19,6 +19,7 @@ import struct
 
 import numpy as np
 
+from edit.paint import MAX_COORDINATE, MAX_POINTS  # the stroke format's limits (one home)
 from edit.settings import MODES, REACHES
 from matedit.core.errors import UserError
 from matedit.core.imageio import json_safe
@@ -29,16 +30,12 @@ __all__ = ["MAX_MESSAGE_BYTES", "MAX_POINTS", "MAX_RADIUS", "MAX_FEATHER", "MAX_
 
 #: A text frame longer than this (bytes) is refused unread.
 MAX_MESSAGE_BYTES = 1 << 20
-#: Points of one stroke at most.
-MAX_POINTS = 4096
 #: Brush radius at most, pixels.
 MAX_RADIUS = 512.0
 #: ``feather`` at most, pixels.
 MAX_FEATHER = 1000.0
 #: A stroke id's length at most (characters).
 MAX_ID_CHARS = 64
-#: A point coordinate's magnitude at most (pixels): far outside any render, finite.
-MAX_COORDINATE = 1e6
 #: An object name's length at most (characters).
 MAX_NAME_CHARS = 256
 #: ``verify``'s ``spp``: from, to (inclusive).
