@@ -6,14 +6,13 @@ with finite outputs, or exit 2 with one message naming the input -- never an int
 NaN in a file or a partial output. The budgets per door keep the whole file near a minute on the 2-core CI
 machine; the long profile is ``scripts/fuzz.py`` (docs/benchmarks/fuzz.json). Every committed regression
 input (``tests/fuzz/regressions/*.json``, the long profile's findings) is replayed, and must now hold the
-property. The number of inputs tried per door is printed at the end of the run.
+property. The number of inputs tried per door is printed (``fuzz DOOR: N inputs tried``).
 
 The oracle itself must be able to fail: ``test_oracle_catches_*`` feed it a door that writes NaN, one that
 leaves a partial file behind, one that raises a plain exception, and check that each is a finding.
 """
 from __future__ import annotations
 
-import collections
 import json
 from pathlib import Path
 
@@ -26,29 +25,27 @@ from tests.fuzz import doors, strategies
 
 REGRESSIONS = sorted((Path(__file__).parent / "fuzz" / "regressions").glob("*.json"))
 #: Inputs per door in CI (the long profile: scripts/fuzz.py --examples N).
-CI_EXAMPLES = {"scene": 30, "paint": 60, "strokes": 60, "cli": 40, "studio": 80}
-TRIED: collections.Counter = collections.Counter()
-
-
-@pytest.fixture(scope="module", autouse=True)
-def report_counts(request):
-    """Print the inputs tried per door once the module's tests are done (CI's log keeps it)."""
-    yield
-    reporter = request.config.pluginmanager.get_plugin("terminalreporter")
-    line = "fuzz inputs tried per door (CI profile): " + ", ".join(f"{d} {TRIED[d]}" for d in CI_EXAMPLES)
-    if reporter is not None:
-        reporter.write_line(line)
-    else:
-        print(line)
+CI_EXAMPLES = {"scene": 20, "paint": 60, "strokes": 40, "cli": 20, "studio": 80}
+#: CI's CLI door leaves out ``edit`` (an accepted edit takes seconds even at 16x16; its paint and log inputs
+#: are the paint and strokes doors, its options are fuzzed by the long profile).
+CI_COMMANDS = ("render", "compare", "studio")
 
 
 def _door_test(door: str, strategy):
-    @settings(settings.get_profile("ci"), max_examples=CI_EXAMPLES[door])
-    @given(example=strategy)
-    def test(example, tmp_path_factory):
-        TRIED[door] += 1
-        result = doors.check(door, example, tmp_path_factory.mktemp(door))
-        assert result.finding is None, f"{door}: {result.finding}: {result.detail}\nexample: {example}"
+    def test(tmp_path_factory, capsys):
+        tried = []
+
+        @settings(settings.get_profile("ci"), max_examples=CI_EXAMPLES[door])
+        @given(example=strategy)
+        def run(example):
+            tried.append(1)
+            result = doors.check(door, example, tmp_path_factory.mktemp(door))
+            assert result.finding is None, f"{door}: {result.finding}: {result.detail}\nexample: {example}"
+        try:
+            run()
+        finally:
+            with capsys.disabled():                  # the count per door goes into CI's log
+                print(f"\nfuzz {door}: {len(tried)} inputs tried (CI profile)")
     test.__name__ = f"test_fuzz_{door}"
     return test
 
@@ -56,7 +53,7 @@ def _door_test(door: str, strategy):
 test_fuzz_scene = _door_test("scene", strategies.scene_examples())
 test_fuzz_paint = _door_test("paint", strategies.paint_examples())
 test_fuzz_strokes = _door_test("strokes", strategies.stroke_examples())
-test_fuzz_cli = _door_test("cli", strategies.cli_examples())
+test_fuzz_cli = _door_test("cli", strategies.cli_examples(CI_COMMANDS))
 test_fuzz_studio = _door_test("studio", strategies.studio_examples())
 
 

@@ -515,9 +515,9 @@ def _image_bytes(example: dict, folder: Path) -> bytes:
             buf = io.BytesIO()
             try:
                 im.save(buf, format=pil_fmt)
-            except (OSError, ValueError, KeyError, TypeError):
+            except (OSError, ValueError, KeyError, TypeError):     # a mode the format cannot hold: RGB
                 buf = io.BytesIO()
-                im.convert("RGB").save(buf, format=pil_fmt)
+                Image.fromarray(np.rint(img[..., :3] * 255).astype(np.uint8), "RGB").save(buf, format=pil_fmt)
             data = buf.getvalue()
             if fmt == "huge-header":
                 data = data[:16] + struct.pack(">II", 100_000, 100_000) + data[24:]
