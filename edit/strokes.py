@@ -115,14 +115,17 @@ class Stroke:
                                                      and 0.0 < self.alpha_threshold <= 1.0):
             raise UserError(f"{w}.alpha_threshold", f"{self.alpha_threshold!r} is not in (0, 1]",
                             "give the alpha at or above which a paint image's pixel is painted, e.g. 0.5")
-        if self.source is not None and not isinstance(self.source, (str, int)):
-            raise UserError(f"{w}.source", f"{self.source!r} is not an object name", "give the shape's id")
+        if self.source is not None and not (isinstance(self.source, int) and not isinstance(self.source, bool)
+                                            or isinstance(self.source, str) and self.source.isprintable()):
+            raise UserError(f"{w}.source", f"{self.source!r} is not an object name (printable text)",
+                            "give the shape's id")
         if self.refine is not None and not (isinstance(self.refine, int) and not isinstance(self.refine, bool)
                                             and 0 <= self.refine <= 100):
             raise UserError(f"{w}.refine", f"{self.refine!r} is not a whole number from 0 to 100",
                             "give the Newton refinements of the stroke's solve, e.g. 0 (interactive) or 2")
-        if self.id is not None and not isinstance(self.id, str):
-            raise UserError(f"{w}.id", f"{self.id!r} is not a string", "give the stroke's label as a string, or drop 'id'")
+        if self.id is not None and not (isinstance(self.id, str) and self.id.isprintable()):
+            raise UserError(f"{w}.id", f"{self.id!r} is not a string of printable characters",
+                            "give the stroke's label as a string, or drop 'id'")
         if self.base is not None and not (isinstance(self.paint, Path) and self.paint.suffix.lower() != ".json"):
             raise UserError(f"{w}.base", "'base' is for a paint image painted on that render; this stroke's "
                             "paint is a stroke list, which gives its colours itself", "drop 'base'")

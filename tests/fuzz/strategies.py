@@ -118,7 +118,8 @@ def paint_examples(draw):
 
 # --- stroke JSON and stroke logs -----------------------------------------------------------------------
 _JUNK = st.sampled_from((None, True, False, 0, -1, 1, 2.5, -2.5, 1e308, -1e308, "nan", "inf", "-inf", "", "x",
-                         "#cc2010", [], {}, [1], [[1, 2]], {"a": 1}, 10**30, "direct", "local", 0.5))
+                         "#cc2010", [], {}, [1], [[1, 2]], {"a": 1}, 10**30, "direct", "local", 0.5,
+                         "\ud800", "a\x00b", "floor\n"))
 _COORD = st.one_of(st.floats(-40, 60), st.sampled_from((0.0, 15.99, 16.0, 1e308, -1e308, 1e30, "nan", "inf", -0.0)))
 _POINTS = st.one_of(st.lists(st.lists(_COORD, min_size=2, max_size=2), min_size=1, max_size=6),
                     st.lists(st.lists(_COORD, min_size=0, max_size=3), max_size=3),

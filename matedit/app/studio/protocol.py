@@ -84,7 +84,8 @@ def parse_client_message(text: str | bytes) -> dict:
         field, a value of the wrong type or out of range; ``where`` names the field
         (``message.stroke.radius``), ``stroke_id`` the stroke when its id could be read.
     """
-    size = len(text.encode("utf-8") if isinstance(text, str) else text)
+    # (surrogatepass: a str holding a lone surrogate is measured, then refused as JSON, not a crash)
+    size = len(text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text)
     if size > MAX_MESSAGE_BYTES:
         raise MessageError("message", f"{size:,} bytes, more than the {MAX_MESSAGE_BYTES:,} a message may hold",
                            f"send strokes of at most {MAX_POINTS} points")
@@ -160,8 +161,9 @@ def _parse_stroke(d: dict, where: str, sid) -> dict:
         fail("feather", f"{f!r} is not a number from 0 to {MAX_FEATHER:g}",
              "give the fall-off width in pixels, e.g. 4, or leave feather out for the default")
     s = d.get("source")
-    if s is not None and not (isinstance(s, str) and 1 <= len(s) <= MAX_NAME_CHARS):
-        fail("source", f"{s!r} is not an object name", "give the name of one of the scene's objects, or leave it out")
+    if s is not None and not (isinstance(s, str) and 1 <= len(s) <= MAX_NAME_CHARS and s.isprintable()):
+        fail("source", f"{s!r} is not an object name (1 to {MAX_NAME_CHARS} printable characters)",
+             "give the name of one of the scene's objects, or leave it out")
     return {"type": "stroke", "id": sid, "points": [[float(x), float(y)] for x, y in pts], "radius": float(r),
             "hardness": float(hd), "color": c.lower(), "exposure": float(e), "mode": d["mode"],
             "reach": d["reach"], "feather": None if f is None else float(f), "source": s}
