@@ -403,6 +403,11 @@ class PRCRenderer:
                 m = pyr.levels[0].size
                 tiles = pyr.level_numpy(0)[:k].reshape(k, m, m, 3)
             return StageImage(stage, mosaic(tiles[:, ::-1]), {})
+        if not dr.any(gb.points.valid):
+            # The camera sees no surface (it looks away from the scene): no pixel receives indirect light,
+            # and the caches would have no receiver to splat to. The image is the direct stage's (background).
+            direct = self.base.direct_radiance()
+            return StageImage(stage, gb.resolve(direct if stage == "full" else direct * 0.0), {"coverage": coverage})
         splat = self.splat_pairs()
         channels = {"coverage": coverage, "cache_coverage": gb.resolve(splat.coverage),
                     "filled": gb.resolve(splat.filled)}

@@ -36,6 +36,7 @@ naming the file and the fix.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,7 +50,7 @@ from matedit.core.imageio import read_json, read_png
 from .settings import EditSettings
 
 __all__ = ["Paint", "BASE_TOLERANCE", "MAX_POINTS", "MAX_COORDINATE", "over", "load_paint", "rasterize_strokes", "paint_from_arrays", "paint_from_rgba",
-           "paint_from_strokes", "paint_on_base", "painted_objects"]
+           "paint_from_strokes", "paint_on_base", "painted_objects", "finite_number"]
 
 #: Paint on the flattened render (``--base``): a pixel is painted where some channel differs from the base by
 #: more than this many 8-bit display levels (of 255; module docstring).
@@ -201,7 +202,7 @@ def _stroke_coverage(strokes, width: int, height: int, where: str):
                             f"use only {', '.join(repr(k) for k in STROKE_KEYS + BRUSH_KEYS)}")
         try:
             pts = np.asarray(stroke["points"], dtype=np.float64)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             pts = np.zeros((0,))
         if pts.ndim != 2 or pts.shape[0] < 1 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
             raise UserError(label, "'points' must be a non-empty list of [x, y] pixel coordinates",
@@ -215,15 +216,15 @@ def _stroke_coverage(strokes, width: int, height: int, where: str):
                             f"beyond the {MAX_COORDINATE:g} allowed", "give pixel coordinates of the render "
                             "(origin at its top-left corner)")
         radius = stroke["radius"]
-        if not _finite_number(radius) or not 0 < radius <= MAX_COORDINATE:
+        if not finite_number(radius) or not 0 < radius <= MAX_COORDINATE:
             raise UserError(label, f"'radius' = {radius!r} is not a number > 0 and <= {MAX_COORDINATE:g}",
                             "give the brush radius in pixels, e.g. 8")
         hardness = stroke.get("hardness", 1.0)
-        if not _finite_number(hardness) or not 0.0 <= hardness <= 1.0:
+        if not finite_number(hardness) or not 0.0 <= hardness <= 1.0:
             raise UserError(f"{label}.hardness", f"{hardness!r} is not a number in [0, 1]",
                             "give the brush hardness: 1 = a hard edge, 0 = opacity falling off from the centre")
         exposure = stroke.get("exposure")
-        if exposure is not None and (not _finite_number(exposure) or exposure <= 0):
+        if exposure is not None and (not finite_number(exposure) or exposure <= 0):
             raise UserError(f"{label}.exposure", f"{exposure!r} is not a number > 0",
                             "give the display exposure the colour was chosen under, e.g. 1")
         colour = np.asarray(parse_hex_color(stroke["color"], where=label), dtype=np.float64)
@@ -250,8 +251,15 @@ def _stroke_coverage(strokes, width: int, height: int, where: str):
         yield hit, np.where(hit, weight, 0.0), colour, (None if exposure is None else float(exposure))
 
 
-def _finite_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v))
+def finite_number(v) -> bool:
+    """``v`` is a JSON number (an int or a float, not a bool), finite as a float: an int beyond float range
+    (JSON can hold one) is not (NumPy's ``isfinite`` would raise on a big int, ``math.isfinite`` on a huge one)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 def rasterize_strokes(strokes, width: int, height: int, *, where: str = "strokes") -> tuple[np.ndarray, np.ndarray]:

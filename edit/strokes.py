@@ -49,7 +49,7 @@ from approx.settings import PRCSettings
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_json
 
-from .paint import Paint, load_paint, paint_from_arrays, paint_from_strokes
+from .paint import Paint, finite_number, load_paint, paint_from_arrays, paint_from_strokes
 from .settings import MODES, REACHES, EditSettings
 
 __all__ = ["Stroke", "Undo", "StrokeLog", "is_log", "load_log", "union_paint"]
@@ -316,7 +316,7 @@ class StrokeLog:
 
 
 def _number(v, *, lo: float) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v)) and v >= lo
+    return finite_number(v) and v >= lo
 
 
 def is_log(data) -> bool:

@@ -37,7 +37,6 @@ the input scene is never touched. A non-empty ``OUTDIR`` is refused without ``--
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 import warnings
@@ -58,6 +57,7 @@ from reference.cache import cached_reference
 from reference.scene import parse_resolution
 
 from .edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
+from .outputs import check_folder_writable
 from .options import HelpFormatter, int_at_least, positive_float
 
 __all__ = ["add_parser", "run"]
@@ -140,11 +140,7 @@ def _check_outdir(outdir: Path, overwrite: bool) -> None:
         raise UserError(outdir, "exists and is not a folder", "choose another -o OUTDIR")
     if outdir.is_dir() and any(outdir.iterdir()) and not overwrite:
         raise UserError(outdir, "the output folder is not empty", "pass --overwrite, or choose another -o OUTDIR")
-    probe = outdir
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise UserError(outdir, f"cannot be written ({probe} is not writable)", "choose a folder you can write to")
+    check_folder_writable(outdir, outdir.parent if outdir.exists() else outdir)
 
 
 def _load_log(paint_path: Path, w_h, settings: EditSettings, base) -> StrokeLog:

@@ -50,7 +50,7 @@ _TARGETS = (("float", "fov", "value"), ("float", "near_clip", "value"), ("float"
             ("lookat", None, "origin"), ("lookat", None, "target"), ("lookat", None, "up"))
 #: Numbers at the edges of single precision and of a sensible scene.
 _NUMBERS = ("1e39", "-1e39", "3.4e38", "1e9", "1e10", "1e-45", "179.9", "90", "0.001", "1e6, 0, 0", "0, 0, 0",
-            "1, 1, 1", "0, 1e30, 0")
+            "1, 1, 1", "0, 1e30, 0", "0, 0, 10", "0, 10, 0")
 
 
 def _mutation():
@@ -119,7 +119,13 @@ def paint_examples(draw):
 # --- stroke JSON and stroke logs -----------------------------------------------------------------------
 _JUNK = st.sampled_from((None, True, False, 0, -1, 1, 2.5, -2.5, 1e308, -1e308, "nan", "inf", "-inf", "", "x",
                          "#cc2010", [], {}, [1], [[1, 2]], {"a": 1}, 10**30, "direct", "local", 0.5,
-                         "\ud800", "a\x00b", "floor\n"))
+                         "\ud800", "a\x00b", "floor\n", 10**400))
+
+
+def _mostly(valid, junk=_JUNK):
+    """Valid values three times in four (so that whole strokes and logs are accepted often enough to reach
+    the code behind the checks), hostile ones otherwise."""
+    return st.one_of(valid, valid, valid, junk)
 _COORD = st.one_of(st.floats(-40, 60), st.sampled_from((0.0, 15.99, 16.0, 1e308, -1e308, 1e30, "nan", "inf", -0.0)))
 _POINTS = st.one_of(st.lists(st.lists(_COORD, min_size=2, max_size=2), min_size=1, max_size=6),
                     st.lists(st.lists(_COORD, min_size=0, max_size=3), max_size=3),
@@ -132,8 +138,8 @@ def _maybe(d: dict, draw, optional=()):
     """``d`` with keys dropped (optional keys often, required ones sometimes) and sometimes an extra key."""
     out = {}
     for k, v in d.items():
-        drop = draw(st.integers(0, 9))
-        if (k in optional and drop < 4) or drop == 0:
+        drop = draw(st.integers(0, 19))
+        if (k in optional and drop < 12) or drop == 0:
             continue
         out[k] = v
     if draw(st.integers(0, 9)) == 0:
@@ -144,11 +150,12 @@ def _maybe(d: dict, draw, optional=()):
 @st.composite
 def brush_strokes(draw):
     """One stroke of the stroke-JSON format (edit/paint.py) with every field drawn valid or hostile."""
-    d = {"points": draw(_POINTS),
-         "radius": draw(st.one_of(st.floats(0.1, 20), st.sampled_from((0, -1, 1e308, 1e-300, "nan", "inf")), _JUNK)),
-         "color": draw(_COLOR),
-         "hardness": draw(st.one_of(st.floats(0, 1), st.sampled_from((-0.1, 1.1, "nan")), _JUNK)),
-         "exposure": draw(st.one_of(st.floats(0.01, 100), st.sampled_from((0, -1, 1e-300, 1e308, "nan")), _JUNK))}
+    d = {"points": draw(_mostly(st.lists(st.lists(st.floats(-4, 20), min_size=2, max_size=2), min_size=1, max_size=5),
+                                _POINTS)),
+         "radius": draw(_mostly(st.floats(0.5, 8), st.sampled_from((0, -1, 1e308, 1e-300, "nan", "inf", 10**400)))),
+         "color": draw(_mostly(st.sampled_from(("#cc2010", "#20a0c0", "#808080")), _COLOR)),
+         "hardness": draw(_mostly(st.floats(0, 1), st.sampled_from((-0.1, 1.1, "nan", 1e-300)))),
+         "exposure": draw(_mostly(st.floats(0.01, 100), st.sampled_from((0, -1, 1e-300, 1e308, "nan"))))}
     return _maybe(d, draw, optional=("hardness", "exposure"))
 
 
@@ -163,16 +170,19 @@ def log_items(draw):
         if draw(st.integers(0, 5)) == 0:
             item["mode"] = "direct"
         return item
-    d = {"paint": draw(st.one_of(_PAINT_REF, st.lists(brush_strokes(), max_size=3), brush_strokes(), _JUNK)),
-         "mode": draw(st.one_of(st.sampled_from(("direct", "indirect", "auto", "translucent", "DIRECT")), _JUNK)),
-         "reach": draw(st.one_of(st.sampled_from(("local", "object", "material", "global")), _JUNK)),
-         "feather": draw(st.one_of(st.floats(0, 20), st.sampled_from((-1, "nan", 1e308)), _JUNK)),
-         "source": draw(st.one_of(st.sampled_from(("floor", "box", "nope")), _JUNK)),
-         "alpha_threshold": draw(st.one_of(st.sampled_from((0.5, 1.0, 0.0, 1e-9, 2, "nan")), _JUNK)),
-         "base": draw(st.one_of(st.sampled_from(("base.png", "missing.png", "dot.json")), _JUNK)),
-         "refine": draw(st.one_of(st.integers(-1, 3), st.sampled_from((101, 1.0, 10**30)), _JUNK)),
-         "id": draw(st.one_of(st.text(max_size=8), _JUNK))}
-    return _maybe(d, draw, optional=tuple(d) [1:])
+    d = {"paint": draw(_mostly(st.one_of(st.sampled_from(("dot.json", "dot.png")), st.lists(brush_strokes(), min_size=1, max_size=3)),
+                               st.one_of(_PAINT_REF, brush_strokes(), _JUNK))),
+         "mode": draw(_mostly(st.sampled_from(("direct", "indirect", "auto")), st.sampled_from(("translucent", "DIRECT")))),
+         "reach": draw(_mostly(st.sampled_from(("local", "object", "material")), st.just("global"))),
+         "feather": draw(_mostly(st.floats(0, 20), st.sampled_from((-1, "nan", 1e308, 10**400)))),
+         "source": draw(_mostly(st.sampled_from(("floor", "box")), st.just("nope"))),
+         "alpha_threshold": draw(_mostly(st.sampled_from((0.5, 1.0)), st.sampled_from((0.0, 1e-9, 2, "nan")))),
+         "base": draw(_mostly(st.just("base.png"), st.sampled_from(("missing.png", "dot.json")))),
+         "refine": draw(_mostly(st.integers(0, 3), st.sampled_from((-1, 101, 1.0, 10**30)))),
+         "id": draw(_mostly(st.text(max_size=8)))}
+    if d["paint"] != "dot.png" and draw(st.integers(0, 4)):
+        del d["base"]                                  # (a base is for image paints: mostly left out otherwise)
+    return _maybe(d, draw, optional=tuple(d)[1:])
 
 
 @st.composite
@@ -195,7 +205,7 @@ def stroke_examples(draw):
         data = draw(st.sampled_from((100, 2000, 200_000)))
     else:
         data = draw(st.sampled_from(("\xff\xfe", "", "{", "[{\"points\": [[1, 2]]", "NaN", "\x00" * 8)))
-    return {"kind": kind, "data": data, "suffix": draw(st.sampled_from((".json", ".json", ".JSON", ".png"))),
+    return {"kind": kind, "data": data, "suffix": draw(st.sampled_from((".json",) * 6 + (".JSON", ".png"))),
             "nan": draw(st.booleans())}
 
 

@@ -19,7 +19,7 @@ import struct
 
 import numpy as np
 
-from edit.paint import MAX_COORDINATE, MAX_POINTS  # the stroke format's limits (one home)
+from edit.paint import MAX_COORDINATE, MAX_POINTS, finite_number  # the stroke format's limits (one home)
 from edit.settings import MODES, REACHES
 from matedit.core.errors import UserError
 from matedit.core.imageio import json_safe
@@ -64,10 +64,6 @@ class MessageError(UserError):
     def __init__(self, where: str, problem: str, fix: str, *, stroke_id: str | None = None):
         super().__init__(where, problem, fix)
         self.stroke_id = stroke_id
-
-
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def parse_client_message(text: str | bytes) -> dict:
@@ -136,20 +132,20 @@ def _parse_stroke(d: dict, where: str, sid) -> dict:
     if not isinstance(pts, list) or not 1 <= len(pts) <= MAX_POINTS:
         fail("points", f"must be a list of 1 to {MAX_POINTS} points", "send [[x, y], ...] in pixels of the render")
     for i, p in enumerate(pts):
-        if not (isinstance(p, list) and len(p) == 2 and all(_number(c) and abs(c) <= MAX_COORDINATE for c in p)):
+        if not (isinstance(p, list) and len(p) == 2 and all(finite_number(c) and abs(c) <= MAX_COORDINATE for c in p)):
             fail(f"points[{i}]", f"{p!r} is not an [x, y] pair of finite numbers (|x|, |y| <= {MAX_COORDINATE:g})",
                  "send pixel coordinates of the render, origin top-left")
     r = d["radius"]
-    if not (_number(r) and 0 < r <= MAX_RADIUS):
+    if not (finite_number(r) and 0 < r <= MAX_RADIUS):
         fail("radius", f"{r!r} is not a number > 0 and <= {MAX_RADIUS:g}", "give the brush radius in pixels, e.g. 8")
     hd = d["hardness"]
-    if not (_number(hd) and 0 <= hd <= 1):
+    if not (finite_number(hd) and 0 <= hd <= 1):
         fail("hardness", f"{hd!r} is not a number from 0 to 1", "use 1 for a hard edge, lower for a soft fall-off")
     c = d["color"]
     if not (isinstance(c, str) and _HEX.fullmatch(c)):
         fail("color", f"{c!r} is not a colour #rrggbb", "send the display sRGB colour as #rrggbb, e.g. #cc2010")
     e = d["exposure"]
-    if not (_number(e) and 0 < e <= MAX_EXPOSURE):
+    if not (finite_number(e) and 0 < e <= MAX_EXPOSURE):
         fail("exposure", f"{e!r} is not a number > 0 and <= {MAX_EXPOSURE:g}",
              "send the display exposure the colour was chosen under, e.g. 1")
     if d["mode"] not in MODES:
@@ -157,7 +153,7 @@ def _parse_stroke(d: dict, where: str, sid) -> dict:
     if d["reach"] not in REACHES:
         fail("reach", f"unknown reach {d['reach']!r}", f"use one of {', '.join(REACHES)}")
     f = d.get("feather")
-    if f is not None and not (_number(f) and 0 <= f <= MAX_FEATHER):
+    if f is not None and not (finite_number(f) and 0 <= f <= MAX_FEATHER):
         fail("feather", f"{f!r} is not a number from 0 to {MAX_FEATHER:g}",
              "give the fall-off width in pixels, e.g. 4, or leave feather out for the default")
     s = d.get("source")
