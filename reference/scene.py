@@ -227,6 +227,8 @@ def describe_scene(path) -> SceneDescription:
                                     f"'{r.value(prop)}' ({asset})",
                                     "put the file there (paths are relative to the scene file)")
                 assets.append(asset)
+                if node.tag == "shape":
+                    _check_mesh_file(node, asset, where)
         if node.tag == "bsdf" and kind == "phong":
             _check_phong_constants(node, r)
         if node.tag == "medium":
@@ -243,6 +245,84 @@ def describe_scene(path) -> SceneDescription:
                         "<rfilter type=\"box\"/> (Mitsuba's default filter is a Gaussian)",
                         "add <film type=\"hdrfilm\"> ... <rfilter type=\"box\"/> </film> to the sensor")
     return SceneDescription(path, root, assets, {k: v.line for k, v in ids.items()})
+
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def ply_face_index_range(path) -> tuple[int, int, int] | None:
+    """``(vertex count, smallest, largest vertex index of any face)`` of a PLY mesh, read with NumPy.
+
+    Mitsuba's PLY loader does not check face indices against the vertex count: an index past the end reads
+    (and corrupts) memory outside the mesh, so :func:`describe_scene` checks it first. Returns None for a file
+    this reader does not follow (no ``vertex``/``face`` element, faces of different vertex counts, an element
+    with lists before the faces, a short file): Mitsuba's own loader judges those.
+    """
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header", 0, 1 << 20)
+    if not data.startswith(b"ply") or end < 0:
+        return None
+    body = data[data.index(b"\n", end) + 1:]
+    fmt, elements = None, []                      # elements: [name, count, [(kind, type(s), name)]]
+    for line in data[:end].decode("ascii", "replace").splitlines():
+        w = line.split()
+        if len(w) >= 2 and w[0] == "format":
+            fmt = w[1]
+        elif len(w) == 3 and w[0] == "element":
+            elements.append([w[1], int(w[2]) if w[2].isdigit() else -1, []])
+        elif w[:1] == ["property"] and elements:
+            elements[-1][2].append(("list", w[2], w[3]) if len(w) == 5 and w[1] == "list" else ("scalar", w[1], None))
+    names = [e[0] for e in elements]
+    if "vertex" not in names or "face" not in names or any(e[1] < 0 for e in elements):
+        return None
+    n_vertex = elements[names.index("vertex")][1]
+    before, (_, n_face, props) = elements[:names.index("face")], elements[names.index("face")]
+    if n_face == 0:
+        return (n_vertex, 0, 0)
+    if not props or props[0][0] != "list" or any(k != "scalar" for k, _, _ in props[1:]):
+        return None
+    try:
+        if fmt == "ascii":
+            lines = body.decode("ascii").splitlines()
+            skip = sum(e[1] for e in before)
+            rows = lines[skip:skip + n_face]
+            k = int(rows[0].split()[0])
+            table = np.array(" ".join(rows).split(), dtype=np.float64).reshape(n_face, -1)
+            if not np.all(table[:, 0] == k):
+                return None
+            idx = table[:, 1:1 + k]
+        elif fmt in ("binary_little_endian", "binary_big_endian"):
+            order = "<" if fmt == "binary_little_endian" else ">"
+            if any(kind != "scalar" for e in before for kind, _, _ in e[2]):
+                return None
+            offset = sum(e[1] * sum(np.dtype(order + _PLY_TYPES[t]).itemsize for _, t, _ in e[2]) for e in before)
+            count_t, index_t = (order + _PLY_TYPES[t] for t in props[0][1:3])
+            k = int(np.frombuffer(body, dtype=count_t, count=1, offset=offset)[0])
+            dtype = np.dtype([("n", count_t), ("i", index_t, (max(k, 1),))]
+                             + [(f"p{j}", order + _PLY_TYPES[t]) for j, (_, t, _) in enumerate(props[1:])])
+            faces = np.frombuffer(body, dtype=dtype, count=n_face, offset=offset)
+            if not np.all(faces["n"] == k):
+                return None
+            idx = faces["i"][:, :k]
+        else:
+            return None
+    except (ValueError, KeyError, IndexError, TypeError):
+        return None
+    return (n_vertex, int(idx.min()), int(idx.max())) if idx.size else (n_vertex, 0, 0)
+
+
+def _check_mesh_file(node: Node, asset: Path, where: str) -> None:
+    """A PLY mesh's faces index existing vertices (:func:`ply_face_index_range`)."""
+    if asset.suffix.lower() != ".ply" and node.get("type") != "ply":
+        return
+    found = ply_face_index_range(asset)
+    if found is not None and (found[1] < 0 or found[2] >= found[0]):
+        n, lo, hi = found
+        raise UserError(where, f"the mesh '{asset.name}' has faces that refer to vertex {hi if hi >= n else lo}, "
+                        f"but it has {n} vertices (indices 0 to {n - 1})",
+                        "repair or re-export the mesh: every face must index one of its vertices")
 
 
 def _check_film_size(desc: SceneDescription) -> None:

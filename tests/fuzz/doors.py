@@ -272,6 +272,14 @@ def _write_asset(folder: Path, what: str, kind: str, seed: int) -> str:
                "png-palette": lambda: Image.new("RGB", (4, 4), (90, 200, 30)).convert("P"),
                "png-1x1": lambda: Image.new("RGBA", (1, 1), (255, 255, 255, 0))}[kind]()
         img.save(p, format="PNG")
+    elif kind == "ply-binary-bad-index":          # a binary PLY (as exporters write them) with an index past the end
+        head = ("ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+                "property float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n").encode()
+        verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype="<f4").tobytes()
+        faces = np.zeros(4, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        faces["n"] = 3
+        faces["i"] = [[0, 1, 2], [0, 1, 3], [0, 2, 1 << 20], [1, 2, 3]]
+        p.write_bytes(head + verts + faces.tobytes())
     elif kind.startswith("ply-"):
         verts = ["0 0 0", "1 0 0", "0 1 0", "0 0 1"]
         faces = ["3 0 1 2", "3 0 1 3", "3 0 2 3", "3 1 2 3"]

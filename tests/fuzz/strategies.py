@@ -37,7 +37,7 @@ _ATTRS = ("name", "type", "id", "value", "x", "y", "z", "version", "origin", "ta
 #: What a referenced asset (mesh or texture) is replaced by.
 ASSET_KINDS = ("missing", "empty", "garbage", "truncated", "directory", "text", "png-as-mesh", "mesh-as-png",
                "exr-nan", "exr-inf", "exr-negative", "exr-huge", "png-16bit", "png-grey", "png-palette",
-               "png-1x1", "ply-nan", "ply-no-faces", "ply-bad-index", "obj-garbage")
+               "png-1x1", "ply-nan", "ply-no-faces", "ply-bad-index", "ply-binary-bad-index", "obj-garbage")
 
 _index = st.integers(0, 10_000)
 #: Named properties a ``set`` mutation targets: (tag, name, attribute) -- the numbers that shape a render.
