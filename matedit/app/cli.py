@@ -29,7 +29,7 @@ from reference.scene import parse_resolution, scene_hash
 from . import bench, edit_command, report
 from .compare import compare_stage, output_names
 from .options import (HelpFormatter, add_approx_options, add_cluster_options, add_common_options,
-                      approx_settings_from, cluster_settings_from, nonneg_int, positive_float, positive_int)
+                      approx_settings_from, cluster_settings_from, nonneg_int, positive_float, spp_option)
 from .outputs import check_outputs, output_paths, write_image_outputs
 from .studio.server import TOKEN_ENV, serve as serve_studio
 from .studio.state import StudioConfig
@@ -54,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "with position/normal/... channels), shadow (shadow-map visibility), direct, translucent (direct + "
                         "dipole splatting), indirect1, indirect, full (radiance caches, translucent objects "
                         "included)")
-    r.add_argument("--spp", type=positive_int("--spp"), default=ReferenceSettings.spp, help="samples per pixel (reference)")
+    r.add_argument("--spp", type=spp_option("--spp"), default=ReferenceSettings.spp, help="samples per pixel (reference)")
     r.add_argument("--time-budget", type=positive_float("--time-budget"), default=None, metavar="SECONDS",
                    help="reference: stop early once this much render time is spent (default: render all --spp)")
     add_common_options(r, seed_help="random seed (same seed -> same image)",
@@ -74,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--stage", choices=stages.compare_stages(), default="direct",
                    help="gbuffer (vs Mitsuba AOVs), shadow (vs exact shadow rays), direct, translucent, "
                         "indirect1, indirect, full (vs the cached path-traced reference of that stage)")
-    c.add_argument("--ref-spp", type=positive_int("--ref-spp"), default=ReferenceSettings.spp,
+    c.add_argument("--ref-spp", type=spp_option("--ref-spp"), default=ReferenceSettings.spp,
                    help="samples per pixel of the reference (direct, gbuffer)")
     add_common_options(c, seed_help="reference seed", exposure_help="exposure of the PNGs and of SSIM/FLIP")
     c.add_argument("-o", "--output", default=None, metavar="DIR",

@@ -58,7 +58,7 @@ from reference.scene import parse_resolution
 
 from .edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
 from .outputs import check_folder_writable
-from .options import HelpFormatter, int_at_least, positive_float
+from .options import HelpFormatter, int_at_least, positive_float, spp_option
 
 __all__ = ["add_parser", "run"]
 
@@ -119,7 +119,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="similarity: position term sigma_p in scene units (default: "
                         f"{d.similarity.position_scale:g} times the edit samples' median spacing)")
     p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
-    p.add_argument("--verify-spp", type=int_at_least("--verify-spp", 2), default=d.verify_spp,
+    p.add_argument("--verify-spp", type=spp_option("--verify-spp", 2), default=d.verify_spp,
                    help="samples per pixel of the Mitsuba re-render")
     p.add_argument("--verify-before", action=argparse.BooleanOptionalAction, default=True,
                    help="with --verify, also path-trace the input scene (same spp and seed; from the reference "

@@ -11,7 +11,7 @@ import argparse
 from approx.settings import PLACEMENTS, ApproxSettings, GBufferSettings, PRCSettings, ShadowSettings
 from matedit.core.cluster import SCHEDULER_ENV, ClusterSettings, cluster_settings
 
-__all__ = ["HelpFormatter", "int_at_least", "positive_int", "nonneg_int", "positive_float",
+__all__ = ["HelpFormatter", "MAX_SPP", "int_at_least", "spp_option", "positive_int", "nonneg_int", "positive_float",
            "add_common_options", "add_approx_options", "approx_settings_from", "add_cluster_options",
            "cluster_settings_from"]
 
@@ -25,8 +25,13 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
         return super()._get_help_string(action)
 
 
-def int_at_least(option: str, lo: int):
-    """argparse type: a whole number >= ``lo``, with a message naming ``option``."""
+#: Samples per pixel at most (``--spp``, ``--ref-spp``, ``--verify-spp``): Mitsuba counts samples in 32-bit
+#: integers, and a larger count would never finish anyway (``--time-budget`` stops a render early).
+MAX_SPP = 2**31 - 1
+
+
+def int_at_least(option: str, lo: int, hi: int | None = None):
+    """argparse type: a whole number >= ``lo`` (and <= ``hi`` where given), with a message naming ``option``."""
     def parse(text):
         try:
             v = int(text)
@@ -34,8 +39,15 @@ def int_at_least(option: str, lo: int):
             raise argparse.ArgumentTypeError(f"{option} takes a whole number, got '{text}'") from None
         if v < lo:
             raise argparse.ArgumentTypeError(f"{option} must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"{option} must be <= {hi:,}, got {v:,}")
         return v
     return parse
+
+
+def spp_option(option: str, lo: int = 1):
+    """argparse type of a samples-per-pixel option: a whole number from ``lo`` to :data:`MAX_SPP`."""
+    return int_at_least(option, lo, MAX_SPP)
 
 
 def positive_int(option):

@@ -90,7 +90,7 @@ PAINT_FORMATS = ("png", "truncated", "garbage", "empty", "huge-header", "jpeg", 
                  "exr", "text", "directory")
 #: Hand-encoded PNG colour types (0 grey, 2 RGB, 3 palette, 4 grey+alpha, 6 RGBA) and bit depths.
 PNG_TYPES = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}
-PIL_MODES = ("1", "L", "LA", "P", "PA", "RGB", "RGBA", "I;16", "I", "F", "CMYK", "YCbCr", "La", "RGBa")
+PIL_MODES = ("1", "L", "LA", "P", "PA", "RGB", "RGBA", "I;16", "I", "F", "CMYK", "YCbCr", "La", "RGBa") + ("RGBA",) * 6
 ALPHAS = ("zero", "full", "random", "half", "one-pixel", "edge", "below-threshold", "nan-threshold")
 SIZES = ((16, 16), (16, 16), (16, 16), (1, 1), (15, 16), (16, 15), (32, 32), (16, 17), (1, 16), (3000, 1))
 
@@ -109,9 +109,10 @@ def paint_examples(draw):
         "encoder": encoder, "mode": mode, "size": list(draw(st.sampled_from(SIZES))),
         "alpha": draw(st.sampled_from(ALPHAS)), "colour": draw(st.sampled_from(("random", "black", "white", "grey"))),
         "format": draw(st.sampled_from(PAINT_FORMATS[:1] * 6 + PAINT_FORMATS[1:])),
-        "suffix": draw(st.sampled_from((".png", ".png", ".PNG", ".jpg", "", ".json", ".tif", ".exr"))),
+        "suffix": draw(st.sampled_from((".png",) * 8 + (".PNG", ".jpg", "", ".json", ".tif", ".exr"))),
         "base": draw(st.sampled_from((None, None, "same", "painted", "other-size", "garbage", "missing", "rgba"))),
-        "alpha_threshold": draw(st.sampled_from((0.5, 0.5, 1.0, 1e-9, 0.0, -1.0, 2.0, "nan", "inf"))),
+        "alpha_threshold": draw(_mostly(st.sampled_from((0.5, 1.0, 0.25)),
+                                        st.sampled_from((1e-9, 0.0, -1.0, 2.0, "nan", "inf")))),
         "seed": draw(st.integers(0, 2**16)),
     }
 
@@ -123,9 +124,9 @@ _JUNK = st.sampled_from((None, True, False, 0, -1, 1, 2.5, -2.5, 1e308, -1e308, 
 
 
 def _mostly(valid, junk=_JUNK):
-    """Valid values three times in four (so that whole strokes and logs are accepted often enough to reach
+    """Valid values five times in six (so that whole strokes and logs are accepted often enough to reach
     the code behind the checks), hostile ones otherwise."""
-    return st.one_of(valid, valid, valid, junk)
+    return st.one_of(valid, valid, valid, valid, valid, junk)
 _COORD = st.one_of(st.floats(-40, 60), st.sampled_from((0.0, 15.99, 16.0, 1e308, -1e308, 1e30, "nan", "inf", -0.0)))
 _POINTS = st.one_of(st.lists(st.lists(_COORD, min_size=2, max_size=2), min_size=1, max_size=6),
                     st.lists(st.lists(_COORD, min_size=0, max_size=3), max_size=3),
@@ -191,7 +192,7 @@ def stroke_examples(draw):
     value (with NaN written as JSON's NaN token), or a hostile file (deep nesting, not UTF-8, empty)."""
     kind = draw(st.sampled_from(("log", "log", "log", "strokes", "strokes-object", "junk", "deep", "bytes")))
     if kind == "log":
-        items = draw(st.lists(log_items(), min_size=0, max_size=4))
+        items = draw(_mostly(st.lists(log_items(), min_size=1, max_size=3), st.just([])))
         data = {"strokes": items}
         if draw(st.integers(0, 5)) == 0:
             data[draw(st.sampled_from(("version", "exposure", "extra")))] = draw(_JUNK)
@@ -205,7 +206,7 @@ def stroke_examples(draw):
         data = draw(st.sampled_from((100, 2000, 200_000)))
     else:
         data = draw(st.sampled_from(("\xff\xfe", "", "{", "[{\"points\": [[1, 2]]", "NaN", "\x00" * 8)))
-    return {"kind": kind, "data": data, "suffix": draw(st.sampled_from((".json",) * 6 + (".JSON", ".png"))),
+    return {"kind": kind, "data": data, "suffix": draw(st.sampled_from((".json",) * 10 + (".JSON", ".png"))),
             "nan": draw(st.booleans())}
 
 
