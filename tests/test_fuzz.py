@@ -14,13 +14,16 @@ leaves a partial file behind, one that raises a plain exception, and check that 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 import pytest
 from hypothesis import given, settings
 
 from matedit.core.errors import UserError
+from matedit.core.imageio import write_exr
 from tests.fuzz import doors, strategies
 
 REGRESSIONS = sorted((Path(__file__).parent / "fuzz" / "regressions").glob("*.json"))
@@ -72,13 +75,11 @@ def _fake_cli(monkeypatch, body):
 
 
 def test_oracle_catches_nan_in_a_written_exr(monkeypatch, tmp_path):
-    from matedit.core.imageio import write_exr
     out = tmp_path / "out"
     out.mkdir()
 
     def writes_nan(argv):
         write_exr(out / "ok.exr", np.zeros((2, 2, 3)))               # refuses NaN itself: write one by hand
-        import mitsuba as mi
         a = np.zeros((2, 2, 3), dtype=np.float32)
         a[0, 0, 1] = np.nan
         mi.Bitmap(a).write(str(out / "bad.exr"))
@@ -96,7 +97,7 @@ def test_oracle_catches_nan_in_json_and_partial_outputs(monkeypatch, tmp_path):
 
     def refuses_after_writing(argv):
         (out / "half.exr").write_bytes(b"\x76\x2f\x31\x01")
-        print("matedit: error: x.xml: bad. Fix: fix it.", file=__import__("sys").stderr)
+        print("matedit: error: x.xml: bad. Fix: fix it.", file=sys.stderr)
         return 2
     _fake_cli(monkeypatch, refuses_after_writing)
     assert doors.run_cli(["render"], out).finding == "partial output"
@@ -111,7 +112,6 @@ def test_oracle_catches_internal_errors_and_bad_messages(monkeypatch, tmp_path):
     assert doors.run_cli(["render"], tmp_path).finding == "internal error"
 
     def two_messages(argv):
-        import sys
         print("matedit: error: a: b. Fix: c.\nmatedit: error: d: e. Fix: f.", file=sys.stderr)
         return 2
     _fake_cli(monkeypatch, two_messages)

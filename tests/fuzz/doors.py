@@ -33,17 +33,22 @@ import zlib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import mitsuba as mi
 import numpy as np
 from PIL import Image
+from starlette.testclient import TestClient
 
 import reference
 from edit.settings import EditSettings
 from matedit.app import cli
 from matedit.app import edit_command
 from matedit.app.studio.protocol import MessageError, parse_client_message
+from matedit.app.studio.server import make_app
+from matedit.app.studio.state import StudioConfig
 from matedit.core.errors import UserError
 from matedit.core.imageio import read_exr_channels
 from reference.scene import ALLOWED_PLUGINS, Node, _NUMERIC, parse_xml
+from tests.studio_fakes import FakeState, FakeVerifyJob
 
 __all__ = ["ROOT", "Result", "DOORS", "check", "save_regression", "load_regression", "HANG_S"]
 
@@ -263,7 +268,6 @@ def _write_asset(folder: Path, what: str, kind: str, seed: int) -> str:
         a = rng.uniform(0.1, 0.4, (4, 4, 3)).astype(np.float32)
         a[1, 2] = value
         p = folder / f"asset_{kind}.exr"
-        import mitsuba as mi                       # (the variant is set by the time a door runs)
         mi.Bitmap(a).write(str(p))
         return p.name
     elif kind.startswith("png-"):
@@ -530,7 +534,6 @@ def _image_bytes(example: dict, folder: Path) -> bytes:
             if fmt == "huge-header":
                 data = data[:16] + struct.pack(">II", 100_000, 100_000) + data[24:]
         elif fmt == "exr":
-            import mitsuba as mi
             p = folder / "tmp_paint.exr"
             mi.Bitmap(img.astype(np.float32)).write(str(p))
             data = p.read_bytes()
@@ -773,11 +776,6 @@ def check_studio(example: dict, folder: Path) -> Result:
 def _through_socket(text: str, folder: Path, parsed: Result) -> Result:
     """Send ``text`` to a studio server on :class:`tests.studio_fakes.FakeState` (as tests/test_studio_server.py
     does), then a ping: a refused message must come back as an ``error``, and the socket must stay open."""
-    from starlette.testclient import TestClient
-
-    from matedit.app.studio.server import make_app
-    from matedit.app.studio.state import StudioConfig
-    from tests.studio_fakes import FakeState, FakeVerifyJob
     token = "fuzz-token-0123456789"
     cfg = StudioConfig(scene=SCENES / "cornell.xml", outdir=folder / "studio", token=token)
     app = make_app(cfg, state_factory=lambda c, progress=None: FakeState(c, progress=progress),
