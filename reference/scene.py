@@ -4,8 +4,10 @@ A scene is one Mitsuba 3 XML file. :func:`load_scene` checks it in two passes an
 the Phong scene with a :class:`~matedit.core.errors.UserError` naming ``file:line``, the element and the fix:
 1. on the XML, before Mitsuba sees it: well-formedness, the allowed plugin types, every shape has a BSDF,
    the sensor/film/filter the fast path assumes, constant Phong parameters (kd + ks <= 1, alpha > 0),
-   medium parameters, referenced files exist;
-2. on the loaded scene: textured Phong parameters (bitmap texels, per-vertex attributes), that every
+   medium parameters, every number finite and within single precision, referenced files exist, PLY meshes'
+   faces index their own vertices (:func:`ply_face_index_range`);
+2. on the loaded scene: every shape, light and the camera within :data:`MAX_EXTENT` of the origin, textured
+   Phong parameters (bitmap texels, per-vertex attributes), that every
    translucent shape is closed (vertices merged by position first, since UV seams split them), and that no
    point or spot light lies inside an object (:func:`lights_inside_shapes`: a ray-parity test).
 
