@@ -21,6 +21,7 @@ from edit.settings import EditSettings
 from matedit.core import stages
 from matedit.core.cluster import active_cluster, open_cluster
 from matedit.core.errors import UserError
+from matedit.core.metrics import SSIM_WINDOW
 from matedit.core.provenance import provenance
 from reference.distributed import render_reference_stages_on
 from reference.render import ReferenceSettings, render_reference
@@ -181,6 +182,10 @@ def cmd_compare(args) -> int:
     settings = approx_settings_from(args)
     reference.use_variant(args.variant)
     res = parse_resolution(args.res) if args.res else None
+    if res is not None and min(res) < SSIM_WINDOW:
+        raise UserError(f"--res {args.res}", f"a comparison measures SSIM over {SSIM_WINDOW}x{SSIM_WINDOW}-pixel "
+                        f"windows, so its images need at least {SSIM_WINDOW} pixels a side",
+                        f"use --res {SSIM_WINDOW}x{SSIM_WINDOW} or larger")
     scene_path = Path(args.scene)
     out = Path(args.output) if args.output else Path("out") / f"compare_{scene_path.stem}_{args.stage}"
     if out.exists() and not out.is_dir():

@@ -28,6 +28,7 @@ from skimage.metrics import structural_similarity
 from .color import display
 
 __all__ = [
+    "SSIM_WINDOW",
     "relmse",
     "relmse_map",
     "rmse",
@@ -45,7 +46,7 @@ __all__ = [
 RELMSE_EPS = 0.01
 
 #: SSIM window (scikit-image's default, uniform 7x7); images must be at least this large.
-_SSIM_WIN = 7
+SSIM_WINDOW = _SSIM_WIN = 7
 
 
 # --------------------------------------------------------------------------------------------------------
