@@ -40,7 +40,6 @@ naming the log, the item (``strokes[2]``) and the field.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -48,8 +47,9 @@ import numpy as np
 
 from approx.settings import PRCSettings
 from matedit.core.errors import UserError
+from matedit.core.imageio import read_json
 
-from .paint import Paint, load_paint, paint_from_arrays, paint_from_strokes
+from .paint import Paint, finite_number, load_paint, paint_from_arrays, paint_from_strokes
 from .settings import MODES, REACHES, EditSettings
 
 __all__ = ["Stroke", "Undo", "StrokeLog", "is_log", "load_log", "union_paint"]
@@ -115,14 +115,17 @@ class Stroke:
                                                      and 0.0 < self.alpha_threshold <= 1.0):
             raise UserError(f"{w}.alpha_threshold", f"{self.alpha_threshold!r} is not in (0, 1]",
                             "give the alpha at or above which a paint image's pixel is painted, e.g. 0.5")
-        if self.source is not None and not isinstance(self.source, (str, int)):
-            raise UserError(f"{w}.source", f"{self.source!r} is not an object name", "give the shape's id")
+        if self.source is not None and not (isinstance(self.source, int) and not isinstance(self.source, bool)
+                                            or isinstance(self.source, str) and self.source.isprintable()):
+            raise UserError(f"{w}.source", f"{self.source!r} is not an object name (printable text)",
+                            "give the shape's id")
         if self.refine is not None and not (isinstance(self.refine, int) and not isinstance(self.refine, bool)
                                             and 0 <= self.refine <= 100):
             raise UserError(f"{w}.refine", f"{self.refine!r} is not a whole number from 0 to 100",
                             "give the Newton refinements of the stroke's solve, e.g. 0 (interactive) or 2")
-        if self.id is not None and not isinstance(self.id, str):
-            raise UserError(f"{w}.id", f"{self.id!r} is not a string", "give the stroke's label as a string, or drop 'id'")
+        if self.id is not None and not (isinstance(self.id, str) and self.id.isprintable()):
+            raise UserError(f"{w}.id", f"{self.id!r} is not a string of printable characters",
+                            "give the stroke's label as a string, or drop 'id'")
         if self.base is not None and not (isinstance(self.paint, Path) and self.paint.suffix.lower() != ".json"):
             raise UserError(f"{w}.base", "'base' is for a paint image painted on that render; this stroke's "
                             "paint is a stroke list, which gives its colours itself", "drop 'base'")
@@ -154,7 +157,7 @@ class Stroke:
             if not isinstance(self.paint, Path):
                 return paint_from_strokes(self.paint, width, height, source=self.label, exposure=exposure)
             if self.paint.suffix.lower() == ".json":
-                if self.paint.is_file() and is_log(_read_json(self.paint)):
+                if self.paint.is_file() and is_log(read_json(self.paint)):
                     raise UserError(self.paint, "a stroke's paint is itself a stroke log",
                                     "give a single paint (stroke JSON or PNG), or merge the logs")
                 return load_paint(self.paint, width=width, height=height, exposure=exposure)
@@ -313,14 +316,7 @@ class StrokeLog:
 
 
 def _number(v, *, lo: float) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and bool(np.isfinite(v)) and v >= lo
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UserError(path, f"not valid JSON ({exc})", "write the log or the strokes as JSON") from None
+    return finite_number(v) and v >= lo
 
 
 def is_log(data) -> bool:
@@ -345,7 +341,7 @@ def load_log(path) -> StrokeLog:
     if not p.is_file():
         raise UserError(p, "paint file not found", "check the path (demo paint files and logs are in scenes/paint/)")
     if p.suffix.lower() == ".json":
-        data = _read_json(p)
+        data = read_json(p)
         if is_log(data):
             return StrokeLog.from_json(data, source=str(p), root=p.parent)
         if isinstance(data, dict) and isinstance(data.get("strokes"), list) and not data["strokes"]:

@@ -4,8 +4,10 @@ A scene is one Mitsuba 3 XML file. :func:`load_scene` checks it in two passes an
 the Phong scene with a :class:`~matedit.core.errors.UserError` naming ``file:line``, the element and the fix:
 1. on the XML, before Mitsuba sees it: well-formedness, the allowed plugin types, every shape has a BSDF,
    the sensor/film/filter the fast path assumes, constant Phong parameters (kd + ks <= 1, alpha > 0),
-   medium parameters, referenced files exist;
-2. on the loaded scene: textured Phong parameters (bitmap texels, per-vertex attributes), that every
+   medium parameters, every number finite and within single precision, referenced files exist, PLY meshes'
+   faces index their own vertices (:func:`ply_face_index_range`);
+2. on the loaded scene: every shape, light and the camera within :data:`MAX_EXTENT` of the origin, textured
+   Phong parameters (bitmap texels, per-vertex attributes), that every
    translucent shape is closed (vertices merged by position first, since UV seams split them), and that no
    point or spot light lies inside an object (:func:`lights_inside_shapes`: a ray-parity test).
 
@@ -64,6 +66,13 @@ INSIDE_MAX_CROSSINGS = 64
 INSIDE_FRACTION = 0.9
 #: Largest film side, from the scene file or ``--res`` (a 16384^2 RGB float film is 3 GiB).
 MAX_RESOLUTION = 16384
+#: Largest magnitude of a scene number: the renderers compute in single precision, so a larger value
+#: (``1e39``) would turn into Inf on loading.
+MAX_NUMBER = float(np.finfo(np.float32).max)
+#: Largest distance (scene units) of a shape's bounds, a light or the camera from the origin. Single
+#: precision has a spacing of 64 units there already, and squared distances and areas of larger scenes
+#: overflow it (a surface area of Inf makes the radiance caches' placement fail).
+MAX_EXTENT = 1e9
 #: Property elements whose attributes hold numbers, and those attributes.
 _NUMERIC = {"float": ("value",), "integer": ("value",), "rgb": ("value",), "spectrum": ("value",),
             "point": ("value", "x", "y", "z"), "vector": ("value", "x", "y", "z"),
@@ -221,6 +230,8 @@ def describe_scene(path) -> SceneDescription:
                                     f"'{r.value(prop)}' ({asset})",
                                     "put the file there (paths are relative to the scene file)")
                 assets.append(asset)
+                if node.tag == "shape":
+                    _check_mesh_file(node, asset, where)
         if node.tag == "bsdf" and kind == "phong":
             _check_phong_constants(node, r)
         if node.tag == "medium":
@@ -237,6 +248,84 @@ def describe_scene(path) -> SceneDescription:
                         "<rfilter type=\"box\"/> (Mitsuba's default filter is a Gaussian)",
                         "add <film type=\"hdrfilm\"> ... <rfilter type=\"box\"/> </film> to the sensor")
     return SceneDescription(path, root, assets, {k: v.line for k, v in ids.items()})
+
+
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+              "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+              "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def ply_face_index_range(path) -> tuple[int, int, int] | None:
+    """``(vertex count, smallest, largest vertex index of any face)`` of a PLY mesh, read with NumPy.
+
+    Mitsuba's PLY loader does not check face indices against the vertex count: an index past the end reads
+    (and corrupts) memory outside the mesh, so :func:`describe_scene` checks it first. Returns None for a file
+    this reader does not follow (no ``vertex``/``face`` element, faces of different vertex counts, an element
+    with lists before the faces, a short file): Mitsuba's own loader judges those.
+    """
+    data = Path(path).read_bytes()
+    end = data.find(b"end_header", 0, 1 << 20)
+    if not data.startswith(b"ply") or end < 0:
+        return None
+    body = data[data.index(b"\n", end) + 1:]
+    fmt, elements = None, []                      # elements: [name, count, [(kind, type(s), name)]]
+    for line in data[:end].decode("ascii", "replace").splitlines():
+        w = line.split()
+        if len(w) >= 2 and w[0] == "format":
+            fmt = w[1]
+        elif len(w) == 3 and w[0] == "element":
+            elements.append([w[1], int(w[2]) if w[2].isdigit() else -1, []])
+        elif w[:1] == ["property"] and elements:
+            elements[-1][2].append(("list", w[2], w[3]) if len(w) == 5 and w[1] == "list" else ("scalar", w[1], None))
+    names = [e[0] for e in elements]
+    if "vertex" not in names or "face" not in names or any(e[1] < 0 for e in elements):
+        return None
+    n_vertex = elements[names.index("vertex")][1]
+    before, (_, n_face, props) = elements[:names.index("face")], elements[names.index("face")]
+    if n_face == 0:
+        return (n_vertex, 0, 0)
+    if not props or props[0][0] != "list" or any(k != "scalar" for k, _, _ in props[1:]):
+        return None
+    try:
+        if fmt == "ascii":
+            lines = body.decode("ascii").splitlines()
+            skip = sum(e[1] for e in before)
+            rows = lines[skip:skip + n_face]
+            k = int(rows[0].split()[0])
+            table = np.array(" ".join(rows).split(), dtype=np.float64).reshape(n_face, -1)
+            if not np.all(table[:, 0] == k):
+                return None
+            idx = table[:, 1:1 + k]
+        elif fmt in ("binary_little_endian", "binary_big_endian"):
+            order = "<" if fmt == "binary_little_endian" else ">"
+            if any(kind != "scalar" for e in before for kind, _, _ in e[2]):
+                return None
+            offset = sum(e[1] * sum(np.dtype(order + _PLY_TYPES[t]).itemsize for _, t, _ in e[2]) for e in before)
+            count_t, index_t = (order + _PLY_TYPES[t] for t in props[0][1:3])
+            k = int(np.frombuffer(body, dtype=count_t, count=1, offset=offset)[0])
+            dtype = np.dtype([("n", count_t), ("i", index_t, (max(k, 1),))]
+                             + [(f"p{j}", order + _PLY_TYPES[t]) for j, (_, t, _) in enumerate(props[1:])])
+            faces = np.frombuffer(body, dtype=dtype, count=n_face, offset=offset)
+            if not np.all(faces["n"] == k):
+                return None
+            idx = faces["i"][:, :k]
+        else:
+            return None
+    except (ValueError, KeyError, IndexError, TypeError):
+        return None
+    return (n_vertex, int(idx.min()), int(idx.max())) if idx.size else (n_vertex, 0, 0)
+
+
+def _check_mesh_file(node: Node, asset: Path, where: str) -> None:
+    """A PLY mesh's faces index existing vertices (:func:`ply_face_index_range`)."""
+    if asset.suffix.lower() != ".ply" and node.get("type") != "ply":
+        return
+    found = ply_face_index_range(asset)
+    if found is not None and (found[1] < 0 or found[2] >= found[0]):
+        n, lo, hi = found
+        raise UserError(where, f"the mesh '{asset.name}' has faces that refer to vertex {hi if hi >= n else lo}, "
+                        f"but it has {n} vertices (indices 0 to {n - 1})",
+                        "repair or re-export the mesh: every face must index one of its vertices")
 
 
 def _check_film_size(desc: SceneDescription) -> None:
@@ -262,6 +351,10 @@ def _check_finite(node: Node, r: _Resolver) -> None:
         if not np.all(np.isfinite(v)):
             raise UserError(r.where(node), f"<{node.tag} name=\"{name}\"> has {key}=\"{text}\", which is not a "
                             "finite number", "write finite numbers (no nan or inf)")
+        if np.any(np.abs(v) > MAX_NUMBER):
+            raise UserError(r.where(node), f"<{node.tag} name=\"{name}\"> has {key}=\"{text}\", beyond the "
+                            f"largest single-precision number ({MAX_NUMBER:.3g}) the renderers compute with",
+                            f"write numbers of magnitude at most {MAX_NUMBER:.3g}")
         if node.tag == "integer" and v.size == 1 and v[0] != int(v[0]):
             raise UserError(r.where(node), f"<integer name=\"{name}\"> has value=\"{text}\", not a whole number",
                             "write a whole number, or use <float> for this parameter")
@@ -380,7 +473,35 @@ def closed_mesh_defects(positions: np.ndarray, faces: np.ndarray, *, rel_tol: fl
     return int(np.sum(counts == 1)), int(np.sum(counts > 2))
 
 
+def _check_extent(scene, desc: SceneDescription) -> None:
+    """Every shape's bounds, every light and the camera lie within :data:`MAX_EXTENT` of the origin (a
+    transform that scales or moves them farther is refused by the element that holds it)."""
+    def where(sid):
+        return f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)
+
+    fix = (f"keep the scene within {MAX_EXTENT:g} units of the origin (check the transform's scale and "
+           "translation, or change the scene's unit)")
+    for shape in scene.shapes():
+        b = shape.bbox()
+        corners = np.array([list(b.min), list(b.max)], dtype=np.float64)
+        area = float(np.asarray(shape.surface_area()).reshape(-1)[0]) if shape.surface_area() is not None else 0.0
+        if not (np.all(np.isfinite(corners)) and np.abs(corners).max() <= MAX_EXTENT and np.isfinite(area)):
+            sid = shape.id()
+            raise UserError(where(sid), f"shape '{sid}' reaches {np.abs(corners).max():.3g} units from the origin "
+                            f"(surface area {area:.3g}), beyond the {MAX_EXTENT:g} single precision can place", fix)
+    for light in scene_lights(scene):
+        if not np.abs(light.position).max() <= MAX_EXTENT:
+            raise UserError(where(light.id), f"light '{light.id}' lies {np.abs(light.position).max():.3g} units from "
+                            f"the origin, beyond {MAX_EXTENT:g}", fix)
+    cam = np.array(scene.sensors()[0].world_transform().matrix, dtype=np.float64).reshape(4, 4)[:3, 3]
+    if not np.abs(cam).max() <= MAX_EXTENT:
+        sensor = scene.sensors()[0].id()
+        raise UserError(where(sensor), f"the camera lies {np.abs(cam).max():.3g} units from the origin, beyond "
+                        f"{MAX_EXTENT:g}", fix)
+
+
 def _check_loaded(scene, desc: SceneDescription) -> None:
+    _check_extent(scene, desc)
     for shape in scene.shapes():
         sid = shape.id()
         where = f"{desc.path}:{desc.lines_by_id[sid]}" if sid in desc.lines_by_id else str(desc.path)

@@ -37,7 +37,6 @@ the input scene is never touched. A non-empty ``OUTDIR`` is refused without ``--
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 import warnings
@@ -58,7 +57,8 @@ from reference.cache import cached_reference
 from reference.scene import parse_resolution
 
 from .edit_outputs import painted_delta_e, summed_timings, write_edit_outputs
-from .options import HelpFormatter, int_at_least, positive_float
+from .outputs import check_folder_writable
+from .options import HelpFormatter, int_at_least, positive_float, spp_option
 
 __all__ = ["add_parser", "run"]
 
@@ -119,7 +119,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="similarity: position term sigma_p in scene units (default: "
                         f"{d.similarity.position_scale:g} times the edit samples' median spacing)")
     p.add_argument("--verify", action="store_true", help="re-render the edited scene with Mitsuba and write metrics")
-    p.add_argument("--verify-spp", type=int_at_least("--verify-spp", 2), default=d.verify_spp,
+    p.add_argument("--verify-spp", type=spp_option("--verify-spp", 2), default=d.verify_spp,
                    help="samples per pixel of the Mitsuba re-render")
     p.add_argument("--verify-before", action=argparse.BooleanOptionalAction, default=True,
                    help="with --verify, also path-trace the input scene (same spp and seed; from the reference "
@@ -140,11 +140,7 @@ def _check_outdir(outdir: Path, overwrite: bool) -> None:
         raise UserError(outdir, "exists and is not a folder", "choose another -o OUTDIR")
     if outdir.is_dir() and any(outdir.iterdir()) and not overwrite:
         raise UserError(outdir, "the output folder is not empty", "pass --overwrite, or choose another -o OUTDIR")
-    probe = outdir
-    while not probe.exists():
-        probe = probe.parent
-    if not os.access(probe, os.W_OK):
-        raise UserError(outdir, f"cannot be written ({probe} is not writable)", "choose a folder you can write to")
+    check_folder_writable(outdir, outdir.parent if outdir.exists() else outdir)
 
 
 def _load_log(paint_path: Path, w_h, settings: EditSettings, base) -> StrokeLog:

@@ -19,6 +19,7 @@ import struct
 
 import numpy as np
 
+from edit.paint import MAX_COORDINATE, MAX_POINTS, finite_number  # the stroke format's limits (one home)
 from edit.settings import MODES, REACHES
 from matedit.core.errors import UserError
 from matedit.core.imageio import json_safe
@@ -29,16 +30,12 @@ __all__ = ["MAX_MESSAGE_BYTES", "MAX_POINTS", "MAX_RADIUS", "MAX_FEATHER", "MAX_
 
 #: A text frame longer than this (bytes) is refused unread.
 MAX_MESSAGE_BYTES = 1 << 20
-#: Points of one stroke at most.
-MAX_POINTS = 4096
 #: Brush radius at most, pixels.
 MAX_RADIUS = 512.0
 #: ``feather`` at most, pixels.
 MAX_FEATHER = 1000.0
 #: A stroke id's length at most (characters).
 MAX_ID_CHARS = 64
-#: A point coordinate's magnitude at most (pixels): far outside any render, finite.
-MAX_COORDINATE = 1e6
 #: An object name's length at most (characters).
 MAX_NAME_CHARS = 256
 #: ``verify``'s ``spp``: from, to (inclusive).
@@ -69,10 +66,6 @@ class MessageError(UserError):
         self.stroke_id = stroke_id
 
 
-def _number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def parse_client_message(text: str | bytes) -> dict:
     """A client text frame, validated (docs/studio.md "Client -> server"), as a dict of plain values.
 
@@ -87,7 +80,8 @@ def parse_client_message(text: str | bytes) -> dict:
         field, a value of the wrong type or out of range; ``where`` names the field
         (``message.stroke.radius``), ``stroke_id`` the stroke when its id could be read.
     """
-    size = len(text.encode("utf-8") if isinstance(text, str) else text)
+    # (surrogatepass: a str holding a lone surrogate is measured, then refused as JSON, not a crash)
+    size = len(text.encode("utf-8", "surrogatepass") if isinstance(text, str) else text)
     if size > MAX_MESSAGE_BYTES:
         raise MessageError("message", f"{size:,} bytes, more than the {MAX_MESSAGE_BYTES:,} a message may hold",
                            f"send strokes of at most {MAX_POINTS} points")
@@ -138,20 +132,20 @@ def _parse_stroke(d: dict, where: str, sid) -> dict:
     if not isinstance(pts, list) or not 1 <= len(pts) <= MAX_POINTS:
         fail("points", f"must be a list of 1 to {MAX_POINTS} points", "send [[x, y], ...] in pixels of the render")
     for i, p in enumerate(pts):
-        if not (isinstance(p, list) and len(p) == 2 and all(_number(c) and abs(c) <= MAX_COORDINATE for c in p)):
+        if not (isinstance(p, list) and len(p) == 2 and all(finite_number(c) and abs(c) <= MAX_COORDINATE for c in p)):
             fail(f"points[{i}]", f"{p!r} is not an [x, y] pair of finite numbers (|x|, |y| <= {MAX_COORDINATE:g})",
                  "send pixel coordinates of the render, origin top-left")
     r = d["radius"]
-    if not (_number(r) and 0 < r <= MAX_RADIUS):
+    if not (finite_number(r) and 0 < r <= MAX_RADIUS):
         fail("radius", f"{r!r} is not a number > 0 and <= {MAX_RADIUS:g}", "give the brush radius in pixels, e.g. 8")
     hd = d["hardness"]
-    if not (_number(hd) and 0 <= hd <= 1):
+    if not (finite_number(hd) and 0 <= hd <= 1):
         fail("hardness", f"{hd!r} is not a number from 0 to 1", "use 1 for a hard edge, lower for a soft fall-off")
     c = d["color"]
     if not (isinstance(c, str) and _HEX.fullmatch(c)):
         fail("color", f"{c!r} is not a colour #rrggbb", "send the display sRGB colour as #rrggbb, e.g. #cc2010")
     e = d["exposure"]
-    if not (_number(e) and 0 < e <= MAX_EXPOSURE):
+    if not (finite_number(e) and 0 < e <= MAX_EXPOSURE):
         fail("exposure", f"{e!r} is not a number > 0 and <= {MAX_EXPOSURE:g}",
              "send the display exposure the colour was chosen under, e.g. 1")
     if d["mode"] not in MODES:
@@ -159,12 +153,13 @@ def _parse_stroke(d: dict, where: str, sid) -> dict:
     if d["reach"] not in REACHES:
         fail("reach", f"unknown reach {d['reach']!r}", f"use one of {', '.join(REACHES)}")
     f = d.get("feather")
-    if f is not None and not (_number(f) and 0 <= f <= MAX_FEATHER):
+    if f is not None and not (finite_number(f) and 0 <= f <= MAX_FEATHER):
         fail("feather", f"{f!r} is not a number from 0 to {MAX_FEATHER:g}",
              "give the fall-off width in pixels, e.g. 4, or leave feather out for the default")
     s = d.get("source")
-    if s is not None and not (isinstance(s, str) and 1 <= len(s) <= MAX_NAME_CHARS):
-        fail("source", f"{s!r} is not an object name", "give the name of one of the scene's objects, or leave it out")
+    if s is not None and not (isinstance(s, str) and 1 <= len(s) <= MAX_NAME_CHARS and s.isprintable()):
+        fail("source", f"{s!r} is not an object name (1 to {MAX_NAME_CHARS} printable characters)",
+             "give the name of one of the scene's objects, or leave it out")
     return {"type": "stroke", "id": sid, "points": [[float(x), float(y)] for x, y in pts], "radius": float(r),
             "hardness": float(hd), "color": c.lower(), "exposure": float(e), "mode": d["mode"],
             "reach": d["reach"], "feather": None if f is None else float(f), "source": s}
