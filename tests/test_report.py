@@ -218,7 +218,21 @@ def test02_report_opens_in_chromium_with_every_image_and_chart(ref_cache, tmp_pa
     capsys.readouterr()
     assert main(["report", str(CORNELL), str(TRANSLUCENT), "-o", str(out), *SMALL, "--sweeps", *sweeps]) == 0
     again = json.loads((out / "report.json").read_text())
-    assert again["cache"]["misses"] == 0 and again["cache"]["hits"] == data["cache"]["hits"] + data["cache"]["misses"]
+    recomputed = sorted(set(_section_keys(again)) - set(_section_keys(data)))
+    assert again["cache"]["misses"] == 0 and again["cache"]["hits"] == data["cache"]["hits"] + data["cache"]["misses"], (
+        f"sections computed again: {recomputed}; stderr: {[l for l in capsys.readouterr().err.splitlines() if not l.endswith('cached')][-40:]}")
+
+
+def _section_keys(obj):
+    """The ``_key`` and computing time of every section record in a report.json (recursively)."""
+    if isinstance(obj, dict):
+        if "_key" in obj:
+            yield f"{obj['_key']}@{obj.get('_computed_at')}:{obj.get('stage') or obj.get('label') or obj.get('paint', '')}"
+        for v in obj.values():
+            yield from _section_keys(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            yield from _section_keys(v)
 
 
 # --------------------------------------------------------------------------------------------------------

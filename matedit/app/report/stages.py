@@ -193,8 +193,8 @@ def stage_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportS
     """The stage records of one scene (cached or computed), in :data:`STAGE_ORDER`, each against a reference
     converged by the 10x rule where one is cached or the budget allows (:mod:`.converge`).
 
-    Each stage of :data:`LADDER_STAGES` is computed against its cached ladder references, smallest first,
-    until one is converged (none cached: against ``ref_spp``, rendered). A stage converged at none gets the
+    Each stage of :data:`LADDER_STAGES` is computed against its pilot (``ref_spp``, rendered if missing) and
+    then its cached ladder references, smallest first, until one is converged. A stage converged at none gets the
     spp it needs and its time; with ``budget`` (``--ref-budget``) the missing references are rendered, the
     noisiest stages first, while it lasts (the plan printed before), and the stage computed again.
 
@@ -212,7 +212,9 @@ def stage_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportS
         if st in _PER_TEXEL:
             recs[st] = {"stage": st, "per_texel": True}
         elif st in LADDER_STAGES:
-            todo[st] = cached_ladder(scene_path, st, s) or [s.ref_spp]
+            # The pilot (``ref_spp``) always, rendered if missing: the rungs a run tries must not depend on
+            # what an earlier section of the same run happened to render (a re-run re-uses every section).
+            todo[st] = sorted({s.ref_spp, *cached_ladder(scene_path, st, s)})
         else:
             todo[st] = [min(s.ref_spp, 64) if st == "gbuffer" else s.ref_spp]
     tried: dict = {st: [] for st in todo}
