@@ -44,8 +44,8 @@ from pathlib import Path
 
 from matedit.core.cluster import Cluster, version_fingerprint
 
-from .render import (PassSaver, ReferenceResult, ReferenceSettings, PassSums, check_memory, check_stages,
-                     pass_layout, plan_passes, render_pass)
+from .render import (ReferenceResult, ReferenceSettings, check_memory, check_stages, pass_layout, plan_passes,
+                     render_pass, resume_passes)
 from .scene import describe_scene, load_scene, scene_hash
 from .variant import use_variant
 
@@ -180,14 +180,7 @@ def render_reference_stages_on(cluster: Cluster, scene_path, stages, settings: R
     bundle = bundle_scene(scene_path)
     del scene
 
-    if checkpoint is not None and (settings.time_budget_s is not None or settings.target_noise_relmse is not None):
-        raise ValueError("render_reference_stages_on: a checkpoint needs a fixed spp")
-    sums = checkpoint.load(stages, settings, layout) if checkpoint is not None else None
-    if sums is not None:
-        print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
-              file=sys.stderr)
-    sums = sums or PassSums(stages, settings)
-    saver = PassSaver(checkpoint, sums.passes)
+    sums, saver = resume_passes(checkpoint, stages, settings, layout)
     t_start = time.perf_counter() - sum(sums.pass_times)
     remote = cluster.share(bundle, key=f"matedit-scene-{bundle.digest}-{version_fingerprint()['source']}")
     keys = pass_task_keys(bundle.digest, (width, height), variant, stages, settings, layout)

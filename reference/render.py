@@ -60,6 +60,7 @@ __all__ = [
     "ReferenceResult",
     "render_reference",
     "render_reference_stages",
+    "resume_passes",
     "noise_relmse",
     "pass_seed",
     "growing_passes",
@@ -558,15 +559,9 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
     width, height = (int(v) for v in film.crop_size())
     check_memory(plan, layout, width, height)           # before the first pass allocates anything
 
-    if checkpoint is not None and (settings.time_budget_s is not None or settings.target_noise_relmse is not None
-                                   or on_pass is not None):
-        raise ValueError("render_reference_stages: a checkpoint needs a fixed spp and no on_pass")
-    sums = checkpoint.load(stages, settings, layout) if checkpoint is not None else None
-    if sums is not None:
-        print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
-              file=sys.stderr)
-    sums = sums or PassSums(stages, settings)
-    saver = PassSaver(checkpoint, sums.passes)
+    if checkpoint is not None and on_pass is not None:
+        raise ValueError("render_reference_stages: a checkpoint needs no on_pass")
+    sums, saver = resume_passes(checkpoint, stages, settings, layout)
     stop = False                                        # on_pass asked to stop
     t_start = time.perf_counter() - sum(sums.pass_times)
     bar = tqdm(total=settings.spp, initial=sums.spp_done, unit="spp", file=sys.stderr, disable=not progress,
@@ -595,6 +590,19 @@ def render_reference_stages(scene, stages, settings: ReferenceSettings | None = 
         saver.save(sums)                                # the passes done so far: a re-run goes on from them
         raise
     return sums.results(plan.method, time.perf_counter() - t_start, width, height)
+
+
+def resume_passes(checkpoint, stages, settings: ReferenceSettings, layout) -> tuple["PassSums", "PassSaver"]:
+    """The pass sums to start from (those an interrupted run kept in ``checkpoint``, said on stderr, else
+    empty) and the saver of later checkpoints: one home for the in-process and the cluster render."""
+    if checkpoint is not None and (settings.time_budget_s is not None or settings.target_noise_relmse is not None):
+        raise ValueError("a reference checkpoint needs a fixed spp (no time budget or noise target)")
+    sums = checkpoint.load(stages, settings, layout) if checkpoint is not None else None
+    if sums is not None:
+        print(f"reference: resuming from the {sums.passes} of {len(layout)} passes an interrupted run kept",
+              file=sys.stderr)
+    sums = sums or PassSums(stages, settings)
+    return sums, PassSaver(checkpoint, sums.passes)
 
 
 class PassSaver:
