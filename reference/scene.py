@@ -142,11 +142,16 @@ def parse_xml(path: Path) -> Node:
 
 # --- values --------------------------------------------------------------------------------------------
 def _floats(text: str, where: str, name: str) -> np.ndarray:
+    """The numbers of a property's value (at least one: an empty or blank value is refused)."""
     try:
-        return np.array([float(v) for v in re.split(r"[,\s]+", text.strip()) if v], dtype=np.float64)
+        v = np.array([float(v) for v in re.split(r"[,\s]+", text.strip()) if v], dtype=np.float64)
     except ValueError:
         raise UserError(where, f"'{name}' has a value that is not a number: '{text}'",
                         "write numbers, e.g. value=\"0.5, 0.2, 0.1\"") from None
+    if v.size == 0:
+        raise UserError(where, f"'{name}' has an empty value ('{text}')",
+                        "write a number, e.g. value=\"0.5\" (or value=\"0.5, 0.2, 0.1\" for a colour)")
+    return v
 
 
 class _Resolver:
@@ -202,6 +207,9 @@ def describe_scene(path) -> SceneDescription:
     for node in root.iter():              # numbers first: a NaN must not pass a range check by comparing false
         if node.tag in _NUMERIC:
             _check_finite(node, r)
+        if node.tag == "ref" and node.get("id") not in ids:          # before a shape reads its references
+            raise UserError(r.where(node), f"<ref id=\"{node.get('id')}\"> names no element",
+                            "give the referenced element that id, or fix the reference")
     assets: list[Path] = []
     sensors = []
     for node in root.iter():
@@ -209,9 +217,6 @@ def describe_scene(path) -> SceneDescription:
         if node is root:
             continue
         if node.tag in PROPERTY_TAGS:
-            if node.tag == "ref" and node.get("id") not in ids:
-                raise UserError(where, f"<ref id=\"{node.get('id')}\"> names no element",
-                                "give the referenced element that id, or fix the reference")
             continue
         if node.tag not in ALLOWED_PLUGINS:
             raise UserError(where, f"element <{node.tag}> is not allowed in a matedit scene",

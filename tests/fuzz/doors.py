@@ -252,7 +252,7 @@ def _write_asset(folder: Path, what: str, kind: str, seed: int) -> str:
         src = (mesh if what == "mesh" else tex).read_bytes()
         p.write_bytes(src[: max(1, len(src) // 3)])
     elif kind == "directory":
-        p.mkdir()
+        p.mkdir(exist_ok=True)
     elif kind == "text":
         p.write_text("hello\n")
     elif kind == "png-as-mesh":
