@@ -232,7 +232,9 @@ class Cluster:
                     bar.update(1)
                     yield i, result
         finally:
-            pending = [f for f in futures if f is not None and not f.done()]
+            # Every task not yielded, finished or not: a finished one the caller never received would stay on
+            # the scheduler (with its result) for as long as anything still refers to its future.
+            pending = [f for f in futures if f is not None]
             if pending:
                 self.client.cancel(pending, force=True)
 

@@ -184,8 +184,9 @@ def cached_ladder(scene_path, stage: str, s: ReportSettings) -> list[int]:
 
 
 def _workers() -> int:
+    """The passes the active cluster runs at once (its workers' threads), 1 in-process."""
     cluster = active_cluster()
-    return max(len(cluster.workers()), 1) if cluster is not None else 1
+    return max(sum(cluster.workers.values()), 1) if cluster is not None else 1
 
 
 def stage_sections(cache: SectionCache, scene_path: Path, shash: str, s: ReportSettings, progress: bool,
