@@ -21,7 +21,6 @@ from __future__ import annotations
 import html
 import json
 
-from .charts import format_number
 from .viewer import VIEWER_CSS, VIEWER_JS, display_view, error_view, radiance_view, viewer
 
 __all__ = ["viewer", "radiance_view", "error_view", "display_view", "table", "num", "page"]
@@ -53,8 +52,15 @@ def num(v, digits=3) -> str:
         return "–"
     if isinstance(v, bool):
         return "yes" if v else "no"
-    if isinstance(v, (int, float)):
-        return format_number(float(v)) if abs(v) < 1e-2 or abs(v) >= 1e4 else f"{v:.{digits}g}"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if v == 0:
+            return "0"
+        if abs(v) < 1e-2 or abs(v) >= 1e4:                    # 1.13e-3: as many digits as a reviewer compares
+            m, e = f"{v:.{digits - 1}e}".split("e")
+            return f"{m}e{int(e)}"
+        return f"{v:.{digits}g}"
     return html.escape(str(v))
 
 
