@@ -27,14 +27,10 @@ from __future__ import annotations
 import base64
 import json
 import re
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-from selenium import webdriver
-from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
@@ -44,19 +40,16 @@ from matedit.app.report.viewer import VIEWPORT
 from matedit.core.color import display, to_uint8
 from matedit.core.imageio import read_exr
 from matedit.core.metrics import error_map_image, flip, relmse_map
+from tests.browser import HAVE_CHROMIUM, MISSING, headless_chromium
 
 ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
 TWINS = ROOT / "scenes" / "twins.xml"
 W, H = 96, 64                  # not square: a transposed width and height would show
 
 #: Every test but test00 builds the report and drives the browser.
 needs_browser = [
     pytest.mark.slow,
-    pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-                       reason=f"needs Debian's chromium and chromium-driver ({CHROMIUM}, {CHROMEDRIVER}): "
-                              "apt-get install chromium chromium-driver (scripts/setup does)"),
+    pytest.mark.skipif(not HAVE_CHROMIUM, reason=MISSING),
 ]
 
 
@@ -88,22 +81,8 @@ def report(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def browser():
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
-              "--disable-background-networking", "--disable-component-update", "--disable-sync",
-              "--window-size=1400,1000", "--force-device-scale-factor=1"):
-        options.add_argument(a)
-    profile = tempfile.mkdtemp(prefix="matedit-chromium-")
-    options.add_argument(f"--user-data-dir={profile}")
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
-    driver.set_script_timeout(60)
-    try:
+    with headless_chromium(script_timeout=60) as driver:
         yield driver
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 @pytest.fixture()

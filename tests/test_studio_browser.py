@@ -19,9 +19,7 @@ import base64
 import functools
 import re
 import secrets
-import shutil
 import socket
-import tempfile
 import threading
 import time
 from contextlib import contextmanager
@@ -30,9 +28,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import uvicorn
-from selenium import webdriver
 from selenium.common.exceptions import JavascriptException
-from selenium.webdriver.chrome.service import Service
 from selenium.webdriver.common.action_chains import ActionChains
 from selenium.webdriver.common.by import By
 
@@ -43,20 +39,12 @@ from matedit.app.studio.server import WS_OPTIONS, make_app
 from matedit.app.studio.state import StudioConfig, StudioState
 from matedit.core.color import display, parse_hex_color, to_uint8
 from matedit.core.imageio import read_exr_channels, read_json
+from tests.browser import HAVE_CHROMIUM, MISSING, headless_chromium
 from tests.studio_fakes import FAIL_COLOR, FakeState, FakeVerifyJob
 
 ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMEDRIVER = Path("/usr/bin/chromedriver")
 
-pytestmark = pytest.mark.skipif(
-    not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-    reason=f"needs Debian's chromium and chromium-driver ({CHROMIUM}, {CHROMEDRIVER}): apt-get install chromium "
-           "chromium-driver (scripts/setup does)")
-
-CHROME_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync",
-               "--window-size=1400,1000", "--force-device-scale-factor=1")
+pytestmark = pytest.mark.skipif(not HAVE_CHROMIUM, reason=MISSING)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -146,20 +134,8 @@ def studio(tmp_path: Path, state_factory=None, *, verify_factory=None, port: int
 
 @pytest.fixture(scope="module")
 def browser():
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for a in CHROME_ARGS:
-        options.add_argument(a)
-    profile = tempfile.mkdtemp(prefix="matedit-chromium-")
-    options.add_argument(f"--user-data-dir={profile}")
-    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
-    driver = webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
-    driver.set_script_timeout(30)
-    try:
+    with headless_chromium(script_timeout=30) as driver:
         yield driver
-    finally:
-        driver.quit()
-        shutil.rmtree(profile, ignore_errors=True)
 
 
 @pytest.fixture()
